@@ -1,0 +1,4 @@
+//! One module per `ndt` subcommand.
+
+pub mod cells;
+pub mod recall;

@@ -1,0 +1,37 @@
+//! `ndt`: the NDT-Transformer command-line tool. Thin glue over the library crates; every
+//! subcommand lives in its own module under `cmd/`.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// NDT-Transformer: lidar place recognition from NDT cells.
+#[derive(Debug, Parser)]
+#[command(name = "ndt", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Convert point clouds into NDT cells with the spatially distributed sampling filter.
+    Cells(cmd::cells::Args),
+    /// Score per-run descriptor files with the official Oxford evaluation protocol.
+    Recall(cmd::recall::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Cells(args) => cmd::cells::run(args),
+        Command::Recall(args) => cmd::recall::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Point cloud readers: PointNetVLAD `.bin`, KITTI `.bin`, PCD, PLY, LAS, `.npy`.

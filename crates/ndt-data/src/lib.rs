@@ -1,0 +1,15 @@
+//! `ndt-data`: everything that touches files and datasets.
+//!
+//! Point cloud readers ([`cloud_io`]), NDT cell files ([`cell_io`]), Python pickles ([`pickle`]),
+//! the benchmark sets ([`sets`]), the Oxford RobotCar benchmark ([`oxford`]) and the synthetic
+//! city ([`synth`]).
+
+pub mod cell_io;
+pub mod cloud_io;
+mod error;
+pub mod oxford;
+pub mod pickle;
+pub mod sets;
+pub mod synth;
+
+pub use error::DataError;

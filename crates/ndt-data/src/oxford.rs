@@ -1,0 +1,1 @@
+//! The Oxford RobotCar benchmark: layouts, splits, sets, raw runs.

@@ -1,0 +1,1 @@
+//! The synthetic city benchmark in the Oxford layout.

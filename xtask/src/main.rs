@@ -1,0 +1,48 @@
+//! `cargo xtask`: project automation. Glue only: the work is done by the library crates.
+
+mod tasks;
+
+use clap::{Parser, Subcommand};
+
+/// Project tasks: data preparation, training, evaluation, benchmarks and the demo.
+#[derive(Debug, Parser)]
+#[command(name = "xtask")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Prepare the Oxford RobotCar benchmark (sets and NDT cells).
+    PrepareOxford(tasks::prepare_oxford::Args),
+    /// Generate the synthetic city benchmark in the Oxford layout.
+    PrepareSynthetic(tasks::prepare_synthetic::Args),
+    /// Train a model.
+    Train(tasks::train::Args),
+    /// Evaluate a model: Table I.
+    Eval(tasks::eval::Args),
+    /// End-to-end benchmark (cells, network, search, locate).
+    Bench(tasks::bench::Args),
+    /// The README's main command: synthetic benchmark, cells, evaluation of the committed model.
+    Demo(tasks::demo::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::PrepareOxford(a) => tasks::prepare_oxford::run(a),
+        Command::PrepareSynthetic(a) => tasks::prepare_synthetic::run(a),
+        Command::Train(a) => tasks::train::run(a),
+        Command::Eval(a) => tasks::eval::run(a),
+        Command::Bench(a) => tasks::bench::run(a),
+        Command::Demo(a) => tasks::demo::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,8 @@
+//! One module per xtask subcommand.
+
+pub mod bench;
+pub mod demo;
+pub mod eval;
+pub mod prepare_oxford;
+pub mod prepare_synthetic;
+pub mod train;

@@ -1,1 +1,0 @@
-//! The Oxford RobotCar benchmark: layouts, splits, sets, raw runs.

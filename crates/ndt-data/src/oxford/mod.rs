@@ -1,0 +1,23 @@
+//! The Oxford RobotCar benchmark (oxford.md): layouts, run lists, the train/test split, the
+//! training tuples and evaluation sets, NDT cells for every submap, and dense submaps from raw
+//! RobotCar runs.
+
+mod eval_sets;
+mod layout;
+mod neighbours;
+mod regions;
+mod report;
+mod runs;
+mod tuples;
+
+pub use eval_sets::{EvalOptions, eval_sets};
+pub use layout::{
+    BenchmarkLayout, Location, PlaceNaming, SubmapSet, read_locations_csv, write_locations_csv,
+};
+pub use regions::{TEST_REGION_CENTRES, TEST_REGION_HALF_WIDTH_M, in_test_region};
+pub use report::{BadInput, Skipped, apply_policy};
+pub use runs::{
+    NDT_EVAL_RUNS_0BASED, OXFORD_BENCHMARK_RUNS, POINTNETVLAD_EVAL_RUN_NAMES,
+    POINTNETVLAD_EVAL_RUNS_0BASED, RunSelection,
+};
+pub use tuples::{RunPlaces, TrainingOptions, training_set};

@@ -1,2 +1,26 @@
 //! `ndt-net`: the NDT-Transformer network in candle (T-Net, transformer encoder, NetVLADLoupe),
 //! official checkpoint import and a CPU-fast fused attention.
+//!
+//! ```no_run
+//! use ndt_net::{NdtTransformer, NetConfig};
+//! let device = candle_core::Device::Cpu;
+//! let net = NdtTransformer::from_official("model.pth.tar", NetConfig::paper(), &device)?;
+//! let cells = vec![0.0f32; 2000 * 12]; // one cloud: [n_cells, 12] = [mu | C], C unscaled
+//! let descriptor = net.describe(&cells, 1)?; // [1, 256]
+//! # Ok::<(), ndt_net::NetError>(())
+//! ```
+
+pub mod attention;
+mod config;
+mod error;
+mod layers;
+mod mha;
+mod model;
+mod params;
+pub mod train;
+mod weights;
+
+pub use config::{InputMode, NetConfig};
+pub use error::{MisShaped, NetError};
+pub use model::{ForwardMode, ForwardOutput, NdtTransformer};
+pub use weights::{CONFIG_METADATA_KEY, read_config};

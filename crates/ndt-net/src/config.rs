@@ -1,0 +1,175 @@
+//! [`NetConfig`]: every size and switch of the network, with the paper / official presets.
+
+use serde::{Deserialize, Serialize};
+
+use crate::NetError;
+
+/// Which part of each NDT cell the network sees (paper Table II ablations).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum InputMode {
+    /// Means and covariances: 12 input channels `[mu (3) | C row-major (9)]` (the paper's model).
+    #[default]
+    Full,
+    /// Means only (ablation "-P"): 3 input channels.
+    MeansOnly,
+    /// Covariances only (ablation "-C"): 9 input channels.
+    CovOnly,
+}
+
+impl InputMode {
+    /// Number of per-cell input channels of conv1.
+    pub fn channels(self) -> usize {
+        match self {
+            InputMode::Full => 12,
+            InputMode::MeansOnly => 3,
+            InputMode::CovOnly => 9,
+        }
+    }
+}
+
+/// Sizes and switches of the NDT-Transformer network.
+///
+/// Input is always `[batch, n_cells, 12]` cells `[mu | C]` with the covariance unscaled; the
+/// network multiplies C by `cov_scale` itself. The defaults are [`NetConfig::paper`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct NetConfig {
+    /// Cells per cloud (sequence length). Paper: 2000.
+    pub n_cells: usize,
+    /// Transformer width (conv1 output). Paper: 256.
+    pub d_model: usize,
+    /// Attention heads; `d_model` must be divisible by it. Paper: 4.
+    pub heads: usize,
+    /// Transformer feed-forward width. Paper: 1024.
+    pub feed_forward: usize,
+    /// Number of post-norm transformer encoder layers. Paper: 3.
+    pub layers: usize,
+    /// conv2 output width = NetVLAD feature size. Paper: 1024.
+    pub emb_dims: usize,
+    /// NetVLAD clusters. Paper: 64.
+    pub clusters: usize,
+    /// Descriptor length. Paper: 256.
+    pub output_dim: usize,
+    /// Dropout probability of the transformer layers (attention weights, after attention, in and
+    /// after the feed-forward). Paper: 0.1.
+    pub dropout: f32,
+    /// Factor applied to the 9 covariance values before the network. Official: 1000.
+    pub cov_scale: f32,
+    /// Which part of the cell the network sees.
+    pub input: InputMode,
+    /// Use the T-Net (`false` = ablation "-noT").
+    pub tnet: bool,
+    /// Propagate the T-Net transform to the covariance, C' = T^T C T (paper eq. 4). The official
+    /// code has it OFF; official checkpoints need `false`.
+    pub covariance_transform: bool,
+    /// Seed of the weight initialisation and of the dropout masks.
+    pub seed: u64,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl NetConfig {
+    /// The official full-size model (`official_full_state_dict_shapes.txt`, about 20.7 M params).
+    pub fn paper() -> Self {
+        Self {
+            n_cells: 2000,
+            d_model: 256,
+            heads: 4,
+            feed_forward: 1024,
+            layers: 3,
+            emb_dims: 1024,
+            clusters: 64,
+            output_dim: 256,
+            dropout: 0.1,
+            cov_scale: 1000.0,
+            input: InputMode::Full,
+            tnet: true,
+            covariance_transform: false,
+            seed: 0,
+        }
+    }
+
+    /// A model trainable on a 2-core CPU: 1000 cells, d_model 64 with 2 heads (head dim 32),
+    /// feed-forward 256, 2 layers, emb_dims 256, 16 clusters, 256-d descriptor (same length as the
+    /// paper's so indexes and evaluation are shared). About 1.1 GFLOP per cloud forward (attention
+    /// 0.5, the T-Net's fixed 1024-wide layer 0.28) and about 2.1 M parameters (0.8 M in the
+    /// T-Net, 1 M in the NetVLAD projection); a 44-cloud training step is ~150 GFLOP.
+    pub fn small() -> Self {
+        Self {
+            n_cells: 1000,
+            d_model: 64,
+            heads: 2,
+            feed_forward: 256,
+            layers: 2,
+            emb_dims: 256,
+            clusters: 16,
+            output_dim: 256,
+            ..Self::paper()
+        }
+    }
+
+    /// The sizes of the golden checkpoint `official_small.pth.tar` (`official_small_config.json`):
+    /// 64 cells, emb_dims 128, 2 layers, 8 clusters, 32-d output, paper transformer widths.
+    pub fn official_small() -> Self {
+        Self {
+            n_cells: 64,
+            emb_dims: 128,
+            layers: 2,
+            clusters: 8,
+            output_dim: 32,
+            ..Self::paper()
+        }
+    }
+
+    /// Head dimension `d_model / heads`.
+    pub fn head_dim(&self) -> usize {
+        self.d_model / self.heads.max(1)
+    }
+
+    /// Checks that the sizes describe a network.
+    pub fn validate(&self) -> Result<(), NetError> {
+        let bad = |m: String| Err(NetError::InvalidConfig(m));
+        for (name, v) in [
+            ("n_cells", self.n_cells),
+            ("d_model", self.d_model),
+            ("heads", self.heads),
+            ("feed_forward", self.feed_forward),
+            ("layers", self.layers),
+            ("emb_dims", self.emb_dims),
+            ("clusters", self.clusters),
+            ("output_dim", self.output_dim),
+        ] {
+            if v == 0 {
+                return bad(format!("{name} must be > 0"));
+            }
+        }
+        if self.n_cells < 2 {
+            return bad("n_cells must be >= 2 (BatchNorm statistics)".into());
+        }
+        if self.d_model % self.heads != 0 {
+            return bad(format!(
+                "d_model {} is not divisible by heads {}",
+                self.d_model, self.heads
+            ));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            return bad(format!("dropout {} must be in [0, 1)", self.dropout));
+        }
+        if !self.cov_scale.is_finite() {
+            return bad("cov_scale must be finite".into());
+        }
+        if self.input == InputMode::CovOnly && self.tnet && !self.covariance_transform {
+            return bad(
+                "input cov_only with tnet on needs covariance_transform (the T-Net only \
+                 transforms means, which cov_only does not use); set tnet = false"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,103 @@
+//! The one error type of `ndt-net`: configuration, input shape, weight files and candle errors.
+
+use std::path::PathBuf;
+
+/// A tensor whose shape in a weight file differs from the one the [`crate::NetConfig`] needs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MisShaped {
+    /// Tensor name (official `state_dict` name, without a `module.` prefix).
+    pub name: String,
+    /// Shape the model expects.
+    pub expected: Vec<usize>,
+    /// Shape found in the file.
+    pub found: Vec<usize>,
+}
+
+/// Every error `ndt-net` returns.
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    /// A [`crate::NetConfig`] that cannot describe a network.
+    #[error("invalid network config: {0}")]
+    InvalidConfig(String),
+    /// Input of the wrong length or shape.
+    #[error("invalid network input: {0}")]
+    InvalidInput(String),
+    /// A weight file does not match the model: lists every missing, unexpected and mis-shaped
+    /// tensor by name.
+    #[error("{}", fmt_mismatch(path, missing, unexpected, mis_shaped))]
+    WeightMismatch {
+        /// The weight file.
+        path: PathBuf,
+        /// Tensors the model needs that the file lacks.
+        missing: Vec<String>,
+        /// Tensors in the file that the model does not know.
+        unexpected: Vec<String>,
+        /// Tensors present with the wrong shape.
+        mis_shaped: Vec<MisShaped>,
+    },
+    /// A PyTorch file in the legacy (pre-1.6, non-zip) serialisation, which candle cannot read.
+    #[error(
+        "{path}: legacy (non-zip) PyTorch serialisation is not supported; re-save it with a \
+         current torch, e.g. `torch.save(torch.load(p), p2)` (torch >= 1.6 writes the zip format)"
+    )]
+    LegacyTorchFormat {
+        /// The file.
+        path: PathBuf,
+    },
+    /// A weight file that is neither a PyTorch zip archive nor safetensors, or whose metadata is
+    /// unusable.
+    #[error("{path}: {reason}")]
+    BadWeightFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// An IO error on a file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// An error reading or writing a weight file through candle (pickle or safetensors).
+    #[error("{path}: {source}")]
+    WeightFile {
+        /// The file.
+        path: PathBuf,
+        /// The underlying candle error.
+        source: candle_core::Error,
+    },
+    /// A tensor-level error inside the network (device, shape or kernel failure).
+    #[error("tensor error: {0}")]
+    Candle(#[from] candle_core::Error),
+}
+
+fn fmt_mismatch(
+    path: &std::path::Path,
+    missing: &[String],
+    unexpected: &[String],
+    mis_shaped: &[MisShaped],
+) -> String {
+    let mut s = format!(
+        "{}: weights do not match the network config ({} missing, {} unexpected, {} mis-shaped)",
+        path.display(),
+        missing.len(),
+        unexpected.len(),
+        mis_shaped.len()
+    );
+    for m in missing {
+        s.push_str(&format!("\n  missing: {m}"));
+    }
+    for u in unexpected {
+        s.push_str(&format!("\n  unexpected: {u}"));
+    }
+    for m in mis_shaped {
+        s.push_str(&format!(
+            "\n  mis-shaped: {} expected {:?}, found {:?}",
+            m.name, m.expected, m.found
+        ));
+    }
+    s
+}

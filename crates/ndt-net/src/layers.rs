@@ -1,0 +1,147 @@
+//! Building blocks on channel-last rows `[rows, channels]`: linear maps (1x1 convolutions as
+//! matmuls), BatchNorm with PyTorch running statistics, LayerNorm with a backward, seeded dropout.
+
+use candle_core::{D, Tensor, Var};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// BatchNorm and LayerNorm epsilon (PyTorch default).
+pub(crate) const NORM_EPS: f64 = 1e-5;
+/// BatchNorm momentum, PyTorch convention: `running = (1 - m) running + m batch`.
+pub(crate) const BN_MOMENTUM: f64 = 0.1;
+
+/// Whether a forward pass trains (batch statistics, dropout, graph kept) or evaluates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Mode {
+    /// Running statistics, no dropout, weights detached (no graph, no gradient).
+    Eval,
+    /// Batch statistics (running ones updated), dropout, differentiable ops only.
+    Train,
+}
+
+/// A parameter as used in a forward pass: attached to the graph in train mode, detached (so no
+/// graph is recorded and intermediates are freed at once) in eval mode.
+pub(crate) fn param(v: &Var, mode: Mode) -> Tensor {
+    match mode {
+        Mode::Train => v.as_tensor().clone(),
+        Mode::Eval => v.as_detached_tensor(),
+    }
+}
+
+/// `x . w^T (+ b)` for rows `x: [rows, in]` and a weight `[out, in, ...]` (trailing 1x1 dims of a
+/// convolution are squeezed). No copy of `w`: the matmul reads it transposed.
+pub(crate) fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> candle_core::Result<Tensor> {
+    let out = w.dim(0)?;
+    let inp = w.elem_count() / out;
+    let w = if w.rank() == 2 {
+        w.clone()
+    } else {
+        w.reshape((out, inp))?
+    };
+    let y = x.matmul(&w.t()?)?;
+    match b {
+        Some(b) => y.broadcast_add(b),
+        None => Ok(y),
+    }
+}
+
+/// BatchNorm over the rows of `[rows, channels]` (= PyTorch BatchNorm1d/2d with the channel dim
+/// moved last), with running statistics.
+pub(crate) struct BatchNorm {
+    pub weight: Var,
+    pub bias: Var,
+    pub running_mean: Var,
+    pub running_var: Var,
+}
+
+impl BatchNorm {
+    /// Train: normalise with the biased batch variance, update running stats with the unbiased
+    /// one (momentum 0.1). Eval: normalise with the running statistics.
+    pub fn forward(&self, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
+        let w = param(&self.weight, mode);
+        let b = param(&self.bias, mode);
+        match mode {
+            Mode::Eval => {
+                // y = x * s + t with s = w / sqrt(rv + eps), t = b - rm * s.
+                let rv = self.running_var.as_detached_tensor();
+                let rm = self.running_mean.as_detached_tensor();
+                let s = (w / (rv + NORM_EPS)?.sqrt()?)?;
+                let t = (b - (rm * &s)?)?;
+                x.broadcast_mul(&s)?.broadcast_add(&t)
+            }
+            Mode::Train => {
+                let n = x.dim(0)?;
+                let mean = x.mean_keepdim(0)?;
+                let centred = x.broadcast_sub(&mean)?;
+                let var = centred.sqr()?.mean_keepdim(0)?;
+                let y = centred
+                    .broadcast_div(&(&var + NORM_EPS)?.sqrt()?)?
+                    .broadcast_mul(&w)?
+                    .broadcast_add(&b)?;
+                let m = BN_MOMENTUM;
+                let unbiased = if n > 1 {
+                    (var.detach().squeeze(0)? * (n as f64 / (n - 1) as f64))?
+                } else {
+                    var.detach().squeeze(0)?
+                };
+                let rm = ((self.running_mean.as_detached_tensor() * (1.0 - m))?
+                    + (mean.detach().squeeze(0)? * m)?)?;
+                let rv = ((self.running_var.as_detached_tensor() * (1.0 - m))? + (unbiased * m)?)?;
+                self.running_mean.set(&rm)?;
+                self.running_var.set(&rv)?;
+                Ok(y)
+            }
+        }
+    }
+}
+
+/// LayerNorm over the last dim (eps 1e-5): the fused candle kernel in eval, the differentiable
+/// composition in train (the fused kernel has no backward).
+pub(crate) fn layer_norm(x: &Tensor, w: &Var, b: &Var, mode: Mode) -> candle_core::Result<Tensor> {
+    let (wt, bt) = (param(w, mode), param(b, mode));
+    match mode {
+        Mode::Eval => candle_nn::ops::layer_norm(x, &wt, &bt, NORM_EPS as f32),
+        Mode::Train => candle_nn::ops::layer_norm_slow(x, &wt, &bt, NORM_EPS as f32),
+    }
+}
+
+/// Softmax over the last dim: fused in eval, differentiable in train.
+pub(crate) fn softmax_last(x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
+    match mode {
+        Mode::Eval => candle_nn::ops::softmax_last_dim(x),
+        Mode::Train => candle_nn::ops::softmax(x, D::Minus1),
+    }
+}
+
+/// `x / max(||x||_2, 1e-12)` along `dim` (torch `F.normalize`).
+pub(crate) fn l2_normalize(x: &Tensor, dim: usize) -> candle_core::Result<Tensor> {
+    let norm = x
+        .sqr()?
+        .sum_keepdim(dim)?
+        .sqrt()?
+        .clamp(1e-12f32, f32::MAX)?;
+    x.broadcast_div(&norm)
+}
+
+/// Inverted dropout with a mask drawn from a ChaCha stream keyed by `(seed, stream)`:
+/// deterministic for a given seed. Identity when `p == 0`.
+pub(crate) fn dropout(x: &Tensor, p: f32, seed: u64, stream: u64) -> candle_core::Result<Tensor> {
+    if p <= 0.0 {
+        return Ok(x.clone());
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    let keep = 1.0 - p;
+    let scale = 1.0 / keep;
+    let mask: Vec<f32> = (0..x.elem_count())
+        .map(|_| {
+            if rng.random::<f32>() < keep {
+                scale
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mask = Tensor::from_vec(mask, x.shape(), x.device())?;
+    x.mul(&mask)
+}

@@ -1,0 +1,511 @@
+//! [`NdtTransformer`]: the network (T-Net, conv1+BN, post-norm encoder, skip concat, conv2+BN,
+//! NetVLADLoupe with context gating), its parameters and its forward passes.
+//!
+//! Internally every per-cell stage works on channel-last rows `[batch * n_cells, channels]`, so
+//! each 1x1 convolution / linear layer is one large matmul over the whole batch.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+
+use crate::layers::{self, BatchNorm, Mode, param};
+use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
+use crate::{InputMode, NetConfig, NetError};
+
+/// How to run a forward pass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ForwardMode {
+    /// Inference: BatchNorm running statistics, no dropout, no autograd graph.
+    Eval,
+    /// Training: BatchNorm batch statistics (running statistics are updated), dropout with this
+    /// probability (normally [`NetConfig::dropout`]), differentiable graph kept.
+    Train {
+        /// Dropout probability used in the transformer layers.
+        dropout: f32,
+    },
+}
+
+/// Every intermediate a golden test or a caller may want from one forward pass.
+#[derive(Debug, Clone)]
+pub struct ForwardOutput {
+    /// T-Net transform `[batch, 3, 3]` (means are transformed as rows: mu' = mu . T); `None`
+    /// without T-Net.
+    pub tnet_transform: Option<Tensor>,
+    /// Transformer encoder output `[batch, n_cells, d_model]`.
+    pub encoder: Tensor,
+    /// Per-cell features after skip concat, conv2, BN and ReLU `[batch, n_cells, emb_dims]`
+    /// (the official "transformer features", channel-last).
+    pub features: Tensor,
+    /// Descriptors `[batch, output_dim]` (not L2-normalised, as in the official code).
+    pub descriptor: Tensor,
+}
+
+struct TNetParams {
+    conv: [(Var, Var); 3],
+    fc: [(Var, Var); 3],
+}
+
+struct EncoderLayer {
+    in_w: Var,
+    in_b: Var,
+    out_w: Var,
+    out_b: Var,
+    lin1: (Var, Var),
+    lin2: (Var, Var),
+    norm1: (Var, Var),
+    norm2: (Var, Var),
+}
+
+struct NetVlad {
+    cluster_w: Var,
+    cluster_w2: Var,
+    hidden1_w: Var,
+    bn1: BatchNorm,
+    bn2: BatchNorm,
+    gating_w: Var,
+    gating_bn: BatchNorm,
+}
+
+/// The NDT-Transformer network.
+///
+/// Parameters live in a [`VarMap`] under their official `state_dict` names and shapes (see
+/// [`NdtTransformer::params`]); BatchNorm running statistics in a second one
+/// ([`NdtTransformer::buffers`]) so an optimizer over `params().all_vars()` never touches them.
+pub struct NdtTransformer {
+    cfg: NetConfig,
+    device: Device,
+    params: VarMap,
+    buffers: VarMap,
+    specs: Vec<ParamSpec>,
+    vars: BTreeMap<String, Var>,
+    tnet: Option<TNetParams>,
+    conv1: Var,
+    bn1: BatchNorm,
+    layers: Vec<EncoderLayer>,
+    conv2: Var,
+    bn2: BatchNorm,
+    vlad: NetVlad,
+    /// Train-mode forwards so far: keys the dropout masks (seeded from `cfg.seed`).
+    train_steps: AtomicU64,
+}
+
+impl std::fmt::Debug for NdtTransformer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NdtTransformer")
+            .field("cfg", &self.cfg)
+            .field("device", &self.device)
+            .field("tensors", &self.vars.len())
+            .finish()
+    }
+}
+
+impl NdtTransformer {
+    /// A freshly initialised network (PyTorch-like init, seeded from `cfg.seed`; T-Net fc3 zero
+    /// so the initial transform is the identity).
+    pub fn new(cfg: NetConfig, device: &Device) -> Result<Self, NetError> {
+        cfg.validate()?;
+        let specs = param_specs(&cfg);
+        let tensors = init_tensors(&specs, cfg.seed, device)?;
+        let params = VarMap::new();
+        let buffers = VarMap::new();
+        let mut vars = BTreeMap::new();
+        for (spec, t) in specs.iter().zip(tensors) {
+            let var = Var::from_tensor(&t)?;
+            let map = match spec.kind {
+                Kind::Trainable => &params,
+                Kind::Buffer => &buffers,
+            };
+            map.data()
+                .lock()
+                .map_err(|_| NetError::InvalidConfig("poisoned VarMap lock".into()))?
+                .insert(spec.name.clone(), var.clone());
+            vars.insert(spec.name.clone(), var);
+        }
+        let get = |name: &str| -> Var { vars[name].clone() };
+        let pair = |p: &str| (get(&format!("{p}.weight")), get(&format!("{p}.bias")));
+        let bn = |p: &str| BatchNorm {
+            weight: get(&format!("{p}.weight")),
+            bias: get(&format!("{p}.bias")),
+            running_mean: get(&format!("{p}.running_mean")),
+            running_var: get(&format!("{p}.running_var")),
+        };
+        let tnet = cfg.tnet.then(|| TNetParams {
+            conv: [
+                pair(&format!("{TNET}.conv1")),
+                pair(&format!("{TNET}.conv2")),
+                pair(&format!("{TNET}.conv3")),
+            ],
+            fc: [
+                pair(&format!("{TNET}.fc1")),
+                pair(&format!("{TNET}.fc2")),
+                pair(&format!("{TNET}.fc3")),
+            ],
+        });
+        let layers = (0..cfg.layers)
+            .map(|i| {
+                let p = format!("{ENCODER}.{i}");
+                EncoderLayer {
+                    in_w: get(&format!("{p}.self_attn.in_proj_weight")),
+                    in_b: get(&format!("{p}.self_attn.in_proj_bias")),
+                    out_w: get(&format!("{p}.self_attn.out_proj.weight")),
+                    out_b: get(&format!("{p}.self_attn.out_proj.bias")),
+                    lin1: pair(&format!("{p}.linear1")),
+                    lin2: pair(&format!("{p}.linear2")),
+                    norm1: pair(&format!("{p}.norm1")),
+                    norm2: pair(&format!("{p}.norm2")),
+                }
+            })
+            .collect();
+        let vlad = NetVlad {
+            cluster_w: get("net_vlad.cluster_weights"),
+            cluster_w2: get("net_vlad.cluster_weights2"),
+            hidden1_w: get("net_vlad.hidden1_weights"),
+            bn1: bn("net_vlad.bn1"),
+            bn2: bn("net_vlad.bn2"),
+            gating_w: get("net_vlad.context_gating.gating_weights"),
+            gating_bn: bn("net_vlad.context_gating.bn1"),
+        };
+        Ok(Self {
+            conv1: get("Transformer.conv1.weight"),
+            bn1: bn("Transformer.bn1"),
+            conv2: get("Transformer.conv2.weight"),
+            bn2: bn("Transformer.bn2"),
+            tnet,
+            layers,
+            vlad,
+            cfg,
+            device: device.clone(),
+            params,
+            buffers,
+            specs,
+            vars,
+            train_steps: AtomicU64::new(0),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &NetConfig {
+        &self.cfg
+    }
+
+    /// The device the tensors live on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Trainable parameters by official name (give `params().all_vars()` to an optimizer).
+    pub fn params(&self) -> &VarMap {
+        &self.params
+    }
+
+    /// BatchNorm running statistics by official name (updated by train-mode forwards).
+    pub fn buffers(&self) -> &VarMap {
+        &self.buffers
+    }
+
+    /// Every tensor (parameters and buffers) by official name, sorted by name.
+    pub fn named_tensors(&self) -> &BTreeMap<String, Var> {
+        &self.vars
+    }
+
+    /// Trainable parameters by official name, sorted by name.
+    pub fn trainable(&self) -> Vec<(&str, &Var)> {
+        self.specs
+            .iter()
+            .filter(|s| s.kind == Kind::Trainable)
+            .map(|s| (s.name.as_str(), &self.vars[&s.name]))
+            .collect::<BTreeMap<_, _>>()
+            .into_iter()
+            .collect()
+    }
+
+    /// Number of trainable scalars.
+    pub fn num_trainable(&self) -> usize {
+        self.trainable().iter().map(|(_, v)| v.elem_count()).sum()
+    }
+
+    /// Expected name -> shape of every tensor of a weight file for this config.
+    pub fn expected_shapes(&self) -> BTreeMap<String, Vec<usize>> {
+        self.specs
+            .iter()
+            .map(|s| (s.name.clone(), s.shape.clone()))
+            .collect()
+    }
+
+    /// Sets the number of train-mode forwards done so far (the dropout-mask key), e.g. when
+    /// resuming training.
+    pub fn set_train_steps(&self, steps: u64) {
+        self.train_steps.store(steps, Ordering::Relaxed);
+    }
+
+    /// Descriptors of a batch of raw cell sets, without any candle type at the boundary.
+    ///
+    /// `cells`: `[batch, n_cells, 12]` row-major, each cell `[mu (3) | C row-major (9)]` with the
+    /// covariance unscaled (the model applies `cov_scale`). Returns `[batch, output_dim]`
+    /// row-major. Eval mode.
+    pub fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
+        let per = self.cfg.n_cells * 12;
+        if batch == 0 || cells.len() != batch * per {
+            return Err(NetError::InvalidInput(format!(
+                "expected batch {batch} x n_cells {} x 12 = {} values, got {}",
+                self.cfg.n_cells,
+                batch * per,
+                cells.len()
+            )));
+        }
+        if let Some(i) = cells.iter().position(|v| !v.is_finite()) {
+            return Err(NetError::InvalidInput(format!(
+                "non-finite value at cloud {}, cell {}, channel {}",
+                i / per,
+                (i % per) / 12,
+                i % 12
+            )));
+        }
+        let x = Tensor::from_slice(cells, (batch, self.cfg.n_cells, 12), &self.device)?;
+        let y = self.forward_t(&x, false)?;
+        Ok(y.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
+    }
+
+    /// Descriptors `[batch, output_dim]` of raw cells `[batch, n_cells, 12]` (f32). `train`
+    /// selects [`ForwardMode::Train`] with the configured dropout, else [`ForwardMode::Eval`].
+    pub fn forward_t(&self, cells: &Tensor, train: bool) -> Result<Tensor, NetError> {
+        let mode = if train {
+            ForwardMode::Train {
+                dropout: self.cfg.dropout,
+            }
+        } else {
+            ForwardMode::Eval
+        };
+        Ok(self.forward_detailed(cells, mode)?.descriptor)
+    }
+
+    /// Train-mode descriptors `[batch, output_dim]` with the autograd graph attached: call
+    /// `loss.backward()` on anything computed from it and read gradients of [`Self::params`].
+    pub fn forward_train(&self, cells: &Tensor) -> Result<Tensor, NetError> {
+        self.forward_t(cells, true)
+    }
+
+    /// The forward pass with its intermediates. `cells`: `[batch, n_cells, 12]` raw.
+    pub fn forward_detailed(
+        &self,
+        cells: &Tensor,
+        mode: ForwardMode,
+    ) -> Result<ForwardOutput, NetError> {
+        let (b, n, c) = cells.dims3().map_err(|_| {
+            NetError::InvalidInput(format!(
+                "cells must be [batch, n_cells, 12], got {:?}",
+                cells.dims()
+            ))
+        })?;
+        if n != self.cfg.n_cells || c != 12 || b == 0 {
+            return Err(NetError::InvalidInput(format!(
+                "cells must be [batch, {}, 12], got {:?}",
+                self.cfg.n_cells,
+                cells.dims()
+            )));
+        }
+        let (m, p) = match mode {
+            ForwardMode::Eval => (Mode::Eval, 0.0),
+            ForwardMode::Train { dropout } => (Mode::Train, dropout),
+        };
+        let step = match m {
+            Mode::Train => self.train_steps.fetch_add(1, Ordering::Relaxed),
+            Mode::Eval => 0,
+        };
+        // Each dropout site of this forward gets its own mask stream.
+        let site = std::cell::Cell::new(0u64);
+        let next_stream = || {
+            site.set(site.get() + 1);
+            (step << 16) | site.get()
+        };
+        let drop = |x: &Tensor| -> candle_core::Result<Tensor> {
+            let stream = next_stream();
+            match m {
+                Mode::Train => layers::dropout(x, p, self.cfg.seed, stream),
+                Mode::Eval => Ok(x.clone()),
+            }
+        };
+        let cells = cells.to_dtype(DType::F32)?;
+        let means = cells.narrow(2, 0, 3)?.contiguous()?; // [B, N, 3]
+        let cov = (cells.narrow(2, 3, 9)? * self.cfg.cov_scale as f64)?; // [B, N, 9]
+
+        // T-Net and the transform of the means (and optionally of the covariances).
+        let (tnet_transform, means, cov) = match &self.tnet {
+            Some(t) => {
+                let tr = self.tnet_forward(t, &means, b, n, m)?; // [B, 3, 3]
+                let means_t = means.matmul(&tr)?; // rows: mu . T
+                let cov = if self.cfg.covariance_transform {
+                    // C' = T^T C T per cell: M = C T, then (M^T T)^T = T^T C T.
+                    let cm = cov.contiguous()?.reshape((b, n * 3, 3))?.matmul(&tr)?;
+                    let mt = cm.reshape((b, n, 3, 3))?.transpose(2, 3)?.contiguous()?;
+                    let mt = mt.reshape((b, n * 3, 3))?.matmul(&tr)?;
+                    mt.reshape((b, n, 3, 3))?
+                        .transpose(2, 3)?
+                        .contiguous()?
+                        .reshape((b, n, 9))?
+                } else {
+                    cov
+                };
+                (Some(tr), means_t, cov)
+            }
+            None => (None, means, cov),
+        };
+        let x = match self.cfg.input {
+            InputMode::Full => Tensor::cat(&[&means, &cov], 2)?,
+            InputMode::MeansOnly => means,
+            InputMode::CovOnly => cov.contiguous()?,
+        };
+        let x = x.reshape((b * n, self.cfg.input.channels()))?;
+
+        // conv1 + BN + ReLU -> F.
+        let f0 = layers::linear(&x, &param(&self.conv1, m), None)?;
+        let f0 = self.bn1.forward(&f0, m)?.relu()?; // [B*N, d]
+
+        // Post-norm transformer encoder layers.
+        let mut h = f0.clone();
+        for layer in &self.layers {
+            let a = crate::mha::self_attention(
+                &h,
+                b,
+                n,
+                self.cfg.heads,
+                &param(&layer.in_w, m),
+                &param(&layer.in_b, m),
+                &param(&layer.out_w, m),
+                &param(&layer.out_b, m),
+                p,
+                self.cfg.seed,
+                next_stream(),
+                m,
+            )?;
+            let a = drop(&a)?;
+            h = layers::layer_norm(&(h + a)?, &layer.norm1.0, &layer.norm1.1, m)?;
+            let ff = layers::linear(&h, &param(&layer.lin1.0, m), Some(&param(&layer.lin1.1, m)))?
+                .relu()?;
+            let ff = drop(&ff)?;
+            let ff = layers::linear(
+                &ff,
+                &param(&layer.lin2.0, m),
+                Some(&param(&layer.lin2.1, m)),
+            )?;
+            let ff = drop(&ff)?;
+            h = layers::layer_norm(&(h + ff)?, &layer.norm2.0, &layer.norm2.1, m)?;
+        }
+        let d = self.cfg.d_model;
+        let encoder = h.reshape((b, n, d))?;
+
+        // Skip concat [F, encoder] -> conv2 + BN + ReLU.
+        let cat = Tensor::cat(&[&f0, &h], 1)?; // [B*N, 2d]
+        let feats = layers::linear(&cat, &param(&self.conv2, m), None)?;
+        let feats = self.bn2.forward(&feats, m)?.relu()?; // [B*N, emb]
+
+        let descriptor = self.netvlad_forward(&feats, b, n, m)?;
+        Ok(ForwardOutput {
+            tnet_transform,
+            encoder,
+            features: feats.reshape((b, n, self.cfg.emb_dims))?,
+            descriptor,
+        })
+    }
+
+    /// T-Net: means `[B, N, 3]` -> transform `[B, 3, 3]` (= fc3 output + identity).
+    fn tnet_forward(
+        &self,
+        t: &TNetParams,
+        means: &Tensor,
+        b: usize,
+        n: usize,
+        m: Mode,
+    ) -> candle_core::Result<Tensor> {
+        let mut h = means.reshape((b * n, 3))?;
+        for (w, bias) in &t.conv {
+            h = layers::linear(&h, &param(w, m), Some(&param(bias, m)))?.relu()?;
+        }
+        let mut g = h.reshape((b, n, 1024))?.max(1)?; // [B, 1024]
+        for (i, (w, bias)) in t.fc.iter().enumerate() {
+            g = layers::linear(&g, &param(w, m), Some(&param(bias, m)))?;
+            if i < 2 {
+                g = g.relu()?;
+            }
+        }
+        let eye = Tensor::eye(3, DType::F32, means.device())?.reshape((1, 9))?;
+        g.broadcast_add(&eye)?.reshape((b, 3, 3))
+    }
+
+    /// NetVLADLoupe with intra-normalisation, L2 norm, hidden projection, BN and context gating:
+    /// features `[B*N, emb]` -> `[B, output_dim]`.
+    fn netvlad_forward(
+        &self,
+        feats: &Tensor,
+        b: usize,
+        n: usize,
+        m: Mode,
+    ) -> candle_core::Result<Tensor> {
+        let v = &self.vlad;
+        let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
+        let act = feats.matmul(&param(&v.cluster_w, m))?; // [B*N, K]
+        let act = v.bn1.forward(&act, m)?;
+        let act = layers::softmax_last(&act, m)?.reshape((b, n, k))?;
+        let a_sum = act.sum_keepdim(1)?; // [B, 1, K]
+        let a = a_sum.broadcast_mul(&param(&v.cluster_w2, m))?; // [B, emb, K]
+        let x = feats.reshape((b, n, f))?;
+        // vlad[b, d, k] = sum_n x[b, n, d] act[b, n, k]
+        let vlad = x.transpose(1, 2)?.matmul(&act)?; // [B, emb, K]
+        let vlad = (vlad - a)?;
+        let vlad = layers::l2_normalize(&vlad, 1)?; // intra-normalisation over emb
+        let vlad = vlad.reshape((b, f * k))?; // row-major: index d * K + k
+        let vlad = layers::l2_normalize(&vlad, 1)?;
+        let vlad = vlad.matmul(&param(&v.hidden1_w, m))?; // [B, out]
+        let vlad = v.bn2.forward(&vlad, m)?;
+        let gates = vlad.matmul(&param(&v.gating_w, m))?;
+        let gates = v.gating_bn.forward(&gates, m)?;
+        let gates = candle_nn::ops::sigmoid(&gates)?;
+        vlad.mul(&gates)
+    }
+
+    /// Copies `tensors` (official names, `module.` prefix already stripped) into the model after
+    /// checking names and shapes; `path` names the source in errors.
+    pub(crate) fn assign(
+        &self,
+        tensors: BTreeMap<String, Tensor>,
+        path: &std::path::Path,
+    ) -> Result<(), NetError> {
+        let expected = self.expected_shapes();
+        let missing: Vec<String> = expected
+            .keys()
+            .filter(|k| !tensors.contains_key(*k))
+            .cloned()
+            .collect();
+        let unexpected: Vec<String> = tensors
+            .keys()
+            .filter(|k| !expected.contains_key(*k))
+            .cloned()
+            .collect();
+        let mis_shaped: Vec<crate::MisShaped> = tensors
+            .iter()
+            .filter_map(|(k, t)| {
+                let e = expected.get(k)?;
+                (t.dims() != e.as_slice()).then(|| crate::MisShaped {
+                    name: k.clone(),
+                    expected: e.clone(),
+                    found: t.dims().to_vec(),
+                })
+            })
+            .collect();
+        if !(missing.is_empty() && unexpected.is_empty() && mis_shaped.is_empty()) {
+            return Err(NetError::WeightMismatch {
+                path: path.to_path_buf(),
+                missing,
+                unexpected,
+                mis_shaped,
+            });
+        }
+        for (name, t) in tensors {
+            let t = t.to_dtype(DType::F32)?.to_device(&self.device)?;
+            self.vars[&name].set(&t)?;
+        }
+        Ok(())
+    }
+}

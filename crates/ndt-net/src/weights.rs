@@ -1,0 +1,227 @@
+//! Weight files: import of the official PyTorch checkpoint (`.pth.tar` zip archive with a
+//! `state_dict`, or a safetensors file with the official names), and our own safetensors files
+//! with the [`NetConfig`] JSON in the metadata (written atomically).
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::{Read, Write};
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+
+use crate::{NdtTransformer, NetConfig, NetError};
+
+/// Safetensors metadata key holding the [`NetConfig`] as JSON.
+pub const CONFIG_METADATA_KEY: &str = "ndt_net_config";
+
+/// Container format of a weight file, sniffed from its first bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    /// PyTorch >= 1.6 `torch.save` zip archive.
+    TorchZip,
+    /// Legacy PyTorch pickle stream (not a zip).
+    TorchLegacy,
+    /// safetensors.
+    Safetensors,
+}
+
+fn sniff(path: &Path) -> Result<Format, NetError> {
+    let io = |source| NetError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut head = [0u8; 9];
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut got = 0;
+    while got < head.len() {
+        let k = f.read(&mut head[got..]).map_err(io)?;
+        if k == 0 {
+            break;
+        }
+        got += k;
+    }
+    if got >= 4 && head[..4] == *b"PK\x03\x04" {
+        Ok(Format::TorchZip)
+    } else if got >= 2 && head[0] == 0x80 && (2..=5).contains(&head[1]) {
+        Ok(Format::TorchLegacy)
+    } else if got == 9 && head[8] == b'{' {
+        Ok(Format::Safetensors)
+    } else {
+        Err(NetError::BadWeightFile {
+            path: path.to_path_buf(),
+            reason: "neither a PyTorch zip checkpoint nor a safetensors file".into(),
+        })
+    }
+}
+
+/// Official names: strips a DataParallel `module.` prefix and drops `num_batches_tracked`.
+fn official_names(tensors: Vec<(String, Tensor)>) -> BTreeMap<String, Tensor> {
+    tensors
+        .into_iter()
+        .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
+        .map(|(k, t)| (k.strip_prefix("module.").unwrap_or(&k).to_string(), t))
+        .collect()
+}
+
+/// Reads every tensor of a weight file (official names), CPU tensors.
+fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>, NetError> {
+    let wf = |source| NetError::WeightFile {
+        path: path.to_path_buf(),
+        source,
+    };
+    let raw = match sniff(path)? {
+        Format::TorchLegacy => {
+            return Err(NetError::LegacyTorchFormat {
+                path: path.to_path_buf(),
+            });
+        }
+        Format::TorchZip => {
+            let mut t = candle_core::pickle::read_all_with_key(path, Some("state_dict"));
+            // A bare state_dict (torch.save(model.state_dict())) has no "state_dict" key.
+            if matches!(&t, Ok(v) if v.is_empty()) || t.is_err() {
+                if let Ok(bare) = candle_core::pickle::read_all(path) {
+                    if !bare.is_empty() {
+                        t = Ok(bare);
+                    }
+                }
+            }
+            t.map_err(wf)?
+        }
+        Format::Safetensors => candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(wf)?
+            .into_iter()
+            .collect(),
+    };
+    if raw.is_empty() {
+        return Err(NetError::BadWeightFile {
+            path: path.to_path_buf(),
+            reason: "no tensors found (expected a `state_dict`)".into(),
+        });
+    }
+    Ok(official_names(raw))
+}
+
+impl NdtTransformer {
+    /// Builds a network for `cfg` and fills it from an official checkpoint: a PyTorch `.pth.tar`
+    /// (`{'state_dict': ...}`, zip format) or a safetensors file with the official names.
+    pub fn from_official(
+        path: impl AsRef<Path>,
+        cfg: NetConfig,
+        device: &Device,
+    ) -> Result<Self, NetError> {
+        let net = Self::new(cfg, device)?;
+        net.import_weights(path)?;
+        Ok(net)
+    }
+
+    /// Overwrites every tensor from a weight file (official `.pth.tar` or safetensors, official
+    /// names and shapes). Fails, changing nothing, if any tensor is missing, unexpected or
+    /// mis-shaped; the error lists them all.
+    pub fn import_weights(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        let path = path.as_ref();
+        let tensors = read_tensors(path)?;
+        self.assign(tensors, path)
+    }
+
+    /// Saves every tensor (parameters and BatchNorm running statistics, official names) as
+    /// safetensors with the config JSON under [`CONFIG_METADATA_KEY`]. Atomic: written to a
+    /// temporary file in the same directory, then renamed.
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        let path = path.as_ref();
+        let cfg_json =
+            serde_json::to_string(self.config()).map_err(|e| NetError::BadWeightFile {
+                path: path.to_path_buf(),
+                reason: format!("cannot serialise config: {e}"),
+            })?;
+        let tensors: Vec<(String, Tensor)> = self
+            .named_tensors()
+            .iter()
+            .map(|(k, v)| Ok((k.clone(), v.as_detached_tensor().to_device(&Device::Cpu)?)))
+            .collect::<Result<_, candle_core::Error>>()?;
+        let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), cfg_json)]);
+        let bytes =
+            safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
+                .map_err(|e| NetError::BadWeightFile {
+                    path: path.to_path_buf(),
+                    reason: format!("cannot serialise tensors: {e}"),
+                })?;
+        write_atomic(path, &bytes)
+    }
+
+    /// Loads a file written by [`Self::save`]: the config from its metadata, then every tensor.
+    pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<Self, NetError> {
+        let path = path.as_ref();
+        let cfg = read_config(path)?;
+        let net = Self::new(cfg, device)?;
+        net.import_weights(path)?;
+        Ok(net)
+    }
+}
+
+/// The [`NetConfig`] stored in the metadata of a safetensors file written by
+/// [`NdtTransformer::save`].
+pub fn read_config(path: impl AsRef<Path>) -> Result<NetConfig, NetError> {
+    let path = path.as_ref();
+    let bad = |reason: String| NetError::BadWeightFile {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let io = |source| NetError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut len = [0u8; 8];
+    f.read_exact(&mut len).map_err(io)?;
+    let n = u64::from_le_bytes(len);
+    if n > 100_000_000 {
+        return Err(bad("not a safetensors file (header too large)".into()));
+    }
+    let mut header = vec![0u8; n as usize];
+    f.read_exact(&mut header).map_err(io)?;
+    let header: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|e| bad(format!("bad safetensors header: {e}")))?;
+    let cfg = header
+        .get("__metadata__")
+        .and_then(|m| m.get(CONFIG_METADATA_KEY))
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| {
+            bad(format!(
+                "no `{CONFIG_METADATA_KEY}` metadata (not written by ndt-net; use \
+                 NdtTransformer::from_official with an explicit NetConfig)"
+            ))
+        })?;
+    let cfg: NetConfig =
+        serde_json::from_str(cfg).map_err(|e| bad(format!("bad config metadata: {e}")))?;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Writes `bytes` to a temporary file beside `path`, syncs it, then renames it over `path`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NetError> {
+    let io = |source| NetError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| NetError::BadWeightFile {
+            path: path.to_path_buf(),
+            reason: "not a file path".into(),
+        })?
+        .to_string_lossy();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let res = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if res.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    res.map_err(io)
+}

@@ -1,0 +1,211 @@
+//! Golden tests against the official PyTorch model: `tests/data/official_small.pth.tar` and the
+//! tensors it produced (`official_small_reference.safetensors`, see
+//! `/work/shared/docs/checkpoint.md`; copies of `shared/golden`).
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use candle_core::{Device, Tensor};
+use ndt_net::{ForwardMode, NdtTransformer, NetConfig};
+
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+fn data(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
+}
+
+fn reference() -> Result<HashMap<String, Tensor>> {
+    Ok(candle_core::safetensors::load(
+        data("official_small_reference.safetensors"),
+        &Device::Cpu,
+    )?)
+}
+
+/// The config of `official_small_config.json`, mapped onto [`NetConfig`].
+fn official_small_config() -> Result<NetConfig> {
+    let text = std::fs::read_to_string(data("official_small_config.json"))?;
+    let j: serde_json::Value = serde_json::from_str(&text)?;
+    let u =
+        |k: &str| -> Result<usize> { Ok(j[k].as_u64().ok_or(format!("missing {k}"))? as usize) };
+    Ok(NetConfig {
+        n_cells: u("num_cells")?,
+        emb_dims: u("emb_dims")?,
+        layers: u("layers")?,
+        clusters: u("clusters")?,
+        output_dim: u("output_dim")?,
+        d_model: u("d_model")?,
+        heads: u("heads")?,
+        feed_forward: u("ff")?,
+        cov_scale: j["cov_scale"].as_f64().ok_or("missing cov_scale")? as f32,
+        covariance_transform: j["covariance_transform"]
+            .as_bool()
+            .ok_or("missing covariance_transform")?,
+        ..NetConfig::official_small()
+    })
+}
+
+fn official_net() -> Result<NdtTransformer> {
+    Ok(NdtTransformer::from_official(
+        data("official_small.pth.tar"),
+        official_small_config()?,
+        &Device::Cpu,
+    )?)
+}
+
+/// max |a - b| / max |b|, after checking the shapes agree.
+fn rel_err(a: &Tensor, b: &Tensor) -> Result<f32> {
+    if a.dims() != b.dims() {
+        return Err(format!("shape {:?} vs expected {:?}", a.dims(), b.dims()).into());
+    }
+    let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+    let scale = b.abs()?.max_all()?.to_scalar::<f32>()?;
+    Ok(diff / scale.max(f32::MIN_POSITIVE))
+}
+
+fn check(name: &str, got: &Tensor, expected: &Tensor, tol: f32) -> Result<()> {
+    let e = rel_err(got, expected)?;
+    eprintln!("{name}: relative error {e:.3e}");
+    if e > tol {
+        return Err(format!("{name}: relative error {e:.3e} > {tol:.0e}").into());
+    }
+    Ok(())
+}
+
+#[test]
+fn official_small_config_matches_preset() -> Result<()> {
+    assert_eq!(official_small_config()?, NetConfig::official_small());
+    Ok(())
+}
+
+#[test]
+fn cell_files_are_the_reference_input() -> Result<()> {
+    let r = reference()?;
+    let raw = r["input_raw"].to_vec3::<f32>()?;
+    for (i, cloud) in raw.iter().enumerate() {
+        let bytes = std::fs::read(data(&format!("cells_{i}_ndt.bin")))?;
+        let vals: Vec<f64> = bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect();
+        assert_eq!(vals.len(), 64 * 12);
+        for (j, cell) in cloud.iter().enumerate() {
+            for (c, &v) in cell.iter().enumerate() {
+                assert_eq!(v, vals[j * 12 + c] as f32, "cloud {i} cell {j} ch {c}");
+            }
+        }
+    }
+    // input_model = input_raw with the covariance x cov_scale.
+    let model = r["input_model"].to_vec3::<f32>()?;
+    for (a, b) in raw.iter().flatten().zip(model.iter().flatten()) {
+        for c in 0..12 {
+            let s = if c < 3 { 1.0 } else { 1000.0 };
+            assert!((a[c] * s - b[c]).abs() <= 1e-6 * b[c].abs().max(1.0));
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn eval_forward_matches_official() -> Result<()> {
+    let r = reference()?;
+    let net = official_net()?;
+    let out = net.forward_detailed(&r["input_raw"], ForwardMode::Eval)?;
+    let t = out.tnet_transform.ok_or("no T-Net transform")?;
+    check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
+    // Official features are [batch, emb, n_cells]; ours are channel-last.
+    let feats = out.features.transpose(1, 2)?.contiguous()?;
+    check(
+        "transformer_features",
+        &feats,
+        &r["transformer_features"],
+        1e-4,
+    )?;
+    check(
+        "descriptor_eval",
+        &out.descriptor,
+        &r["descriptor_eval"],
+        1e-4,
+    )?;
+
+    // The plain-slice API gives the same descriptors.
+    let cells = r["input_raw"].flatten_all()?.to_vec1::<f32>()?;
+    let desc = net.describe(&cells, 3)?;
+    let desc = Tensor::from_vec(desc, (3, 32), &Device::Cpu)?;
+    check("describe", &desc, &r["descriptor_eval"], 1e-4)?;
+    Ok(())
+}
+
+#[test]
+fn train_forward_and_gradients_match_official() -> Result<()> {
+    let r = reference()?;
+    let net = official_net()?;
+    let out = net.forward_detailed(&r["input_raw"], ForwardMode::Train { dropout: 0.0 })?;
+    check(
+        "descriptor_train_nodropout",
+        &out.descriptor,
+        &r["descriptor_train_nodropout"],
+        1e-3,
+    )?;
+    let loss = out.descriptor.sqr()?.sum_all()?;
+    let grads = loss.backward()?;
+    let trainable = net.trainable();
+    let mut checked = 0;
+    for (key, expected) in &r {
+        let Some(name) = key.strip_prefix("grad.") else {
+            continue;
+        };
+        let (_, var) = trainable
+            .iter()
+            .find(|(n, _)| *n == name)
+            .ok_or(format!("no parameter {name}"))?;
+        let g = grads
+            .get(var.as_tensor())
+            .ok_or(format!("no gradient for {name}"))?;
+        check(key, g, expected, 1e-3)?;
+        checked += 1;
+    }
+    assert_eq!(checked, 5, "the reference holds five gradients");
+
+    // Every trainable tensor receives a finite, non-zero gradient.
+    let mut without = Vec::new();
+    for (name, var) in &trainable {
+        match grads.get(var.as_tensor()) {
+            Some(g) => {
+                let a = g.abs()?.sum_all()?.to_scalar::<f32>()?;
+                if !(a.is_finite() && a > 0.0) {
+                    without.push(format!("{name} (|g| sum {a})"));
+                }
+            }
+            None => without.push(name.to_string()),
+        }
+    }
+    assert!(without.is_empty(), "tensors without gradient: {without:?}");
+    Ok(())
+}
+
+#[test]
+fn train_forward_updates_running_statistics() -> Result<()> {
+    let r = reference()?;
+    let net = official_net()?;
+    let before = net.named_tensors()["Transformer.bn2.running_mean"]
+        .as_tensor()
+        .to_vec1::<f32>()?;
+    let out = net.forward_detailed(&r["input_raw"], ForwardMode::Train { dropout: 0.0 })?;
+    // bn2 normalises conv2's output; its batch mean over all 3 x 64 cells, momentum 0.1.
+    let after = net.named_tensors()["Transformer.bn2.running_mean"]
+        .as_tensor()
+        .to_vec1::<f32>()?;
+    drop(out);
+    let changed = before
+        .iter()
+        .zip(&after)
+        .filter(|(a, b)| (*a - *b).abs() > 1e-7)
+        .count();
+    assert!(changed > before.len() / 2, "running_mean barely changed");
+    // Eval descriptors now differ from the official eval ones (new running stats) ...
+    let e = net.forward_detailed(&r["input_raw"], ForwardMode::Eval)?;
+    assert!(rel_err(&e.descriptor, &r["descriptor_eval"])? > 1e-4);
+    Ok(())
+}

@@ -19,14 +19,23 @@ impl Cloud {
             .enumerate()
             .find(|(_, p)| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
         {
-            return Err(CoreError::NonFinitePoint { index, x: p.x, y: p.y, z: p.z });
+            return Err(CoreError::NonFinitePoint {
+                index,
+                x: p.x,
+                y: p.y,
+                z: p.z,
+            });
         }
         Ok(Self { points })
     }
 
     /// Builds a cloud from interleaved `[x, y, z, x, y, z, ...]` values.
     pub fn from_xyz(xyz: &[f64]) -> Result<Self, CoreError> {
-        Self::new(xyz.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect())
+        Self::new(
+            xyz.chunks_exact(3)
+                .map(|c| Point3::new(c[0], c[1], c[2]))
+                .collect(),
+        )
     }
 
     /// The points.

@@ -23,4 +23,21 @@ pub enum CoreError {
         /// Points given.
         got: usize,
     },
+    /// A numeric parameter is out of its valid range.
+    #[error("invalid parameter {name} = {value}: {reason}")]
+    InvalidParameter {
+        /// Parameter name (as in the config struct).
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// What the valid range is.
+        reason: &'static str,
+    },
+    /// A cell's mean or covariance is NaN/infinite, or its regularised covariance is not positive
+    /// definite (only possible with a zero eigenvalue floor).
+    #[error("cell is not usable as a Gaussian: {reason}")]
+    DegenerateCell {
+        /// What is wrong with it.
+        reason: &'static str,
+    },
 }

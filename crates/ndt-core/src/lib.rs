@@ -1,14 +1,32 @@
 //! `ndt-core`: the Normal Distribution Transform cell and its Gaussian maths.
 //!
 //! Owns: [`Cloud`] (a validated point cloud), [`NdtCell`] (paper eq. 1: mean, unbiased covariance,
-//! point count), covariance regularisation, the symmetric KL divergence between cells, covariance
-//! propagation under a 3x3 transform (paper eq. 4) and rigid transforms, and the classic voxel-grid
-//! NDT. No IO, no candle, no files.
+//! point count) and its estimation ([`NdtCell::from_points`], [`MomentAccumulator`]), covariance
+//! regularisation ([`Regularisation`]), the (symmetric) KL divergence between cells
+//! ([`GaussianCell`], [`symmetric_kl`]), covariance propagation under a 3x3 transform (paper eq. 4,
+//! [`NdtCell::transform_row_vector`]) and rigid transforms, and the classic voxel-grid NDT
+//! ([`voxel_ndt`]). No IO, no candle, no files.
+//!
+//! ```
+//! use nalgebra::Point3;
+//! use ndt_core::{GaussianCell, NdtCell, Regularisation, symmetric_kl};
+//! let pts: Vec<_> = (0..10).map(|i| Point3::new(i as f64, (i * i % 7) as f64, 0.0)).collect();
+//! let cell = NdtCell::from_points(&pts).unwrap();
+//! let g = GaussianCell::new(&cell, &Regularisation::default()).unwrap();
+//! assert!(symmetric_kl(&g, &g).abs() < 1e-12);
+//! ```
 
 mod cell;
 mod cloud;
 mod error;
+mod gaussian;
+mod voxel;
 
-pub use cell::NdtCell;
+pub use cell::{DEFAULT_MIN_POINTS_PER_CELL, MomentAccumulator, NdtCell};
 pub use cloud::Cloud;
 pub use error::CoreError;
+pub use gaussian::{
+    GaussianCell, Regularisation, cholesky_inverse, kl_divergence, symmetric_eigenvalues,
+    symmetric_kl,
+};
+pub use voxel::voxel_ndt;

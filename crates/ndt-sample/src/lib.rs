@@ -1,5 +1,36 @@
 //! `ndt-sample`: the spatially distributed sampling filter G of NDT-Transformer (paper eq. 3).
 //!
-//! Turns a cloud into exactly `k` NDT cells: voxel-grid downsampling to about `k * c` seeds, one
-//! cell per seed from the ORIGINAL points within `radius_m`, then KL-divergence pruning of the most
-//! redundant cells until `k` remain.
+//! Turns a cloud into exactly `k` NDT cells: voxel-grid downsampling to about `k * c` seeds
+//! ([`SamplerConfig::oversample`], binary/secant search on the voxel size), one cell per seed
+//! from the ORIGINAL points within `radius_m` (kiddo), then KL-divergence pruning of the most
+//! redundant cells until `k` remain (priority queue with lazy deletion, no rescans).
+//!
+//! Start reading at [`sample_cells`]; each step is a private module (`downsample`, `estimate`,
+//! `prune`) whose doc states its choices.
+//!
+//! ```
+//! use ndt_core::Cloud;
+//! use ndt_sample::{SamplerConfig, sample_cells};
+//! // A 60 x 60 grid on a plane with a little relief.
+//! let xyz: Vec<f64> = (0..3600)
+//!     .flat_map(|i| {
+//!         let (x, y) = ((i % 60) as f64 * 0.1, (i / 60) as f64 * 0.1);
+//!         [x, y, 0.01 * (x * 3.0).sin()]
+//!     })
+//!     .collect();
+//! let cloud = Cloud::from_xyz(&xyz).unwrap();
+//! let config = SamplerConfig { n_cells: 100, radius_m: 0.3, ..SamplerConfig::paper() };
+//! let sampled = sample_cells(&cloud, &config).unwrap();
+//! assert_eq!(sampled.cells.len(), 100);
+//! ```
+
+mod config;
+mod downsample;
+mod error;
+mod estimate;
+mod prune;
+mod sampler;
+
+pub use config::SamplerConfig;
+pub use error::SampleError;
+pub use sampler::{Sampled, sample_cells, sample_many};

@@ -1,0 +1,74 @@
+//! The one error type of `ndt-sample`.
+
+/// Why a cloud could not be turned into exactly `n_cells` cells.
+#[derive(Debug, thiserror::Error)]
+pub enum SampleError {
+    /// A configuration value is out of range.
+    #[error("invalid sampler config: {name} = {value}: {reason}")]
+    InvalidConfig {
+        /// Field of [`crate::SamplerConfig`].
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// The valid range.
+        reason: &'static str,
+    },
+    /// The cloud has no point.
+    #[error("the cloud is empty: {needed} cells need at least {needed} points")]
+    EmptyCloud {
+        /// Cells asked for.
+        needed: usize,
+    },
+    /// Fewer points than cells asked for (every seed is a distinct occupied voxel).
+    #[error("the cloud has {points} points, fewer than the {needed} cells asked for")]
+    TooFewPoints {
+        /// Points in the cloud.
+        points: usize,
+        /// Cells asked for.
+        needed: usize,
+    },
+    /// Even the finest voxel grid gives fewer occupied voxels (seeds) than cells asked for
+    /// (duplicate points).
+    #[error(
+        "the cloud has only {seeds} distinct occupied voxels even at voxel size {voxel_size_m:e} \
+         ({points} points), fewer than the {needed} cells asked for"
+    )]
+    TooFewSeeds {
+        /// Occupied voxels at the finest voxel size searched.
+        seeds: usize,
+        /// That voxel size.
+        voxel_size_m: f64,
+        /// Points in the cloud.
+        points: usize,
+        /// Cells asked for.
+        needed: usize,
+    },
+    /// After the radius search too few seeds have `min_points_per_cell` points within `radius_m`.
+    #[error(
+        "only {usable} of {seeds} seeds have at least {min_points} points within radius {radius_m} \
+         ({points} points in the cloud), fewer than the {needed} cells asked for; \
+         try a larger radius_m or a smaller min_points_per_cell"
+    )]
+    TooFewCells {
+        /// Cells that survived step 2.
+        usable: usize,
+        /// Seeds of step 1 (of the last attempt).
+        seeds: usize,
+        /// The point minimum.
+        min_points: usize,
+        /// The radius searched.
+        radius_m: f64,
+        /// Points in the cloud.
+        points: usize,
+        /// Cells asked for.
+        needed: usize,
+    },
+    /// A cell could not be regularised (only with `min_eigenvalue = 0`).
+    #[error("cell {index} cannot be used as a Gaussian: {source}")]
+    DegenerateCell {
+        /// Index of the cell among the usable cells.
+        index: usize,
+        /// What ndt-core said.
+        source: ndt_core::CoreError,
+    },
+}

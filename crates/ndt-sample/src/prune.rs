@@ -1,0 +1,225 @@
+//! Step 3 of G: greedy removal of the most redundant cells (lowest symmetric KL) until `k` remain.
+//!
+//! Candidate pairs: cells whose seeds lie in the same 3x3x3 block of voxels of step 1 (the voxel
+//! grid makes this a bounded, local neighbourhood of at most 26 cells). Each cell keeps its best
+//! (lowest-KL) alive partner; a binary min-heap holds one entry per cell, stamped with a version.
+//! Popping the global minimum pair removes one of its cells; only the cells whose best partner was
+//! the removed one recompute their best partner (a scan of their stored candidate KLs) and push a
+//! new entry; stale entries are skipped (lazy deletion). Cost `O(E + removals * deg * log n)`, no
+//! rescans.
+//!
+//! Removal rule: of the pair, the cell with fewer points goes; on equal counts the one with the
+//! larger index (later in voxel-key order). Pair order in the heap: `(kl, lower index, higher
+//! index)`, so ties are broken the same way on every run.
+//!
+//! If every remaining pair is exhausted before `k` is reached (isolated cells), the candidate set
+//! is rebuilt from the `FALLBACK_NEIGHBOURS` nearest alive cells by mean (kiddo) and the greedy
+//! continues.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use kiddo::SquaredEuclidean;
+use kiddo::immutable::float::kdtree::ImmutableKdTree;
+use ndt_core::{GaussianCell, symmetric_kl};
+
+use crate::downsample::{KeyTable, pack, unpack};
+
+/// Nearest cells used as candidates when the voxel neighbourhood runs dry.
+const FALLBACK_NEIGHBOURS: usize = 8;
+
+/// Candidate pairs in compressed sparse rows: `neighbours[offsets[i]..offsets[i + 1]]` with KL.
+struct Candidates {
+    offsets: Vec<usize>,
+    neighbours: Vec<(u32, f64)>,
+}
+
+impl Candidates {
+    fn from_edges(n: usize, edges: &[(u32, u32, f64)]) -> Self {
+        let mut offsets = vec![0usize; n + 1];
+        for &(i, j, _) in edges {
+            offsets[i as usize + 1] += 1;
+            offsets[j as usize + 1] += 1;
+        }
+        for i in 0..n {
+            offsets[i + 1] += offsets[i];
+        }
+        let mut fill = offsets.clone();
+        let mut neighbours = vec![(0u32, 0.0f64); offsets[n]];
+        for &(i, j, kl) in edges {
+            neighbours[fill[i as usize]] = (j, kl);
+            fill[i as usize] += 1;
+            neighbours[fill[j as usize]] = (i, kl);
+            fill[j as usize] += 1;
+        }
+        Self {
+            offsets,
+            neighbours,
+        }
+    }
+
+    fn of(&self, i: usize) -> &[(u32, f64)] {
+        &self.neighbours[self.offsets[i]..self.offsets[i + 1]]
+    }
+}
+
+/// Pair key ordered by (kl, lower index, higher index); kl >= 0 so its bits order like the value.
+type PairKey = (u64, u32, u32);
+
+fn pair_key(kl: f64, a: u32, b: u32) -> PairKey {
+    (kl.to_bits(), a.min(b), a.max(b))
+}
+
+/// Edges between cells in neighbouring voxels (each unordered pair once, `i < j`).
+fn voxel_edges(keys: &[u64], gauss: &[GaussianCell]) -> Vec<(u32, u32, f64)> {
+    let mut table = KeyTable::for_keys(keys.len());
+    let mut index_of_slot = vec![u32::MAX; table.capacity()];
+    for (i, &k) in keys.iter().enumerate() {
+        let (slot, _) = table.insert(k);
+        index_of_slot[slot] = i as u32;
+    }
+    let mut edges = Vec::with_capacity(keys.len() * 8);
+    for (i, &k) in keys.iter().enumerate() {
+        let [x, y, z] = unpack(k);
+        for dx in 0..3u64 {
+            for dy in 0..3u64 {
+                for dz in 0..3u64 {
+                    let (Some(nx), Some(ny), Some(nz)) = (
+                        (x + dx).checked_sub(1),
+                        (y + dy).checked_sub(1),
+                        (z + dz).checked_sub(1),
+                    ) else {
+                        continue;
+                    };
+                    let nk = pack(nx, ny, nz);
+                    // Keys are sorted ascending with the cells, so nk > k means j > i.
+                    if nk <= k {
+                        continue;
+                    }
+                    if let Some(slot) = table.find(nk) {
+                        let j = index_of_slot[slot];
+                        edges.push((i as u32, j, symmetric_kl(&gauss[i], &gauss[j as usize])));
+                    }
+                }
+            }
+        }
+    }
+    edges
+}
+
+/// Edges to the nearest alive cells by mean.
+fn nearest_edges(alive: &[bool], gauss: &[GaussianCell]) -> Vec<(u32, u32, f64)> {
+    let ids: Vec<u32> = (0..gauss.len() as u32)
+        .filter(|&i| alive[i as usize])
+        .collect();
+    let coords: Vec<[f64; 3]> = ids
+        .iter()
+        .map(|&i| {
+            let m = gauss[i as usize].mean;
+            [m.x, m.y, m.z]
+        })
+        .collect();
+    let tree: ImmutableKdTree<f64, u32, 3, 32> = ImmutableKdTree::new_from_slice(&coords);
+    let k =
+        std::num::NonZero::new(FALLBACK_NEIGHBOURS + 1).unwrap_or(std::num::NonZero::<usize>::MIN);
+    let mut edges = Vec::new();
+    for (a, &i) in ids.iter().enumerate() {
+        for nn in tree.nearest_n::<SquaredEuclidean>(&coords[a], k) {
+            let j = ids[nn.item as usize];
+            if j > i {
+                edges.push((i, j, symmetric_kl(&gauss[i as usize], &gauss[j as usize])));
+            }
+        }
+    }
+    edges.sort_unstable_by_key(|&(i, j, _)| (i, j));
+    edges.dedup_by_key(|e| (e.0, e.1));
+    edges
+}
+
+/// Greedy pruning on one candidate set; returns when `alive_count == keep` or no pair is left.
+fn greedy(
+    cands: &Candidates,
+    n_points: &[u32],
+    alive: &mut [bool],
+    alive_count: &mut usize,
+    keep: usize,
+) {
+    let n = alive.len();
+    let best_of = |i: usize, alive: &[bool]| -> Option<PairKey> {
+        cands
+            .of(i)
+            .iter()
+            .filter(|&&(j, _)| alive[j as usize])
+            .map(|&(j, kl)| pair_key(kl, i as u32, j))
+            .min()
+    };
+    let mut version = vec![0u32; n];
+    let mut best: Vec<Option<PairKey>> = vec![None; n];
+    let mut heap: BinaryHeap<Reverse<(PairKey, u32, u32)>> = BinaryHeap::with_capacity(n);
+    for i in 0..n {
+        if alive[i] {
+            best[i] = best_of(i, alive);
+            if let Some(key) = best[i] {
+                heap.push(Reverse((key, i as u32, 0)));
+            }
+        }
+    }
+    while *alive_count > keep {
+        let Some(Reverse((key, cell, ver))) = heap.pop() else {
+            return;
+        };
+        let cell = cell as usize;
+        if !alive[cell] || version[cell] != ver {
+            continue;
+        }
+        let (_, a, b) = key;
+        let (a, b) = (a as usize, b as usize);
+        let victim = if n_points[a] < n_points[b] {
+            a
+        } else if n_points[b] < n_points[a] {
+            b
+        } else {
+            a.max(b)
+        };
+        alive[victim] = false;
+        *alive_count -= 1;
+        for &(u, _) in cands.of(victim) {
+            let u = u as usize;
+            if alive[u]
+                && best[u].is_some_and(|(_, x, y)| x as usize == victim || y as usize == victim)
+            {
+                best[u] = best_of(u, alive);
+                version[u] += 1;
+                if let Some(key) = best[u] {
+                    heap.push(Reverse((key, u as u32, version[u])));
+                }
+            }
+        }
+    }
+}
+
+/// Indices (ascending) of the `keep` cells that survive pruning. `keys` are the packed voxel keys
+/// of the cells' seeds, ascending.
+pub(crate) fn prune(
+    keys: &[u64],
+    gauss: &[GaussianCell],
+    n_points: &[u32],
+    keep: usize,
+) -> Vec<usize> {
+    let n = gauss.len();
+    let mut alive = vec![true; n];
+    let mut alive_count = n;
+    if n > keep {
+        let cands = Candidates::from_edges(n, &voxel_edges(keys, gauss));
+        greedy(&cands, n_points, &mut alive, &mut alive_count, keep);
+    }
+    while alive_count > keep {
+        let cands = Candidates::from_edges(n, &nearest_edges(&alive, gauss));
+        let before = alive_count;
+        greedy(&cands, n_points, &mut alive, &mut alive_count, keep);
+        if alive_count == before {
+            break; // unreachable with keep >= 1: two alive cells always form a pair
+        }
+    }
+    (0..n).filter(|&i| alive[i]).collect()
+}

@@ -5,6 +5,7 @@
 mod eval_sets;
 mod layout;
 mod neighbours;
+pub mod raw;
 mod regions;
 mod report;
 mod runs;

@@ -21,4 +21,86 @@ pub enum DataError {
         /// What is wrong.
         message: String,
     },
+    /// An empty file, or a file that holds no point or cell.
+    #[error("{path}: empty file ({what})")]
+    Empty {
+        /// The file.
+        path: PathBuf,
+        /// What was expected in it (e.g. "no points").
+        what: String,
+    },
+    /// A file that ends before its format or header says it should.
+    #[error("{path}: truncated file: {message}")]
+    Truncated {
+        /// The file.
+        path: PathBuf,
+        /// What was expected and what was found.
+        message: String,
+    },
+    /// A cloud file whose points are not valid (e.g. a NaN or infinite coordinate).
+    #[error("{path}: invalid point cloud: {source}")]
+    InvalidCloud {
+        /// The file.
+        path: PathBuf,
+        /// Why `ndt_core::Cloud` refused the points.
+        source: ndt_core::CoreError,
+    },
+    /// A cell file with a NaN or infinite value.
+    #[error("{path}: cell {index} has a non-finite value")]
+    NonFiniteCell {
+        /// The file.
+        path: PathBuf,
+        /// Index of the offending cell (0-based row).
+        index: usize,
+    },
+    /// A file whose format cannot be told from its name.
+    #[error("{path}: unknown point cloud format (extension {extension:?}); name one explicitly")]
+    UnknownFormat {
+        /// The file.
+        path: PathBuf,
+        /// Its extension (empty if none).
+        extension: String,
+    },
+    /// A malformed line of a text file (CSV row, timestamps line, extrinsics line).
+    #[error("{path}:{line}: {message}")]
+    Line {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number (the header is line 1).
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A Python pickle that cannot be decoded: unknown opcode, truncation, bad argument.
+    #[error("{path}: pickle byte {offset}: {message}")]
+    Pickle {
+        /// The file.
+        path: PathBuf,
+        /// Byte offset of the opcode (or argument) at fault.
+        offset: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A pickle that decodes but does not have the shape of the official benchmark pickle
+    /// (`oxford.md` section 3); `location` says where in it (e.g. `run 2, key 17, "northing"`).
+    #[error("{path}: {location}: {message}")]
+    PickleShape {
+        /// The file.
+        path: PathBuf,
+        /// Where in the pickle's structure.
+        location: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A benchmark dataset that is inconsistent as a whole (e.g. a run list naming a missing run).
+    #[error("{path}: {message}")]
+    Dataset {
+        /// The dataset root or the file concerned.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The synthetic city generator was given an invalid configuration.
+    #[error("synthetic city: {0}")]
+    Synth(String),
 }

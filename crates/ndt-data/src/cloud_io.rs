@@ -1,1 +1,0 @@
-//! Point cloud readers: PointNetVLAD `.bin`, KITTI `.bin`, PCD, PLY, LAS, `.npy`.

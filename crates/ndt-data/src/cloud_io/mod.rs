@@ -1,0 +1,262 @@
+//! Point cloud files: readers returning a validated [`ndt_core::Cloud`] and writers for every
+//! format read.
+//!
+//! Formats ([`CloudFormat`]):
+//!
+//! | format | extension | layout |
+//! |---|---|---|
+//! | [`CloudFormat::PointNetVladBin`] | `.bin` | raw little-endian float64 `x y z`, no header (`[N, 3]`) |
+//! | [`CloudFormat::KittiBin`] | `.bin` (explicit only) | raw little-endian float32 `x y z intensity` (`[N, 4]`) |
+//! | [`CloudFormat::Pcd`] | `.pcd` | PCL PCD v0.7, `DATA ascii` or `binary`; fields `x y z` F4 or F8 among others |
+//! | [`CloudFormat::Ply`] | `.ply` | PLY `ascii` or `binary_little_endian`/`big_endian`, element `vertex` with `x y z` |
+//! | [`CloudFormat::Las`] | `.las` | ASPRS LAS 1.0 to 1.4 (not LAZ), via the `las` crate |
+//! | [`CloudFormat::Npy`] | `.npy` | numpy `[N, 3]` or `[N, >=3]` f32/f64 (C or Fortran order), via `npyz` |
+//!
+//! **The `.bin` rule.** A `.bin` file is ambiguous (the 98,304 bytes of a PointNetVLAD submap divide
+//! by both 24 and 16), so [`read_cloud`] never guesses: `.bin` means PointNetVLAD float64 `x y z`,
+//! and KITTI/velodyne float32 `x y z i` must be asked for with
+//! [`read_cloud_as`]`(path, CloudFormat::KittiBin)` (`--input-format kitti-bin` on the command
+//! line). A `.bin` whose size is not a multiple of 24 is reported as truncated, with a hint when
+//! its size would fit the KITTI layout.
+//!
+//! **Errors.** Every reader rejects an empty file, a file with no point, a truncated file (fewer
+//! bytes, rows or lines than its header or layout says) and a NaN or infinite coordinate with a
+//! [`DataError`] whose message starts with the path. For the text formats (ASCII PCD and PLY) a
+//! truncation is detected by counting rows against the header; a cut inside the last number of
+//! the last row cannot be told from a shorter number.
+//!
+//! Writers go through [`crate::atomic`] (temporary file + rename), so nothing is half-written.
+//! LAS stores integer coordinates: [`write_las`] picks a power-of-ten scale (at most 1e-6 of a
+//! unit, finer when the extent allows) and the round trip is exact to half that scale.
+
+mod bin;
+mod las;
+mod npy;
+mod pcd;
+mod ply;
+
+use std::path::Path;
+
+use nalgebra::Point3;
+use ndt_core::Cloud;
+
+use crate::DataError;
+
+pub use bin::{read_kitti_bin, read_pointnetvlad_bin, write_kitti_bin, write_pointnetvlad_bin};
+pub use las::{read_las, write_las};
+pub use npy::{read_npy, write_npy};
+pub use pcd::{read_pcd, write_pcd};
+pub use ply::{read_ply, write_ply};
+
+/// A point cloud file format. See the [module docs](self) for the layouts and the `.bin` rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum CloudFormat {
+    /// PointNetVLAD benchmark `.bin`: raw little-endian float64 `x y z`, `[N, 3]`, no header.
+    PointNetVladBin,
+    /// KITTI/velodyne `.bin`: raw little-endian float32 `x y z intensity`, `[N, 4]`, no header.
+    /// Intensity is dropped on reading and written as 0.
+    KittiBin,
+    /// PCL `.pcd` (ASCII or binary).
+    Pcd,
+    /// Stanford `.ply` (ASCII or binary).
+    Ply,
+    /// ASPRS `.las`.
+    Las,
+    /// numpy `.npy`.
+    Npy,
+}
+
+impl CloudFormat {
+    /// Every format, in a fixed order.
+    pub const ALL: [CloudFormat; 6] = [
+        CloudFormat::PointNetVladBin,
+        CloudFormat::KittiBin,
+        CloudFormat::Pcd,
+        CloudFormat::Ply,
+        CloudFormat::Las,
+        CloudFormat::Npy,
+    ];
+
+    /// The format [`read_cloud`] uses for a file name, from its extension (case-insensitive):
+    /// `bin` -> PointNetVLAD, `pcd`, `ply`, `las`, `npy`. `None` for anything else.
+    pub fn from_path(path: &Path) -> Option<CloudFormat> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "bin" => Some(CloudFormat::PointNetVladBin),
+            "pcd" => Some(CloudFormat::Pcd),
+            "ply" => Some(CloudFormat::Ply),
+            "las" => Some(CloudFormat::Las),
+            "npy" => Some(CloudFormat::Npy),
+            _ => None,
+        }
+    }
+
+    /// The command-line name: `pointnetvlad-bin`, `kitti-bin`, `pcd`, `ply`, `las`, `npy`.
+    pub fn name(self) -> &'static str {
+        match self {
+            CloudFormat::PointNetVladBin => "pointnetvlad-bin",
+            CloudFormat::KittiBin => "kitti-bin",
+            CloudFormat::Pcd => "pcd",
+            CloudFormat::Ply => "ply",
+            CloudFormat::Las => "las",
+            CloudFormat::Npy => "npy",
+        }
+    }
+
+    /// The usual file extension (without the dot).
+    pub fn extension(self) -> &'static str {
+        match self {
+            CloudFormat::PointNetVladBin | CloudFormat::KittiBin => "bin",
+            CloudFormat::Pcd => "pcd",
+            CloudFormat::Ply => "ply",
+            CloudFormat::Las => "las",
+            CloudFormat::Npy => "npy",
+        }
+    }
+}
+
+impl std::fmt::Display for CloudFormat {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for CloudFormat {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        CloudFormat::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = CloudFormat::ALL.iter().map(|f| f.name()).collect();
+                format!(
+                    "unknown point cloud format {s:?} (one of {})",
+                    names.join(", ")
+                )
+            })
+    }
+}
+
+/// Text or binary payload, for the formats that have both (PCD, PLY).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Encoding {
+    /// Human-readable text, shortest round-trip decimal for every f64.
+    Ascii,
+    /// Little-endian binary (the default).
+    #[default]
+    Binary,
+}
+
+/// Reads a point cloud, choosing the format from the extension ([`CloudFormat::from_path`]; `.bin`
+/// is PointNetVLAD float64, see the [module docs](self)).
+pub fn read_cloud(path: &Path) -> Result<Cloud, DataError> {
+    let format = CloudFormat::from_path(path).ok_or_else(|| DataError::UnknownFormat {
+        path: path.to_path_buf(),
+        extension: path
+            .extension()
+            .map(|e| e.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+    })?;
+    read_cloud_as(path, format)
+}
+
+/// Reads a point cloud in the given format, whatever its extension.
+pub fn read_cloud_as(path: &Path, format: CloudFormat) -> Result<Cloud, DataError> {
+    match format {
+        CloudFormat::PointNetVladBin => read_pointnetvlad_bin(path),
+        CloudFormat::KittiBin => read_kitti_bin(path),
+        CloudFormat::Pcd => read_pcd(path),
+        CloudFormat::Ply => read_ply(path),
+        CloudFormat::Las => read_las(path),
+        CloudFormat::Npy => read_npy(path),
+    }
+}
+
+/// Writes a point cloud in the given format, atomically. PCD and PLY are written binary; use
+/// [`write_pcd`] / [`write_ply`] for ASCII.
+pub fn write_cloud_as(path: &Path, cloud: &Cloud, format: CloudFormat) -> Result<(), DataError> {
+    match format {
+        CloudFormat::PointNetVladBin => write_pointnetvlad_bin(path, cloud),
+        CloudFormat::KittiBin => write_kitti_bin(path, cloud),
+        CloudFormat::Pcd => write_pcd(path, cloud, Encoding::Binary),
+        CloudFormat::Ply => write_ply(path, cloud, Encoding::Binary),
+        CloudFormat::Las => write_las(path, cloud),
+        CloudFormat::Npy => write_npy(path, cloud),
+    }
+}
+
+// ---- helpers shared by the format modules ----
+
+/// Reads a whole file, mapping the IO error to one naming it.
+fn read_bytes(path: &Path) -> Result<Vec<u8>, DataError> {
+    std::fs::read(path).map_err(|source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Reads a whole file that must not be empty.
+fn read_nonempty(path: &Path) -> Result<Vec<u8>, DataError> {
+    let bytes = read_bytes(path)?;
+    if bytes.is_empty() {
+        return Err(empty(path, "0 bytes"));
+    }
+    Ok(bytes)
+}
+
+fn empty(path: &Path, what: &str) -> DataError {
+    DataError::Empty {
+        path: path.to_path_buf(),
+        what: what.to_string(),
+    }
+}
+
+fn truncated(path: &Path, message: impl Into<String>) -> DataError {
+    DataError::Truncated {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+fn format_err(path: &Path, message: impl Into<String>) -> DataError {
+    DataError::Format {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+/// Builds the cloud, rejecting a cloud with no point and any non-finite coordinate.
+fn finish(path: &Path, points: Vec<Point3<f64>>) -> Result<Cloud, DataError> {
+    if points.is_empty() {
+        return Err(empty(path, "no points"));
+    }
+    Cloud::new(points).map_err(|source| DataError::InvalidCloud {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Builds the cloud from interleaved `[x, y, z, ...]`.
+fn finish_xyz(path: &Path, xyz: &[f64]) -> Result<Cloud, DataError> {
+    finish(
+        path,
+        xyz.chunks_exact(3)
+            .map(|c| Point3::new(c[0], c[1], c[2]))
+            .collect(),
+    )
+}
+
+/// Little-endian f64 at `offset` of `bytes` (the caller checked the length).
+fn le_f64(bytes: &[u8], offset: usize) -> f64 {
+    let mut b = [0u8; 8];
+    b.copy_from_slice(&bytes[offset..offset + 8]);
+    f64::from_le_bytes(b)
+}
+
+/// Little-endian f32 at `offset` of `bytes` (the caller checked the length).
+fn le_f32(bytes: &[u8], offset: usize) -> f32 {
+    let mut b = [0u8; 4];
+    b.copy_from_slice(&bytes[offset..offset + 4]);
+    f32::from_le_bytes(b)
+}

@@ -1,0 +1,217 @@
+//! Checkpoints: one safetensors file holding the model's tensors (`model.<name>`, BatchNorm
+//! running statistics included), the optimiser moments (`optim.m.<name>`, `optim.v.<name>`),
+//! the latent cache of hard negative mining (`latent_cache [n_items, dim]`, when active) and,
+//! in the metadata under [`STATE_METADATA_KEY`], the [`TrainState`] as JSON (epoch, step,
+//! schedule, RNG position, per-Var optimiser step counts). Written atomically.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::error::{Result, TrainError};
+use super::mining::LatentCache;
+use super::model::TrainableModel;
+use super::optim::Optimizer;
+
+/// Metadata key of the [`TrainState`] JSON.
+pub const STATE_METADATA_KEY: &str = "ndt_train_state";
+
+/// Format version of [`TrainState`].
+pub const STATE_FORMAT: u32 = 1;
+
+/// Where a run stands: everything besides tensors that an exact resume needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// [`STATE_FORMAT`].
+    pub format: u32,
+    /// The 0-based epoch to continue with.
+    pub epoch: usize,
+    /// The next 0-based step within `epoch` (all random choices are keyed by
+    /// `(seed, epoch, step)`, so this is also the RNG state).
+    pub step: usize,
+    /// Optimiser steps done over the whole run.
+    pub global_step: usize,
+    /// The run's seed (`TrainConfig::seed`).
+    pub seed: u64,
+    /// Learning rate of `epoch` (informative; recomputed from the schedule).
+    pub lr: f64,
+    /// Training wall time of all sessions so far, seconds.
+    pub elapsed_s: f64,
+    /// Sum and count of the step losses of `epoch` so far (for the epoch mean).
+    pub epoch_loss_sum: f64,
+    /// See `epoch_loss_sum`.
+    pub epoch_loss_count: usize,
+    /// Steps of `epoch` skipped so far because every tuple was dropped.
+    pub epoch_empty_steps: usize,
+    /// Optimiser steps per Var (torch semantics: bias correction per parameter).
+    pub optimizer_steps: BTreeMap<String, u64>,
+    /// Whether the file holds a latent cache.
+    pub has_latent_cache: bool,
+    /// Whether the run is complete.
+    pub finished: bool,
+}
+
+impl TrainState {
+    /// The state of a fresh run.
+    pub fn fresh(seed: u64, lr: f64) -> Self {
+        Self {
+            format: STATE_FORMAT,
+            epoch: 0,
+            step: 0,
+            global_step: 0,
+            seed,
+            lr,
+            elapsed_s: 0.0,
+            epoch_loss_sum: 0.0,
+            epoch_loss_count: 0,
+            epoch_empty_steps: 0,
+            optimizer_steps: BTreeMap::new(),
+            has_latent_cache: false,
+            finished: false,
+        }
+    }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed and
+/// synced, then renamed over `path`.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let io = |e| TrainError::io(&tmp, e);
+    {
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(bytes).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+}
+
+/// Saves a checkpoint of `model`, `optimizer`, `state` and `cache` to `path` (atomic).
+pub fn save_checkpoint<M: TrainableModel + ?Sized>(
+    path: &Path,
+    model: &M,
+    optimizer: &Optimizer,
+    state: &TrainState,
+    cache: Option<&LatentCache>,
+) -> Result<()> {
+    let bad = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
+    let mut tensors: Vec<(String, Tensor)> = Vec::new();
+    for (name, var) in model.state_vars() {
+        tensors.push((
+            format!("model.{name}"),
+            var.as_detached_tensor().to_device(&Device::Cpu)?,
+        ));
+    }
+    let (moments, steps) = optimizer.state()?;
+    for (name, t) in moments {
+        tensors.push((name, t.to_device(&Device::Cpu)?));
+    }
+    if let Some(cache) = cache {
+        let t = Tensor::from_slice(&cache.rows, (cache.len(), cache.dim), &Device::Cpu)?;
+        tensors.push(("latent_cache".into(), t));
+    }
+    let mut state = state.clone();
+    state.optimizer_steps = steps;
+    state.has_latent_cache = cache.is_some();
+    let json = serde_json::to_string(&state).map_err(|e| bad(e.to_string()))?;
+    let meta = HashMap::from([(STATE_METADATA_KEY.to_string(), json)]);
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    let bytes = safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
+        .map_err(|e| bad(e.to_string()))?;
+    write_atomic(path, &bytes)
+}
+
+/// Reads only the [`TrainState`] of a checkpoint.
+pub fn read_state(path: &Path) -> Result<TrainState> {
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    state_from_bytes(path, &bytes)
+}
+
+fn state_from_bytes(path: &Path, bytes: &[u8]) -> Result<TrainState> {
+    let bad = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| bad(e.to_string()))?;
+    let json = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(STATE_METADATA_KEY))
+        .ok_or_else(|| {
+            bad(format!(
+                "no {STATE_METADATA_KEY} metadata: not a training checkpoint"
+            ))
+        })?;
+    let state: TrainState = serde_json::from_str(json).map_err(|e| bad(e.to_string()))?;
+    if state.format != STATE_FORMAT {
+        return Err(bad(format!(
+            "state format {} (this build reads {STATE_FORMAT})",
+            state.format
+        )));
+    }
+    Ok(state)
+}
+
+/// Restores `model` and `optimizer` from a checkpoint; returns the state and the latent cache.
+/// Fails, naming the tensor, if anything is missing or mis-shaped.
+pub fn load_checkpoint<M: TrainableModel + ?Sized>(
+    path: &Path,
+    model: &M,
+    optimizer: &mut Optimizer,
+) -> Result<(TrainState, Option<LatentCache>)> {
+    let bad = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    let state = state_from_bytes(path, &bytes)?;
+    let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+    // Check everything before changing anything.
+    let vars = model.state_vars();
+    for (name, var) in &vars {
+        let key = format!("model.{name}");
+        let t = tensors
+            .get(&key)
+            .ok_or_else(|| bad(format!("missing {key}")))?;
+        if t.dims() != var.dims() {
+            return Err(bad(format!(
+                "{key} is {:?}, model has {:?}",
+                t.dims(),
+                var.dims()
+            )));
+        }
+    }
+    for (name, var) in &vars {
+        var.set(&tensors[&format!("model.{name}")].to_device(var.device())?)?;
+    }
+    optimizer
+        .load_state(&tensors, &state.optimizer_steps)
+        .map_err(bad)?;
+    let cache = if state.has_latent_cache {
+        let t = tensors
+            .get("latent_cache")
+            .ok_or_else(|| bad("missing latent_cache".into()))?;
+        let (_, dim) = t.dims2()?;
+        Some(LatentCache {
+            dim,
+            rows: t.flatten_all()?.to_vec1()?,
+        })
+    } else {
+        None
+    };
+    Ok((state, cache))
+}

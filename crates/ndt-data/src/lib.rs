@@ -4,12 +4,14 @@
 //! the benchmark sets ([`sets`]), the Oxford RobotCar benchmark ([`oxford`]) and the synthetic
 //! city ([`synth`]).
 
+pub mod atomic;
 pub mod cell_io;
 pub mod cloud_io;
 mod error;
 pub mod oxford;
 pub mod pickle;
 pub mod sets;
+pub mod sets_pickle;
 pub mod synth;
 
 pub use error::DataError;

@@ -1,0 +1,249 @@
+//! Fused forward pass: per `(batch, head, block of BR query rows)` a rayon task streams the keys
+//! and values in tiles of BC columns with an online softmax (running row maximum and sum, base 2),
+//! so only a `[BR, BC]` score tile ever exists, never the `[seq, seq]` matrix.
+
+use rayon::prelude::*;
+
+use super::kernels::{
+    GemmShape, Isa, Kernels, Portable, exp2, exp2_shift_sum, round_up, row_max, scale_row,
+};
+use super::mask::{DropoutPlan, apply_keep_mask, row_key};
+
+/// Query rows per task (a multiple of 8, the micro-kernel's row tile).
+pub(crate) const BR: usize = 64;
+/// Key columns per score tile (a multiple of [`COL_PAD`]).
+pub(crate) const BC: usize = 256;
+/// Key columns are padded to a multiple of this in transposed copies.
+pub(crate) const COL_PAD: usize = 32;
+/// Query rows are padded to a multiple of this in scratch copies.
+pub(crate) const ROW_PAD: usize = 8;
+
+/// Sizes of one attention call: q `[batch, heads, nq, d]`, k and v `[batch, heads, nk, d]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Dims {
+    pub batch: usize,
+    pub heads: usize,
+    pub nq: usize,
+    pub nk: usize,
+    pub d: usize,
+}
+
+impl Dims {
+    /// `log2(e) / sqrt(d)`: scores in base-2 units.
+    pub fn scale2(&self) -> f32 {
+        std::f32::consts::LOG2_E / (self.d as f32).sqrt()
+    }
+
+    /// `1 / sqrt(d)`.
+    pub fn scale(&self) -> f32 {
+        1.0 / (self.d as f32).sqrt()
+    }
+}
+
+/// Copies `cols` rows of a row-major `[rows, d]` matrix `x` starting at row `row0` into the
+/// transposed `out`: `[d, cols_pad]`, whose padding columns must already be zero.
+pub(crate) fn transpose_into(x: &[f32], d: usize, row0: usize, cols: usize, out: &mut [f32]) {
+    let cols_pad = out.len() / d;
+    for (j, row) in x[row0 * d..(row0 + cols) * d].chunks_exact(d).enumerate() {
+        for (c, &v) in row.iter().enumerate() {
+            out[c * cols_pad + j] = v;
+        }
+    }
+}
+
+/// Output of the forward pass.
+pub(crate) struct Forward {
+    /// `[batch, heads, nq, d]`.
+    pub out: Vec<f32>,
+    /// Base-2 log-sum-exp of each score row, `[batch, heads, nq]` (for the backward).
+    pub lse2: Vec<f32>,
+}
+
+/// One head's inputs.
+#[derive(Clone, Copy)]
+struct Head<'a> {
+    /// `[nq, d]`.
+    q: &'a [f32],
+    /// `[d, nk_pad]`.
+    kt: &'a [f32],
+    /// `[nk, d]`.
+    v: &'a [f32],
+    batch: usize,
+    head: usize,
+}
+
+/// One task: a block of query rows of one head.
+struct Block<'a> {
+    dims: Dims,
+    head: Head<'a>,
+    row0: usize,
+    plan: DropoutPlan,
+}
+
+/// The fused forward of contiguous `q`, `k`, `v`.
+pub(crate) fn forward(
+    isa: Isa,
+    dims: Dims,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    plan: DropoutPlan,
+) -> Forward {
+    let Dims {
+        batch,
+        heads,
+        nq,
+        nk,
+        d,
+    } = dims;
+    let bh = batch * heads;
+    let mut out = vec![0.0f32; bh * nq * d];
+    let mut lse2 = vec![0.0f32; bh * nq];
+    if out.is_empty() {
+        return Forward { out, lse2 };
+    }
+    let nk_pad = round_up(nk, COL_PAD);
+    let mut kt = vec![0.0f32; bh * d * nk_pad];
+    kt.par_chunks_mut(d * nk_pad)
+        .zip(k.par_chunks(nk * d))
+        .for_each(|(kt_h, k_h)| transpose_into(k_h, d, 0, nk, kt_h));
+    out.par_chunks_mut(nq * d)
+        .zip(lse2.par_chunks_mut(nq))
+        .enumerate()
+        .for_each(|(i, (out_h, lse_h))| {
+            let head = Head {
+                q: &q[i * nq * d..(i + 1) * nq * d],
+                kt: &kt[i * d * nk_pad..(i + 1) * d * nk_pad],
+                v: &v[i * nk * d..(i + 1) * nk * d],
+                batch: i / heads,
+                head: i % heads,
+            };
+            out_h
+                .par_chunks_mut(BR * d)
+                .zip(lse_h.par_chunks_mut(BR))
+                .enumerate()
+                .for_each(|(blk, (out_b, lse_b))| {
+                    let task = Block {
+                        dims,
+                        head,
+                        row0: blk * BR,
+                        plan,
+                    };
+                    run_block(isa, &task, out_b, lse_b);
+                });
+        });
+    Forward { out, lse2 }
+}
+
+/// Dispatches one block to the kernels of `isa`.
+fn run_block(isa: Isa, task: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
+    match isa {
+        // SAFETY: `Isa::Avx512` / `Isa::Avx2Fma` are only chosen after run-time detection.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { block_avx512(task, out, lse2) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2Fma => unsafe { block_avx2(task, out, lse2) },
+        // SAFETY: the baseline kernels need no CPU feature.
+        Isa::Portable => unsafe { block::<Portable<false>>(task, out, lse2) },
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma,bmi2")]
+unsafe fn block_avx512(task: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
+    // SAFETY: AVX-512F is enabled for this function.
+    unsafe { block::<super::kernels::Avx512>(task, out, lse2) }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn block_avx2(task: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
+    // SAFETY: the portable kernels need no feature; FMA is enabled here.
+    unsafe { block::<Portable<true>>(task, out, lse2) }
+}
+
+/// Online-softmax attention of one block of query rows; `out`: `[br, d]`, `lse2`: `[br]`.
+///
+/// # Safety
+/// The CPU must support the ISA of `K`.
+#[inline(always)]
+unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
+    let Dims { nk, d, .. } = t.dims;
+    let plan = t.plan;
+    let br = lse2.len();
+    let br_pad = round_up(br, ROW_PAD);
+    let nk_pad = round_up(nk, COL_PAD);
+    let stride = BC.min(nk_pad);
+    let scale2 = t.dims.scale2();
+
+    let mut qs = vec![0.0f32; br_pad * d];
+    for (dst, &src) in qs.iter_mut().zip(&t.head.q[t.row0 * d..(t.row0 + br) * d]) {
+        *dst = src * scale2;
+    }
+    let keys: Vec<u32> = if plan.active {
+        (0..br)
+            .map(|r| row_key(plan.seed, t.head.batch, t.head.head, t.row0 + r))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut o_acc = vec![0.0f32; br_pad * d];
+    let mut s = vec![0.0f32; br_pad * stride];
+    let mut m = vec![f32::NEG_INFINITY; br];
+    let mut l = vec![0.0f32; br];
+
+    let mut j0 = 0;
+    while j0 < nk {
+        let bc = BC.min(nk - j0);
+        let bc_pad = round_up(bc, COL_PAD);
+        let scores = GemmShape {
+            m: br_pad,
+            n: bc_pad,
+            k: d,
+            lhs_rs: d,
+            lhs_cs: 1,
+            rhs_rs: nk_pad,
+            out_rs: stride,
+            accumulate: false,
+        };
+        // SAFETY: forwarded from the caller (ISA support).
+        unsafe { K::gemm(scores, &qs, &t.head.kt[j0..], &mut s) };
+        for r in 0..br {
+            let row = &mut s[r * stride..r * stride + bc];
+            let m_new = m[r].max(row_max(row));
+            let alpha = exp2(m[r] - m_new);
+            let sum = exp2_shift_sum(row, m_new);
+            l[r] = l[r] * alpha + sum;
+            if plan.active {
+                apply_keep_mask(row, keys[r], j0, plan.threshold);
+            }
+            if alpha != 1.0 {
+                scale_row(&mut o_acc[r * d..(r + 1) * d], alpha);
+            }
+            m[r] = m_new;
+        }
+        let pv = GemmShape {
+            m: br_pad,
+            n: d,
+            k: bc,
+            lhs_rs: stride,
+            lhs_cs: 1,
+            rhs_rs: d,
+            out_rs: d,
+            accumulate: true,
+        };
+        // SAFETY: as above.
+        unsafe { K::gemm(pv, &s, &t.head.v[j0 * d..], &mut o_acc) };
+        j0 += bc;
+    }
+    for r in 0..br {
+        let inv = plan.keep_scale / l[r];
+        for (o, &a) in out[r * d..(r + 1) * d]
+            .iter_mut()
+            .zip(&o_acc[r * d..(r + 1) * d])
+        {
+            *o = a * inv;
+        }
+        lse2[r] = m[r] + l[r].log2();
+    }
+}

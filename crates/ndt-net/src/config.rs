@@ -151,7 +151,7 @@ impl NetConfig {
         if self.n_cells < 2 {
             return bad("n_cells must be >= 2 (BatchNorm statistics)".into());
         }
-        if self.d_model % self.heads != 0 {
+        if !self.d_model.is_multiple_of(self.heads) {
             return bad(format!(
                 "d_model {} is not divisible by heads {}",
                 self.d_model, self.heads

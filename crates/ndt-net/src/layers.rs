@@ -145,3 +145,64 @@ pub(crate) fn dropout(x: &Tensor, p: f32, seed: u64, stream: u64) -> candle_core
     let mask = Tensor::from_vec(mask, x.shape(), x.device())?;
     x.mul(&mask)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+
+    fn var(v: &[f32]) -> Var {
+        Var::new(v, &Device::Cpu).expect("var")
+    }
+
+    /// Train-mode BatchNorm against the PyTorch formulas computed by hand in f64.
+    #[test]
+    fn batch_norm_matches_pytorch_convention() -> candle_core::Result<()> {
+        let x = [[1.0f32, -2.0], [3.0, 0.5], [2.0, 4.0], [-1.0, 1.5]];
+        let bn = BatchNorm {
+            weight: var(&[1.5, 0.5]),
+            bias: var(&[0.1, -0.2]),
+            running_mean: var(&[0.3, -0.1]),
+            running_var: var(&[2.0, 0.7]),
+        };
+        let xt = Tensor::new(&x, &Device::Cpu)?;
+        let y = bn.forward(&xt, Mode::Train)?.to_vec2::<f32>()?;
+        let rm = bn.running_mean.as_tensor().to_vec1::<f32>()?;
+        let rv = bn.running_var.as_tensor().to_vec1::<f32>()?;
+        let (w, b, rm0, rv0) = ([1.5, 0.5], [0.1, -0.2], [0.3, -0.1], [2.0, 0.7]);
+        for c in 0..2 {
+            let col: Vec<f64> = x.iter().map(|r| r[c] as f64).collect();
+            let mean = col.iter().sum::<f64>() / 4.0;
+            let biased = col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 4.0;
+            for (r, v) in col.iter().enumerate() {
+                let want = (v - mean) / (biased + NORM_EPS).sqrt() * w[c] + b[c];
+                assert!((y[r][c] as f64 - want).abs() < 1e-5);
+            }
+            assert!((rm[c] as f64 - (0.9 * rm0[c] + 0.1 * mean)).abs() < 1e-6);
+            let unbiased = biased * 4.0 / 3.0;
+            assert!((rv[c] as f64 - (0.9 * rv0[c] + 0.1 * unbiased)).abs() < 1e-6);
+        }
+        // Eval uses the (updated) running statistics.
+        let e = bn.forward(&xt, Mode::Eval)?.to_vec2::<f32>()?;
+        for c in 0..2 {
+            let s = w[c] / (rv[c] as f64 + NORM_EPS).sqrt();
+            let want = (x[1][c] as f64 - rm[c] as f64) * s + b[c];
+            assert!((e[1][c] as f64 - want).abs() < 1e-5);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn dropout_keeps_expected_fraction_and_scales() -> candle_core::Result<()> {
+        let x = Tensor::ones((100, 100), candle_core::DType::F32, &Device::Cpu)?;
+        let y = dropout(&x, 0.25, 1, 2)?.flatten_all()?.to_vec1::<f32>()?;
+        let kept = y.iter().filter(|v| **v != 0.0).count();
+        assert!((7000..8000).contains(&kept), "{kept}");
+        assert!(
+            y.iter()
+                .all(|v| *v == 0.0 || (*v - 1.0 / 0.75).abs() < 1e-6)
+        );
+        assert_eq!(y, dropout(&x, 0.25, 1, 2)?.flatten_all()?.to_vec1::<f32>()?);
+        Ok(())
+    }
+}

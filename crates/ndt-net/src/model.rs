@@ -33,6 +33,9 @@ pub struct ForwardOutput {
     /// T-Net transform `[batch, 3, 3]` (means are transformed as rows: mu' = mu . T); `None`
     /// without T-Net.
     pub tnet_transform: Option<Tensor>,
+    /// What conv1 sees `[batch, n_cells, channels]`: transformed means and/or scaled (and, with
+    /// `covariance_transform`, transformed) covariances, per [`crate::InputMode`].
+    pub network_input: Tensor,
     /// Transformer encoder output `[batch, n_cells, d_model]`.
     pub encoder: Tensor,
     /// Per-cell features after skip concat, conv2, BN and ReLU `[batch, n_cells, emb_dims]`
@@ -357,6 +360,7 @@ impl NdtTransformer {
             InputMode::MeansOnly => means,
             InputMode::CovOnly => cov.contiguous()?,
         };
+        let network_input = x.clone();
         let x = x.reshape((b * n, self.cfg.input.channels()))?;
 
         // conv1 + BN + ReLU -> F.
@@ -404,6 +408,7 @@ impl NdtTransformer {
         let descriptor = self.netvlad_forward(&feats, b, n, m)?;
         Ok(ForwardOutput {
             tnet_transform,
+            network_input,
             encoder,
             features: feats.reshape((b, n, self.cfg.emb_dims))?,
             descriptor,

@@ -77,12 +77,11 @@ fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>, NetError> {
         Format::TorchZip => {
             let mut t = candle_core::pickle::read_all_with_key(path, Some("state_dict"));
             // A bare state_dict (torch.save(model.state_dict())) has no "state_dict" key.
-            if matches!(&t, Ok(v) if v.is_empty()) || t.is_err() {
-                if let Ok(bare) = candle_core::pickle::read_all(path) {
-                    if !bare.is_empty() {
-                        t = Ok(bare);
-                    }
-                }
+            if (t.is_err() || matches!(&t, Ok(v) if v.is_empty()))
+                && let Ok(bare) = candle_core::pickle::read_all(path)
+                && !bare.is_empty()
+            {
+                t = Ok(bare);
             }
             t.map_err(wf)?
         }

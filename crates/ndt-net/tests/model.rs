@@ -1,0 +1,238 @@
+//! Behaviour of the network beyond the golden case: ablation modes, covariance propagation,
+//! dropout determinism, gradients for every config, input validation.
+
+use candle_core::{Device, Tensor};
+use ndt_net::{ForwardMode, InputMode, NdtTransformer, NetConfig, NetError};
+use proptest::prelude::*;
+
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+fn tiny() -> NetConfig {
+    NetConfig {
+        n_cells: 12,
+        d_model: 16,
+        heads: 4,
+        feed_forward: 32,
+        layers: 1,
+        emb_dims: 20,
+        clusters: 4,
+        output_dim: 8,
+        seed: 3,
+        ..NetConfig::paper()
+    }
+}
+
+fn cells(batch: usize, n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_add(0x9e3779b97f4a7c15);
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 33) as f32 / (1u64 << 31) as f32) * 2.0 - 1.0
+    };
+    (0..batch * n * 12)
+        .map(|i| if i % 12 < 3 { next() } else { 1e-3 * next() })
+        .collect()
+}
+
+fn tensor(c: &[f32], batch: usize, n: usize) -> Result<Tensor> {
+    Ok(Tensor::from_slice(c, (batch, n, 12), &Device::Cpu)?)
+}
+
+/// A net whose T-Net is not the identity (fc3 perturbed), so transforms are exercised and the
+/// T-Net's earlier layers get gradients (with fc3 at its zero init they get none, as in torch).
+fn with_rotating_tnet(cfg: NetConfig) -> Result<NdtTransformer> {
+    let net = NdtTransformer::new(cfg, &Device::Cpu)?;
+    if let Some(w) = net
+        .named_tensors()
+        .get("Transformer.point_trans.fc3.weight")
+    {
+        let vals: Vec<f32> = (0..9 * 256)
+            .map(|i| ((i * 37 % 101) as f32 / 101.0 - 0.5) * 0.1)
+            .collect();
+        w.set(&Tensor::from_vec(vals, (9, 256), &Device::Cpu)?)?;
+    }
+    if let Some(b) = net.named_tensors().get("Transformer.point_trans.fc3.bias") {
+        b.set(&Tensor::new(
+            &[0.1f32, -0.3, 0.2, 0.25, -0.1, 0.05, -0.2, 0.15, 0.3],
+            &Device::Cpu,
+        )?)?;
+    }
+    Ok(net)
+}
+
+#[test]
+fn every_mode_runs_and_every_parameter_gets_a_gradient() -> Result<()> {
+    let modes = [
+        (InputMode::Full, true, false),
+        (InputMode::Full, true, true),
+        (InputMode::Full, false, false),
+        (InputMode::MeansOnly, true, false),
+        (InputMode::MeansOnly, false, false),
+        (InputMode::CovOnly, false, false),
+        (InputMode::CovOnly, true, true),
+    ];
+    for (input, tnet, covariance_transform) in modes {
+        let cfg = NetConfig {
+            input,
+            tnet,
+            covariance_transform,
+            ..tiny()
+        };
+        let net = with_rotating_tnet(cfg.clone())?;
+        let x = tensor(&cells(3, 12, 1), 3, 12)?;
+        let out = net.forward_detailed(&x, ForwardMode::Train { dropout: 0.1 })?;
+        assert_eq!(out.descriptor.dims(), &[3, 8]);
+        assert_eq!(out.network_input.dims(), &[3, 12, input.channels()]);
+        assert_eq!(out.tnet_transform.is_some(), tnet);
+        let grads = out.descriptor.sqr()?.sum_all()?.backward()?;
+        for (name, var) in net.trainable() {
+            let g = grads
+                .get(var.as_tensor())
+                .ok_or(format!("{cfg:?}: no gradient for {name}"))?;
+            let a = g.abs()?.sum_all()?.to_scalar::<f32>()?;
+            assert!(
+                a.is_finite() && a > 0.0,
+                "{input:?} tnet {tnet}: {name} |g| = {a}"
+            );
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn cov_only_with_tnet_needs_covariance_transform() {
+    let cfg = NetConfig {
+        input: InputMode::CovOnly,
+        tnet: true,
+        covariance_transform: false,
+        ..tiny()
+    };
+    assert!(matches!(
+        NdtTransformer::new(cfg, &Device::Cpu),
+        Err(NetError::InvalidConfig(_))
+    ));
+}
+
+#[test]
+fn covariance_is_propagated_as_t_transpose_c_t() -> Result<()> {
+    for propagate in [false, true] {
+        let cfg = NetConfig {
+            covariance_transform: propagate,
+            ..tiny()
+        };
+        let net = with_rotating_tnet(cfg)?;
+        let raw = cells(2, 12, 5);
+        let out = net.forward_detailed(&tensor(&raw, 2, 12)?, ForwardMode::Eval)?;
+        let t = out.tnet_transform.ok_or("no transform")?.to_vec3::<f32>()?;
+        let input = out.network_input.to_vec3::<f32>()?;
+        for b in 0..2 {
+            for n in 0..12 {
+                let cell = &raw[(b * 12 + n) * 12..(b * 12 + n + 1) * 12];
+                let got = &input[b][n];
+                // mu' = mu . T (row vector).
+                for j in 0..3 {
+                    let want: f64 = (0..3).map(|i| cell[i] as f64 * t[b][i][j] as f64).sum();
+                    assert!((got[j] as f64 - want).abs() < 1e-5, "mean");
+                }
+                // C' = T^T (1000 C) T, or the scaled C itself without propagation.
+                for r in 0..3 {
+                    for c in 0..3 {
+                        let want: f64 = if propagate {
+                            let mut s = 0.0;
+                            for i in 0..3 {
+                                for k in 0..3 {
+                                    s += t[b][i][r] as f64
+                                        * 1000.0
+                                        * cell[3 + i * 3 + k] as f64
+                                        * t[b][k][c] as f64;
+                                }
+                            }
+                            s
+                        } else {
+                            1000.0 * cell[3 + r * 3 + c] as f64
+                        };
+                        let g = got[3 + r * 3 + c] as f64;
+                        assert!((g - want).abs() < 1e-5, "cov {r}{c}: {g} vs {want}");
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn dropout_is_seeded_and_changes_per_step() -> Result<()> {
+    let x = tensor(&cells(2, 12, 9), 2, 12)?;
+    let run = |steps: u64| -> Result<Vec<f32>> {
+        let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
+        net.set_train_steps(steps);
+        let d = net.forward_detailed(&x, ForwardMode::Train { dropout: 0.3 })?;
+        Ok(d.descriptor.flatten_all()?.to_vec1::<f32>()?)
+    };
+    assert_eq!(run(0)?, run(0)?, "same seed and step, same masks");
+    assert_ne!(run(0)?, run(1)?, "the next step draws new masks");
+    let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
+    let no_drop = net.forward_detailed(&x, ForwardMode::Train { dropout: 0.0 })?;
+    assert_ne!(
+        no_drop.descriptor.flatten_all()?.to_vec1::<f32>()?,
+        run(0)?,
+        "dropout 0.3 changes the output"
+    );
+    Ok(())
+}
+
+#[test]
+fn describe_rejects_bad_input() -> Result<()> {
+    let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
+    let c = cells(2, 12, 1);
+    assert!(matches!(
+        net.describe(&c[..c.len() - 1], 2),
+        Err(NetError::InvalidInput(_))
+    ));
+    assert!(matches!(
+        net.describe(&c, 0),
+        Err(NetError::InvalidInput(_))
+    ));
+    let mut nan = c.clone();
+    nan[12 * 13 + 4] = f32::NAN;
+    let e = net.describe(&nan, 2).err().ok_or("NaN accepted")?;
+    assert!(e.to_string().contains("cloud 1, cell 1, channel 4"), "{e}");
+    let wrong = Tensor::zeros((2, 11, 12), candle_core::DType::F32, &Device::Cpu)?;
+    assert!(matches!(
+        net.forward_t(&wrong, false),
+        Err(NetError::InvalidInput(_))
+    ));
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(8))]
+
+    /// Eval descriptors of a batch are the descriptors of each cloud alone (no cross-talk between
+    /// clouds in eval mode), and the T-Net starts as the identity.
+    #[test]
+    fn eval_is_per_cloud(seed in 0u64..1000) {
+        let net = NdtTransformer::new(NetConfig { seed, ..tiny() }, &Device::Cpu).unwrap();
+        let c = cells(3, 12, seed);
+        let all = net.describe(&c, 3).unwrap();
+        for b in 0..3 {
+            let one = net.describe(&c[b * 144..(b + 1) * 144], 1).unwrap();
+            for (x, y) in one.iter().zip(&all[b * 8..(b + 1) * 8]) {
+                prop_assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()));
+            }
+        }
+        let out = net
+            .forward_detailed(&tensor(&c, 3, 12).unwrap(), ForwardMode::Eval)
+            .unwrap();
+        let t = out.tnet_transform.unwrap().to_vec3::<f32>().unwrap();
+        for m in t {
+            for (i, row) in m.iter().enumerate() {
+                for (j, v) in row.iter().enumerate() {
+                    prop_assert_eq!(*v, if i == j { 1.0 } else { 0.0 });
+                }
+            }
+        }
+    }
+}

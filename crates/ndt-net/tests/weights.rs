@@ -1,0 +1,261 @@
+//! Weight files: full-size official layout, safetensors round trip, mismatch and format errors.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor};
+use ndt_net::{MisShaped, NdtTransformer, NetConfig, NetError};
+
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+fn data(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
+}
+
+/// A tiny config (fast tests) that still has every kind of tensor.
+fn tiny() -> NetConfig {
+    NetConfig {
+        n_cells: 16,
+        d_model: 16,
+        heads: 2,
+        feed_forward: 32,
+        layers: 2,
+        emb_dims: 24,
+        clusters: 4,
+        output_dim: 8,
+        seed: 7,
+        ..NetConfig::paper()
+    }
+}
+
+fn random_cells(batch: usize, n: usize, seed: u64) -> Vec<f32> {
+    // Deterministic LCG: means in [-1, 1], covariances ~1e-3 (unscaled, as the data gives them).
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 33) as f32 / (1u64 << 31) as f32) * 2.0 - 1.0
+    };
+    (0..batch * n * 12)
+        .map(|i| if i % 12 < 3 { next() } else { 1e-3 * next() })
+        .collect()
+}
+
+/// The official full-size names and shapes (`official_full_state_dict_shapes.txt`).
+fn official_full_shapes() -> Result<Vec<(String, Vec<usize>, String)>> {
+    let text = std::fs::read_to_string(data("official_full_state_dict_shapes.txt"))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let cols: Vec<&str> = line.split('\t').collect();
+        if cols.len() != 3 {
+            return Err(format!("line {}: expected 3 tab-separated columns", i + 1).into());
+        }
+        let dims = cols[1].trim_matches(|c| c == '[' || c == ']');
+        let shape = dims
+            .split(',')
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .map(str::parse)
+            .collect::<std::result::Result<Vec<usize>, _>>()?;
+        out.push((cols[0].to_string(), shape, cols[2].to_string()));
+    }
+    Ok(out)
+}
+
+#[test]
+fn paper_preset_has_the_official_full_layout() -> Result<()> {
+    let shapes = official_full_shapes()?;
+    assert_eq!(shapes.len(), 79);
+    let net = NdtTransformer::new(NetConfig::paper(), &Device::Cpu)?;
+    let expected = net.expected_shapes();
+    let official: std::collections::BTreeMap<String, Vec<usize>> = shapes
+        .iter()
+        .filter(|(n, _, _)| !n.ends_with("num_batches_tracked"))
+        .map(|(n, s, _)| (n.clone(), s.clone()))
+        .collect();
+    assert_eq!(expected, official);
+    // About 20.7 M parameters, 82% of them the NetVLAD output projection.
+    let n = net.num_trainable();
+    assert!((20_600_000..20_800_000).contains(&n), "{n} parameters");
+    Ok(())
+}
+
+#[test]
+fn full_size_official_checkpoint_loads() -> Result<()> {
+    // A random checkpoint with every official name and shape (num_batches_tracked as i64
+    // scalars, a DataParallel `module.` prefix), written as safetensors.
+    let dev = Device::Cpu;
+    let mut tensors: HashMap<String, Tensor> = HashMap::new();
+    for (name, shape, dtype) in official_full_shapes()? {
+        let t = if dtype == "int64" {
+            Tensor::new(&[7i64], &dev)?.reshape(())?
+        } else {
+            let t = Tensor::randn(0f32, 0.02, shape.as_slice(), &dev)?;
+            if name.ends_with("running_var") {
+                (t.abs()? + 0.5)?
+            } else {
+                t
+            }
+        };
+        tensors.insert(format!("module.{name}"), t);
+    }
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("official_full.safetensors");
+    candle_core::safetensors::save(&tensors, &path)?;
+    let net = NdtTransformer::from_official(&path, NetConfig::paper(), &dev)?;
+    for (name, var) in net.named_tensors() {
+        let want = &tensors[&format!("module.{name}")];
+        let diff = (var.as_tensor() - want)?
+            .abs()?
+            .max_all()?
+            .to_scalar::<f32>()?;
+        assert_eq!(diff, 0.0, "{name}");
+    }
+    // And it runs: one descriptor of the right length, finite.
+    let cells = random_cells(1, 2000, 1);
+    let d = net.describe(&cells, 1)?;
+    assert_eq!(d.len(), 256);
+    assert!(d.iter().all(|v| v.is_finite()));
+    Ok(())
+}
+
+#[test]
+fn safetensors_round_trip() -> Result<()> {
+    let dev = Device::Cpu;
+    let net = NdtTransformer::new(tiny(), &dev)?;
+    // Non-trivial running statistics: one train-mode forward.
+    let cells = random_cells(3, 16, 2);
+    let x = Tensor::from_slice(&cells, (3, 16, 12), &dev)?;
+    net.forward_t(&x, true)?;
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("net.safetensors");
+    net.save(&path)?;
+    // Nothing but the file itself is left in the directory (atomic write cleaned up).
+    let entries: Vec<_> = std::fs::read_dir(dir.path())?.collect();
+    assert_eq!(entries.len(), 1);
+    assert_eq!(ndt_net::read_config(&path)?, tiny());
+    let back = NdtTransformer::load(&path, &dev)?;
+    assert_eq!(back.config(), net.config());
+    assert_eq!(back.named_tensors().len(), net.named_tensors().len());
+    for (name, var) in net.named_tensors() {
+        let other = back.named_tensors()[name].as_tensor();
+        let diff = (var.as_tensor() - other)?
+            .abs()?
+            .max_all()?
+            .to_scalar::<f32>()?;
+        assert_eq!(diff, 0.0, "{name}");
+    }
+    assert_eq!(net.describe(&cells, 3)?, back.describe(&cells, 3)?);
+    Ok(())
+}
+
+#[test]
+fn mismatched_weights_are_listed_by_name() -> Result<()> {
+    let dev = Device::Cpu;
+    let net = NdtTransformer::new(tiny(), &dev)?;
+    let mut tensors: HashMap<String, Tensor> = net
+        .named_tensors()
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_detached_tensor()))
+        .collect();
+    tensors.remove("net_vlad.bn2.running_var");
+    tensors.insert("extra.weight".into(), Tensor::zeros(3, DType::F32, &dev)?);
+    tensors.insert(
+        "Transformer.conv1.weight".into(),
+        Tensor::zeros((16, 12), DType::F32, &dev)?,
+    );
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("bad.safetensors");
+    candle_core::safetensors::save(&tensors, &path)?;
+    let before = net.named_tensors()["net_vlad.cluster_weights"]
+        .as_tensor()
+        .to_vec2::<f32>()?;
+    match net.import_weights(&path) {
+        Err(
+            ref e @ NetError::WeightMismatch {
+                ref path,
+                ref missing,
+                ref unexpected,
+                ref mis_shaped,
+            },
+        ) => {
+            assert!(path.ends_with("bad.safetensors"));
+            assert_eq!(missing, &["net_vlad.bn2.running_var".to_string()]);
+            assert_eq!(unexpected, &["extra.weight".to_string()]);
+            assert_eq!(
+                mis_shaped,
+                &[MisShaped {
+                    name: "Transformer.conv1.weight".into(),
+                    expected: vec![16, 12, 1, 1],
+                    found: vec![16, 12],
+                }]
+            );
+            let msg = e.to_string();
+            for s in [
+                "bad.safetensors",
+                "missing: net_vlad.bn2.running_var",
+                "unexpected: extra.weight",
+                "mis-shaped: Transformer.conv1.weight",
+            ] {
+                assert!(msg.contains(s), "{msg}");
+            }
+        }
+        other => return Err(format!("expected WeightMismatch, got {other:?}").into()),
+    }
+    // Nothing was changed.
+    let after = net.named_tensors()["net_vlad.cluster_weights"]
+        .as_tensor()
+        .to_vec2::<f32>()?;
+    assert_eq!(before, after);
+    // The official small checkpoint does not fit the paper sizes: mis-shaped tensors.
+    match NdtTransformer::from_official(data("official_small.pth.tar"), NetConfig::paper(), &dev) {
+        Err(NetError::WeightMismatch { mis_shaped, .. }) => assert!(!mis_shaped.is_empty()),
+        other => return Err(format!("expected WeightMismatch, got {other:?}").into()),
+    }
+    Ok(())
+}
+
+#[test]
+fn legacy_and_unknown_files_give_clear_errors() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let legacy = dir.path().join("legacy.pth.tar");
+    // A legacy torch.save stream starts with a pickled magic number (protocol 2).
+    std::fs::write(
+        &legacy,
+        [0x80u8, 0x02, 0x8a, 0x0a, 0x6c, 0xfc, 0x9c, 0x46, 0xf9],
+    )?;
+    let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
+    let e = net
+        .import_weights(&legacy)
+        .err()
+        .ok_or("legacy file accepted")?;
+    assert!(matches!(e, NetError::LegacyTorchFormat { .. }), "{e:?}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("legacy.pth.tar") && msg.contains("re-save"),
+        "{msg}"
+    );
+
+    let junk = dir.path().join("junk.bin");
+    std::fs::write(&junk, b"hello world, not weights")?;
+    let e = net.import_weights(&junk).err().ok_or("junk accepted")?;
+    assert!(e.to_string().contains("junk.bin"), "{e}");
+
+    let missing = dir.path().join("missing.safetensors");
+    let e = net.import_weights(&missing).err().ok_or("missing file")?;
+    assert!(matches!(e, NetError::Io { .. }) && e.to_string().contains("missing.safetensors"));
+
+    // A safetensors file without our metadata cannot be `load`ed (no config).
+    let plain = dir.path().join("plain.safetensors");
+    let t: HashMap<String, Tensor> =
+        HashMap::from([("a".into(), Tensor::zeros(2, DType::F32, &Device::Cpu)?)]);
+    candle_core::safetensors::save(&t, &plain)?;
+    let e = NdtTransformer::load(&plain, &Device::Cpu)
+        .err()
+        .ok_or("no-metadata file loaded")?;
+    assert!(e.to_string().contains("ndt_net_config"), "{e}");
+    Ok(())
+}

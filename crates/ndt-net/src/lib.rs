@@ -22,5 +22,6 @@ mod weights;
 
 pub use config::{InputMode, NetConfig};
 pub use error::{MisShaped, NetError};
+pub use mha::AttentionImpl;
 pub use model::{ForwardMode, ForwardOutput, NdtTransformer};
 pub use weights::{CONFIG_METADATA_KEY, read_config};

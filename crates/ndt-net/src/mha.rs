@@ -3,30 +3,26 @@
 
 use candle_core::Tensor;
 
+use crate::attention::{AttentionDropout, attention, reference_attention};
 use crate::layers::{self, Mode};
 
-/// softmax(q k^T / sqrt(head_dim)) v for `q, k, v: [batch, heads, seq, head_dim]` contiguous,
-/// with dropout `p` on the attention weights in train mode.
-///
-/// Plain candle (matmul + softmax), differentiable in train mode.
-pub(crate) fn attention_plain(
-    q: &Tensor,
-    k: &Tensor,
-    v: &Tensor,
-    p: f32,
-    seed: u64,
-    stream: u64,
-    mode: Mode,
-) -> candle_core::Result<Tensor> {
-    let hd = q.dim(3)?;
-    let scale = 1.0 / (hd as f64).sqrt();
-    let scores = (q.matmul(&k.t()?)? * scale)?;
-    let w = layers::softmax_last(&scores, mode)?;
-    let w = match mode {
-        Mode::Train => layers::dropout(&w, p, seed, stream)?,
-        Mode::Eval => w,
-    };
-    w.matmul(v)
+/// Which attention kernel the encoder layers use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AttentionImpl {
+    /// The fused, tiled CPU kernel [`crate::attention::attention`] (forward and backward; on
+    /// non-CPU devices it falls back to the reference).
+    #[default]
+    Fused,
+    /// Plain candle ops [`crate::attention::reference_attention`] (materialises the scores).
+    Reference,
+}
+
+/// The attention-dropout seed of one call: a SplitMix64 mix of the model seed and the stream.
+fn mix(seed: u64, stream: u64) -> u64 {
+    let mut z = seed ^ stream.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
 }
 
 /// Self-attention block: `x: [batch * seq, d]` rows -> `[batch * seq, d]` (before the residual).
@@ -44,6 +40,7 @@ pub(crate) fn self_attention(
     seed: u64,
     stream: u64,
     mode: Mode,
+    kernel: AttentionImpl,
 ) -> candle_core::Result<Tensor> {
     let d = x.dim(1)?;
     let hd = d / heads;
@@ -56,7 +53,17 @@ pub(crate) fn self_attention(
     let q = qkv.get(0)?;
     let k = qkv.get(1)?;
     let v = qkv.get(2)?;
-    let a = attention_plain(&q, &k, &v, p, seed, stream, mode)?; // [B, H, N, hd]
+    let drop = match mode {
+        Mode::Train if p > 0.0 => AttentionDropout {
+            p,
+            seed: mix(seed, stream),
+        },
+        _ => AttentionDropout::NONE,
+    };
+    let a = match kernel {
+        AttentionImpl::Fused => attention(&q, &k, &v, &drop)?,
+        AttentionImpl::Reference => reference_attention(&q, &k, &v, &drop)?,
+    }; // [B, H, N, hd]
     let a = a.transpose(1, 2)?.contiguous()?.reshape((batch * seq, d))?;
     layers::linear(&a, out_w, Some(out_b))
 }

@@ -11,6 +11,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 
 use crate::layers::{self, BatchNorm, Mode, param};
+use crate::mha::AttentionImpl;
 use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
 use crate::{InputMode, NetConfig, NetError};
 
@@ -90,6 +91,8 @@ pub struct NdtTransformer {
     conv2: Var,
     bn2: BatchNorm,
     vlad: NetVlad,
+    /// Attention kernel of the encoder layers.
+    attention: AttentionImpl,
     /// Train-mode forwards so far: keys the dropout masks (seeded from `cfg.seed`).
     train_steps: AtomicU64,
 }
@@ -184,6 +187,7 @@ impl NdtTransformer {
             buffers,
             specs,
             vars,
+            attention: AttentionImpl::default(),
             train_steps: AtomicU64::new(0),
         })
     }
@@ -235,6 +239,16 @@ impl NdtTransformer {
             .iter()
             .map(|s| (s.name.clone(), s.shape.clone()))
             .collect()
+    }
+
+    /// Chooses the attention kernel (default [`AttentionImpl::Fused`]).
+    pub fn set_attention_impl(&mut self, kernel: AttentionImpl) {
+        self.attention = kernel;
+    }
+
+    /// The attention kernel in use.
+    pub fn attention_impl(&self) -> AttentionImpl {
+        self.attention
     }
 
     /// Sets the number of train-mode forwards done so far (the dropout-mask key), e.g. when
@@ -383,6 +397,7 @@ impl NdtTransformer {
                 self.cfg.seed,
                 next_stream(),
                 m,
+                self.attention,
             )?;
             let a = drop(&a)?;
             h = layers::layer_norm(&(h + a)?, &layer.norm1.0, &layer.norm1.1, m)?;

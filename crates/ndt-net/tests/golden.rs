@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
-use ndt_net::{ForwardMode, NdtTransformer, NetConfig};
+use ndt_net::{AttentionImpl, ForwardMode, NdtTransformer, NetConfig};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -52,6 +52,18 @@ fn official_net() -> Result<NdtTransformer> {
         official_small_config()?,
         &Device::Cpu,
     )?)
+}
+
+/// The official net with each attention kernel.
+fn official_nets() -> Result<Vec<NdtTransformer>> {
+    [AttentionImpl::Fused, AttentionImpl::Reference]
+        .into_iter()
+        .map(|k| {
+            let mut net = official_net()?;
+            net.set_attention_impl(k);
+            Ok(net)
+        })
+        .collect()
 }
 
 /// max |a - b| / max |b|, after checking the shapes agree.
@@ -110,78 +122,82 @@ fn cell_files_are_the_reference_input() -> Result<()> {
 #[test]
 fn eval_forward_matches_official() -> Result<()> {
     let r = reference()?;
-    let net = official_net()?;
-    let out = net.forward_detailed(&r["input_raw"], ForwardMode::Eval)?;
-    let t = out.tnet_transform.ok_or("no T-Net transform")?;
-    check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
-    // Official features are [batch, emb, n_cells]; ours are channel-last.
-    let feats = out.features.transpose(1, 2)?.contiguous()?;
-    check(
-        "transformer_features",
-        &feats,
-        &r["transformer_features"],
-        1e-4,
-    )?;
-    check(
-        "descriptor_eval",
-        &out.descriptor,
-        &r["descriptor_eval"],
-        1e-4,
-    )?;
+    for net in official_nets()? {
+        eprintln!("attention {:?}", net.attention_impl());
+        let out = net.forward_detailed(&r["input_raw"], ForwardMode::Eval)?;
+        let t = out.tnet_transform.ok_or("no T-Net transform")?;
+        check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
+        // Official features are [batch, emb, n_cells]; ours are channel-last.
+        let feats = out.features.transpose(1, 2)?.contiguous()?;
+        check(
+            "transformer_features",
+            &feats,
+            &r["transformer_features"],
+            1e-4,
+        )?;
+        check(
+            "descriptor_eval",
+            &out.descriptor,
+            &r["descriptor_eval"],
+            1e-4,
+        )?;
 
-    // The plain-slice API gives the same descriptors.
-    let cells = r["input_raw"].flatten_all()?.to_vec1::<f32>()?;
-    let desc = net.describe(&cells, 3)?;
-    let desc = Tensor::from_vec(desc, (3, 32), &Device::Cpu)?;
-    check("describe", &desc, &r["descriptor_eval"], 1e-4)?;
+        // The plain-slice API gives the same descriptors.
+        let cells = r["input_raw"].flatten_all()?.to_vec1::<f32>()?;
+        let desc = net.describe(&cells, 3)?;
+        let desc = Tensor::from_vec(desc, (3, 32), &Device::Cpu)?;
+        check("describe", &desc, &r["descriptor_eval"], 1e-4)?;
+    }
     Ok(())
 }
 
 #[test]
 fn train_forward_and_gradients_match_official() -> Result<()> {
     let r = reference()?;
-    let net = official_net()?;
-    let out = net.forward_detailed(&r["input_raw"], ForwardMode::Train { dropout: 0.0 })?;
-    check(
-        "descriptor_train_nodropout",
-        &out.descriptor,
-        &r["descriptor_train_nodropout"],
-        1e-3,
-    )?;
-    let loss = out.descriptor.sqr()?.sum_all()?;
-    let grads = loss.backward()?;
-    let trainable = net.trainable();
-    let mut checked = 0;
-    for (key, expected) in &r {
-        let Some(name) = key.strip_prefix("grad.") else {
-            continue;
-        };
-        let (_, var) = trainable
-            .iter()
-            .find(|(n, _)| *n == name)
-            .ok_or(format!("no parameter {name}"))?;
-        let g = grads
-            .get(var.as_tensor())
-            .ok_or(format!("no gradient for {name}"))?;
-        check(key, g, expected, 1e-3)?;
-        checked += 1;
-    }
-    assert_eq!(checked, 5, "the reference holds five gradients");
-
-    // Every trainable tensor receives a finite, non-zero gradient.
-    let mut without = Vec::new();
-    for (name, var) in &trainable {
-        match grads.get(var.as_tensor()) {
-            Some(g) => {
-                let a = g.abs()?.sum_all()?.to_scalar::<f32>()?;
-                if !(a.is_finite() && a > 0.0) {
-                    without.push(format!("{name} (|g| sum {a})"));
-                }
-            }
-            None => without.push(name.to_string()),
+    for net in official_nets()? {
+        eprintln!("attention {:?}", net.attention_impl());
+        let out = net.forward_detailed(&r["input_raw"], ForwardMode::Train { dropout: 0.0 })?;
+        check(
+            "descriptor_train_nodropout",
+            &out.descriptor,
+            &r["descriptor_train_nodropout"],
+            1e-3,
+        )?;
+        let loss = out.descriptor.sqr()?.sum_all()?;
+        let grads = loss.backward()?;
+        let trainable = net.trainable();
+        let mut checked = 0;
+        for (key, expected) in &r {
+            let Some(name) = key.strip_prefix("grad.") else {
+                continue;
+            };
+            let (_, var) = trainable
+                .iter()
+                .find(|(n, _)| *n == name)
+                .ok_or(format!("no parameter {name}"))?;
+            let g = grads
+                .get(var.as_tensor())
+                .ok_or(format!("no gradient for {name}"))?;
+            check(key, g, expected, 1e-3)?;
+            checked += 1;
         }
+        assert_eq!(checked, 5, "the reference holds five gradients");
+
+        // Every trainable tensor receives a finite, non-zero gradient.
+        let mut without = Vec::new();
+        for (name, var) in &trainable {
+            match grads.get(var.as_tensor()) {
+                Some(g) => {
+                    let a = g.abs()?.sum_all()?.to_scalar::<f32>()?;
+                    if !(a.is_finite() && a > 0.0) {
+                        without.push(format!("{name} (|g| sum {a})"));
+                    }
+                }
+                None => without.push(name.to_string()),
+            }
+        }
+        assert!(without.is_empty(), "tensors without gradient: {without:?}");
     }
-    assert!(without.is_empty(), "tensors without gradient: {without:?}");
     Ok(())
 }
 

@@ -1,0 +1,564 @@
+//! End-to-end tests of `ndt_net::train::train` on tiny data: an interrupted and resumed run ends
+//! bit-identical to an uninterrupted one; training lowers the loss; the real network trains
+//! (every parameter gets a gradient, the weights reload); the run directory is complete.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+use ndt_net::train::{
+    CloudSource, Descriptors, InMemorySource, LossKind, OptimizerKind, Record, RunOptions,
+    TrainConfig, TrainError, TrainObserver, TrainableModel, Validation, ValidationScore,
+    batch_loss, load_batch, plan_epoch, plan_step, read_metrics, read_state, train,
+};
+use ndt_net::{NdtTransformer, NetConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+type TestResult = Result<(), Box<dyn std::error::Error>>;
+
+/// A stand-in network: per-cell `relu(x W1 + b1)`, seeded dropout, mean over cells, centred
+/// by the batch mean in training (running mean kept as a buffer, used in eval), then `W2`.
+struct Tiny {
+    w1: Var,
+    b1: Var,
+    w2: Var,
+    running: Var,
+    n_cells: usize,
+    device: Device,
+}
+
+impl Tiny {
+    fn new(n_cells: usize, hidden: usize, dim: usize, seed: u64) -> candle_core::Result<Self> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut init =
+            |n: usize, a: f32| -> Vec<f32> { (0..n).map(|_| rng.random_range(-a..a)).collect() };
+        let device = Device::Cpu;
+        Ok(Self {
+            w1: Var::from_vec(init(12 * hidden, 0.5), (12, hidden), &device)?,
+            b1: Var::from_vec(init(hidden, 0.1), hidden, &device)?,
+            w2: Var::from_vec(init(hidden * dim, 0.5), (hidden, dim), &device)?,
+            running: Var::zeros(hidden, DType::F32, &device)?,
+            n_cells,
+            device,
+        })
+    }
+
+    fn features(&self, cells: &Tensor) -> candle_core::Result<Tensor> {
+        cells
+            .broadcast_matmul(self.w1.as_tensor())?
+            .broadcast_add(self.b1.as_tensor())?
+            .relu()
+    }
+}
+
+impl TrainableModel for Tiny {
+    fn trainable_vars(&self) -> Vec<(String, Var)> {
+        vec![
+            ("w1".into(), self.w1.clone()),
+            ("b1".into(), self.b1.clone()),
+            ("w2".into(), self.w2.clone()),
+        ]
+    }
+
+    fn state_vars(&self) -> Vec<(String, Var)> {
+        let mut v = self.trainable_vars();
+        v.push(("running".into(), self.running.clone()));
+        v
+    }
+
+    fn forward_train(&self, cells: &Tensor, step_key: u64) -> ndt_net::train::Result<Tensor> {
+        let f = self.features(cells)?;
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(0xD0 ^ step_key.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mask: Vec<f32> = (0..f.elem_count())
+            .map(|_| {
+                if rng.random::<f32>() < 0.1 {
+                    0.0
+                } else {
+                    1.0 / 0.9
+                }
+            })
+            .collect();
+        let mask = Tensor::from_vec(mask, f.shape(), &self.device)?;
+        let f = (f * mask)?;
+        let g = f.mean(1)?; // [B, h]
+        let batch_mean = g.mean_keepdim(0)?;
+        let new_running =
+            ((self.running.as_tensor() * 0.9)? + (batch_mean.squeeze(0)?.detach() * 0.1)?)?;
+        self.running.set(&new_running)?;
+        Ok(g.broadcast_sub(&batch_mean)?.matmul(self.w2.as_tensor())?)
+    }
+
+    fn forward_eval(&self, cells: &Tensor) -> ndt_net::train::Result<Tensor> {
+        let g = self.features(cells)?.mean(1)?;
+        Ok(g.broadcast_sub(self.running.as_tensor())?
+            .matmul(self.w2.as_tensor())?)
+    }
+
+    fn device(&self) -> &Device {
+        &self.device
+    }
+
+    fn n_cells(&self) -> usize {
+        self.n_cells
+    }
+
+    fn save_weights(&self, path: &Path) -> ndt_net::train::Result<()> {
+        let map: std::collections::HashMap<String, Tensor> = self
+            .state_vars()
+            .into_iter()
+            .map(|(n, v)| (n, v.as_tensor().clone()))
+            .collect();
+        candle_core::safetensors::save(&map, path)?;
+        Ok(())
+    }
+}
+
+/// `places` places on a 30 m grid, `visits` noisy visits of each: a place's visits share a base
+/// cloud, so they are positives of each other and learnable.
+fn places(
+    n_places: usize,
+    visits: usize,
+    n_cells: usize,
+    noise: f32,
+) -> Result<InMemorySource, TrainError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let (mut clouds, mut pos) = (Vec::new(), Vec::new());
+    let side = (n_places as f64).sqrt().ceil() as usize;
+    for p in 0..n_places {
+        let base: Vec<f32> = (0..n_cells * 12)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        for _ in 0..visits {
+            clouds.push(
+                base.iter()
+                    .map(|&x| x + rng.random_range(-noise..noise))
+                    .collect(),
+            );
+            pos.push([(p % side) as f64 * 30.0, (p / side) as f64 * 30.0]);
+        }
+    }
+    InMemorySource::from_positions(n_cells, clouds, &pos, 10.0, 50.0)
+}
+
+fn small_config() -> TrainConfig {
+    let mut c = TrainConfig::default();
+    c.batch.negatives_per_query = 4;
+    c.optimizer.lr = 1e-2;
+    c.epochs = 3;
+    c.max_steps_per_epoch = Some(4);
+    c.schedule.milestones = vec![2];
+    c.mining.start_epoch = Some(1);
+    c.mining.refresh_every_steps = 3;
+    c.mining.sample_negatives = 6;
+    c.mining.hard_negatives = 2;
+    c.mining.cache_batch = 5;
+    c.augment.enabled = true;
+    c.checkpoint.every_steps = 2;
+    c
+}
+
+fn state_bits(model: &dyn TrainableModel) -> Result<Vec<(String, Vec<u32>)>, candle_core::Error> {
+    let mut out = Vec::new();
+    for (name, var) in model.state_vars() {
+        let v = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+        out.push((name, v.iter().map(|x| x.to_bits()).collect()));
+    }
+    Ok(out)
+}
+
+fn step_losses(dir: &Path) -> Result<Vec<(usize, u64)>, TrainError> {
+    Ok(read_metrics(&dir.join("metrics.jsonl"))?
+        .into_iter()
+        .filter_map(|r| match r {
+            Record::Step(s) => Some((s.global_step, s.loss.to_bits())),
+            Record::Epoch(_) => None,
+        })
+        .collect())
+}
+
+/// A toy score: AR@1 = share of clouds whose nearest other cloud is a positive.
+fn nearest_is_positive(source: &InMemorySource, d: &Descriptors) -> ValidationScore {
+    let n = d.len();
+    let mut hits = 0;
+    for i in 0..n {
+        let best = (0..n)
+            .filter(|&j| j != i)
+            .min_by(|&a, &b| d.sq_distance(i, a).total_cmp(&d.sq_distance(i, b)))
+            .unwrap_or(i);
+        hits += usize::from(source.positives[i].contains(&best));
+    }
+    let r = 100.0 * hits as f64 / n as f64;
+    ValidationScore {
+        recall_at_1: r,
+        recall_at_1_percent: r,
+    }
+}
+
+#[test]
+fn interrupted_and_resumed_run_is_bit_identical() -> TestResult {
+    let source = places(8, 3, 6, 0.05)?;
+    let config = small_config();
+    let tmp = tempfile::tempdir()?;
+
+    let full_dir = tmp.path().join("full");
+    let full = Tiny::new(6, 8, 4, 1)?;
+    let summary = train(
+        &full,
+        &source,
+        None,
+        &config,
+        &RunOptions::new(&full_dir),
+        &mut ndt_net::train::NoObserver,
+    )?;
+    assert!(summary.finished);
+    assert_eq!(summary.global_step, 12);
+
+    // Interrupted twice: at the end of epoch 0 (before its epoch record) and in the middle of a
+    // mining segment of epoch 1 (the latent cache comes from the checkpoint); resumed with a
+    // different prefetch depth.
+    let dir = tmp.path().join("interrupted");
+    let mut stops = vec![Some(4), Some(2), None];
+    let mut resume = false;
+    let mut last = None;
+    for (i, stop) in stops.drain(..).enumerate() {
+        let model = Tiny::new(6, 8, 4, 1)?; // a fresh process: weights come from the checkpoint
+        let mut c = config.clone();
+        c.loader.prefetch = 1 + 2 * i;
+        let opts = RunOptions {
+            resume,
+            stop_after_steps: stop,
+            ..RunOptions::new(&dir)
+        };
+        let s = train(
+            &model,
+            &source,
+            None,
+            &c,
+            &opts,
+            &mut ndt_net::train::NoObserver,
+        )?;
+        assert_eq!(s.finished, stop.is_none());
+        if i == 1 {
+            let st = read_state(&dir.join("checkpoints/latest.safetensors"))?;
+            assert_eq!((st.epoch, st.step, st.global_step), (1, 2, 6));
+            assert!(st.has_latent_cache);
+        }
+        resume = true;
+        last = Some(model);
+    }
+    let resumed = last.expect("ran");
+    assert_eq!(
+        state_bits(&full)?,
+        state_bits(&resumed)?,
+        "weights and buffers differ"
+    );
+    let a = step_losses(&full_dir)?;
+    assert_eq!(a.len(), 12);
+    assert_eq!(
+        a,
+        step_losses(&dir)?,
+        "the metrics of the resumed run differ"
+    );
+    assert_eq!(
+        std::fs::read(full_dir.join("weights.safetensors"))?,
+        std::fs::read(dir.join("weights.safetensors"))?
+    );
+
+    // Resuming a finished run changes nothing; a fresh run in a used directory is refused; a
+    // different config is refused.
+    let opts = RunOptions {
+        resume: true,
+        ..RunOptions::new(&dir)
+    };
+    let again = Tiny::new(6, 8, 4, 1)?;
+    assert!(
+        train(
+            &again,
+            &source,
+            None,
+            &config,
+            &opts,
+            &mut ndt_net::train::NoObserver
+        )?
+        .finished
+    );
+    assert_eq!(state_bits(&again)?, state_bits(&full)?);
+    let err = train(
+        &again,
+        &source,
+        None,
+        &config,
+        &RunOptions::new(&dir),
+        &mut ndt_net::train::NoObserver,
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string().contains("already holds a checkpoint"),
+        "{err}"
+    );
+    let mut other = config.clone();
+    other.optimizer.lr = 1e-3;
+    let err = train(
+        &again,
+        &source,
+        None,
+        &other,
+        &opts,
+        &mut ndt_net::train::NoObserver,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("different config"), "{err}");
+    Ok(())
+}
+
+/// Mean eval-mode loss over the steps of epoch 0's plan.
+fn eval_loss(
+    model: &dyn TrainableModel,
+    source: &InMemorySource,
+    config: &TrainConfig,
+) -> Result<f64, Box<dyn std::error::Error>> {
+    let epoch = plan_epoch(source, config, 0);
+    let mut sum = 0.0;
+    for step in 0..epoch.steps {
+        let plan = plan_step(source, config, &epoch, step, None);
+        let items = plan.items();
+        let cells = load_batch(source, &items, |_, _| {})?;
+        let x = Tensor::from_vec(cells, (items.len(), source.n_cells(), 12), &Device::Cpu)?;
+        let d = model.forward_eval(&x)?;
+        sum += f64::from(batch_loss(&d, &config.batch, &config.loss)?.to_scalar::<f32>()?);
+    }
+    Ok(sum / epoch.steps as f64)
+}
+
+#[test]
+fn a_few_steps_lower_the_loss_and_validation_is_recorded() -> TestResult {
+    let source = places(12, 3, 6, 0.3)?;
+    let mut config = small_config();
+    config.epochs = 4;
+    config.max_steps_per_epoch = None;
+    config.augment.enabled = false;
+    config.mining.start_epoch = None;
+    let model = Tiny::new(6, 16, 8, 2)?;
+    let before = eval_loss(&model, &source, &config)?;
+    let dir = tempfile::tempdir()?;
+    let validation = Validation {
+        clouds: &source,
+        score: Box::new(|d: &Descriptors| Ok(nearest_is_positive(&source, d))),
+    };
+    let summary = train(
+        &model,
+        &source,
+        Some(validation),
+        &config,
+        &RunOptions::new(dir.path()),
+        &mut ndt_net::train::NoObserver,
+    )?;
+    let after = eval_loss(&model, &source, &config)?;
+    assert!(
+        summary.finished && summary.global_step == 4 * 18,
+        "{summary:?}"
+    );
+    assert!(after < 0.5 * before, "loss {before} -> {after}");
+    let epochs: Vec<_> = read_metrics(&dir.path().join("metrics.jsonl"))?
+        .into_iter()
+        .filter_map(|r| {
+            if let Record::Epoch(e) = r {
+                Some(e)
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert_eq!(epochs.len(), 4);
+    assert!(epochs.iter().all(|e| e.recall_at_1.is_some()));
+    assert!(epochs[3].mean_loss < epochs[0].mean_loss);
+    for f in [
+        "config.toml",
+        "metrics.jsonl",
+        "plot.png",
+        "weights.safetensors",
+        "summary.json",
+        "checkpoints/latest.safetensors",
+    ] {
+        assert!(dir.path().join(f).is_file(), "{f} missing");
+    }
+    let png = std::fs::read(dir.path().join("plot.png"))?;
+    assert_eq!(&png[1..4], b"PNG");
+    Ok(())
+}
+
+#[test]
+fn triplet_loss_and_sgd_also_train() -> TestResult {
+    let source = places(12, 3, 6, 0.3)?;
+    let mut config = small_config();
+    config.loss.kind = LossKind::Triplet;
+    config.batch.other_negative = false;
+    config.optimizer.kind = OptimizerKind::Sgd;
+    config.optimizer.lr = 0.05;
+    config.epochs = 4;
+    config.max_steps_per_epoch = None;
+    config.mining.start_epoch = None;
+    config.augment.enabled = false;
+    let model = Tiny::new(6, 16, 8, 2)?;
+    let before = eval_loss(&model, &source, &config)?;
+    let dir = tempfile::tempdir()?;
+    train(
+        &model,
+        &source,
+        None,
+        &config,
+        &RunOptions::new(dir.path()),
+        &mut ndt_net::train::NoObserver,
+    )?;
+    let after = eval_loss(&model, &source, &config)?;
+    assert!(after < 0.5 * before, "loss {before} -> {after}");
+    Ok(())
+}
+
+#[derive(Default)]
+struct Messages(Vec<String>);
+
+impl TrainObserver for Messages {
+    fn message(&mut self, text: &str) {
+        self.0.push(text.to_string());
+    }
+}
+
+#[test]
+fn the_real_network_trains_every_parameter_and_reloads() -> TestResult {
+    let net_cfg = NetConfig {
+        n_cells: 8,
+        d_model: 16,
+        heads: 2,
+        feed_forward: 32,
+        layers: 1,
+        emb_dims: 16,
+        clusters: 4,
+        output_dim: 8,
+        ..NetConfig::paper()
+    };
+    let net = NdtTransformer::new(net_cfg, &Device::Cpu)?;
+    let mut source = places(8, 3, 8, 0.05)?;
+    for c in &mut source.clouds {
+        for cell in c.chunks_mut(12) {
+            for x in &mut cell[3..] {
+                *x *= 1e-3; // covariances in the scale the network expects before cov_scale
+            }
+        }
+    }
+    let mut config = small_config();
+    config.epochs = 1;
+    config.max_steps_per_epoch = Some(2);
+    config.optimizer.lr = 1e-3;
+    let before: Vec<f32> = net.named_tensors()["net_vlad.hidden1_weights"]
+        .as_tensor()
+        .flatten_all()?
+        .to_vec1()?;
+    let dir = tempfile::tempdir()?;
+    let mut messages = Messages::default();
+    let summary = train(
+        &net,
+        &source,
+        None,
+        &config,
+        &RunOptions::new(dir.path()),
+        &mut messages,
+    )?;
+    assert!(summary.finished && summary.global_step == 2);
+    assert!(
+        summary.last_loss.is_some_and(|l| l.is_finite() && l > 0.0),
+        "{summary:?}"
+    );
+    assert!(
+        !messages.0.iter().any(|m| m.contains("no gradient")),
+        "{:?}",
+        messages.0
+    );
+    let after: Vec<f32> = net.named_tensors()["net_vlad.hidden1_weights"]
+        .as_tensor()
+        .flatten_all()?
+        .to_vec1()?;
+    assert_ne!(before, after);
+    let reloaded = NdtTransformer::load(dir.path().join("weights.safetensors"), &Device::Cpu)?;
+    let x = Tensor::from_vec(source.clouds[0].clone(), (1, 8, 12), &Device::Cpu)?;
+    let a = net.forward_t(&x, false)?.flatten_all()?.to_vec1::<f32>()?;
+    let b = reloaded
+        .forward_t(&x, false)?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
+    assert_eq!(a, b);
+    Ok(())
+}
+
+#[test]
+fn checkpoint_round_trips_model_optimizer_and_cache() -> TestResult {
+    use ndt_net::train::{
+        Optimizer, OptimizerConfig, TrainState, load_checkpoint, save_checkpoint,
+    };
+    let source = places(4, 3, 6, 0.05)?;
+    let x = Tensor::from_vec(
+        load_batch(&source, &[0, 1, 2, 3], |_, _| {})?,
+        (4, 6, 12),
+        &Device::Cpu,
+    )?;
+    let step =
+        |m: &Tiny, opt: &mut Optimizer, key: u64| -> Result<(), Box<dyn std::error::Error>> {
+            let loss = m.forward_train(&x, key)?.sqr()?.sum_all()?;
+            opt.step(&loss.backward()?, 1e-2)?;
+            Ok(())
+        };
+    let a = Tiny::new(6, 8, 4, 3)?;
+    let mut opt_a = Optimizer::new(a.trainable_vars(), &OptimizerConfig::default(), true)?;
+    for k in 0..3 {
+        step(&a, &mut opt_a, k)?;
+    }
+    let cache = Descriptors {
+        dim: 2,
+        rows: vec![0.5, -1.0, 2.0, 3.5, 1e-7, 9.0],
+    };
+    let mut state = TrainState::fresh(42, 1e-5);
+    (state.epoch, state.step, state.global_step) = (2, 5, 17);
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("ck.safetensors");
+    save_checkpoint(&path, &a, &opt_a, &state, Some(&cache))?;
+
+    let b = Tiny::new(6, 8, 4, 99)?; // different weights, fresh moments
+    let mut opt_b = Optimizer::new(b.trainable_vars(), &OptimizerConfig::default(), false)?;
+    let (state_b, cache_b) = load_checkpoint(&path, &b, &mut opt_b)?;
+    assert_eq!(
+        (state_b.epoch, state_b.step, state_b.global_step),
+        (2, 5, 17)
+    );
+    assert_eq!(
+        state_b
+            .optimizer_steps
+            .values()
+            .copied()
+            .collect::<Vec<_>>(),
+        vec![3, 3, 3]
+    );
+    assert_eq!(cache_b.as_ref(), Some(&cache));
+    assert_eq!(state_bits(&a)?, state_bits(&b)?);
+    // One more step from the restored state matches (moments and step counts restored; the
+    // fused and tensor optimiser paths agree to rounding).
+    step(&a, &mut opt_a, 3)?;
+    step(&b, &mut opt_b, 3)?;
+    for ((n, va), (_, vb)) in a.state_vars().iter().zip(b.state_vars().iter()) {
+        let (va, vb) = (
+            va.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+            vb.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+        );
+        for (x, y) in va.iter().zip(&vb) {
+            assert!((x - y).abs() <= 1e-6 * (1.0 + x.abs()), "{n}: {x} vs {y}");
+        }
+    }
+    // A truncated file is an error naming the file.
+    let bytes = std::fs::read(&path)?;
+    std::fs::write(&path, &bytes[..bytes.len() / 2])?;
+    let err = load_checkpoint(&path, &b, &mut opt_b)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("ck.safetensors"), "{err}");
+    Ok(())
+}

@@ -239,14 +239,17 @@ fn torch_sgd(p0: f64, grads: &[f64], lr: f64, momentum: f64) -> f64 {
     p
 }
 
-/// Runs `steps` optimiser steps on `loss = sum(c * p)` for a [n] parameter with per-element
-/// gradient `c_t` varying per step; returns the final parameter and the per-step gradients.
+/// Final parameter, per-step gradients, initial parameter.
+type OptimizerRun = (Vec<f32>, Vec<Vec<f64>>, Vec<f32>);
+
+/// Runs 5 optimiser steps on `loss = sum(c_t * p)` for a `[n]` parameter with a gradient `c_t`
+/// varying per step.
 fn run_optimizer(
     kind: OptimizerKind,
     fused: bool,
     wd: f64,
     n: usize,
-) -> Result<(Vec<f32>, Vec<Vec<f64>>, Vec<f32>), Box<dyn std::error::Error>> {
+) -> Result<OptimizerRun, Box<dyn std::error::Error>> {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let p0: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
     let var = Var::from_vec(p0.clone(), n, &Device::Cpu)?;

@@ -35,36 +35,45 @@ impl Default for EvalOptions {
 
 /// Builds the evaluation sets from the evaluation runs' test places (in run order).
 pub fn eval_sets(runs: &[RunPlaces], options: &EvalOptions) -> EvalSets {
-    let radius = options.true_neighbour_radius_m;
-    let indices: Vec<RadiusIndex> = runs
-        .iter()
-        .map(|r| {
-            let pos = r.places.iter().map(|p| [p.northing, p.easting]).collect();
-            RadiusIndex::new(pos, radius.max(1e-9))
-        })
-        .collect();
     let mut sets = EvalSets {
         run_names: runs.iter().map(|r| r.run.clone()).collect(),
         databases: runs.iter().map(|r| r.places.clone()).collect(),
-        queries: Vec::new(),
-    };
-    for (n, run) in runs.iter().enumerate() {
-        let queries = run
-            .places
+        queries: runs
             .iter()
-            .filter(|p| in_test_region(p.northing, p.easting))
-            .map(|p| {
-                let true_neighbours: BTreeMap<usize, Vec<usize>> = (0..runs.len())
-                    .filter(|&m| m != n)
-                    .map(|m| (m, indices[m].within([p.northing, p.easting], radius)))
-                    .collect();
-                EvalQuery {
-                    place: p.clone(),
-                    true_neighbours,
-                }
+            .map(|r| {
+                r.places
+                    .iter()
+                    .filter(|p| in_test_region(p.northing, p.easting))
+                    .map(|p| EvalQuery {
+                        place: p.clone(),
+                        true_neighbours: BTreeMap::new(),
+                    })
+                    .collect()
             })
-            .collect();
-        sets.queries.push(queries);
-    }
+            .collect(),
+    };
+    assign_true_neighbours(&mut sets, options.true_neighbour_radius_m);
     sets
+}
+
+/// (Re)computes every query's true neighbours from the positions: for query run `n` and every
+/// database run `m != n`, the database indices within `radius_m` (boundary included), ascending.
+pub fn assign_true_neighbours(sets: &mut EvalSets, radius_m: f64) {
+    let indices: Vec<RadiusIndex> = sets
+        .databases
+        .iter()
+        .map(|db| {
+            let pos = db.iter().map(|p| [p.northing, p.easting]).collect();
+            RadiusIndex::new(pos, radius_m.max(1e-9))
+        })
+        .collect();
+    for (n, queries) in sets.queries.iter_mut().enumerate() {
+        for q in queries {
+            let at = [q.place.northing, q.place.easting];
+            q.true_neighbours = (0..indices.len())
+                .filter(|&m| m != n)
+                .map(|m| (m, indices[m].within(at, radius_m)))
+                .collect();
+        }
+    }
 }

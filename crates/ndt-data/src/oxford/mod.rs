@@ -2,18 +2,33 @@
 //! training tuples and evaluation sets, NDT cells for every submap, and dense submaps from raw
 //! RobotCar runs.
 
+mod cellfiles;
+mod cells;
 mod eval_sets;
 mod layout;
+mod manifest;
 mod neighbours;
+mod official;
+mod pipeline;
+mod prepared;
 pub mod raw;
 mod regions;
 mod report;
 mod runs;
 mod tuples;
 
-pub use eval_sets::{EvalOptions, eval_sets};
+pub use cells::{CellJob, CellsReport, generate_cells};
+pub use eval_sets::{EvalOptions, assign_true_neighbours, eval_sets};
 pub use layout::{
     BenchmarkLayout, Location, PlaceNaming, SubmapSet, read_locations_csv, write_locations_csv,
+};
+pub use manifest::{
+    CellsLocation, CellsMode, Counts, Inputs, MANIFEST_FORMAT, MANIFEST_VERSION, Manifest, Settings,
+};
+pub use official::{CellCountPolicy, OfficialCellsReport, WrongCount, check_official_cells};
+pub use pipeline::{PrepareOptions, PrepareReport, is_prepared, prepare};
+pub use prepared::{
+    CELLS_DIR, DENSE_DIR, EVALUATION_FILE, MANIFEST_FILE, PICKLES_DIR, Prepared, TRAINING_FILE,
 };
 pub use regions::{TEST_REGION_CENTRES, TEST_REGION_HALF_WIDTH_M, in_test_region};
 pub use report::{BadInput, Skipped, apply_policy};

@@ -43,7 +43,7 @@ pub fn remove_ground(points: &[Point3<f64>], config: &GroundConfig, seed: u64) -
         );
         let normal = (points[j] - points[i]).cross(&(points[k] - points[i]));
         let norm = normal.norm();
-        if !(norm > 1e-12) {
+        if norm.is_nan() || norm <= 1e-12 {
             continue;
         }
         let normal = normal / norm;

@@ -57,7 +57,7 @@ pub fn read_scan(path: &Path) -> Result<Vec<[f64; 2]>, DataError> {
         path: path.to_path_buf(),
         source,
     })?;
-    if bytes.len() % 24 != 0 {
+    if !bytes.len().is_multiple_of(24) {
         return Err(DataError::Truncated {
             path: path.to_path_buf(),
             message: format!(

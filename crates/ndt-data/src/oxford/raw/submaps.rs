@@ -87,6 +87,9 @@ pub struct RawRun {
     pub dir: PathBuf,
 }
 
+/// A submap, or the reason it was discarded (too few points), or a bad input.
+type BuiltSubmap = Result<Result<DenseSubmap, String>, DataError>;
+
 struct PosedScan {
     stamp: ScanStamp,
     world_from_ins: Isometry3<f64>,
@@ -182,7 +185,7 @@ impl RawRun {
         let scans = self.posed_scans(config, policy, skipped)?;
         let segments = segments(&scans, set, config);
         let ins_from_lidar = extrinsics.ins_from_lms_front();
-        let built: Vec<(PathBuf, Result<Result<DenseSubmap, String>, DataError>)> = segments
+        let built: Vec<(PathBuf, BuiltSubmap)> = segments
             .par_iter()
             .map(|seg| {
                 let first = &scans[seg.start];
@@ -214,7 +217,7 @@ impl RawRun {
         scans: &[PosedScan],
         ins_from_lidar: Isometry3<f64>,
         config: &DenseSubmapConfig,
-    ) -> Result<Result<DenseSubmap, String>, DataError> {
+    ) -> BuiltSubmap {
         let origin = scans[0].world_from_ins;
         let submap_from_world = origin.inverse();
         let mut points = Vec::new();

@@ -388,7 +388,7 @@ fn batches_respect_the_tuple_rules_and_are_deterministic() -> TestResult {
             assert_eq!(t.positives.len(), 2);
             assert_eq!(t.negatives.len(), 6);
             let pos: BTreeSet<_> = source.positives(t.query).iter().collect();
-            let neg: BTreeSet<_> = source.negatives(t.query).iter().collect();
+            let neg: BTreeSet<usize> = source.negatives(t.query).iter().copied().collect();
             assert!(t.positives.iter().all(|p| pos.contains(p)));
             assert!(t.negatives.iter().all(|n| neg.contains(n)));
             assert_eq!(

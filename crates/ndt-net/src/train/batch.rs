@@ -86,7 +86,7 @@ pub fn plan_epoch(source: &dyn TrainingSource, config: &TrainConfig, epoch: usiz
     for item in 0..source.len() {
         if source.positives(item).len() < b.positives_per_query {
             few_pos += 1;
-        } else if source.negatives(item).len() < b.negatives_per_query {
+        } else if source.negative_count(item) < b.negatives_per_query {
             few_neg += 1;
         } else {
             order.push(item);
@@ -158,7 +158,7 @@ fn plan_tuple<R: Rng>(
     let all_negatives = source.negatives(query);
     let (negatives, hard) = match cache {
         Some(cache) if config.mining.hard_negatives > 0 => {
-            let pool = sample(rng, all_negatives, config.mining.sample_negatives);
+            let pool = sample(rng, &all_negatives, config.mining.sample_negatives);
             let mut negs = cache.nearest(query, &pool, config.mining.hard_negatives);
             let hard = negs.len();
             let chosen: BTreeSet<usize> = negs.iter().copied().collect();
@@ -170,7 +170,7 @@ fn plan_tuple<R: Rng>(
             negs.extend(sample(rng, &rest, b.negatives_per_query - hard));
             (negs, hard)
         }
-        _ => (sample(rng, all_negatives, b.negatives_per_query), 0),
+        _ => (sample(rng, &all_negatives, b.negatives_per_query), 0),
     };
     let other_negative = if b.other_negative {
         let mut excluded: BTreeSet<usize> = BTreeSet::new();

@@ -4,6 +4,8 @@
 //! Cells are raw NDT cells `[n_cells, 12]` = `[mu (3) | C row-major (9)]`, f32, in the frame of
 //! the prepared dataset; any covariance scaling (`cov_scale`) is the model's business.
 
+use std::borrow::Cow;
+
 use super::error::{Result, TrainError};
 
 /// A list of clouds that can be loaded by index (thread-safe: loading runs on rayon threads).
@@ -29,8 +31,14 @@ pub trait TrainingSource: CloudSource {
     /// Indices of the positives of `item` (within 10 m, itself excluded).
     fn positives(&self, item: usize) -> &[usize];
 
-    /// Indices of the negatives of `item` (beyond 50 m).
-    fn negatives(&self, item: usize) -> &[usize];
+    /// Indices of the negatives of `item` (beyond 50 m). Borrowed when stored,
+    /// computed when the set is stored compactly (e.g. as the complement of a "near" list).
+    fn negatives(&self, item: usize) -> Cow<'_, [usize]>;
+
+    /// Number of negatives of `item` (override when cheaper than building the list).
+    fn negative_count(&self, item: usize) -> usize {
+        self.negatives(item).len()
+    }
 }
 
 /// A source held in memory.
@@ -119,7 +127,7 @@ impl TrainingSource for InMemorySource {
         self.positives.get(item).map_or(&[], Vec::as_slice)
     }
 
-    fn negatives(&self, item: usize) -> &[usize] {
-        self.negatives.get(item).map_or(&[], Vec::as_slice)
+    fn negatives(&self, item: usize) -> Cow<'_, [usize]> {
+        Cow::Borrowed(self.negatives.get(item).map_or(&[], Vec::as_slice))
     }
 }

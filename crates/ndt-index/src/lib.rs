@@ -1,2 +1,53 @@
 //! `ndt-index`: a descriptor database (rows of f32 plus place metadata) and exact k-nearest
 //! retrieval by batched matrix products, with a KD-tree backend as an option.
+//!
+//! - [`Descriptors`]: a `[rows, dim]` matrix of finite f32 (npy on disk, memory-mapped).
+//! - [`DescriptorDb`]: descriptors plus [`PlaceMeta`] per row, saved as a directory that numpy
+//!   can read (`descriptors.npy` + `places.json`), with incremental [`DescriptorDb::add`].
+//! - Search ([`DescriptorDb::search`], [`search_exact`]): exact top-k Euclidean neighbours,
+//!   ties broken by the lower index; [`Backend::Exact`] (batched GEMM) or [`Backend::KdTree`]
+//!   (kiddo) give identical results. [`DescriptorDb::search_near`] restricts to places within
+//!   a radius in metres of a position.
+//!
+//! ```
+//! use ndt_index::{Backend, DescriptorDb, Descriptors, PlaceMeta};
+//! let mut db = DescriptorDb::new(2);
+//! let place = |file: &str, northing_m| PlaceMeta { run: "r".into(), file: file.into(),
+//!     timestamp: 0, northing_m, easting_m: 0.0 };
+//! db.add(&Descriptors::from_vec(vec![0.0, 0.0, 1.0, 1.0], 2, "rows")?,
+//!        vec![place("a", 0.0), place("b", 10.0)])?;
+//! let q = Descriptors::from_vec(vec![0.9, 1.0], 2, "query")?;
+//! let hits = db.search(&q, 1, Backend::Exact)?;
+//! assert_eq!(hits[0][0].index, 1);
+//! # Ok::<(), ndt_index::IndexError>(())
+//! ```
+
+mod db;
+mod descriptors;
+mod error;
+pub mod exact;
+mod kdtree;
+mod npy;
+
+pub use db::{Backend, DescriptorDb, PlaceMeta};
+pub use descriptors::Descriptors;
+pub use error::IndexError;
+pub use exact::{brute_force, search as search_exact, squared_distance};
+pub use kdtree::{KD_TREE_DIMS, KdTreeIndex};
+
+/// One search result: a database row and its squared Euclidean distance to the query
+/// (computed by [`squared_distance`], f64).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Neighbour {
+    /// Row index in the database.
+    pub index: usize,
+    /// Squared Euclidean distance, descriptor units squared.
+    pub squared_distance: f64,
+}
+
+impl Neighbour {
+    /// The Euclidean distance.
+    pub fn distance(&self) -> f64 {
+        self.squared_distance.sqrt()
+    }
+}

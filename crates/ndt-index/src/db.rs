@@ -1,0 +1,286 @@
+//! [`DescriptorDb`]: descriptors with place metadata, its on-disk format and its searches.
+//!
+//! On disk a database is a directory:
+//! - `descriptors.npy`: `<f4` `[n, dim]` C order (`np.load` reads it; memory-mapped on load);
+//! - `places.json`: `{"format": "ndt-descriptor-db", "version": 1, "dim": dim, "places": [
+//!   {"run", "file", "timestamp", "northing_m", "easting_m"}, ...]}`, row `i` describing
+//!   descriptor row `i`.
+//!
+//! Each file is written atomically (temp file + rename), the matrix first; loading checks that
+//! both agree on the row count and dimension, so an interrupted save is an error, never a
+//! silent mismatch.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use rayon::prelude::*;
+
+use crate::exact::{self, finish, squared_distance};
+use crate::{Descriptors, IndexError, KdTreeIndex, Neighbour};
+
+/// Where a descriptor comes from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PlaceMeta {
+    /// Run (folder) name.
+    pub run: String,
+    /// Submap path relative to the benchmark root.
+    pub file: String,
+    /// Timestamp of the submap, microseconds since the Unix epoch (as the Oxford file names);
+    /// 0 when unknown.
+    pub timestamp: i64,
+    /// UTM northing, metres.
+    pub northing_m: f64,
+    /// UTM easting, metres.
+    pub easting_m: f64,
+}
+
+/// The search backend. Both return identical results (exact top k, ties by lower index).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Backend {
+    /// Batched matrix products plus partial selection (the default; fastest at 256-d).
+    #[default]
+    Exact,
+    /// kiddo KD-tree (dimensions in [`crate::KD_TREE_DIMS`] only).
+    KdTree,
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PlacesFile {
+    format: String,
+    version: u32,
+    dim: usize,
+    places: Vec<PlaceMeta>,
+}
+
+const FORMAT: &str = "ndt-descriptor-db";
+
+/// Descriptors (`[n, dim]`) and one [`PlaceMeta`] per row.
+#[derive(Debug)]
+pub struct DescriptorDb {
+    descriptors: Descriptors,
+    places: Vec<PlaceMeta>,
+    kd_tree: OnceLock<Result<KdTreeIndex, String>>,
+}
+
+fn check_query(q: &Descriptors, dim: usize) -> Result<(), IndexError> {
+    if q.dim() != dim && !q.is_empty() {
+        return Err(IndexError::DimensionMismatch {
+            context: "query vs database".into(),
+            expected: dim,
+            found: q.dim(),
+        });
+    }
+    Ok(())
+}
+
+impl DescriptorDb {
+    /// An empty database of `dim`-dimensional descriptors.
+    pub fn new(dim: usize) -> Self {
+        DescriptorDb {
+            descriptors: Descriptors::empty(dim),
+            places: Vec::new(),
+            kd_tree: OnceLock::new(),
+        }
+    }
+
+    /// A database from descriptors and their places (one per row).
+    pub fn from_parts(
+        descriptors: Descriptors,
+        places: Vec<PlaceMeta>,
+    ) -> Result<Self, IndexError> {
+        descriptors.expect_rows(places.len(), "descriptors vs places")?;
+        Ok(DescriptorDb {
+            descriptors,
+            places,
+            kd_tree: OnceLock::new(),
+        })
+    }
+
+    /// Appends rows and their places (one per row).
+    pub fn add(&mut self, rows: &Descriptors, places: Vec<PlaceMeta>) -> Result<(), IndexError> {
+        rows.expect_rows(places.len(), "added descriptors vs places")?;
+        if rows.is_empty() {
+            return Ok(());
+        }
+        if self.descriptors.is_empty()
+            && self.descriptors.dim() != rows.dim()
+            && self.places.is_empty()
+        {
+            self.descriptors = Descriptors::empty(rows.dim());
+        }
+        if rows.dim() != self.dim() {
+            return Err(IndexError::DimensionMismatch {
+                context: "added descriptors vs database".into(),
+                expected: self.dim(),
+                found: rows.dim(),
+            });
+        }
+        self.descriptors
+            .extend(rows.as_slice(), "added descriptors")?;
+        self.places.extend(places);
+        self.kd_tree = OnceLock::new();
+        Ok(())
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.places.len()
+    }
+
+    /// Whether the database is empty.
+    pub fn is_empty(&self) -> bool {
+        self.places.is_empty()
+    }
+
+    /// Descriptor dimension.
+    pub fn dim(&self) -> usize {
+        self.descriptors.dim()
+    }
+
+    /// The descriptors.
+    pub fn descriptors(&self) -> &Descriptors {
+        &self.descriptors
+    }
+
+    /// The places, one per row.
+    pub fn places(&self) -> &[PlaceMeta] {
+        &self.places
+    }
+
+    /// Saves to directory `dir` (created if needed): `descriptors.npy` then `places.json`,
+    /// each atomically.
+    pub fn save(&self, dir: &Path) -> Result<(), IndexError> {
+        self.descriptors.write_npy(&dir.join("descriptors.npy"))?;
+        let file = PlacesFile {
+            format: FORMAT.into(),
+            version: 1,
+            dim: self.dim(),
+            places: self.places.clone(),
+        };
+        let json = serde_json::to_vec_pretty(&file).map_err(|e| IndexError::Format {
+            path: dir.join("places.json"),
+            message: e.to_string(),
+        })?;
+        Ok(ndt_data::atomic::write_atomic(
+            &dir.join("places.json"),
+            &json,
+        )?)
+    }
+
+    /// Loads a database saved by [`DescriptorDb::save`]; the matrix is memory-mapped.
+    pub fn load(dir: &Path) -> Result<Self, IndexError> {
+        let npy = dir.join("descriptors.npy");
+        let json_path = dir.join("places.json");
+        let descriptors = Descriptors::read_npy(&npy)?;
+        let bytes = std::fs::read(&json_path).map_err(|source| IndexError::Io {
+            path: json_path.clone(),
+            source,
+        })?;
+        let file: PlacesFile = serde_json::from_slice(&bytes).map_err(|e| IndexError::Format {
+            path: json_path.clone(),
+            message: e.to_string(),
+        })?;
+        if file.format != FORMAT || file.version != 1 {
+            return Err(IndexError::Format {
+                path: json_path,
+                message: format!(
+                    "format {:?} version {}, expected {FORMAT:?} version 1",
+                    file.format, file.version
+                ),
+            });
+        }
+        if file.dim != descriptors.dim() && !descriptors.is_empty() {
+            return Err(IndexError::DimensionMismatch {
+                context: format!("{} vs {}", npy.display(), json_path.display()),
+                expected: file.dim,
+                found: descriptors.dim(),
+            });
+        }
+        descriptors.expect_rows(
+            file.places.len(),
+            &format!("{} vs {}", npy.display(), json_path.display()),
+        )?;
+        let descriptors = if descriptors.is_empty() {
+            Descriptors::empty(file.dim)
+        } else {
+            descriptors
+        };
+        Ok(DescriptorDb {
+            descriptors,
+            places: file.places,
+            kd_tree: OnceLock::new(),
+        })
+    }
+
+    /// The `k` nearest rows of every query row (`queries`: `[m, dim]`), each list sorted by
+    /// (distance, index) and `min(k, len)` long.
+    pub fn search(
+        &self,
+        queries: &Descriptors,
+        k: usize,
+        backend: Backend,
+    ) -> Result<Vec<Vec<Neighbour>>, IndexError> {
+        check_query(queries, self.dim())?;
+        let db = self.descriptors.as_slice();
+        match backend {
+            Backend::Exact => Ok(exact::search(db, queries.as_slice(), self.dim(), k)),
+            Backend::KdTree => {
+                let tree = self
+                    .kd_tree
+                    .get_or_init(|| KdTreeIndex::build(db, self.dim()).map_err(|e| e.to_string()));
+                let tree = match tree {
+                    Ok(t) => t,
+                    Err(_) => {
+                        return Err(IndexError::UnsupportedKdTreeDim {
+                            dim: self.dim(),
+                            supported: crate::KD_TREE_DIMS,
+                        });
+                    }
+                };
+                Ok(queries
+                    .as_slice()
+                    .par_chunks_exact(self.dim().max(1))
+                    .map(|q| tree.search(db, q, k))
+                    .collect())
+            }
+        }
+    }
+
+    /// "Where could I be": the `k` nearest rows to `query` (`[dim]`) among the places within
+    /// `radius_m` metres (inclusive) of (`northing_m`, `easting_m`), sorted by (distance, index).
+    pub fn search_near(
+        &self,
+        query: &[f32],
+        k: usize,
+        northing_m: f64,
+        easting_m: f64,
+        radius_m: f64,
+    ) -> Result<Vec<Neighbour>, IndexError> {
+        if !(radius_m >= 0.0
+            && radius_m.is_finite()
+            && northing_m.is_finite()
+            && easting_m.is_finite())
+        {
+            return Err(IndexError::InvalidSearch(format!(
+                "radius {radius_m} m around ({northing_m}, {easting_m}) must be finite and >= 0"
+            )));
+        }
+        let q = Descriptors::from_vec(query.to_vec(), query.len().max(1), "query")?;
+        check_query(&q, self.dim())?;
+        let r2 = radius_m * radius_m;
+        let cands = self
+            .places
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| {
+                let (dn, de) = (p.northing_m - northing_m, p.easting_m - easting_m);
+                dn * dn + de * de <= r2
+            })
+            .map(|(index, _)| Neighbour {
+                index,
+                squared_distance: squared_distance(query, self.descriptors.row(index)),
+            })
+            .collect();
+        Ok(finish(cands, k))
+    }
+}

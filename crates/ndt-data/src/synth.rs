@@ -1,1 +1,0 @@
-//! The synthetic city benchmark in the Oxford layout.

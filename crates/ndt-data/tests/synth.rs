@@ -1,0 +1,332 @@
+//! The synthetic city on the `tiny` preset: determinism (byte-identical outputs), the Oxford
+//! layouts and formats, and realism (points per submap, shared structure at the same place,
+//! differences between re-visits).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::OnceLock;
+
+use nalgebra::Point3;
+use ndt_data::DataError;
+use ndt_data::synth::{
+    self, BuiltSubmap, City, INS_CSV_HEADER, OXFORD_TEST_HALF_WIDTH_M, OXFORD_TEST_REGIONS,
+    Summary, SynthConfig,
+};
+
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
+    move |source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Every file under `root` (relative path, sorted) with its bytes hashed (FNV-1a 64).
+fn hash_tree(root: &Path) -> Result<BTreeMap<String, (u64, usize)>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).map_err(io(&dir))? {
+            let p = e?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let bytes = std::fs::read(&p).map_err(io(&p))?;
+                let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+                for b in &bytes {
+                    h = (h ^ *b as u64).wrapping_mul(0x100_0000_01b3);
+                }
+                out.insert(
+                    p.strip_prefix(root)?.to_string_lossy().into_owned(),
+                    (h, bytes.len()),
+                );
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A temporary directory, in RAM (`/dev/shm`) when there is one: the generator writes every file
+/// atomically with an fsync, which costs far more on disk than the generation itself.
+fn tempdir() -> tempfile::TempDir {
+    let shm = Path::new("/dev/shm");
+    let dir = if shm.is_dir() {
+        tempfile::tempdir_in(shm)
+    } else {
+        tempfile::tempdir()
+    };
+    dir.expect("temporary directory")
+}
+
+/// One tiny benchmark shared by the layout tests (generated once per test binary).
+fn tiny() -> &'static (tempfile::TempDir, Summary) {
+    static CELL: OnceLock<(tempfile::TempDir, Summary)> = OnceLock::new();
+    CELL.get_or_init(|| {
+        let dir = tempdir();
+        let summary =
+            synth::generate(&SynthConfig::tiny(1), dir.path(), &|_| {}).expect("generate tiny");
+        (dir, summary)
+    })
+}
+
+fn read_f64(path: &Path) -> Result<Vec<f64>> {
+    let b = std::fs::read(path).map_err(io(path))?;
+    assert_eq!(b.len() % 8, 0, "{}", path.display());
+    Ok(b.chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect())
+}
+
+fn read_csv(path: &Path) -> Result<Vec<(i64, f64, f64)>> {
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("timestamp,northing,easting"),
+        "{}",
+        path.display()
+    );
+    let mut rows = Vec::new();
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!(f.len(), 3, "{l}");
+        assert_eq!(
+            f[1].split('.').nth(1).map(str::len),
+            Some(6),
+            "six decimals: {l}"
+        );
+        rows.push((f[0].parse()?, f[1].parse()?, f[2].parse()?));
+    }
+    Ok(rows)
+}
+
+fn in_test_region(n: f64, e: f64) -> bool {
+    OXFORD_TEST_REGIONS.iter().any(|c| {
+        (n - c[0]).abs() < OXFORD_TEST_HALF_WIDTH_M && (e - c[1]).abs() < OXFORD_TEST_HALF_WIDTH_M
+    })
+}
+
+#[test]
+fn same_seed_gives_byte_identical_output_and_other_seeds_other_cities() -> Result<()> {
+    let (dir, _) = tiny();
+    let again = tempdir();
+    synth::generate(&SynthConfig::tiny(1), again.path(), &|_| {})?;
+    let (a, b) = (hash_tree(dir.path())?, hash_tree(again.path())?);
+    assert!(a.len() > 300, "only {} files", a.len());
+    assert_eq!(a, b, "same seed and preset must give byte-identical files");
+    // Another seed: another city (street jitter, lots, archetypes) and other submaps.
+    let (c1, c2) = (
+        City::generate(&SynthConfig::tiny(1)),
+        City::generate(&SynthConfig::tiny(2)),
+    );
+    assert_ne!(c1.footprints, c2.footprints);
+    assert_ne!(c1.routes[0].points(), c2.routes[0].points());
+    Ok(())
+}
+
+#[test]
+fn layouts_and_formats_follow_oxford() -> Result<()> {
+    let (dir, summary) = tiny();
+    let root = dir.path();
+    assert_eq!(summary.runs.len(), 3);
+    let raw_ext = std::fs::read_to_string(root.join("raw/extrinsics/lms_front.txt"))?;
+    assert_eq!(
+        raw_ext.trim(),
+        "1.7589 0.2268 1.0411 -0.0437 -1.4572 0.0356"
+    );
+    let mut test_inside = 0;
+    let mut train_outside = 0;
+    for run in &summary.runs {
+        // Folder name YYYY-MM-DD-HH-MM-SS.
+        let parts: Vec<&str> = run.name.split('-').collect();
+        assert_eq!(parts.len(), 6, "{}", run.name);
+        assert!(parts.iter().all(|p| p.chars().all(|c| c.is_ascii_digit())));
+        // Raw run.
+        let raw = root.join("raw").join(&run.name);
+        let ins = std::fs::read_to_string(raw.join("gps/ins.csv"))?;
+        let mut lines = ins.lines();
+        assert_eq!(lines.next(), Some(INS_CSV_HEADER));
+        let first: Vec<&str> = lines.next().ok_or("empty ins.csv")?.split(',').collect();
+        assert_eq!(first.len(), 15);
+        let northing: f64 = first[5].parse()?;
+        assert!(
+            (5_734_000.0..5_737_000.0).contains(&northing),
+            "northing {northing}"
+        );
+        let stamps = std::fs::read_to_string(raw.join("lms_front.timestamps"))?;
+        let stamps: Vec<i64> = stamps
+            .lines()
+            .map(|l| l.split(' ').next().unwrap_or("").parse())
+            .collect::<std::result::Result<_, _>>()?;
+        assert_eq!(stamps.len(), run.scans);
+        assert!(
+            stamps.windows(2).all(|w| w[1] - w[0] == 20_000),
+            "50 Hz scans"
+        );
+        for &t in stamps.iter().step_by(97) {
+            let v = read_f64(&raw.join("lms_front").join(format!("{t}.bin")))?;
+            assert_eq!(v.len() % 3, 0);
+            assert!(
+                v.len() / 3 <= 541 && v.len() / 3 > 100,
+                "{} returns",
+                v.len() / 3
+            );
+            assert!(
+                v.chunks_exact(3)
+                    .all(|p| p[0].hypot(p[1]) <= 50.0 && (0.0..=1.0).contains(&p[2]))
+            );
+        }
+        // Benchmark and dense submaps.
+        for (dir_name, csv, train) in [
+            (synth::TRAIN_DIR, synth::TRAIN_CSV, true),
+            (synth::TEST_DIR, synth::TEST_CSV, false),
+        ] {
+            let bench = root.join("benchmark_datasets/oxford").join(&run.name);
+            let rows = read_csv(&bench.join(csv))?;
+            assert_eq!(
+                rows.len(),
+                if train {
+                    run.train_submaps
+                } else {
+                    run.test_submaps
+                }
+            );
+            assert_eq!(
+                read_csv(&root.join("dense/oxford").join(&run.name).join(csv))?,
+                rows
+            );
+            for (t, n, e) in &rows {
+                let v = read_f64(&bench.join(dir_name).join(format!("{t}.bin")))?;
+                assert_eq!(v.len(), 4096 * 3, "98,304 bytes");
+                assert!(v.iter().all(|x| x.abs() <= 1.0));
+                let dense = read_f64(
+                    &root
+                        .join("dense/oxford")
+                        .join(&run.name)
+                        .join(dir_name)
+                        .join(format!("{t}.bin")),
+                )?;
+                assert!(dense.len() / 3 > 1000);
+                match (train, in_test_region(*n, *e)) {
+                    (false, true) => test_inside += 1,
+                    (true, false) => train_outside += 1,
+                    _ => {}
+                }
+            }
+        }
+    }
+    assert!(
+        test_inside >= 10,
+        "{test_inside} test submaps inside the official test regions"
+    );
+    assert!(
+        train_outside >= 10,
+        "{train_outside} training submaps outside them"
+    );
+    Ok(())
+}
+
+fn nn_mean(a: &BuiltSubmap, b: &BuiltSubmap) -> f64 {
+    let wa: Vec<Point3<f64>> = a
+        .dense_m
+        .iter()
+        .map(|p| p + nalgebra::Vector3::from(a.centroid_local_m))
+        .collect();
+    let wb: Vec<Point3<f64>> = b
+        .dense_m
+        .iter()
+        .map(|p| p + nalgebra::Vector3::from(b.centroid_local_m))
+        .collect();
+    let step = (wa.len() / 400).max(1);
+    let d: Vec<f64> = wa
+        .iter()
+        .step_by(step)
+        .map(|p| {
+            wb.iter()
+                .map(|q| (p - q).norm_squared())
+                .fold(f64::INFINITY, f64::min)
+                .sqrt()
+        })
+        .collect();
+    d.iter().sum::<f64>() / d.len() as f64
+}
+
+fn preview(run: usize) -> &'static [BuiltSubmap] {
+    static CELL: OnceLock<Vec<Vec<BuiltSubmap>>> = OnceLock::new();
+    &CELL.get_or_init(|| {
+        (0..2)
+            .map(|r| {
+                synth::preview_run(&SynthConfig::tiny(1), r)
+                    .expect("preview")
+                    .3
+            })
+            .collect()
+    })[run]
+}
+
+#[test]
+fn submaps_have_real_benchmark_density() {
+    let (_, summary) = tiny();
+    for run in &summary.runs {
+        let segments = run.train_submaps + run.test_submaps + run.dropped;
+        assert!(
+            run.dropped * 10 <= segments,
+            "{}: {} of {segments} segments dropped",
+            run.name,
+            run.dropped
+        );
+    }
+    for s in preview(0) {
+        // PointNetVLAD needs >= 4096 points after ground removal; real submaps hold tens of thousands.
+        assert!(
+            (4096..200_000).contains(&s.n_ground_removed),
+            "{}",
+            s.n_ground_removed
+        );
+    }
+}
+
+#[test]
+fn revisits_share_structure_but_differ() {
+    let (a, b) = (preview(0), preview(1));
+    let mut same = Vec::new();
+    let mut far = Vec::new();
+    for sa in a {
+        for sb in b {
+            let d = (sa.centroid_ne[0] - sb.centroid_ne[0])
+                .hypot(sa.centroid_ne[1] - sb.centroid_ne[1]);
+            if d < 4.0 {
+                same.push(nn_mean(sa, sb));
+            } else if d > 150.0 && far.len() < 20 {
+                far.push(nn_mean(sa, sb));
+            }
+        }
+    }
+    assert!(
+        same.len() >= 5 && !far.is_empty(),
+        "{} same-place pairs",
+        same.len()
+    );
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (ms, mf) = (mean(&same), mean(&far));
+    assert!(ms < 0.25 * mf, "same place {ms:.2} m vs distant {mf:.2} m");
+    // Re-visits are not copies: lane offset, INS noise, parked cars, pedestrians, foliage.
+    assert!(ms > 0.05, "same-place submaps nearly identical ({ms:.3} m)");
+    for s in a.iter().take(3) {
+        assert!(nn_mean(s, s) < 1e-9);
+    }
+}
+
+#[test]
+fn presets_are_valid_and_sized() {
+    for (name, runs) in [("tiny", 3), ("small", 8), ("oxford", 44)] {
+        let c = SynthConfig::preset(name, 3).expect("preset");
+        c.validate().expect("valid");
+        assert_eq!(c.runs.n_runs, runs);
+        let json = serde_json::to_string(&c).expect("json");
+        let back: SynthConfig = serde_json::from_str(&json).expect("parse");
+        assert_eq!(back, c);
+    }
+    assert!(SynthConfig::preset("huge", 0).is_err());
+}

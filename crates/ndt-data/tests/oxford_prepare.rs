@@ -99,6 +99,32 @@ fn benchmark_cells_counts_loader_and_resume() -> Result<()> {
     let manifest_after = std::fs::read(c.out.join(MANIFEST_FILE)).map_err(io(&c.out))?;
     assert_ne!(manifest_after, manifest_before, "the counts say 14 reused");
     assert!(!has_temp_files(&c.out));
+
+    // Another sampler config never reuses these cells: refused while the manifest says
+    // otherwise, and each cell file records its config, so without the manifest all are redone.
+    let mut other = options(&c, CellsMode::Benchmark);
+    other.sampler = Some(ndt_sample::SamplerConfig {
+        n_cells: 6,
+        ..tiny_sampler()
+    });
+    let msg = prepare(&other)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        msg.contains("manifest.json") && msg.contains("another"),
+        "{msg}"
+    );
+    std::fs::remove_file(c.out.join(MANIFEST_FILE)).map_err(io(&c.out))?;
+    let redone = prepare(&other)?;
+    assert_eq!((redone.cells.written, redone.cells.reused), (14, 0));
+    let prepared = Prepared::open(&c.out)?;
+    assert_eq!(
+        prepared
+            .load_cells(&prepared.training_set()?.places[0])?
+            .len(),
+        6
+    );
     Ok(())
 }
 

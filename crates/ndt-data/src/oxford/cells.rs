@@ -1,7 +1,7 @@
 //! NDT cells for every submap with `ndt-sample`, in parallel (rayon) with a progress bar.
 //!
-//! Resumable: a job whose cell file exists is not redone (every write is atomic, so an existing
-//! file is complete). Under [`BadInput::Error`] the first failure stops the remaining jobs and the
+//! Resumable: a job whose cell file exists and records the same place and sampler config is not
+//! redone (every write is atomic, so an existing file is complete). Under [`BadInput::Error`] the first failure stops the remaining jobs and the
 //! failure of the lowest job index is returned (deterministic); under [`BadInput::Skip`] each
 //! failure becomes a [`Skipped`] entry, in job order.
 
@@ -14,6 +14,7 @@ use rayon::prelude::*;
 
 use super::cellfiles::write_sampled;
 use crate::DataError;
+use crate::cell_io::read_cell_file;
 use crate::oxford::report::{BadInput, Skipped};
 
 /// One submap to turn into cells.
@@ -48,7 +49,7 @@ enum Outcome {
 }
 
 fn run_job(job: &CellJob, sampler: &SamplerConfig) -> Result<Outcome, DataError> {
-    if job.cells.is_file() {
+    if job.cells.is_file() && is_current(job, sampler) {
         return Ok(Outcome::Reused);
     }
     let cloud = crate::cloud_io::read_pointnetvlad_bin(&job.cloud)?;
@@ -58,6 +59,14 @@ fn run_job(job: &CellJob, sampler: &SamplerConfig) -> Result<Outcome, DataError>
     })?;
     write_sampled(&job.cells, sampled, sampler, &job.place)?;
     Ok(Outcome::Written)
+}
+
+/// True if the existing cell file of `job` was made from the same place with the same sampler
+/// config (an unreadable or different file is redone).
+fn is_current(job: &CellJob, sampler: &SamplerConfig) -> bool {
+    read_cell_file(&job.cells).is_ok_and(|f| {
+        f.sampler.as_ref() == Some(sampler) && f.source.as_deref() == Some(job.place.as_str())
+    })
 }
 
 /// Runs every job on the current rayon pool (use `ThreadPool::install` to bound the threads).

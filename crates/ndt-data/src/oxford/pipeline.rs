@@ -128,6 +128,7 @@ pub fn prepare(options: &PrepareOptions) -> Result<PrepareReport, DataError> {
 
 fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareReport, DataError> {
     let out = &options.out;
+    check_previous_settings(options)?;
     let mut skipped: Vec<Skipped> = Vec::new();
     let mut counts = Counts::default();
 
@@ -235,16 +236,7 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
     let all: Vec<&Candidate> = training_cands.iter().chain(&eval_cands).collect();
     let mut rejected: BTreeSet<PathBuf> = BTreeSet::new();
     let mut cells_report = CellsReport::default();
-    let sampler = match options.cells {
-        CellsMode::Official => None,
-        CellsMode::Dense => Some(options.sampler.clone().unwrap_or_else(SamplerConfig::paper)),
-        CellsMode::Benchmark => Some(
-            options
-                .sampler
-                .clone()
-                .unwrap_or_else(SamplerConfig::pointnetvlad),
-        ),
-    };
+    let sampler = sampler_for(options);
     match &sampler {
         None => {
             let files: Vec<PathBuf> = all.iter().map(|c| c.source.clone()).collect();
@@ -351,6 +343,45 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
         cells: cells_report,
         elapsed_s: start.elapsed().as_secs_f64(),
     })
+}
+
+/// The sampler config of the sampled modes (`None` for official cells).
+fn sampler_for(options: &PrepareOptions) -> Option<SamplerConfig> {
+    match options.cells {
+        CellsMode::Official => None,
+        CellsMode::Dense => Some(options.sampler.clone().unwrap_or_else(SamplerConfig::paper)),
+        CellsMode::Benchmark => Some(
+            options
+                .sampler
+                .clone()
+                .unwrap_or_else(SamplerConfig::pointnetvlad),
+        ),
+    }
+}
+
+/// A directory prepared before must have been prepared with the same cells mode, sampler and
+/// dense-submap settings, so that resuming never mixes cells of two configurations.
+fn check_previous_settings(options: &PrepareOptions) -> Result<(), DataError> {
+    let path = options.out.join(MANIFEST_FILE);
+    if !path.is_file() {
+        return Ok(());
+    }
+    let previous = Manifest::read(&path)?;
+    let sampler = sampler_for(options);
+    let dense = previous.settings.dense.as_ref().map(|(d, _)| d);
+    let same = previous.settings.cells == options.cells
+        && previous.settings.sampler == sampler
+        && (options.raw.is_none() || dense == Some(&options.dense));
+    if !same {
+        return Err(DataError::Dataset {
+            path: path.clone(),
+            message:
+                "this directory was prepared with another cells mode, sampler or dense-submap \
+                      config: use another output directory or remove this one"
+                    .into(),
+        });
+    }
+    Ok(())
 }
 
 /// True if `dir` holds a finished preparation (its manifest).

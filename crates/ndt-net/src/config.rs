@@ -126,6 +126,30 @@ impl NetConfig {
         }
     }
 
+    /// Floating-point operations of one cloud's eval forward, counting 2 per multiply-add of
+    /// every matmul (T-Net, conv1, attention projections, q k^T and p v, feed-forward, conv2,
+    /// NetVLAD); elementwise work is not counted. Paper preset: about 25.0 GFLOP.
+    pub fn forward_flops(&self) -> f64 {
+        let n = self.n_cells as f64;
+        let (d, ff, emb) = (
+            self.d_model as f64,
+            self.feed_forward as f64,
+            self.emb_dims as f64,
+        );
+        let (k, out) = (self.clusters as f64, self.output_dim as f64);
+        let tnet = if self.tnet {
+            n * (3.0 * 64.0 + 64.0 * 128.0 + 128.0 * 1024.0)
+                + (1024.0 * 512.0 + 512.0 * 256.0 + 256.0 * 9.0)
+        } else {
+            0.0
+        };
+        let conv1 = n * self.input.channels() as f64 * d;
+        let layer = n * (4.0 * d * d + 2.0 * d * ff) + 2.0 * n * n * d;
+        let conv2 = n * 2.0 * d * emb;
+        let vlad = 2.0 * n * emb * k + emb * k * out + out * out;
+        2.0 * (tnet + conv1 + self.layers as f64 * layer + conv2 + vlad)
+    }
+
     /// Head dimension `d_model / heads`.
     pub fn head_dim(&self) -> usize {
         self.d_model / self.heads.max(1)

@@ -47,19 +47,23 @@ fn official_small_config() -> Result<NetConfig> {
 }
 
 fn official_net() -> Result<NdtTransformer> {
+    official_net_on(&Device::Cpu)
+}
+
+fn official_net_on(dev: &Device) -> Result<NdtTransformer> {
     Ok(NdtTransformer::from_official(
         data("official_small.pth.tar"),
         official_small_config()?,
-        &Device::Cpu,
+        dev,
     )?)
 }
 
 /// The official net with each attention kernel.
-fn official_nets() -> Result<Vec<NdtTransformer>> {
+fn official_nets(dev: &Device) -> Result<Vec<NdtTransformer>> {
     [AttentionImpl::Fused, AttentionImpl::Reference]
         .into_iter()
         .map(|k| {
-            let mut net = official_net()?;
+            let mut net = official_net_on(dev)?;
             net.set_attention_impl(k);
             Ok(net)
         })
@@ -68,10 +72,12 @@ fn official_nets() -> Result<Vec<NdtTransformer>> {
 
 /// max |a - b| / max |b|, after checking the shapes agree.
 fn rel_err(a: &Tensor, b: &Tensor) -> Result<f32> {
+    let a = a.to_device(&Device::Cpu)?;
+    let b = b.to_device(&Device::Cpu)?;
     if a.dims() != b.dims() {
         return Err(format!("shape {:?} vs expected {:?}", a.dims(), b.dims()).into());
     }
-    let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+    let diff = (&a - &b)?.abs()?.max_all()?.to_scalar::<f32>()?;
     let scale = b.abs()?.max_all()?.to_scalar::<f32>()?;
     Ok(diff / scale.max(f32::MIN_POSITIVE))
 }
@@ -121,10 +127,32 @@ fn cell_files_are_the_reference_input() -> Result<()> {
 
 #[test]
 fn eval_forward_matches_official() -> Result<()> {
+    eval_case(&Device::Cpu)
+}
+
+#[test]
+fn train_forward_and_gradients_match_official() -> Result<()> {
+    train_case(&Device::Cpu)
+}
+
+#[cfg(feature = "cuda")]
+#[test]
+fn eval_forward_matches_official_cuda() -> Result<()> {
+    eval_case(&Device::new_cuda(0)?)
+}
+
+#[cfg(feature = "cuda")]
+#[test]
+fn train_forward_and_gradients_match_official_cuda() -> Result<()> {
+    train_case(&Device::new_cuda(0)?)
+}
+
+fn eval_case(dev: &Device) -> Result<()> {
     let r = reference()?;
-    for net in official_nets()? {
+    let input = r["input_raw"].to_device(dev)?;
+    for net in official_nets(dev)? {
         eprintln!("attention {:?}", net.attention_impl());
-        let out = net.forward_detailed(&r["input_raw"], ForwardMode::Eval)?;
+        let out = net.forward_detailed(&input, ForwardMode::Eval)?;
         let t = out.tnet_transform.ok_or("no T-Net transform")?;
         check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
         // Official features are [batch, emb, n_cells]; ours are channel-last.
@@ -151,12 +179,12 @@ fn eval_forward_matches_official() -> Result<()> {
     Ok(())
 }
 
-#[test]
-fn train_forward_and_gradients_match_official() -> Result<()> {
+fn train_case(dev: &Device) -> Result<()> {
     let r = reference()?;
-    for net in official_nets()? {
+    let input = r["input_raw"].to_device(dev)?;
+    for net in official_nets(dev)? {
         eprintln!("attention {:?}", net.attention_impl());
-        let out = net.forward_detailed(&r["input_raw"], ForwardMode::Train { dropout: 0.0 })?;
+        let out = net.forward_detailed(&input, ForwardMode::Train { dropout: 0.0 })?;
         check(
             "descriptor_train_nodropout",
             &out.descriptor,

@@ -1,10 +1,338 @@
-//! `ndt cells`.
+//! `ndt cells`: point clouds to NDT cell files with the spatially distributed sampling filter.
+//!
+//! ```text
+//! ndt cells INPUT... --output DIR|FILE [--cells 2000] [--radius-m 0.8] [--preset paper|pointnetvlad]
+//!           [--format official|ndt] [--input-format auto|pointnetvlad-bin|kitti-bin|pcd|ply|las|npy]
+//!           [--threads N]
+//! ```
+//!
+//! - INPUT: cloud files and/or directories; a directory contributes the cloud files directly in
+//!   it (not recursive; with `--input-format auto` the files with a known extension, else those
+//!   with the format's extension), sorted by name. Hidden files and `*_ndt.bin` files (official
+//!   cell files, which would also parse as float64 `.bin` clouds) are skipped.
+//! - OUTPUT is a FILE when exactly one cloud file is given and OUTPUT is neither an existing
+//!   directory nor ends with `/`; otherwise it is a DIR (created if needed) receiving
+//!   `<stem>_ndt.bin` (`--format official`, the official N x 12 float64 layout) or `<stem>.ndt`
+//!   (`--format ndt`, with point counts and the sampler parameters). Two inputs with the same
+//!   output name are refused before anything runs.
+//! - `--preset` picks the base [`SamplerConfig`] (`paper`: k = 2000, r = 0.8 m for dense
+//!   submaps in metres; `pointnetvlad`: the normalised 4096-point benchmark clouds), then
+//!   `--cells` and `--radius-m` override it.
+//! - `.bin` is PointNetVLAD float64 x,y,z unless `--input-format kitti-bin`.
+//! - Clouds are processed in parallel (rayon, `--threads` or all cores) with a progress bar on
+//!   stderr (drawn only on a terminal). Every output is written atomically. A cloud that fails
+//!   (unreadable, too few points) is reported on stderr and counted; the run then exits non-zero.
+//!   One summary line goes to stdout: clouds, cells, failures, wall time, ms per cloud.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ndt_data::cell_io::{CellFile, write_cell_file, write_official_cells};
+use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
+use ndt_sample::{SamplerConfig, sample_cells};
+use rayon::prelude::*;
 
 /// Arguments of `ndt cells`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Point cloud files or directories of them.
+    #[arg(required = true, value_name = "INPUT")]
+    inputs: Vec<PathBuf>,
+    /// Output file (one cloud) or directory (many clouds, or a directory input).
+    #[arg(short, long, value_name = "DIR|FILE")]
+    output: PathBuf,
+    /// Cells per cloud, k (default: the preset's, 2000).
+    #[arg(long, value_name = "K")]
+    cells: Option<usize>,
+    /// Radius of the cell neighbourhood in cloud units (default: the preset's, 0.8 m for paper).
+    #[arg(long, value_name = "R")]
+    radius_m: Option<f64>,
+    /// Base sampler configuration.
+    #[arg(long, value_enum, default_value_t = Preset::Paper)]
+    preset: Preset,
+    /// Cell file format written.
+    #[arg(long, value_enum, default_value_t = OutputFormat::Official)]
+    format: OutputFormat,
+    /// Point cloud format read (`auto`: from the extension, `.bin` = PointNetVLAD float64).
+    #[arg(long, value_enum, default_value_t = InputFormat::Auto)]
+    input_format: InputFormat,
+    /// Worker threads (default: all cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+}
+
+/// `--preset`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Preset {
+    /// The paper: k = 2000, r = 0.8 m (dense submaps in metres).
+    Paper,
+    /// PointNetVLAD benchmark clouds (normalised to [-1, 1], 4096 points).
+    Pointnetvlad,
+}
+
+/// `--format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum OutputFormat {
+    /// `<stem>_ndt.bin`: raw float64 N x 12 (mu, C row-major), the official layout.
+    Official,
+    /// `<stem>.ndt`: own format with point counts, sampler parameters and source.
+    Ndt,
+}
+
+/// `--input-format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum InputFormat {
+    /// From the extension (`.bin` = PointNetVLAD float64).
+    Auto,
+    /// Raw float64 x,y,z.
+    PointnetvladBin,
+    /// Raw float32 x,y,z,intensity (KITTI/velodyne).
+    KittiBin,
+    /// PCL PCD.
+    Pcd,
+    /// PLY.
+    Ply,
+    /// LAS.
+    Las,
+    /// numpy [N, >=3].
+    Npy,
+}
+
+impl InputFormat {
+    fn cloud_format(self) -> Option<CloudFormat> {
+        match self {
+            InputFormat::Auto => None,
+            InputFormat::PointnetvladBin => Some(CloudFormat::PointNetVladBin),
+            InputFormat::KittiBin => Some(CloudFormat::KittiBin),
+            InputFormat::Pcd => Some(CloudFormat::Pcd),
+            InputFormat::Ply => Some(CloudFormat::Ply),
+            InputFormat::Las => Some(CloudFormat::Las),
+            InputFormat::Npy => Some(CloudFormat::Npy),
+        }
+    }
+}
+
+/// One cloud to convert.
+struct Job {
+    input: PathBuf,
+    output: PathBuf,
+}
+
+/// What a finished cloud reports.
+struct Done {
+    cells: usize,
+    seconds: f64,
+}
 
 /// Runs `ndt cells`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("ndt cells is not implemented yet")
+pub fn run(args: Args) -> Result<()> {
+    let config = sampler_config(&args)?;
+    let jobs = plan(&args)?;
+    let pool = {
+        let mut builder = rayon::ThreadPoolBuilder::new();
+        if let Some(n) = args.threads {
+            if n == 0 {
+                bail!("--threads must be at least 1");
+            }
+            builder = builder.num_threads(n);
+        }
+        builder.build().context("cannot start the worker threads")?
+    };
+    let threads = pool.current_num_threads();
+    let progress = indicatif::ProgressBar::new(jobs.len() as u64);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} clouds, {per_sec}, eta {eta}")
+    {
+        progress.set_style(style);
+    }
+    let single = jobs.len() == 1;
+    let start = Instant::now();
+    let results: Vec<Result<Done>> = pool.install(|| {
+        jobs.par_iter()
+            .map(|job| {
+                // Read and write errors name their file; sampling errors get the input's.
+                let result = convert(job, &config, args.input_format, args.format);
+                if let Err(err) = &result
+                    && !single
+                {
+                    progress.suspend(|| eprintln!("error: {err:#}"));
+                }
+                progress.inc(1);
+                result
+            })
+            .collect()
+    });
+    progress.finish_and_clear();
+    let wall_s = start.elapsed().as_secs_f64();
+
+    let mut failures = Vec::new();
+    let (mut n_ok, mut n_cells, mut busy_s) = (0usize, 0usize, 0.0f64);
+    for result in results {
+        match result {
+            Ok(done) => {
+                n_ok += 1;
+                n_cells += done.cells;
+                busy_s += done.seconds;
+            }
+            Err(err) => failures.push(err),
+        }
+    }
+    let n = jobs.len();
+    println!(
+        "ndt cells: {n} clouds, {n_cells} cells, {} failed in {:.3} s on {threads} threads: \
+         {:.2} ms per cloud, {:.1} clouds/s ({:.2} ms of work per converted cloud)",
+        failures.len(),
+        wall_s,
+        1e3 * wall_s / n as f64,
+        n as f64 / wall_s.max(1e-12),
+        1e3 * busy_s / n_ok.max(1) as f64,
+    );
+    match failures.len() {
+        0 => Ok(()),
+        _ if single => Err(failures.remove(0)),
+        k => bail!("{k} of {n} clouds failed (listed above)"),
+    }
+}
+
+/// Reads, samples and writes one cloud.
+fn convert(
+    job: &Job,
+    config: &SamplerConfig,
+    input_format: InputFormat,
+    format: OutputFormat,
+) -> Result<Done> {
+    let start = Instant::now();
+    let cloud = match input_format.cloud_format() {
+        Some(f) => read_cloud_as(&job.input, f)?,
+        None => read_cloud(&job.input)?,
+    };
+    let sampled = sample_cells(&cloud, config).with_context(|| job.input.display().to_string())?;
+    let cells = sampled.cells.len();
+    match format {
+        OutputFormat::Official => write_official_cells(&job.output, &sampled.cells)?,
+        OutputFormat::Ndt => {
+            let source = Some(job.input.display().to_string());
+            write_cell_file(
+                &job.output,
+                &CellFile::from_sampled(sampled, config, source),
+            )?;
+        }
+    }
+    Ok(Done {
+        cells,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// The preset with the overrides, validated.
+fn sampler_config(args: &Args) -> Result<SamplerConfig> {
+    let mut config = match args.preset {
+        Preset::Paper => SamplerConfig::paper(),
+        Preset::Pointnetvlad => SamplerConfig::pointnetvlad(),
+    };
+    if let Some(k) = args.cells {
+        config.n_cells = k;
+    }
+    if let Some(r) = args.radius_m {
+        config.radius_m = r;
+    }
+    config.validate().context("invalid --cells / --radius-m")?;
+    Ok(config)
+}
+
+/// The output file name of a cloud: `<stem>_ndt.bin` or `<stem>.ndt`.
+fn output_name(input: &Path, format: OutputFormat) -> Result<String> {
+    let stem = input
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .with_context(|| format!("{}: file name is not valid UTF-8", input.display()))?;
+    Ok(match format {
+        OutputFormat::Official => format!("{stem}_ndt.bin"),
+        OutputFormat::Ndt => format!("{stem}.ndt"),
+    })
+}
+
+/// Does a directory entry look like a cloud of the requested format?
+fn is_cloud_file(path: &Path, input_format: InputFormat) -> bool {
+    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+        return false;
+    };
+    // Hidden files and our own outputs (an official `_ndt.bin` is a valid float64 `.bin` too).
+    if name.starts_with('.') || name.ends_with("_ndt.bin") || !path.is_file() {
+        return false;
+    }
+    match input_format.cloud_format() {
+        None => CloudFormat::from_path(path).is_some(),
+        Some(f) => path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case(f.extension())),
+    }
+}
+
+/// Expands the inputs and decides every output path (refusing collisions) before any work.
+fn plan(args: &Args) -> Result<Vec<Job>> {
+    let mut inputs = Vec::new();
+    let mut any_dir = false;
+    for input in &args.inputs {
+        if input.is_dir() {
+            any_dir = true;
+            let mut found: Vec<PathBuf> = std::fs::read_dir(input)
+                .with_context(|| format!("{}: cannot list the directory", input.display()))?
+                .map(|e| e.map(|e| e.path()))
+                .collect::<std::io::Result<_>>()
+                .with_context(|| format!("{}: cannot list the directory", input.display()))?;
+            found.retain(|p| is_cloud_file(p, args.input_format));
+            found.sort();
+            if found.is_empty() {
+                bail!(
+                    "{}: no point cloud files in this directory",
+                    input.display()
+                );
+            }
+            inputs.extend(found);
+        } else if input.exists() {
+            inputs.push(input.clone());
+        } else {
+            bail!("{}: no such file or directory", input.display());
+        }
+    }
+    let ends_with_slash = args
+        .output
+        .as_os_str()
+        .to_string_lossy()
+        .ends_with(std::path::MAIN_SEPARATOR);
+    let to_file = inputs.len() == 1 && !any_dir && !args.output.is_dir() && !ends_with_slash;
+    if to_file {
+        return Ok(vec![Job {
+            input: inputs.remove(0),
+            output: args.output.clone(),
+        }]);
+    }
+    if args.output.exists() && !args.output.is_dir() {
+        bail!(
+            "{}: is a file, but {} clouds need an output directory",
+            args.output.display(),
+            inputs.len()
+        );
+    }
+    let mut by_name: BTreeMap<String, PathBuf> = BTreeMap::new();
+    let mut jobs = Vec::with_capacity(inputs.len());
+    for input in inputs {
+        let name = output_name(&input, args.format)?;
+        if let Some(other) = by_name.insert(name.clone(), input.clone()) {
+            bail!(
+                "{} and {} would both write {name}; convert them into different directories",
+                other.display(),
+                input.display()
+            );
+        }
+        jobs.push(Job {
+            output: args.output.join(&name),
+            input,
+        });
+    }
+    Ok(jobs)
 }

@@ -1,2 +1,24 @@
 //! `ndt-eval`: the Oxford benchmark evaluation protocol (Recall@N, Recall@1%, average similarity),
-//! results JSON, Table I rendering and recall plots. Never depends on `ndt-net`.
+//! results JSON, Table I rendering and recall plots. Never depends on `ndt-net`: it scores
+//! descriptor matrices from any model.
+//!
+//! - [`RunDescriptors`]: per-run database/query descriptor matrices
+//!   (`database_descriptors_<run>.npy`, `query_descriptors_<run>.npy`).
+//! - [`evaluate`]: the protocol of `oxford.md` section 4 ([`protocol`] documents it step by step),
+//!   giving [`RecallResults`] (per pair and averaged).
+//! - [`report`]: results JSON and the Table I markdown beside the paper's rows.
+//! - [`plot`]: Recall@1..25 curves (PNG/SVG, several models) and the retrieval map.
+
+mod error;
+mod inputs;
+mod numpy_sum;
+pub mod plot;
+pub mod protocol;
+pub mod report;
+
+pub use error::EvalError;
+pub use inputs::{RunDescriptors, database_file_name, query_file_name};
+pub use protocol::{
+    NUM_NEIGHBOURS, PairResult, QueryOutcome, RecallResults, evaluate, evaluate_pair,
+    one_percent_threshold,
+};

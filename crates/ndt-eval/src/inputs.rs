@@ -1,0 +1,134 @@
+//! Per-run descriptor matrices and their loading from a folder of `.npy` files:
+//! `database_descriptors_<run>.npy` (`[len(databases[run]), dim]`) and
+//! `query_descriptors_<run>.npy` (`[len(queries[run]), dim]`), run = index in the sets.
+
+use std::path::Path;
+
+use ndt_data::sets::EvalSets;
+use ndt_index::Descriptors;
+
+use crate::EvalError;
+
+/// One descriptor matrix per run for the databases and for the queries, in run order.
+#[derive(Debug, Clone)]
+pub struct RunDescriptors {
+    /// `database[run]`: `[len(sets.databases[run]), dim]`.
+    pub database: Vec<Descriptors>,
+    /// `queries[run]`: `[len(sets.queries[run]), dim]`.
+    pub queries: Vec<Descriptors>,
+}
+
+/// File name of run `run`'s database descriptors.
+pub fn database_file_name(run: usize) -> String {
+    format!("database_descriptors_{run}.npy")
+}
+
+/// File name of run `run`'s query descriptors.
+pub fn query_file_name(run: usize) -> String {
+    format!("query_descriptors_{run}.npy")
+}
+
+impl RunDescriptors {
+    /// Loads `dir/database_descriptors_<run>.npy` and `dir/query_descriptors_<run>.npy` for every
+    /// run of `sets` and checks them against the sets ([`RunDescriptors::check`]).
+    pub fn load_dir(dir: &Path, sets: &EvalSets) -> Result<Self, EvalError> {
+        let read = |name: String| Descriptors::read_npy(&dir.join(name));
+        let database = (0..sets.databases.len())
+            .map(|r| read(database_file_name(r)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let queries = (0..sets.queries.len())
+            .map(|r| read(query_file_name(r)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let d = RunDescriptors { database, queries };
+        d.check(sets, &dir.display().to_string())?;
+        Ok(d)
+    }
+
+    /// Writes the matrices to `dir` with the file names [`RunDescriptors::load_dir`] reads.
+    pub fn save_dir(&self, dir: &Path) -> Result<(), EvalError> {
+        for (r, d) in self.database.iter().enumerate() {
+            d.write_npy(&dir.join(database_file_name(r)))?;
+        }
+        for (r, d) in self.queries.iter().enumerate() {
+            d.write_npy(&dir.join(query_file_name(r)))?;
+        }
+        Ok(())
+    }
+
+    /// The descriptor dimension (of the first non-empty matrix; 0 if all are empty).
+    pub fn dim(&self) -> usize {
+        self.database
+            .iter()
+            .chain(&self.queries)
+            .find(|d| !d.is_empty())
+            .map_or(0, Descriptors::dim)
+    }
+
+    /// Checks run counts, row counts (one row per place) and that every non-empty matrix has
+    /// the same dimension. `origin` names where the matrices come from in errors (a folder).
+    pub fn check(&self, sets: &EvalSets, origin: &str) -> Result<(), EvalError> {
+        let runs = sets.databases.len();
+        if sets.queries.len() != runs || self.database.len() != runs || self.queries.len() != runs {
+            return Err(EvalError::Mismatch(format!(
+                "{origin}: {} database and {} query descriptor matrices for {} database and {} query runs",
+                self.database.len(),
+                self.queries.len(),
+                runs,
+                sets.queries.len()
+            )));
+        }
+        for r in 0..runs {
+            let db = &self.database[r];
+            db.expect_rows(
+                sets.databases[r].len(),
+                &format!(
+                    "{origin}/{}: rows vs places in database run {r}",
+                    database_file_name(r)
+                ),
+            )?;
+            self.queries[r].expect_rows(
+                sets.queries[r].len(),
+                &format!(
+                    "{origin}/{}: rows vs queries of run {r}",
+                    query_file_name(r)
+                ),
+            )?;
+        }
+        let dim = self.dim();
+        let named = self
+            .database
+            .iter()
+            .enumerate()
+            .map(|(r, d)| (database_file_name(r), d))
+            .chain(
+                self.queries
+                    .iter()
+                    .enumerate()
+                    .map(|(r, d)| (query_file_name(r), d)),
+            );
+        let first = self
+            .database
+            .iter()
+            .enumerate()
+            .map(|(r, d)| (database_file_name(r), d))
+            .chain(
+                self.queries
+                    .iter()
+                    .enumerate()
+                    .map(|(r, d)| (query_file_name(r), d)),
+            )
+            .find(|(_, d)| !d.is_empty())
+            .map(|(n, _)| n)
+            .unwrap_or_default();
+        for (name, d) in named {
+            if !d.is_empty() && d.dim() != dim {
+                return Err(EvalError::Index(ndt_index::IndexError::DimensionMismatch {
+                    context: format!("{origin}/{name} vs {origin}/{first}"),
+                    expected: dim,
+                    found: d.dim(),
+                }));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,330 @@
+//! Plots: Recall@1..25 curves of several models on one chart (the paper's Fig. 4) and the
+//! retrieval map of one pair (Fig. 5: bird's-eye query positions coloured by the rank of the
+//! first correct match). PNG or SVG by the output's extension; written to a temporary file in
+//! the same folder, then renamed.
+//!
+//! Text needs a TrueType font: the first of [`FONT_CANDIDATES`] that exists is registered
+//! (DejaVu Sans on Debian/Ubuntu); without one the plots are drawn without text.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use ndt_data::sets::EvalSets;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::{EvalError, PairResult, QueryOutcome};
+
+/// Fonts tried, in order, for the plots' text.
+pub const FONT_CANDIDATES: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+];
+
+fn font_available() -> bool {
+    static FONT: OnceLock<bool> = OnceLock::new();
+    *FONT.get_or_init(|| {
+        FONT_CANDIDATES.iter().any(|path| {
+            std::fs::read(path).is_ok_and(|bytes| {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
+            })
+        })
+    })
+}
+
+type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+/// One model's curve for [`plot_recall_curves`].
+#[derive(Debug, Clone, Copy)]
+pub struct Curve<'a> {
+    /// Legend name.
+    pub name: &'a str,
+    /// Recall@1..=N, percent.
+    pub recall_at_n: &'a [f64],
+}
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+];
+
+struct CurvesPlot<'a> {
+    curves: &'a [Curve<'a>],
+}
+
+impl CurvesPlot<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>, text: bool) -> DrawResult
+    where
+        DB::ErrorType: 'static,
+    {
+        root.fill(&WHITE)?;
+        let n_max = self
+            .curves
+            .iter()
+            .map(|c| c.recall_at_n.len())
+            .max()
+            .unwrap_or(25)
+            .max(2);
+        let y_min = self
+            .curves
+            .iter()
+            .flat_map(|c| c.recall_at_n.iter().copied())
+            .filter(|v| v.is_finite())
+            .fold(100.0f64, f64::min);
+        let y_lo = ((y_min / 10.0).floor() * 10.0).clamp(0.0, 90.0);
+        let mut b = ChartBuilder::on(&root);
+        b.margin(15);
+        if text {
+            b.caption("Average recall @N (%)", ("sans-serif", 22))
+                .x_label_area_size(40)
+                .y_label_area_size(50);
+        }
+        let mut chart = b.build_cartesian_2d(1f64..n_max as f64, y_lo..100.0)?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("N (number of top database candidates)")
+                .y_desc("recall @N (%)")
+                .draw()?;
+        } else {
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .disable_y_mesh()
+                .draw()?;
+        }
+        for (i, c) in self.curves.iter().enumerate() {
+            let color = PALETTE[i % PALETTE.len()];
+            let pts: Vec<(f64, f64)> = c
+                .recall_at_n
+                .iter()
+                .enumerate()
+                .map(|(j, &v)| ((j + 1) as f64, v))
+                .collect();
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
+            let s = chart.draw_series(LineSeries::new(
+                pts,
+                ShapeStyle::from(&color).stroke_width(2),
+            ))?;
+            if text {
+                s.label(c.name)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            }
+        }
+        if text {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .border_style(BLACK)
+                .background_style(WHITE)
+                .draw()?;
+        }
+        root.present()?;
+        Ok(())
+    }
+}
+
+/// Draws the Recall@N curves of several models on one chart (PNG, or SVG for `.svg`).
+pub fn plot_recall_curves(curves: &[Curve<'_>], path: &Path) -> Result<(), EvalError> {
+    let plot = CurvesPlot { curves };
+    render_with(
+        path,
+        (900, 600),
+        |a| plot.draw(a.0, a.1),
+        |a| plot.draw(a.0, a.1),
+    )
+}
+
+/// Like [`render`] but with one closure per backend (plotters' backends are distinct types).
+fn render_with(
+    path: &Path,
+    size: (u32, u32),
+    png: impl Fn((DrawingArea<BitMapBackend<'_>, Shift>, bool)) -> DrawResult,
+    svg: impl Fn((DrawingArea<SVGBackend<'_>, Shift>, bool)) -> DrawResult,
+) -> Result<(), EvalError> {
+    let err = |message: String| EvalError::Plot {
+        path: path.to_path_buf(),
+        message,
+    };
+    let is_svg = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = if is_svg { "svg" } else { "png" };
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}.{ext}", std::process::id()));
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
+    }
+    let text = font_available();
+    let result = if is_svg {
+        svg((SVGBackend::new(&tmp, size).into_drawing_area(), text))
+    } else {
+        png((BitMapBackend::new(&tmp, size).into_drawing_area(), text))
+    };
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(err(e.to_string()));
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        err(e.to_string())
+    })
+}
+
+/// The colour of a query's outcome on the retrieval map, and its legend text.
+pub fn outcome_colour(o: QueryOutcome) -> (RGBColor, &'static str) {
+    match o {
+        QueryOutcome::Hit(1) => (RGBColor(0, 160, 0), "top 1"),
+        QueryOutcome::Hit(2..=5) => (RGBColor(120, 200, 0), "top 2-5"),
+        QueryOutcome::Hit(_) => (RGBColor(255, 160, 0), "top 6-25"),
+        QueryOutcome::Miss => (RGBColor(220, 0, 0), "not in top 25"),
+        QueryOutcome::Skipped => (RGBColor(170, 170, 170), "no true neighbour"),
+    }
+}
+
+struct MapPlot<'a> {
+    points: Vec<(f64, f64, QueryOutcome)>,
+    title: &'a str,
+}
+
+impl MapPlot<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>, text: bool) -> DrawResult
+    where
+        DB::ErrorType: 'static,
+    {
+        root.fill(&WHITE)?;
+        let (mut x0, mut x1, mut y0, mut y1) = (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for &(e, n, _) in &self.points {
+            x0 = x0.min(e);
+            x1 = x1.max(e);
+            y0 = y0.min(n);
+            y1 = y1.max(n);
+        }
+        if !x0.is_finite() {
+            (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+        }
+        // Same scale on both axes, 5% margin.
+        let span = (x1 - x0).max(y1 - y0).max(1.0) * 1.1;
+        let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+        let mut b = ChartBuilder::on(&root);
+        b.margin(15);
+        if text {
+            b.caption(self.title, ("sans-serif", 20))
+                .x_label_area_size(40)
+                .y_label_area_size(70);
+        }
+        let mut chart = b.build_cartesian_2d(
+            cx - span / 2.0..cx + span / 2.0,
+            cy - span / 2.0..cy + span / 2.0,
+        )?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("easting (m)")
+                .y_desc("northing (m)")
+                .draw()?;
+        }
+        // Draw skipped first, hits last, so the colours that matter are on top.
+        let order = |o: &QueryOutcome| match o {
+            QueryOutcome::Skipped => 0,
+            QueryOutcome::Hit(1) => 3,
+            QueryOutcome::Hit(_) => 2,
+            QueryOutcome::Miss => 1,
+        };
+        let mut pts = self.points.clone();
+        pts.sort_by_key(|p| order(&p.2));
+        for o in [
+            QueryOutcome::Skipped,
+            QueryOutcome::Miss,
+            QueryOutcome::Hit(6),
+            QueryOutcome::Hit(2),
+            QueryOutcome::Hit(1),
+        ] {
+            let (color, label) = outcome_colour(o);
+            let group: Vec<(f64, f64)> = pts
+                .iter()
+                .filter(|p| outcome_colour(p.2).1 == label)
+                .map(|p| (p.0, p.1))
+                .collect();
+            let s =
+                chart.draw_series(group.into_iter().map(|p| Circle::new(p, 4, color.filled())))?;
+            if text {
+                s.label(label)
+                    .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
+            }
+        }
+        if text {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .border_style(BLACK)
+                .background_style(WHITE)
+                .draw()?;
+        }
+        root.present()?;
+        Ok(())
+    }
+}
+
+/// Draws the retrieval map of `pair`: the positions of the query run's submaps (easting right,
+/// northing up, metres) coloured by the rank of their first correct match.
+pub fn plot_retrieval_map(
+    sets: &EvalSets,
+    pair: &PairResult,
+    path: &Path,
+) -> Result<(), EvalError> {
+    let queries = sets.queries.get(pair.query_run).ok_or_else(|| {
+        EvalError::Mismatch(format!(
+            "retrieval map: no query run {} in the sets",
+            pair.query_run
+        ))
+    })?;
+    if queries.len() != pair.outcomes.len() {
+        return Err(EvalError::Mismatch(format!(
+            "retrieval map: {} outcomes for the {} queries of run {}",
+            pair.outcomes.len(),
+            queries.len(),
+            pair.query_run
+        )));
+    }
+    let name = |r: usize| {
+        sets.run_names
+            .get(r)
+            .cloned()
+            .unwrap_or_else(|| format!("run {r}"))
+    };
+    let title = format!(
+        "queries of {} against database {}",
+        name(pair.query_run),
+        name(pair.database_run)
+    );
+    let plot = MapPlot {
+        points: queries
+            .iter()
+            .zip(&pair.outcomes)
+            .map(|(q, &o)| (q.place.easting, q.place.northing, o))
+            .collect(),
+        title: &title,
+    };
+    render_with(
+        path,
+        (800, 800),
+        |a| plot.draw(a.0, a.1),
+        |a| plot.draw(a.0, a.1),
+    )
+}

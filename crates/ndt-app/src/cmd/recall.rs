@@ -1,10 +1,154 @@
-//! `ndt recall`.
+//! `ndt recall`: scores per-run descriptor files with the official Oxford evaluation protocol.
+//!
+//! ```text
+//! ndt recall --database-sets FILE --query-sets FILE --descriptors DIR
+//!            [--json PATH] [--plot PATH] [--map PATH [--map-pair M,N]] [--name NAME]
+//! ```
+//!
+//! - The sets are the official pickles (`oxford_evaluation_database.pickle` /
+//!   `oxford_evaluation_query.pickle`, recognised by the pickle `PROTO` byte) or our own
+//!   versioned JSON of `EvalSets` (`ndt-data/eval-sets`, e.g. `evaluation.json` of a prepared
+//!   benchmark); with JSON, databases come from the first file and queries from the second
+//!   (they may be the same file). Both must be in the same format.
+//! - DIR holds `database_descriptors_<run>.npy` and `query_descriptors_<run>.npy` (float32 or
+//!   float64, `[rows, dim]`, one row per place/query of run index `<run>`), from any model.
+//! - Prints one line per (database, query) pair, the averages and the Table I rows; `--json`
+//!   writes the full results, `--plot` the Recall@1..25 curve (PNG, or SVG by extension),
+//!   `--map` the retrieval map of pair `--map-pair` (default: the first pair). Outputs are
+//!   written atomically. Bad input (row counts, NaN, dimensions) is one error line, exit 1.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use ndt_data::sets::EvalSets;
+use ndt_eval::plot::{Curve, plot_recall_curves, plot_retrieval_map};
+use ndt_eval::report::table_i_markdown;
+use ndt_eval::{RunDescriptors, evaluate};
 
 /// Arguments of `ndt recall`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Evaluation database sets: official pickle or our EvalSets JSON.
+    #[arg(long, value_name = "FILE")]
+    pub database_sets: PathBuf,
+    /// Evaluation query sets: official pickle or our EvalSets JSON.
+    #[arg(long, value_name = "FILE")]
+    pub query_sets: PathBuf,
+    /// Folder of database_descriptors_<run>.npy and query_descriptors_<run>.npy.
+    #[arg(long, value_name = "DIR")]
+    pub descriptors: PathBuf,
+    /// Write the results (every pair and the averages) as JSON.
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+    /// Draw the average Recall@1..25 curve (PNG, or SVG if PATH ends in .svg).
+    #[arg(long, value_name = "PATH")]
+    pub plot: Option<PathBuf>,
+    /// Draw the retrieval map of one pair (PNG or SVG).
+    #[arg(long, value_name = "PATH")]
+    pub map: Option<PathBuf>,
+    /// The pair of the retrieval map: database run, query run (default: the first pair).
+    #[arg(long, value_name = "M,N", requires = "map")]
+    pub map_pair: Option<String>,
+    /// Name of the model in the table and the plot legend.
+    #[arg(long, default_value = "ours")]
+    pub name: String,
+}
+
+/// Whether `path` starts like a pickle of protocol 2 or later.
+fn is_pickle(path: &Path) -> Result<bool> {
+    use std::io::Read;
+    let mut first = [0u8; 1];
+    let mut f = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let n = f
+        .read(&mut first)
+        .with_context(|| format!("{}", path.display()))?;
+    Ok(n == 1 && first[0] == 0x80)
+}
+
+/// Reads the sets in either format (see the module doc).
+fn read_sets(database: &Path, query: &Path) -> Result<EvalSets> {
+    match (is_pickle(database)?, is_pickle(query)?) {
+        (true, true) => Ok(EvalSets::read_official(database, query)?),
+        (false, false) => {
+            let db = EvalSets::read_json(database)?;
+            if database == query {
+                return Ok(db);
+            }
+            let q = EvalSets::read_json(query)?;
+            if db.databases.len() != q.queries.len() {
+                bail!(
+                    "{} has {} database runs but {} has {} query runs",
+                    database.display(),
+                    db.databases.len(),
+                    query.display(),
+                    q.queries.len()
+                );
+            }
+            let run_names = if q.run_names.is_empty() {
+                db.run_names
+            } else {
+                q.run_names
+            };
+            Ok(EvalSets {
+                run_names,
+                databases: db.databases,
+                queries: q.queries,
+            })
+        }
+        _ => bail!(
+            "{} and {} must both be official pickles or both EvalSets JSON",
+            database.display(),
+            query.display()
+        ),
+    }
+}
+
+fn parse_pair(s: &str) -> Result<(usize, usize)> {
+    let parsed = s
+        .split_once(',')
+        .and_then(|(a, b)| Some((a.trim().parse().ok()?, b.trim().parse().ok()?)));
+    parsed.with_context(|| format!("--map-pair {s:?}: expected two run indices M,N"))
+}
 
 /// Runs `ndt recall`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("ndt recall is not implemented yet")
+pub fn run(args: Args) -> Result<()> {
+    let sets = read_sets(&args.database_sets, &args.query_sets)?;
+    let descriptors = RunDescriptors::load_dir(&args.descriptors, &sets)?;
+    let results = evaluate(&sets, &descriptors)?;
+    print!("{}", results.summary());
+    println!();
+    print!("{}", table_i_markdown(&[(&args.name, &results)]));
+    if let Some(path) = &args.json {
+        results.write_json(path)?;
+        println!("results: {}", path.display());
+    }
+    if let Some(path) = &args.plot {
+        let curve = Curve {
+            name: &args.name,
+            recall_at_n: &results.average_recall_at_n,
+        };
+        plot_recall_curves(&[curve], path)?;
+        println!("recall curve: {}", path.display());
+    }
+    if let Some(path) = &args.map {
+        let pair = match &args.map_pair {
+            Some(s) => {
+                let (m, n) = parse_pair(s)?;
+                results
+                    .pairs
+                    .iter()
+                    .find(|p| p.database_run == m && p.query_run == n)
+                    .with_context(|| {
+                        format!("--map-pair {m},{n}: no such pair of different runs")
+                    })?
+            }
+            None => results
+                .pairs
+                .first()
+                .context("--map: there is no pair of runs")?,
+        };
+        plot_retrieval_map(&sets, pair, path)?;
+        println!("retrieval map: {}", path.display());
+    }
+    Ok(())
 }

@@ -53,7 +53,8 @@ pub struct PrepareOptions {
     pub sampler: Option<SamplerConfig>,
     /// Dense submaps from raw runs.
     pub dense: DenseSubmapConfig,
-    /// Folder with `lms_front.txt` / `ins.txt` (built-in SDK values otherwise).
+    /// Folder with `lms_front.txt` / `ins.txt`; default `<raw>/extrinsics/` if it exists, else the
+    /// built-in SDK values.
     pub extrinsics_dir: Option<PathBuf>,
     /// Bad-input policy (`--skip-bad`).
     pub bad_input: BadInput,
@@ -141,8 +142,10 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
                     message: "raw runs give dense submaps: use the dense cells mode".into(),
                 });
             }
+            let default_dir = raw_root.join("extrinsics");
             let extrinsics = match &options.extrinsics_dir {
                 Some(dir) => Extrinsics::from_dir(dir)?,
+                None if default_dir.is_dir() => Extrinsics::from_dir(&default_dir)?,
                 None => Extrinsics::default(),
             };
             let runs = options
@@ -226,8 +229,10 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
 
     // 3. Cells: check the official files, or sample the clouds.
     let location = match options.cells {
+        // Absolute, so the prepared directory can be read from anywhere.
         CellsMode::Official => CellsLocation::InPlace {
-            root: layout.root().to_path_buf(),
+            root: std::fs::canonicalize(layout.root())
+                .unwrap_or_else(|_| layout.root().to_path_buf()),
         },
         _ => CellsLocation::Prepared {
             dir: CELLS_DIR.to_string(),

@@ -69,7 +69,10 @@ pub fn expected_tuples() -> Vec<(Vec<usize>, Vec<usize>)> {
 
 /// Hand-checked queries per run: (database index of the query, {run: true neighbours}).
 /// A0-B0 is exactly 25 m (a true neighbour, boundary included).
-pub fn expected_queries() -> Vec<Vec<(usize, Vec<(usize, Vec<usize>)>)>> {
+/// One expected query: its database index and its true neighbours per other run.
+pub type ExpectedQuery = (usize, Vec<(usize, Vec<usize>)>);
+
+pub fn expected_queries() -> Vec<Vec<ExpectedQuery>> {
     vec![
         vec![
             (0, vec![(1, vec![0]), (2, vec![0])]),

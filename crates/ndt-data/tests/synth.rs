@@ -330,3 +330,52 @@ fn presets_are_valid_and_sized() {
     }
     assert!(SynthConfig::preset("huge", 0).is_err());
 }
+
+#[test]
+fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<()> {
+    use ndt_data::oxford::raw::{DenseSubmapConfig, Extrinsics, RawRun};
+    use ndt_data::oxford::{BadInput, SubmapSet};
+    let (dir, summary) = tiny();
+    let ext = Extrinsics::from_dir(&dir.path().join("raw/extrinsics"))?;
+    // The synthetic runs have no car park to skip at the start and end.
+    let cfg = DenseSubmapConfig {
+        skip_first_scans: 0,
+        skip_last_scans: 0,
+        ..Default::default()
+    };
+    for run in &summary.runs {
+        let raw = RawRun::new(dir.path().join("raw").join(&run.name));
+        let mut skipped = Vec::new();
+        let theirs =
+            raw.dense_submaps(SubmapSet::Test, &ext, &cfg, BadInput::Error, &mut skipped)?;
+        let ours = read_csv(
+            &dir.path()
+                .join("dense/oxford")
+                .join(&run.name)
+                .join(synth::TEST_CSV),
+        )?;
+        let diff = theirs.len().abs_diff(ours.len());
+        assert!(
+            diff <= 2 + ours.len() / 10,
+            "{}: {} submaps from raw vs {} written",
+            run.name,
+            theirs.len(),
+            ours.len()
+        );
+        // Disjoint 20 m segments of the same trajectory: their phases may differ by up to 10 m.
+        let close = theirs
+            .iter()
+            .filter(|t| {
+                ours.iter()
+                    .any(|o| (o.1 - t.northing).hypot(o.2 - t.easting) < 10.0)
+            })
+            .count();
+        assert!(
+            close * 10 >= theirs.len() * 9,
+            "{}: only {close} of {} rebuilt submaps near ours",
+            run.name,
+            theirs.len()
+        );
+    }
+    Ok(())
+}

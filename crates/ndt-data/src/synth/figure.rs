@@ -239,15 +239,19 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
                 chart
                     .configure_mesh()
                     .disable_mesh()
-                    .x_desc("east (m)")
-                    .y_desc(if top_view { "north (m)" } else { "height (m)" })
+                    .x_desc(if top_view { "right (m)" } else { "forward (m)" })
+                    .y_desc(if top_view {
+                        "forward (m)"
+                    } else {
+                        "height (m)"
+                    })
                     .draw()
                     .map_err(draw_err(path))?;
             }
             chart
                 .draw_series(sub.dense_m.iter().map(|p| {
                     let h = -(p.z + ground);
-                    let xy = if top_view { (p.y, p.x) } else { (p.y, h) };
+                    let xy = if top_view { (p.y, p.x) } else { (p.x, h) };
                     Circle::new(xy, 1, colour(h).filled())
                 }))
                 .map_err(draw_err(path))?;

@@ -12,7 +12,7 @@
 //! raw/<run>/gps/ins.csv                      RobotCar header, NED, radians
 //! benchmark_datasets/oxford/<run>/pointcloud_20m_10overlap/<us>.bin  + pointcloud_locations_20m_10overlap.csv
 //! benchmark_datasets/oxford/<run>/pointcloud_20m/<us>.bin            + pointcloud_locations_20m.csv
-//! dense/oxford/<run>/...                     same layout, float64 xyz metres (NED axes, centroid removed)
+//! dense/oxford/<run>/...                     same layout, float64 xyz metres (first scan's INS axes, centroid origin)
 //! kitti/sequences/<NN>/{velodyne/<6 digits>.bin, poses.txt, times.txt}   (--lidar velodyne32)
 //! ```
 //! Determinism: every random stream is derived from `(seed, domain, run, scan or submap)`, so the
@@ -26,6 +26,7 @@
 //! # Ok::<(), ndt_data::DataError>(())
 //! ```
 
+pub mod baseline;
 mod city;
 mod config;
 #[cfg(feature = "figure")]
@@ -41,7 +42,7 @@ mod writers;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 pub use city::{City, ORIGIN_NE, Polyline};
@@ -145,7 +146,10 @@ pub struct BuiltSubmap {
     pub centroid_local_m: [f64; 3],
     /// Points after ground removal (before any downsampling).
     pub n_ground_removed: usize,
-    /// Ground-removed points in metres, local NED frame minus the centroid.
+    /// Rotation from the submap frame (the first scan's INS axes) to the local NED frame.
+    pub world_from_submap_rotation: UnitQuaternion<f64>,
+    /// Ground-removed points in metres: axes of the first scan's INS frame, origin at the
+    /// centroid (downsampled by `dense_voxel_m`).
     pub dense_m: Vec<Point3<f64>>,
     /// The 4096 normalised points.
     pub normalised: Vec<Point3<f64>>,
@@ -155,6 +159,8 @@ pub struct BuiltSubmap {
 /// consumers would rebuild them) and cumulative INS distance.
 struct RunScans {
     stamps_us: Vec<i64>,
+    /// Rotation of the noisy `world_from_ins` at each scan.
+    ins_rotation: Vec<UnitQuaternion<f64>>,
     world: Vec<Vec<[f32; 3]>>,
     dist_m: Vec<f64>,
     points: usize,
@@ -293,10 +299,13 @@ fn simulate_run(
         true_sensor.push(s);
     }
     let mut dist_m = Vec::with_capacity(n_scans);
+    let mut ins_rotation = Vec::with_capacity(n_scans);
     let mut acc = 0.0;
     let mut prev: Option<Vector3<f64>> = None;
     for &t in &stamps_us {
-        let p = interpolate(&ins, t).translation.vector;
+        let pose = interpolate(&ins, t);
+        ins_rotation.push(pose.rotation);
+        let p = pose.translation.vector;
         if let Some(q) = prev {
             acc += (p.x - q.x).hypot(p.y - q.y);
         }
@@ -307,6 +316,7 @@ fn simulate_run(
     Ok((
         RunScans {
             stamps_us,
+            ins_rotation,
             world,
             dist_m,
             points,
@@ -333,8 +343,14 @@ fn build_submap(
         return None;
     }
     let c = kept.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / kept.len() as f64;
-    let normalised = normalise(&kept, &cfg.submaps, r);
-    let centred: Vec<Point3<f64>> = kept.iter().map(|p| Point3::from(p.coords - c)).collect();
+    // Axes of the first scan's INS frame, origin at the centroid (as generate_submaps.m).
+    let rotation = scans.ins_rotation[seg.first];
+    let inv = rotation.inverse();
+    let centred: Vec<Point3<f64>> = kept
+        .iter()
+        .map(|p| Point3::from(inv * (p.coords - c)))
+        .collect();
+    let normalised = normalise(&centred, &cfg.submaps, r);
     let dense_m = if cfg.submaps.dense_voxel_m > 0.0 {
         voxel_average(&centred, cfg.submaps.dense_voxel_m)
     } else {
@@ -344,6 +360,7 @@ fn build_submap(
         timestamp_us: scans.stamps_us[seg.first],
         centroid_ne: [c.x + ORIGIN_NE[0], c.y + ORIGIN_NE[1]],
         centroid_local_m: [c.x, c.y, c.z],
+        world_from_submap_rotation: rotation,
         n_ground_removed: kept.len(),
         dense_m,
         normalised,

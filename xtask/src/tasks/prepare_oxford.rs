@@ -28,8 +28,9 @@ pub struct Args {
     /// benchmark.
     #[arg(long, value_parser = parse_cells)]
     cells: Option<CellsMode>,
-    /// Evaluation runs: `pointnetvlad` (23, default), `ndt` (22), `all`, `idx:5,6,7` (0-based into
-    /// the sorted run folders) or comma-separated folder names.
+    /// Evaluation runs: `pointnetvlad` (23, default; index list, needs the 45 official folders),
+    /// `pointnetvlad-names` (the same 23 by name: works on a partial download), `ndt` (22), `all`,
+    /// `idx:5,6,7` (0-based into the sorted run folders) or comma-separated folder names.
     #[arg(long, default_value = "pointnetvlad", value_parser = parse_runs)]
     runs: RunSelection,
     /// Training runs: `all` (default), `all-but-last` (PointNetVLAD's `range(len - 1)` quirk),
@@ -95,6 +96,12 @@ fn parse_runs(s: &str) -> Result<RunSelection, String> {
         "all-but-last" => RunSelection::AllButLast,
         "pointnetvlad" => RunSelection::PointNetVlad23,
         "ndt" => RunSelection::Ndt22,
+        "pointnetvlad-names" => RunSelection::Names(
+            ndt_data::oxford::POINTNETVLAD_EVAL_RUN_NAMES
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+        ),
         _ => match s.strip_prefix("idx:") {
             Some(list) => RunSelection::Indices(
                 list.split(',')

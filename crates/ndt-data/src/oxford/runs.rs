@@ -117,9 +117,10 @@ pub enum RunSelection {
     Names(Vec<String>),
     /// 0-based indices into the sorted folder list (each must be in range), in the given order.
     Indices(Vec<usize>),
-    /// [`POINTNETVLAD_EVAL_RUNS_0BASED`].
+    /// [`POINTNETVLAD_EVAL_RUNS_0BASED`]; only on the 45 official folders
+    /// ([`OXFORD_BENCHMARK_RUNS`]), where indices are meaningful (else an error).
     PointNetVlad23,
-    /// [`NDT_EVAL_RUNS_0BASED`].
+    /// [`NDT_EVAL_RUNS_0BASED`]; only on the 45 official folders, as `PointNetVlad23`.
     Ndt22,
 }
 
@@ -158,6 +159,16 @@ impl RunSelection {
                     .collect())
             }
             Self::Indices(indices) => by_index(indices),
+            Self::PointNetVlad23 | Self::Ndt22 if all_runs != OXFORD_BENCHMARK_RUNS => {
+                Err(DataError::Dataset {
+                    path: root.to_path_buf(),
+                    message: format!(
+                        "the official run index lists refer to the 45 official run folders, but \
+                         this dataset has {} other ones: select the runs by name or by index",
+                        all_runs.len()
+                    ),
+                })
+            }
             Self::PointNetVlad23 => by_index(&POINTNETVLAD_EVAL_RUNS_0BASED),
             Self::Ndt22 => by_index(&NDT_EVAL_RUNS_0BASED),
         }

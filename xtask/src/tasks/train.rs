@@ -20,8 +20,8 @@
 //! ```
 //!
 //! Glue only: batches, losses, optimisers, checkpoints and metrics live in `ndt_net::train`; the
-//! datasets come from `ndt_data::oxford::Prepared`. Validation recall is computed here with the
-//! official protocol (see [`recall`]) until `ndt-eval` exposes its recall function.
+//! datasets come from `ndt_data::oxford::Prepared`, validation recall from `ndt_eval::evaluate`
+//! (the official protocol).
 
 use std::borrow::Cow;
 use std::path::{Path, PathBuf};
@@ -38,7 +38,6 @@ use ndt_net::train::{
     batch_loss, train,
 };
 use ndt_net::{NdtTransformer, NetConfig};
-use rayon::prelude::*;
 
 /// Arguments of `cargo xtask train`.
 #[derive(Debug, clap::Args)]
@@ -123,7 +122,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let validation = eval.as_ref().map(|e| Validation {
         clouds: e,
-        score: Box::new(move |d: &Descriptors| Ok(e.score(d))),
+        score: Box::new(move |d: &Descriptors| e.score(d)),
     });
 
     let options = RunOptions {
@@ -298,7 +297,7 @@ impl<'a> EvalClouds<'a> {
         }
     }
 
-    fn score(&self, d: &Descriptors) -> ValidationScore {
+    fn score(&self, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {
         recall(&self.sets, d, &self.db_offset, &self.query_offset)
     }
 }
@@ -323,70 +322,38 @@ impl CloudSource for EvalClouds<'_> {
     }
 }
 
-/// Average Recall@1 and Recall@1% (%) with the official protocol (PointNetVLAD
-/// `evaluate.py`): for every ordered pair of runs (database m, queries n), m != n, each query of
-/// n with at least one true neighbour in m retrieves its `k = max(round(|db_m| / 100), 1)`
-/// nearest database descriptors (Euclidean); Recall@1 counts a true neighbour at rank 1,
-/// Recall@1% one within the k. Per-pair recalls are averaged over the pairs that have at least
-/// one evaluated query.
+/// Average Recall@1 and Recall@1% (%) of descriptors laid out as [`EvalClouds`] does (every
+/// run's database, then every run's queries), with the official protocol of `ndt_eval`.
 fn recall(
     sets: &EvalSets,
     d: &Descriptors,
     db_offset: &[usize],
     query_offset: &[usize],
-) -> ValidationScore {
-    let runs = sets.databases.len();
-    let mut pairs = Vec::new();
-    for m in 0..runs {
-        for n in 0..runs {
-            if m != n {
-                pairs.push((m, n));
-            }
+) -> ndt_net::train::Result<ValidationScore> {
+    let err = |e: String| ndt_net::train::TrainError::Validation(e);
+    let matrix = |start: usize, len: usize, name: &str| {
+        if len == 0 {
+            return Ok(ndt_index::Descriptors::empty(d.dim));
         }
-    }
-    let per_pair: Vec<Option<(f64, f64)>> = pairs
-        .par_iter()
-        .map(|&(m, n)| {
-            let db_len = sets.databases[m].len();
-            if db_len == 0 {
-                return None;
-            }
-            let k = ((db_len as f64 / 100.0).round() as usize).max(1);
-            let (mut evaluated, mut hit1, mut hit1p) = (0usize, 0usize, 0usize);
-            for (j, q) in sets.queries[n].iter().enumerate() {
-                let Some(truth) = q.true_neighbours.get(&m).filter(|t| !t.is_empty()) else {
-                    continue;
-                };
-                evaluated += 1;
-                let qi = query_offset[n] + j;
-                let mut dist: Vec<(f64, usize)> = (0..db_len)
-                    .map(|i| (d.sq_distance(qi, db_offset[m] + i), i))
-                    .collect();
-                let k = k.min(db_len);
-                dist.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                let top = &mut dist[..k];
-                top.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                if truth.contains(&top[0].1) {
-                    hit1 += 1;
-                }
-                if top.iter().any(|(_, i)| truth.contains(i)) {
-                    hit1p += 1;
-                }
-            }
-            (evaluated > 0).then(|| {
-                (
-                    100.0 * hit1 as f64 / evaluated as f64,
-                    100.0 * hit1p as f64 / evaluated as f64,
-                )
-            })
-        })
-        .collect();
-    let scored: Vec<(f64, f64)> = per_pair.into_iter().flatten().collect();
-    let n = scored.len().max(1) as f64;
-    ValidationScore {
-        recall_at_1: scored.iter().map(|s| s.0).sum::<f64>() / n,
-        recall_at_1_percent: scored.iter().map(|s| s.1).sum::<f64>() / n,
-    }
+        let rows = d.rows[start * d.dim..(start + len) * d.dim].to_vec();
+        ndt_index::Descriptors::from_vec(rows, d.dim, name).map_err(|e| err(format!("{e:#}")))
+    };
+    let database = (0..sets.databases.len())
+        .map(|r| matrix(db_offset[r], sets.databases[r].len(), "database"))
+        .collect::<ndt_net::train::Result<Vec<_>>>()?;
+    let queries = (0..sets.queries.len())
+        .map(|r| matrix(query_offset[r], sets.queries[r].len(), "queries"))
+        .collect::<ndt_net::train::Result<Vec<_>>>()?;
+    let results = ndt_eval::evaluate(sets, &ndt_eval::RunDescriptors { database, queries })
+        .map_err(|e| err(format!("{e:#}")))?;
+    Ok(ValidationScore {
+        recall_at_1: results
+            .average_recall_at_n
+            .first()
+            .copied()
+            .unwrap_or(f64::NAN),
+        recall_at_1_percent: results.average_recall_at_1_percent,
+    })
 }
 
 /// Progress bar per epoch (loss, steps/s, ETA) and one line per epoch.
@@ -534,4 +501,79 @@ fn time_steps(config: &TrainConfig, net_cfg: NetConfig, steps: usize) -> anyhow:
         println!("peak resident memory: {mib:.0} MiB");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use ndt_data::sets::EvalQuery;
+
+    use super::*;
+
+    fn place(i: usize) -> Place {
+        Place {
+            file: format!("p{i}.bin"),
+            northing: i as f64,
+            easting: 0.0,
+        }
+    }
+
+    /// Two runs of 3 places (1-d descriptors): run 1's query 0 retrieves its true neighbour,
+    /// query 1 does not (rank 2), query 2 has no true neighbour and is not evaluated.
+    #[test]
+    fn recall_follows_the_official_protocol() {
+        let sets = EvalSets {
+            run_names: vec!["a".into(), "b".into()],
+            databases: vec![(0..3).map(place).collect(), (0..3).map(place).collect()],
+            queries: vec![
+                vec![EvalQuery {
+                    place: place(0),
+                    true_neighbours: BTreeMap::from([(1, vec![0])]),
+                }],
+                vec![
+                    EvalQuery {
+                        place: place(0),
+                        true_neighbours: BTreeMap::from([(0, vec![0])]),
+                    },
+                    EvalQuery {
+                        place: place(1),
+                        true_neighbours: BTreeMap::from([(0, vec![2])]),
+                    },
+                    EvalQuery {
+                        place: place(2),
+                        true_neighbours: BTreeMap::new(),
+                    },
+                ],
+            ],
+        };
+        // databases: run 0 at 0, 10, 20; run 1 at 0, 10, 20; queries: run 0: [0.1]; run 1: [0.2, 9.0, 5.0]
+        let rows = vec![0.0, 10.0, 20.0, 0.0, 10.0, 20.0, 0.1, 0.2, 9.0, 5.0];
+        let d = Descriptors { dim: 1, rows };
+        let s = recall(&sets, &d, &[0, 3], &[6, 7]).expect("recall");
+        // pair (db 0, queries 1): 1 of 2 -> 50 %; pair (db 1, queries 0): 1 of 1 -> 100 %.
+        assert!((s.recall_at_1 - 75.0).abs() < 1e-12, "{s:?}");
+        // k = max(round(3 / 100), 1) = 1: the same.
+        assert!((s.recall_at_1_percent - 75.0).abs() < 1e-12, "{s:?}");
+    }
+
+    #[test]
+    fn net_table_selects_a_preset_and_overrides_fields() -> anyhow::Result<()> {
+        let t: toml::Table = toml::from_str("preset = \"paper\"\ndropout = 0.0\n")?;
+        let cfg = net_config(Some(toml::Value::Table(t)))?;
+        assert_eq!(
+            cfg,
+            NetConfig {
+                dropout: 0.0,
+                ..NetConfig::paper()
+            }
+        );
+        assert_eq!(net_config(None)?, NetConfig::small());
+        let t: toml::Table = toml::from_str("dropuot = 0.0\n")?;
+        let err = net_config(Some(toml::Value::Table(t)))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("dropuot"), "{err}");
+        Ok(())
+    }
 }

@@ -134,9 +134,17 @@ impl MomentAccumulator {
     /// Adds one point.
     #[inline]
     pub fn push(&mut self, p: &Point3<f64>) {
-        let dx = p.x - self.origin.x;
-        let dy = p.y - self.origin.y;
-        let dz = p.z - self.origin.z;
+        self.push_offset([
+            p.x - self.origin.x,
+            p.y - self.origin.y,
+            p.z - self.origin.z,
+        ]);
+    }
+
+    /// Adds one point given as its offset `d = x - origin` from the accumulator's origin.
+    #[inline]
+    pub fn push_offset(&mut self, d: [f64; 3]) {
+        let [dx, dy, dz] = d;
         self.n += 1;
         self.s[0] += dx;
         self.s[1] += dy;

@@ -16,6 +16,10 @@
 //! assert!(symmetric_kl(&g, &g).abs() < 1e-12);
 //! ```
 
+/// The linear algebra crate of the public API (`Point3`, `Vector3`, `Matrix3`), re-exported so
+/// that users need not pin the same version.
+pub use nalgebra;
+
 mod cell;
 mod cloud;
 mod error;

@@ -41,6 +41,14 @@ pub(crate) struct GridFrame {
 }
 
 impl GridFrame {
+    /// Coordinates of `points` relative to `min`.
+    pub(crate) fn relative(&self, points: &[Point3<f64>]) -> Vec<[f64; 3]> {
+        points
+            .iter()
+            .map(|p| [p.x - self.min[0], p.y - self.min[1], p.z - self.min[2]])
+            .collect()
+    }
+
     pub(crate) fn of(points: &[Point3<f64>]) -> Self {
         let mut min = [f64::INFINITY; 3];
         let mut max = [f64::NEG_INFINITY; 3];
@@ -66,12 +74,13 @@ impl GridFrame {
         (self.max_extent() / (KEY_MAX - 1) as f64).max(f64::MIN_POSITIVE * 1e10)
     }
 
+    /// Packed voxel key of a point given relative to `min`.
     #[inline]
-    pub(crate) fn key(&self, p: &Point3<f64>, inv_size: f64) -> u64 {
+    pub(crate) fn key(rel: &[f64; 3], inv_size: f64) -> u64 {
         // Non-negative by construction; `as` saturates and the min() guards the top edge.
-        let ix = (((p.x - self.min[0]) * inv_size) as u64).min(KEY_MAX);
-        let iy = (((p.y - self.min[1]) * inv_size) as u64).min(KEY_MAX);
-        let iz = (((p.z - self.min[2]) * inv_size) as u64).min(KEY_MAX);
+        let ix = ((rel[0] * inv_size) as u64).min(KEY_MAX);
+        let iy = ((rel[1] * inv_size) as u64).min(KEY_MAX);
+        let iz = ((rel[2] * inv_size) as u64).min(KEY_MAX);
         pack(ix, iy, iz)
     }
 }
@@ -147,12 +156,20 @@ impl KeyTable {
     }
 }
 
-/// Occupied voxels at `size`, or `cap + 1` as soon as more than `cap` are found.
-fn count_voxels(points: &[Point3<f64>], frame: &GridFrame, size: f64, cap: usize) -> usize {
+/// Occupied voxels at `size`, or `cap + 1` as soon as more than `cap` are found. Points in a
+/// spatially coherent order (as the bucket grid leaves them) mostly repeat the previous key, which
+/// skips the table.
+fn count_voxels(rel: &[[f64; 3]], size: f64, cap: usize) -> usize {
     let inv = 1.0 / size;
     let mut table = KeyTable::for_keys(cap + 1);
-    for p in points {
-        let (_, new) = table.insert(frame.key(p, inv));
+    let mut last = u64::MAX;
+    for p in rel {
+        let key = GridFrame::key(p, inv);
+        if key == last {
+            continue;
+        }
+        last = key;
+        let (_, new) = table.insert(key);
         if new && table.len() > cap {
             return cap + 1;
         }
@@ -191,7 +208,7 @@ pub(crate) struct NotEnoughVoxels {
 /// voxels), the evaluated size whose count is closest to `target` among counts `>= at_least` is
 /// taken; if no count reaches `at_least`, [`NotEnoughVoxels`].
 pub(crate) fn downsample(
-    points: &[Point3<f64>],
+    rel: &[[f64; 3]],
     frame: &GridFrame,
     target: f64,
     tolerance: f64,
@@ -217,7 +234,7 @@ pub(crate) fn downsample(
     let mut iterations = 0;
     for _ in 0..max_iterations {
         iterations += 1;
-        let c = count_voxels(points, frame, s, cap);
+        let c = count_voxels(rel, s, cap);
         seen.push((s, c));
         if (lo..=hi).contains(&c) {
             chosen = Some(s);
@@ -295,8 +312,8 @@ pub(crate) fn downsample(
         .iter()
         .find(|&&(s, c)| s == voxel_size && c <= cap)
         .map(|&(_, c)| c);
-    let n = known.unwrap_or_else(|| count_voxels(points, frame, voxel_size, points.len()));
-    let (centroids, keys) = voxel_centroids(points, frame, voxel_size, n);
+    let n = known.unwrap_or_else(|| count_voxels(rel, voxel_size, rel.len()));
+    let (centroids, keys) = voxel_centroids(rel, frame, voxel_size, n);
     Ok(Seeds {
         centroids,
         keys,
@@ -308,7 +325,7 @@ pub(crate) fn downsample(
 
 /// Centroids of the `n` occupied voxels at `size`, sorted by packed key.
 fn voxel_centroids(
-    points: &[Point3<f64>],
+    rel: &[[f64; 3]],
     frame: &GridFrame,
     size: f64,
     n: usize,
@@ -317,12 +334,12 @@ fn voxel_centroids(
     let mut table = KeyTable::for_keys(n);
     // Sums relative to the bounding-box minimum keep the centroid accurate far from the origin.
     let mut sums = vec![[0.0f64; 4]; table.capacity()];
-    for p in points {
-        let (slot, _) = table.insert(frame.key(p, inv));
+    for p in rel {
+        let (slot, _) = table.insert(GridFrame::key(p, inv));
         let s = &mut sums[slot];
-        s[0] += p.x - frame.min[0];
-        s[1] += p.y - frame.min[1];
-        s[2] += p.z - frame.min[2];
+        s[0] += p[0];
+        s[1] += p[1];
+        s[2] += p[2];
         s[3] += 1.0;
     }
     let mut out: Vec<(u64, Point3<f64>)> = (0..table.capacity())

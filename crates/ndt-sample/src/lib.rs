@@ -28,9 +28,10 @@ mod config;
 mod downsample;
 mod error;
 mod estimate;
+mod grid;
 mod prune;
 mod sampler;
 
-pub use config::SamplerConfig;
+pub use config::{RadiusSearch, SamplerConfig};
 pub use error::SampleError;
-pub use sampler::{Sampled, sample_cells, sample_many};
+pub use sampler::{Sampled, StageTimes, sample_cells, sample_cells_timed, sample_many};

@@ -223,3 +223,122 @@ pub(crate) fn prune(
     }
     (0..n).filter(|&i| alive[i]).collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Matrix3, Vector3};
+    use ndt_core::{GaussianCell, NdtCell, Regularisation, symmetric_kl};
+
+    use super::*;
+    use crate::downsample::pack;
+
+    /// The definition: rescan every alive candidate pair after each removal.
+    fn rescan_greedy(
+        keys: &[u64],
+        gauss: &[GaussianCell],
+        n_points: &[u32],
+        keep: usize,
+    ) -> Vec<usize> {
+        let edges = voxel_edges(keys, gauss);
+        let mut alive = vec![true; gauss.len()];
+        let mut count = gauss.len();
+        while count > keep {
+            let Some(&(a, b, _)) = edges
+                .iter()
+                .filter(|e| alive[e.0 as usize] && alive[e.1 as usize])
+                .min_by_key(|e| pair_key(e.2, e.0, e.1))
+            else {
+                break;
+            };
+            let (a, b) = (a as usize, b as usize);
+            let victim = match n_points[a].cmp(&n_points[b]) {
+                std::cmp::Ordering::Less => a,
+                std::cmp::Ordering::Greater => b,
+                std::cmp::Ordering::Equal => a.max(b),
+            };
+            alive[victim] = false;
+            count -= 1;
+        }
+        (0..gauss.len()).filter(|&i| alive[i]).collect()
+    }
+
+    #[test]
+    fn heap_greedy_equals_rescanning_greedy() {
+        let mut state = 0x9e37_79b9_u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // A 12 x 12 x 2 block of voxels, ~70% occupied, random cells.
+        let mut keys = Vec::new();
+        let mut gauss = Vec::new();
+        let mut n_points = Vec::new();
+        for x in 0..12u64 {
+            for y in 0..12u64 {
+                for z in 0..2u64 {
+                    if next() < 0.3 {
+                        continue;
+                    }
+                    keys.push(pack(x, y, z));
+                    let a = Matrix3::new(
+                        next(),
+                        next(),
+                        next(),
+                        0.0,
+                        next(),
+                        next(),
+                        0.0,
+                        0.0,
+                        next(),
+                    );
+                    let cell = NdtCell {
+                        mean: Vector3::new(x as f64 + next(), y as f64 + next(), z as f64 + next()),
+                        cov: a * a.transpose() * 0.3,
+                        n_points: 5 + (next() * 4.0) as u32, // many ties
+                    };
+                    n_points.push(cell.n_points);
+                    gauss.push(GaussianCell::new(&cell, &Regularisation::default()).unwrap());
+                }
+            }
+        }
+        let n = gauss.len();
+        for keep in [n - 1, n * 2 / 3, n / 3, 5] {
+            assert_eq!(prune(&keys, &gauss, &n_points, keep).len(), keep);
+            let fast: Vec<usize> = {
+                let cands = Candidates::from_edges(n, &voxel_edges(&keys, &gauss));
+                let mut alive = vec![true; n];
+                let mut count = n;
+                greedy(&cands, &n_points, &mut alive, &mut count, keep);
+                (0..n).filter(|&i| alive[i]).collect()
+            };
+            assert_eq!(
+                fast,
+                rescan_greedy(&keys, &gauss, &n_points, keep),
+                "keep {keep}"
+            );
+        }
+        // Sanity: KL is finite on these cells.
+        assert!(symmetric_kl(&gauss[0], &gauss[1]).is_finite());
+    }
+
+    #[test]
+    fn isolated_cells_fall_back_to_nearest_neighbours() {
+        // Cells far apart in voxel space: no voxel-neighbour pairs at all.
+        let reg = Regularisation::default();
+        let mut keys = Vec::new();
+        let mut gauss = Vec::new();
+        for i in 0..10u64 {
+            keys.push(pack(3 * i, 0, 0));
+            let cell = NdtCell {
+                mean: Vector3::new(3.0 * i as f64, 0.0, 0.0),
+                cov: Matrix3::identity() * (1.0 + i as f64),
+                n_points: 10,
+            };
+            gauss.push(GaussianCell::new(&cell, &reg).unwrap());
+        }
+        let kept = prune(&keys, &gauss, &[10; 10], 4);
+        assert_eq!(kept.len(), 4);
+    }
+}

@@ -1,12 +1,16 @@
 //! [`sample_cells`] and [`sample_many`]: the three steps of G wired together.
 
+use std::time::{Duration, Instant};
+
+use nalgebra::Point3;
 use ndt_core::{Cloud, GaussianCell, NdtCell};
 use rayon::prelude::*;
 
 use crate::downsample::{GridFrame, downsample};
-use crate::estimate::{build_tree, estimate_cells};
+use crate::estimate::{Searcher, estimate_cells};
+use crate::grid::PointGrid;
 use crate::prune::prune;
-use crate::{SampleError, SamplerConfig};
+use crate::{RadiusSearch, SampleError, SamplerConfig};
 
 /// Exactly `n_cells` cells of one cloud, with what the filter chose on the way.
 #[derive(Debug, Clone, PartialEq)]
@@ -14,6 +18,8 @@ pub struct Sampled {
     /// The cells, `n_cells` of them, in voxel-key order of their seeds (deterministic). Raw
     /// (unregularised) covariances.
     pub cells: Vec<NdtCell>,
+    /// The seed (voxel centroid of step 1, the centre of the radius search) of each cell.
+    pub seeds: Vec<Point3<f64>>,
     /// Voxel size of step 1 (cloud units).
     pub voxel_size_m: f64,
     /// Seeds (occupied voxels) of step 1.
@@ -32,6 +38,43 @@ pub struct Sampled {
 /// Deterministic: the same cloud and config give the same cells, bit for bit, on any number of
 /// threads (rayon only parallelises independent per-seed work, collected in seed order).
 pub fn sample_cells(cloud: &Cloud, config: &SamplerConfig) -> Result<Sampled, SampleError> {
+    sample_cells_timed(cloud, config).map(|(s, _)| s)
+}
+
+/// Wall time of each stage of one [`sample_cells_timed`] run (retries included).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Building the radius search structure (bucket grid or KD-tree) of the original points.
+    pub tree: Duration,
+    /// Step 1: voxel size search and seed centroids.
+    pub downsample: Duration,
+    /// Step 2: radius searches and cell moments.
+    pub estimate: Duration,
+    /// Regularisation and Cholesky of the usable cells.
+    pub regularise: Duration,
+    /// Step 3: candidate pairs, their KL and the greedy pruning.
+    pub prune: Duration,
+}
+
+impl StageTimes {
+    /// Sum of the stages.
+    pub fn total(&self) -> Duration {
+        self.tree + self.downsample + self.estimate + self.regularise + self.prune
+    }
+}
+
+/// [`sample_cells`] that also reports where the time went.
+pub fn sample_cells_timed(
+    cloud: &Cloud,
+    config: &SamplerConfig,
+) -> Result<(Sampled, StageTimes), SampleError> {
+    let mut times = StageTimes::default();
+    let mut clock = Instant::now();
+    let mut lap = |slot: &mut Duration| {
+        let now = Instant::now();
+        *slot += now - clock;
+        clock = now;
+    };
     config.validate()?;
     let k = config.n_cells;
     let points = cloud.points();
@@ -45,14 +88,35 @@ pub fn sample_cells(cloud: &Cloud, config: &SamplerConfig) -> Result<Sampled, Sa
         });
     }
     let frame = GridFrame::of(points);
-    let tree = build_tree(points);
+    let mut rel_unsorted = frame.relative(points);
+    let grid = match config.radius_search {
+        RadiusSearch::Auto => PointGrid::build(&rel_unsorted, &frame, 0.5 * config.radius_m),
+        RadiusSearch::KdTree => None,
+    };
+    if grid.is_some() {
+        rel_unsorted = Vec::new(); // the grid holds a sorted copy
+    }
+    let searcher = match grid {
+        Some(grid) => Searcher::Grid {
+            grid,
+            min: frame.min,
+        },
+        None => Searcher::tree(points),
+    };
+    // Step 1 runs on the grid's spatially sorted copy when there is one (same voxel set, and
+    // consecutive points mostly share a voxel).
+    let rel: &[[f64; 3]] = match &searcher {
+        Searcher::Grid { grid, .. } => &grid.rel,
+        Searcher::Tree { .. } => &rel_unsorted,
+    };
+    lap(&mut times.tree);
     let reg = config.regularisation();
     let mut target = config.seed_target();
     let mut iterations = 0;
     let mut attempt = 0;
     loop {
         let seeds = downsample(
-            points,
+            rel,
             &frame,
             target,
             config.tolerance,
@@ -66,22 +130,25 @@ pub fn sample_cells(cloud: &Cloud, config: &SamplerConfig) -> Result<Sampled, Sa
             needed: k,
         })?;
         iterations += seeds.iterations;
+        lap(&mut times.downsample);
         let estimated = estimate_cells(
-            points,
-            &tree,
+            &searcher,
             &seeds.centroids,
             config.radius_m,
             config.min_points_per_cell,
         );
         let mut keys = Vec::with_capacity(estimated.len());
         let mut cells = Vec::with_capacity(estimated.len());
-        for (cell, &key) in estimated.into_iter().zip(&seeds.keys) {
+        let mut centres = Vec::with_capacity(estimated.len());
+        for ((cell, &key), seed) in estimated.into_iter().zip(&seeds.keys).zip(&seeds.centroids) {
             if let Some(cell) = cell {
                 keys.push(key);
                 cells.push(cell);
+                centres.push(*seed);
             }
         }
         let n_usable = cells.len();
+        lap(&mut times.estimate);
         if n_usable < k {
             // Not enough seeds have enough points: ask for more seeds, if the grid can give them.
             let more = target * (k as f64 / n_usable.max(1) as f64) * 1.1;
@@ -105,17 +172,22 @@ pub fn sample_cells(cloud: &Cloud, config: &SamplerConfig) -> Result<Sampled, Sa
             .map(|c| GaussianCell::new(c, &reg))
             .collect::<Result<_, _>>()
             .map_err(|source| SampleError::DegenerateCell { index: 0, source })?;
+        lap(&mut times.regularise);
         let n_points: Vec<u32> = cells.iter().map(|c| c.n_points).collect();
         let kept = prune(&keys, &gauss, &n_points, k);
+        let out_seeds = kept.iter().map(|&i| centres[i]).collect();
         let cells = kept.into_iter().map(|i| cells[i]).collect();
-        return Ok(Sampled {
+        lap(&mut times.prune);
+        let sampled = Sampled {
             cells,
+            seeds: out_seeds,
             voxel_size_m: seeds.voxel_size,
             n_seeds: seeds.centroids.len(),
             n_usable,
             seeds_in_window: seeds.in_window,
             voxel_iterations: iterations,
-        });
+        };
+        return Ok((sampled, times));
     }
 }
 

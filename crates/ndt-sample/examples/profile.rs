@@ -1,0 +1,136 @@
+//! Where the time of `sample_cells` goes, on the bench fixtures (single-threaded by default).
+//!
+//! `cargo run --release -p ndt-sample --example profile -- [urban|pointnetvlad|big N] [threads]`
+
+#[path = "../../../benches/lib.rs"]
+#[allow(dead_code)]
+mod fixtures;
+
+use std::time::Instant;
+
+use ndt_core::Cloud;
+use ndt_sample::{SamplerConfig, StageTimes, sample_cells_timed};
+
+fn report(name: &str, cloud: &Cloud, config: &SamplerConfig, reps: usize) {
+    let mut best: Option<StageTimes> = None;
+    let mut last = None;
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        let (s, t) = sample_cells_timed(cloud, config).expect("fixture samples");
+        let _ = t0.elapsed();
+        if best.is_none_or(|b| t.total() < b.total()) {
+            best = Some(t);
+        }
+        last = Some(s);
+    }
+    let (s, t) = (last.expect("reps >= 1"), best.expect("reps >= 1"));
+    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+    println!(
+        "{name}: {} points -> {} cells (seeds {}, usable {}, voxel {:.4}, passes {}, in window {})",
+        cloud.len(),
+        s.cells.len(),
+        s.n_seeds,
+        s.n_usable,
+        s.voxel_size_m,
+        s.voxel_iterations,
+        s.seeds_in_window
+    );
+    println!(
+        "  best of {reps}: total {:.3} ms = tree {:.3} + downsample {:.3} + estimate {:.3} + regularise {:.3} + prune {:.3}",
+        ms(t.total()),
+        ms(t.tree),
+        ms(t.downsample),
+        ms(t.estimate),
+        ms(t.regularise),
+        ms(t.prune)
+    );
+    let mut n: Vec<u32> = s.cells.iter().map(|c| c.n_points).collect();
+    n.sort_unstable();
+    println!(
+        "  points per cell: min {} median {} max {}",
+        n[0],
+        n[n.len() / 2],
+        n[n.len() - 1]
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let what = args.first().map_or("urban", String::as_str);
+    let threads: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool");
+    pool.install(|| match what {
+        "pointnetvlad" => report(
+            "pointnetvlad",
+            &fixtures::pointnetvlad_cloud(1),
+            &SamplerConfig::pointnetvlad(),
+            50,
+        ),
+        "radii" => {
+            for seed in 0..3 {
+                let cloud = fixtures::pointnetvlad_cloud(seed);
+                for r in [0.035, 0.05, 0.07, 0.1] {
+                    let c = SamplerConfig {
+                        radius_m: r,
+                        max_retries: 0,
+                        ..SamplerConfig::pointnetvlad()
+                    };
+                    match ndt_sample::sample_cells(&cloud, &c) {
+                        Ok(s) => {
+                            let mut n: Vec<u32> = s.cells.iter().map(|c| c.n_points).collect();
+                            n.sort_unstable();
+                            println!(
+                                "seed {seed} r {r}: usable {}/{} median {} p10 {}",
+                                s.n_usable,
+                                s.n_seeds,
+                                n[n.len() / 2],
+                                n[n.len() / 10]
+                            );
+                        }
+                        Err(e) => println!("seed {seed} r {r}: {e}"),
+                    }
+                }
+            }
+        }
+        "big" => {
+            let n: usize = args
+                .get(1)
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(10_000_000);
+            let t0 = Instant::now();
+            let cloud = big_cloud(n);
+            println!(
+                "generated {n} points in {:.2} s",
+                t0.elapsed().as_secs_f64()
+            );
+            report("big", &cloud, &SamplerConfig::paper(), 1)
+        }
+        _ => report(
+            "urban",
+            &fixtures::urban_submap(1),
+            &SamplerConfig::paper(),
+            50,
+        ),
+    });
+}
+
+/// Tiles urban submaps along the street until `n` points.
+fn big_cloud(n: usize) -> Cloud {
+    let mut pts = Vec::with_capacity(n);
+    let mut tile = 0u64;
+    while pts.len() < n {
+        let c = fixtures::urban_submap(tile);
+        let dx = 20.0 * tile as f64;
+        pts.extend(
+            c.points()
+                .iter()
+                .take(n - pts.len())
+                .map(|p| ndt_core::nalgebra::Point3::new(p.x + dx, p.y, p.z)),
+        );
+        tile += 1;
+    }
+    Cloud::new(pts).expect("finite")
+}

@@ -1,0 +1,320 @@
+//! The filter G end to end: exact counts, determinism, brute-force cells, degenerate inputs.
+
+#[path = "../../../benches/lib.rs"]
+#[allow(dead_code)]
+mod fixtures;
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use ndt_core::{Cloud, symmetric_eigenvalues};
+use ndt_sample::{RadiusSearch, SampleError, SamplerConfig, sample_cells, sample_many};
+
+type Result<T = ()> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+/// Brute-force cell of all points within `r` of `q` (two-pass, plain sums).
+fn brute_force(
+    points: &[Point3<f64>],
+    q: &Point3<f64>,
+    r: f64,
+) -> (usize, Vector3<f64>, Matrix3<f64>) {
+    let inside: Vec<_> = points
+        .iter()
+        .filter(|p| (*p - q).norm_squared() <= r * r)
+        .collect();
+    let n = inside.len() as f64;
+    let mean = inside.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let cov = inside
+        .iter()
+        .map(|p| (p.coords - mean) * (p.coords - mean).transpose())
+        .sum::<Matrix3<f64>>()
+        / (n - 1.0);
+    (inside.len(), mean, cov)
+}
+
+fn small_config(k: usize, r: f64) -> SamplerConfig {
+    SamplerConfig {
+        n_cells: k,
+        radius_m: r,
+        ..SamplerConfig::paper()
+    }
+}
+
+#[test]
+fn urban_submap_gives_exactly_k_cells_equal_to_brute_force() -> Result {
+    let cloud = fixtures::urban_submap(3);
+    let config = SamplerConfig::paper();
+    let s = sample_cells(&cloud, &config)?;
+    assert_eq!(s.cells.len(), 2000);
+    assert_eq!(s.seeds.len(), 2000);
+    assert!(s.seeds_in_window, "{} seeds", s.n_seeds);
+    let (lo, hi) = (3000.0 * 0.95, 3000.0 * 1.05);
+    assert!((lo..=hi).contains(&(s.n_seeds as f64)));
+    for (cell, seed) in s.cells.iter().zip(&s.seeds).step_by(37) {
+        let (n, mean, cov) = brute_force(cloud.points(), seed, config.radius_m);
+        assert_eq!(cell.n_points as usize, n);
+        assert!(n >= config.min_points_per_cell);
+        assert!((cell.mean - mean).norm() <= 1e-12 * (1.0 + mean.norm()));
+        assert!((cell.cov - cov).abs().max() <= 1e-12 * (1.0 + cov.abs().max()));
+    }
+    Ok(())
+}
+
+#[test]
+fn kd_tree_and_grid_backends_agree() -> Result {
+    let cloud = fixtures::urban_submap(5);
+    let grid = sample_cells(&cloud, &SamplerConfig::paper())?;
+    let tree = sample_cells(
+        &cloud,
+        &SamplerConfig {
+            radius_search: RadiusSearch::KdTree,
+            ..SamplerConfig::paper()
+        },
+    )?;
+    assert_eq!(grid.n_seeds, tree.n_seeds);
+    assert_eq!(grid.n_usable, tree.n_usable);
+    assert_eq!(grid.cells.len(), tree.cells.len());
+    // Same seeds and point sets; the sums differ only by rounding (different order and shift).
+    for (a, b) in grid.cells.iter().zip(&tree.cells) {
+        assert_eq!(a.n_points, b.n_points);
+        assert!((a.mean - b.mean).norm() < 1e-12);
+        assert!((a.cov - b.cov).abs().max() < 1e-12);
+    }
+    Ok(())
+}
+
+#[test]
+fn same_input_same_output_on_any_thread_count() -> Result {
+    let cloud = fixtures::urban_submap(7);
+    let config = SamplerConfig::paper();
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let four = rayon::ThreadPoolBuilder::new().num_threads(4).build()?;
+    let a = one.install(|| sample_cells(&cloud, &config))?;
+    let b = four.install(|| sample_cells(&cloud, &config))?;
+    let c = sample_cells(&cloud, &config)?;
+    assert_eq!(a, b);
+    assert_eq!(a, c);
+    Ok(())
+}
+
+#[test]
+fn pointnetvlad_preset_on_a_benchmark_style_cloud() -> Result {
+    let cloud = fixtures::pointnetvlad_cloud(2);
+    assert_eq!(cloud.len(), 4096);
+    assert!(
+        cloud
+            .points()
+            .iter()
+            .all(|p| p.iter().all(|v| v.abs() <= 1.0))
+    );
+    let p10 = |c: &SamplerConfig| -> Result<(usize, u32)> {
+        let s = sample_cells(&cloud, c)?;
+        let mut n: Vec<u32> = s.cells.iter().map(|c| c.n_points).collect();
+        n.sort_unstable();
+        Ok((s.cells.len(), n[n.len() / 10]))
+    };
+    let (len, preset_p10) = p10(&SamplerConfig::pointnetvlad())?;
+    assert_eq!(len, 2000);
+    assert!(
+        preset_p10 >= 12,
+        "preset cells are well supported: p10 = {preset_p10}"
+    );
+    // The paper's 0.8 m is about 0.035 benchmark units: balls of a handful of points.
+    let metric = SamplerConfig {
+        radius_m: 0.035,
+        ..SamplerConfig::pointnetvlad()
+    };
+    let (_, metric_p10) = p10(&metric)?;
+    assert!(
+        metric_p10 < 8,
+        "0.035 units gives sparse cells: p10 = {metric_p10}"
+    );
+    Ok(())
+}
+
+#[test]
+fn many_clouds_in_parallel_match_one_by_one() -> Result {
+    let clouds: Vec<Cloud> = (0..3).map(fixtures::pointnetvlad_cloud).collect();
+    let config = SamplerConfig::pointnetvlad();
+    let many = sample_many(&clouds, &config);
+    for (cloud, r) in clouds.iter().zip(many) {
+        assert_eq!(r?, sample_cells(cloud, &config)?);
+    }
+    Ok(())
+}
+
+#[test]
+fn empty_cloud_is_an_error() {
+    let err = sample_cells(&Cloud::default(), &SamplerConfig::paper()).unwrap_err();
+    assert!(
+        matches!(err, SampleError::EmptyCloud { needed: 2000 }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("empty"));
+}
+
+#[test]
+fn fewer_points_than_cells_is_an_error_with_counts() -> Result {
+    let cloud = Cloud::from_xyz(&(0..300).map(|i| i as f64 * 0.01).collect::<Vec<_>>())?;
+    let err = sample_cells(&cloud, &SamplerConfig::paper()).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SampleError::TooFewPoints {
+                points: 100,
+                needed: 2000
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("100 points"));
+    Ok(())
+}
+
+#[test]
+fn identical_points_are_an_error_not_a_hang() -> Result {
+    let cloud = Cloud::new(vec![Point3::new(1.0, 2.0, 3.0); 50_000])?;
+    let err = sample_cells(&cloud, &SamplerConfig::paper()).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SampleError::TooFewSeeds {
+                seeds: 1,
+                needed: 2000,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    Ok(())
+}
+
+#[test]
+fn sparse_cloud_has_too_few_usable_cells() -> Result {
+    // 3000 points 5 m apart: every 0.8 m ball holds one point.
+    let xyz: Vec<f64> = (0..3000)
+        .flat_map(|i| [5.0 * (i % 60) as f64, 5.0 * (i / 60) as f64, 0.0])
+        .collect();
+    let cloud = Cloud::from_xyz(&xyz)?;
+    let err = sample_cells(&cloud, &small_config(1000, 0.8)).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            SampleError::TooFewCells {
+                usable: 0,
+                needed: 1000,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("try a larger radius_m"));
+    Ok(())
+}
+
+#[test]
+fn perfectly_planar_cloud_gives_flat_cells() -> Result {
+    // 20k points on the plane z = 0.3 x - 0.2 y (tilted), jittered in-plane only.
+    let mut state = 42u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let pts: Vec<Point3<f64>> = (0..20_000)
+        .map(|_| {
+            let (x, y) = (20.0 * next(), 20.0 * next());
+            Point3::new(x, y, 0.3 * x - 0.2 * y)
+        })
+        .collect();
+    let cloud = Cloud::new(pts)?;
+    let s = sample_cells(&cloud, &SamplerConfig::paper())?;
+    assert_eq!(s.cells.len(), 2000);
+    for cell in &s.cells {
+        let [l1, _, l3] = symmetric_eigenvalues(&cell.cov);
+        assert!(
+            l3.abs() <= 1e-9 * l1,
+            "raw covariance stays planar: {l3} vs {l1}"
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn invalid_config_is_rejected() {
+    let cloud = fixtures::pointnetvlad_cloud(0);
+    for bad in [
+        SamplerConfig {
+            n_cells: 0,
+            ..SamplerConfig::paper()
+        },
+        SamplerConfig {
+            radius_m: -1.0,
+            ..SamplerConfig::paper()
+        },
+        SamplerConfig {
+            oversample: 1.02,
+            ..SamplerConfig::paper()
+        },
+        SamplerConfig {
+            tolerance: f64::NAN,
+            ..SamplerConfig::paper()
+        },
+        SamplerConfig {
+            min_points_per_cell: 1,
+            ..SamplerConfig::paper()
+        },
+        SamplerConfig {
+            eigen_floor_ratio: 1.5,
+            ..SamplerConfig::paper()
+        },
+    ] {
+        let err = sample_cells(&cloud, &bad).unwrap_err();
+        assert!(matches!(err, SampleError::InvalidConfig { .. }), "{err}");
+    }
+}
+
+#[test]
+fn config_serde_round_trip_and_defaults() -> Result {
+    let c = SamplerConfig::pointnetvlad();
+    let json = serde_json::to_string(&c)?;
+    assert_eq!(serde_json::from_str::<SamplerConfig>(&json)?, c);
+    // Missing fields take the paper defaults.
+    let partial: SamplerConfig = serde_json::from_str(r#"{"n_cells": 100}"#)?;
+    assert_eq!(
+        partial,
+        SamplerConfig {
+            n_cells: 100,
+            ..SamplerConfig::default()
+        }
+    );
+    assert_eq!(SamplerConfig::default(), SamplerConfig::paper());
+    assert_eq!(
+        (
+            SamplerConfig::paper().n_cells,
+            SamplerConfig::paper().radius_m
+        ),
+        (2000, 0.8)
+    );
+    Ok(())
+}
+
+#[test]
+fn million_point_cloud_is_linear_and_exact() -> Result {
+    // 20 tiled urban submaps (1M points over 400 m): no quadratic step, bounded memory.
+    let mut pts = Vec::with_capacity(1_000_000);
+    for tile in 0..20u64 {
+        let c = fixtures::urban_submap(100 + tile);
+        pts.extend(
+            c.points()
+                .iter()
+                .map(|p| Point3::new(p.x + 20.0 * tile as f64, p.y, p.z)),
+        );
+    }
+    pts.truncate(1_000_000);
+    let cloud = Cloud::new(pts)?;
+    let t0 = std::time::Instant::now();
+    let s = sample_cells(&cloud, &SamplerConfig::paper())?;
+    assert_eq!(s.cells.len(), 2000);
+    assert!(t0.elapsed().as_secs_f64() < 20.0, "took {:?}", t0.elapsed());
+    Ok(())
+}

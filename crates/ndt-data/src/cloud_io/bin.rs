@@ -6,7 +6,7 @@ use std::path::Path;
 use nalgebra::Point3;
 use ndt_core::Cloud;
 
-use super::{finish, finish_xyz, le_f32, le_f64, read_nonempty, truncated};
+use super::{finish, le_f32, le_f64, read_nonempty, truncated};
 use crate::DataError;
 use crate::atomic::write_atomic_with;
 
@@ -18,8 +18,8 @@ const KITTI_POINT_BYTES: usize = 16;
 /// Reads a PointNetVLAD `.bin`: raw little-endian float64 `[N, 3]`, no header.
 pub fn read_pointnetvlad_bin(path: &Path) -> Result<Cloud, DataError> {
     let bytes = read_nonempty(path)?;
-    if bytes.len() % PNV_POINT_BYTES != 0 {
-        let hint = if bytes.len() % KITTI_POINT_BYTES == 0 {
+    if !bytes.len().is_multiple_of(PNV_POINT_BYTES) {
+        let hint = if bytes.len().is_multiple_of(KITTI_POINT_BYTES) {
             " (it is a multiple of 16: if this is a KITTI/velodyne float32 x,y,z,i file, \
              read it as kitti-bin)"
         } else {
@@ -33,17 +33,18 @@ pub fn read_pointnetvlad_bin(path: &Path) -> Result<Cloud, DataError> {
             ),
         ));
     }
-    let xyz: Vec<f64> = (0..bytes.len() / 8)
-        .map(|i| le_f64(&bytes, i * 8))
+    let points = bytes
+        .chunks_exact(PNV_POINT_BYTES)
+        .map(|p| Point3::new(le_f64(p, 0), le_f64(p, 8), le_f64(p, 16)))
         .collect();
-    finish_xyz(path, &xyz)
+    finish(path, points)
 }
 
 /// Reads a KITTI/velodyne `.bin`: raw little-endian float32 `[N, 4]` (`x y z intensity`), no
 /// header. The intensity is dropped.
 pub fn read_kitti_bin(path: &Path) -> Result<Cloud, DataError> {
     let bytes = read_nonempty(path)?;
-    if bytes.len() % KITTI_POINT_BYTES != 0 {
+    if !bytes.len().is_multiple_of(KITTI_POINT_BYTES) {
         return Err(truncated(
             path,
             format!(

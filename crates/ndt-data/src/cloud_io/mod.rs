@@ -237,16 +237,6 @@ fn finish(path: &Path, points: Vec<Point3<f64>>) -> Result<Cloud, DataError> {
     })
 }
 
-/// Builds the cloud from interleaved `[x, y, z, ...]`.
-fn finish_xyz(path: &Path, xyz: &[f64]) -> Result<Cloud, DataError> {
-    finish(
-        path,
-        xyz.chunks_exact(3)
-            .map(|c| Point3::new(c[0], c[1], c[2]))
-            .collect(),
-    )
-}
-
 /// Little-endian f64 at `offset` of `bytes` (the caller checked the length).
 fn le_f64(bytes: &[u8], offset: usize) -> f64 {
     let mut b = [0u8; 8];

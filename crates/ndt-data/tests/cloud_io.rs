@@ -7,7 +7,8 @@ use nalgebra::Point3;
 use ndt_core::Cloud;
 use ndt_data::DataError;
 use ndt_data::cloud_io::{
-    CloudFormat, Encoding, read_cloud, read_cloud_as, write_cloud_as, write_pcd, write_ply,
+    CloudFormat, Encoding, read_cloud, read_cloud_as, write_cloud_as, write_pcd,
+    write_pcd_compressed, write_ply,
 };
 use npyz::WriterBuilder;
 
@@ -93,6 +94,17 @@ fn every_format_round_trips() -> Result<()> {
         write_ply(&ply, &cloud, encoding)?;
         assert_eq!(read_cloud(&ply)?, cloud, "ply {encoding:?}");
     }
+    let compressed = dir.path().join("compressed.pcd");
+    write_pcd_compressed(&compressed, &cloud)?;
+    assert_eq!(read_cloud(&compressed)?, cloud, "pcd binary_compressed");
+    // The repetitive columns must actually compress (back references were used).
+    let large = awkward_cloud(20_000);
+    write_pcd_compressed(&compressed, &large)?;
+    assert!(
+        std::fs::metadata(&compressed)?.len() < 20_000 * 24,
+        "LZF did not compress"
+    );
+    assert_eq!(read_cloud(&compressed)?, large);
     Ok(())
 }
 
@@ -191,9 +203,45 @@ fn pcd_with_f4_xyz_among_other_fields() -> Result<()> {
     let cut = write_bytes(dir.path(), "cut.pcd", &binary[..binary.len() - 1])?;
     assert_fails(read_cloud(&cut), &cut, "truncated");
 
-    let compressed = header("binary_compressed");
-    let path = write_bytes(dir.path(), "compressed.pcd", compressed.as_bytes())?;
-    assert_fails(read_cloud(&path), &path, "binary_compressed");
+    // binary_compressed: the fields one after another (3 intensities, 3 x, 3 y, 3 z, 9 normal
+    // values, 3 rgb), LZF-coded here as literal runs only (a valid LZF stream).
+    let mut soa = Vec::new();
+    for i in 0..3u16 {
+        soa.extend_from_slice(&i.to_le_bytes());
+    }
+    for axis in 0..3 {
+        for r in &rows {
+            soa.extend_from_slice(&r[axis].to_le_bytes());
+        }
+    }
+    for v in [0.0f32, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0] {
+        soa.extend_from_slice(&v.to_le_bytes());
+    }
+    for _ in 0..3 {
+        soa.extend_from_slice(&0xff00_0000u32.to_le_bytes());
+    }
+    let mut lzf = Vec::new();
+    for chunk in soa.chunks(32) {
+        lzf.push((chunk.len() - 1) as u8);
+        lzf.extend_from_slice(chunk);
+    }
+    let mut compressed = header("binary_compressed").into_bytes();
+    compressed.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+    compressed.extend_from_slice(&(soa.len() as u32).to_le_bytes());
+    compressed.extend_from_slice(&lzf);
+    let path = write_bytes(dir.path(), "compressed.pcd", &compressed)?;
+    assert_eq!(read_cloud(&path)?, expected);
+    let cut = write_bytes(
+        dir.path(),
+        "cut_compressed.pcd",
+        &compressed[..compressed.len() - 3],
+    )?;
+    assert_fails(read_cloud(&cut), &cut, "truncated");
+    let mut lying = compressed.clone();
+    let at = lying.len() - lzf.len() - 4;
+    lying[at..at + 4].copy_from_slice(&(soa.len() as u32 + 4).to_le_bytes());
+    let path = write_bytes(dir.path(), "lying.pcd", &lying)?;
+    assert_fails(read_cloud(&path), &path, "declares");
 
     let no_z = "VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2\n";
     let path = write_bytes(dir.path(), "no_z.pcd", no_z.as_bytes())?;
@@ -325,6 +373,9 @@ fn every_reader_rejects_a_truncated_file() -> Result<()> {
         write_cloud_as(&path, &cloud, format)?;
         cases.push((format, path, 5usize));
     }
+    let compressed = dir.path().join("compressed.pcd");
+    write_pcd_compressed(&compressed, &cloud)?;
+    cases.push((CloudFormat::Pcd, compressed, 5));
     for (format, name) in [
         (CloudFormat::Pcd, "ascii.pcd"),
         (CloudFormat::Ply, "ascii.ply"),

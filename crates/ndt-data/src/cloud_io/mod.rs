@@ -7,7 +7,7 @@
 //! |---|---|---|
 //! | [`CloudFormat::PointNetVladBin`] | `.bin` | raw little-endian float64 `x y z`, no header (`[N, 3]`) |
 //! | [`CloudFormat::KittiBin`] | `.bin` (explicit only) | raw little-endian float32 `x y z intensity` (`[N, 4]`) |
-//! | [`CloudFormat::Pcd`] | `.pcd` | PCL PCD v0.7, `DATA ascii` or `binary`; fields `x y z` F4 or F8 among others |
+//! | [`CloudFormat::Pcd`] | `.pcd` | PCL PCD v0.7, `DATA ascii`, `binary` or `binary_compressed` (LZF); `x y z` F4 or F8 among other fields |
 //! | [`CloudFormat::Ply`] | `.ply` | PLY `ascii` or `binary_little_endian`/`big_endian`, element `vertex` with `x y z` |
 //! | [`CloudFormat::Las`] | `.las` | ASPRS LAS 1.0 to 1.4 (not LAZ), via the `las` crate |
 //! | [`CloudFormat::Npy`] | `.npy` | numpy `[N, 3]` or `[N, >=3]` f32/f64 (C or Fortran order), via `npyz` |
@@ -31,6 +31,7 @@
 
 mod bin;
 mod las;
+mod lzf;
 mod npy;
 mod pcd;
 mod ply;
@@ -45,7 +46,7 @@ use crate::DataError;
 pub use bin::{read_kitti_bin, read_pointnetvlad_bin, write_kitti_bin, write_pointnetvlad_bin};
 pub use las::{read_las, write_las};
 pub use npy::{read_npy, write_npy};
-pub use pcd::{read_pcd, write_pcd};
+pub use pcd::{read_pcd, write_pcd, write_pcd_compressed};
 pub use ply::{read_ply, write_ply};
 
 /// A point cloud file format. See the [module docs](self) for the layouts and the `.bin` rule.

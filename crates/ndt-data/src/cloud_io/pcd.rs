@@ -3,8 +3,9 @@
 //! The header lists `FIELDS`, `SIZE`, `TYPE`, `COUNT` (optional, default 1), `WIDTH`, `HEIGHT`,
 //! `VIEWPOINT` and `POINTS`, then `DATA`. The fields `x`, `y`, `z` must be floating point (`TYPE F`,
 //! `SIZE 4` or `8`, `COUNT 1`); any other field of any type and count is skipped. Binary data is
-//! little-endian, one record of all fields per point. `DATA binary_compressed` (LZF, fields stored
-//! one after another) is rejected with a clear error: convert it with `pcl_convert_pcd_ascii_binary`.
+//! little-endian, one record of all fields per point. `DATA binary_compressed` is PCL's layout:
+//! `u32` compressed size, `u32` uncompressed size, then LZF data that decompresses to the fields
+//! one after another (all x, then all y, ...; see [`super::lzf`]).
 //! A point with a NaN coordinate (PCL's marker of an invalid point in an organised cloud) makes
 //! the file invalid, as for every reader.
 
@@ -14,9 +15,10 @@ use std::path::Path;
 use nalgebra::Point3;
 use ndt_core::Cloud;
 
+use super::lzf;
 use super::{Encoding, finish, format_err, le_f32, le_f64, read_nonempty, truncated};
 use crate::DataError;
-use crate::atomic::write_atomic_with;
+use crate::atomic::write_atomic;
 
 /// One field of the header.
 #[derive(Debug)]
@@ -253,13 +255,7 @@ pub fn read_pcd(path: &Path) -> Result<Cloud, DataError> {
                 })
                 .collect()
         }
-        "binary_compressed" => {
-            return Err(format_err(
-                path,
-                "DATA binary_compressed is not supported; convert to binary or ascii \
-                 (e.g. pcl_convert_pcd_ascii_binary in.pcd out.pcd 1)",
-            ));
-        }
+        "binary_compressed" => read_compressed(path, payload, n, &header.fields, &slots)?,
         other => return Err(format_err(path, format!("unknown DATA kind {other:?}"))),
     };
     finish(path, points)
@@ -314,6 +310,92 @@ fn read_ascii(
     Ok(points)
 }
 
+/// `DATA binary_compressed`: sizes, LZF, then fields stored one after another.
+fn read_compressed(
+    path: &Path,
+    payload: &[u8],
+    n: usize,
+    fields: &[Field],
+    slots: &[Slot; 3],
+) -> Result<Vec<Point3<f64>>, DataError> {
+    if payload.len() < 8 {
+        return Err(truncated(
+            path,
+            "binary_compressed data ends inside its two size words",
+        ));
+    }
+    let word =
+        |o: usize| u32::from_le_bytes([payload[o], payload[o + 1], payload[o + 2], payload[o + 3]]);
+    let (packed, unpacked) = (word(0) as usize, word(4) as usize);
+    let record: usize = fields.iter().map(|f| f.size * f.count).sum();
+    let need = n
+        .checked_mul(record)
+        .ok_or_else(|| format_err(path, "POINTS too large"))?;
+    if unpacked != need {
+        return Err(format_err(
+            path,
+            format!(
+                "binary_compressed declares {unpacked} bytes, {n} points of {record} bytes need {need}"
+            ),
+        ));
+    }
+    let data = payload.get(8..8 + packed).ok_or_else(|| {
+        truncated(
+            path,
+            format!(
+                "{packed} compressed bytes declared, {} present",
+                payload.len() - 8
+            ),
+        )
+    })?;
+    let soa = lzf::decompress(data, unpacked).map_err(|e| format_err(path, e))?;
+    // In the field-after-field layout a field starts at n times the record bytes before it.
+    let column = |s: Slot| n * s.byte;
+    Ok((0..n)
+        .map(|i| {
+            let get = |s: Slot| {
+                let at = column(s) + i * s.size;
+                if s.size == 8 {
+                    le_f64(&soa, at)
+                } else {
+                    f64::from(le_f32(&soa, at))
+                }
+            };
+            Point3::new(get(slots[0]), get(slots[1]), get(slots[2]))
+        })
+        .collect())
+}
+
+/// Writes a `.pcd` with fields `x y z` as F8 in PCL's `DATA binary_compressed` (LZF), atomically.
+pub fn write_pcd_compressed(path: &Path, cloud: &Cloud) -> Result<(), DataError> {
+    let n = cloud.len();
+    let mut soa = Vec::with_capacity(n * 24);
+    for axis in 0..3 {
+        for p in cloud.points() {
+            soa.extend_from_slice(&p[axis].to_le_bytes());
+        }
+    }
+    let packed = lzf::compress(&soa);
+    let size = |v: usize| {
+        u32::try_from(v)
+            .map_err(|_| format_err(path, "cloud too large for binary_compressed (4 GiB)"))
+    };
+    let mut out = pcd_header(n, "binary_compressed").into_bytes();
+    out.extend_from_slice(&size(packed.len())?.to_le_bytes());
+    out.extend_from_slice(&size(soa.len())?.to_le_bytes());
+    out.extend_from_slice(&packed);
+    write_atomic(path, &out)
+}
+
+/// The header of the files we write: `x y z` F8.
+fn pcd_header(n: usize, data: &str) -> String {
+    format!(
+        "# .PCD v0.7 - Point Cloud Data file format (written by ndt-data)\nVERSION 0.7\n\
+         FIELDS x y z\nSIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\n\
+         VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n"
+    )
+}
+
 /// Writes a `.pcd` with fields `x y z` as F8 (`DATA ascii` or `DATA binary`), atomically.
 pub fn write_pcd(path: &Path, cloud: &Cloud, encoding: Encoding) -> Result<(), DataError> {
     let n = cloud.len();
@@ -321,12 +403,7 @@ pub fn write_pcd(path: &Path, cloud: &Cloud, encoding: Encoding) -> Result<(), D
         Encoding::Ascii => "ascii",
         Encoding::Binary => "binary",
     };
-    let mut out = format!(
-        "# .PCD v0.7 - Point Cloud Data file format (written by ndt-data)\nVERSION 0.7\n\
-         FIELDS x y z\nSIZE 8 8 8\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\n\
-         VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n"
-    )
-    .into_bytes();
+    let mut out = pcd_header(n, data).into_bytes();
     match encoding {
         Encoding::Ascii => {
             let mut text = String::with_capacity(n * 60);
@@ -345,5 +422,5 @@ pub fn write_pcd(path: &Path, cloud: &Cloud, encoding: Encoding) -> Result<(), D
             }
         }
     }
-    write_atomic_with(path, |w| w.write_all(&out))
+    write_atomic(path, &out)
 }

@@ -55,6 +55,18 @@ pub(crate) struct BatchNorm {
 }
 
 impl BatchNorm {
+    /// Eval BatchNorm as `y = x * s + t`: `s = w / sqrt(rv + eps)`, `t = b - rm * s` (`[C]`
+    /// each, detached).
+    pub fn eval_scale_shift(&self) -> candle_core::Result<(Tensor, Tensor)> {
+        let w = self.weight.as_detached_tensor();
+        let b = self.bias.as_detached_tensor();
+        let rv = self.running_var.as_detached_tensor();
+        let rm = self.running_mean.as_detached_tensor();
+        let s = (w / (rv + NORM_EPS)?.sqrt()?)?;
+        let t = (b - (rm * &s)?)?;
+        Ok((s, t))
+    }
+
     /// Train: normalise with the biased batch variance, update running stats with the unbiased
     /// one (momentum 0.1). Eval: normalise with the running statistics.
     pub fn forward(&self, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
@@ -62,11 +74,7 @@ impl BatchNorm {
         let b = param(&self.bias, mode);
         match mode {
             Mode::Eval => {
-                // y = x * s + t with s = w / sqrt(rv + eps), t = b - rm * s.
-                let rv = self.running_var.as_detached_tensor();
-                let rm = self.running_mean.as_detached_tensor();
-                let s = (w / (rv + NORM_EPS)?.sqrt()?)?;
-                let t = (b - (rm * &s)?)?;
+                let (s, t) = self.eval_scale_shift()?;
                 x.broadcast_mul(&s)?.broadcast_add(&t)
             }
             Mode::Train => {

@@ -13,6 +13,7 @@
 pub mod attention;
 mod config;
 mod error;
+mod fused;
 mod layers;
 mod mha;
 mod model;

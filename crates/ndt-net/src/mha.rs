@@ -4,6 +4,7 @@
 use candle_core::Tensor;
 
 use crate::attention::{AttentionDropout, attention, reference_attention};
+use crate::fused::{Init, gemm_fused};
 use crate::layers::{self, Mode};
 
 /// Which attention kernel the encoder layers use.
@@ -25,7 +26,8 @@ fn mix(seed: u64, stream: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Self-attention block: `x: [batch * seq, d]` rows -> `[batch * seq, d]` (before the residual).
+/// Self-attention without its output projection: `x: [batch * seq, d]` rows -> the heads'
+/// outputs concatenated, `[batch * seq, d]` (the caller applies out_proj and the residual).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn self_attention(
     x: &Tensor,
@@ -34,8 +36,6 @@ pub(crate) fn self_attention(
     heads: usize,
     in_w: &Tensor,
     in_b: &Tensor,
-    out_w: &Tensor,
-    out_b: &Tensor,
     p: f32,
     seed: u64,
     stream: u64,
@@ -45,7 +45,10 @@ pub(crate) fn self_attention(
     let d = x.dim(1)?;
     let hd = d / heads;
     // [B*N, 3d] with columns [q | k | v], each split into heads of hd.
-    let qkv = layers::linear(x, in_w, Some(in_b))?;
+    let qkv = match mode {
+        Mode::Eval => gemm_fused(x, &in_w.t()?, Init::Bias(in_b), false)?,
+        Mode::Train => layers::linear(x, in_w, Some(in_b))?,
+    };
     let qkv = qkv
         .reshape((batch, seq, 3, heads, hd))?
         .permute((2, 0, 3, 1, 4))?
@@ -64,6 +67,5 @@ pub(crate) fn self_attention(
         AttentionImpl::Fused => attention(&q, &k, &v, &drop)?,
         AttentionImpl::Reference => reference_attention(&q, &k, &v, &drop)?,
     }; // [B, H, N, hd]
-    let a = a.transpose(1, 2)?.contiguous()?.reshape((batch * seq, d))?;
-    layers::linear(&a, out_w, Some(out_b))
+    a.transpose(1, 2)?.contiguous()?.reshape((batch * seq, d))
 }

@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 
+use crate::fused::{Init, gemm_fused};
 use crate::layers::{self, BatchNorm, Mode, param};
 use crate::mha::AttentionImpl;
 use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
@@ -378,47 +379,51 @@ impl NdtTransformer {
         let x = x.reshape((b * n, self.cfg.input.channels()))?;
 
         // conv1 + BN + ReLU -> F.
-        let f0 = layers::linear(&x, &param(&self.conv1, m), None)?;
-        let f0 = self.bn1.forward(&f0, m)?.relu()?; // [B*N, d]
+        let f0 = self.linear_bn_relu(&x, &self.conv1, &self.bn1, m)?; // [B*N, d]
 
         // Post-norm transformer encoder layers.
         let mut h = f0.clone();
         for layer in &self.layers {
-            let a = crate::mha::self_attention(
+            let heads = crate::mha::self_attention(
                 &h,
                 b,
                 n,
                 self.cfg.heads,
                 &param(&layer.in_w, m),
                 &param(&layer.in_b, m),
-                &param(&layer.out_w, m),
-                &param(&layer.out_b, m),
                 p,
                 self.cfg.seed,
                 next_stream(),
                 m,
                 self.attention,
-            )?;
-            let a = drop(&a)?;
-            h = layers::layer_norm(&(h + a)?, &layer.norm1.0, &layer.norm1.1, m)?;
-            let ff = layers::linear(&h, &param(&layer.lin1.0, m), Some(&param(&layer.lin1.1, m)))?
-                .relu()?;
-            let ff = drop(&ff)?;
-            let ff = layers::linear(
-                &ff,
-                &param(&layer.lin2.0, m),
-                Some(&param(&layer.lin2.1, m)),
-            )?;
-            let ff = drop(&ff)?;
-            h = layers::layer_norm(&(h + ff)?, &layer.norm2.0, &layer.norm2.1, m)?;
+            )?; // [B*N, d], heads concatenated
+            let (ow, ob) = (param(&layer.out_w, m), param(&layer.out_b, m));
+            let (w1, b1) = (param(&layer.lin1.0, m), param(&layer.lin1.1, m));
+            let (w2, b2) = (param(&layer.lin2.0, m), param(&layer.lin2.1, m));
+            match m {
+                Mode::Eval => {
+                    // Residuals and biases are preloaded into the gemm destinations.
+                    let x1 = gemm_fused(&heads, &ow.t()?, Init::BiasResidual(&ob, &h), false)?;
+                    h = layers::layer_norm(&x1, &layer.norm1.0, &layer.norm1.1, m)?;
+                    let ff = gemm_fused(&h, &w1.t()?, Init::Bias(&b1), true)?;
+                    let x2 = gemm_fused(&ff, &w2.t()?, Init::BiasResidual(&b2, &h), false)?;
+                    h = layers::layer_norm(&x2, &layer.norm2.0, &layer.norm2.1, m)?;
+                }
+                Mode::Train => {
+                    let a = drop(&layers::linear(&heads, &ow, Some(&ob))?)?;
+                    h = layers::layer_norm(&(h + a)?, &layer.norm1.0, &layer.norm1.1, m)?;
+                    let ff = drop(&layers::linear(&h, &w1, Some(&b1))?.relu()?)?;
+                    let ff = drop(&layers::linear(&ff, &w2, Some(&b2))?)?;
+                    h = layers::layer_norm(&(h + ff)?, &layer.norm2.0, &layer.norm2.1, m)?;
+                }
+            }
         }
         let d = self.cfg.d_model;
         let encoder = h.reshape((b, n, d))?;
 
         // Skip concat [F, encoder] -> conv2 + BN + ReLU.
         let cat = Tensor::cat(&[&f0, &h], 1)?; // [B*N, 2d]
-        let feats = layers::linear(&cat, &param(&self.conv2, m), None)?;
-        let feats = self.bn2.forward(&feats, m)?.relu()?; // [B*N, emb]
+        let feats = self.linear_bn_relu(&cat, &self.conv2, &self.bn2, m)?; // [B*N, emb]
 
         let descriptor = self.netvlad_forward(&feats, b, n, m)?;
         Ok(ForwardOutput {
@@ -428,6 +433,27 @@ impl NdtTransformer {
             features: feats.reshape((b, n, self.cfg.emb_dims))?,
             descriptor,
         })
+    }
+
+    /// `relu(BN(x . W^T))` for a bias-free 1x1 convolution `W: [out, in, 1, 1]` followed by
+    /// BatchNorm; in eval the BN is folded into the weights and bias of one fused gemm.
+    fn linear_bn_relu(
+        &self,
+        x: &Tensor,
+        w: &Var,
+        bn: &BatchNorm,
+        m: Mode,
+    ) -> candle_core::Result<Tensor> {
+        match m {
+            Mode::Eval => {
+                let (s, t) = bn.eval_scale_shift()?;
+                let w = flat2(&w.as_detached_tensor())?.broadcast_mul(&s.unsqueeze(1)?)?;
+                gemm_fused(x, &w.t()?, Init::Bias(&t), true)
+            }
+            Mode::Train => bn
+                .forward(&layers::linear(x, &param(w, m), None)?, m)?
+                .relu(),
+        }
     }
 
     /// T-Net: means `[B, N, 3]` -> transform `[B, 3, 3]` (= fc3 output + identity).
@@ -440,10 +466,24 @@ impl NdtTransformer {
         m: Mode,
     ) -> candle_core::Result<Tensor> {
         let mut h = means.reshape((b * n, 3))?;
-        for (w, bias) in &t.conv {
-            h = layers::linear(&h, &param(w, m), Some(&param(bias, m)))?.relu()?;
+        for (w, bias) in &t.conv[..2] {
+            let (w, bias) = (param(w, m), param(bias, m));
+            h = match m {
+                Mode::Eval => gemm_fused(&h, &flat2(&w)?.t()?, Init::Bias(&bias), true)?,
+                Mode::Train => layers::linear(&h, &w, Some(&bias))?.relu()?,
+            };
         }
-        let mut g = h.reshape((b, n, 1024))?.max(1)?; // [B, 1024]
+        // max_n relu(h W^T + b) = relu(max_n(h W^T) + b): bias and ReLU on [B, 1024] only.
+        let (w3, b3) = (param(&t.conv[2].0, m), param(&t.conv[2].1, m));
+        let h = match m {
+            Mode::Eval => gemm_fused(&h, &flat2(&w3)?.t()?, Init::Zero, false)?,
+            Mode::Train => layers::linear(&h, &w3, None)?,
+        };
+        let mut g = h
+            .reshape((b, n, 1024))?
+            .max(1)?
+            .broadcast_add(&b3)?
+            .relu()?; // [B, 1024]
         for (i, (w, bias)) in t.fc.iter().enumerate() {
             g = layers::linear(&g, &param(w, m), Some(&param(bias, m)))?;
             if i < 2 {
@@ -465,8 +505,15 @@ impl NdtTransformer {
     ) -> candle_core::Result<Tensor> {
         let v = &self.vlad;
         let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
-        let act = feats.matmul(&param(&v.cluster_w, m))?; // [B*N, K]
-        let act = v.bn1.forward(&act, m)?;
+        let act = match m {
+            Mode::Eval => {
+                // BN folded into the cluster weights: x . (W s) + t.
+                let (s, t) = v.bn1.eval_scale_shift()?;
+                let w = v.cluster_w.as_detached_tensor().broadcast_mul(&s)?;
+                gemm_fused(feats, &w, Init::Bias(&t), false)?
+            }
+            Mode::Train => v.bn1.forward(&feats.matmul(&param(&v.cluster_w, m))?, m)?,
+        }; // [B*N, K]
         let act = layers::softmax_last(&act, m)?.reshape((b, n, k))?;
         let a_sum = act.sum_keepdim(1)?; // [B, 1, K]
         let a = a_sum.broadcast_mul(&param(&v.cluster_w2, m))?; // [B, emb, K]
@@ -528,4 +575,10 @@ impl NdtTransformer {
         }
         Ok(())
     }
+}
+
+/// A `[out, in, 1, 1]` (or `[out, 1, 1, in]`) convolution weight as the matrix `[out, in]`.
+fn flat2(w: &Tensor) -> candle_core::Result<Tensor> {
+    let out = w.dim(0)?;
+    w.reshape((out, w.elem_count() / out))
 }

@@ -1,0 +1,36 @@
+//! Times eval forwards of a preset: `cargo run --release -p ndt-net --example forward_timing --
+//! [paper|small] [batch] [reps]`. Prints ms per cloud and GFLOP/s (see `NetConfig::forward_flops`).
+
+use std::time::Instant;
+
+use ndt_net::{NdtTransformer, NetConfig};
+
+fn main() -> Result<(), ndt_net::NetError> {
+    let args: Vec<String> = std::env::args().collect();
+    let cfg = match args.get(1).map(String::as_str) {
+        Some("small") => NetConfig::small(),
+        _ => NetConfig::paper(),
+    };
+    let batch: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let reps: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let net = NdtTransformer::new(cfg.clone(), &candle_core::Device::Cpu)?;
+    let cells: Vec<f32> = (0..batch * cfg.n_cells * 12)
+        .map(|i| ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * if i % 12 < 3 { 1.0 } else { 1e-3 })
+        .collect();
+    net.describe(&cells, batch)?;
+    let mut times = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        net.describe(&cells, batch)?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    let t = times[times.len() / 2];
+    println!(
+        "batch {batch}: {:.1} ms/iter, {:.1} ms/cloud, {:.1} GFLOP/s (median of {reps})",
+        t * 1e3,
+        t * 1e3 / batch as f64,
+        cfg.forward_flops() * batch as f64 / t / 1e9
+    );
+    Ok(())
+}

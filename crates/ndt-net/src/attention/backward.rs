@@ -246,7 +246,7 @@ unsafe fn task_body<K: Kernels>(t: &Task<'_>, dk: &mut [f32], dv: &mut [f32]) ->
                     let key = keys[i0 + r];
                     let ks = plan.keep_scale;
                     for (c, (sv, dv_)) in s_val.iter_mut().zip(dp_val.iter_mut()).enumerate() {
-                        let p = exp2(*sv - lse);
+                        let p = exp2(*sv - lse, K::FMA);
                         let keep = cell_hash(key, (col + c) as u32) >= plan.threshold;
                         let dpv = if keep { *dv_ * ks } else { 0.0 };
                         *dv_ = p * (dpv - dd);
@@ -254,7 +254,7 @@ unsafe fn task_body<K: Kernels>(t: &Task<'_>, dk: &mut [f32], dv: &mut [f32]) ->
                     }
                 } else {
                     for (sv, dv_) in s_val.iter_mut().zip(dp_val.iter_mut()) {
-                        let p = exp2(*sv - lse);
+                        let p = exp2(*sv - lse, K::FMA);
                         *dv_ = p * (*dv_ - dd);
                         *sv = p;
                     }

@@ -211,8 +211,8 @@ unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
         for r in 0..br {
             let row = &mut s[r * stride..r * stride + bc];
             let m_new = m[r].max(row_max(row));
-            let alpha = exp2(m[r] - m_new);
-            let sum = exp2_shift_sum(row, m_new);
+            let alpha = exp2(m[r] - m_new, K::FMA);
+            let sum = exp2_shift_sum(row, m_new, K::FMA);
             l[r] = l[r] * alpha + sum;
             if plan.active {
                 apply_keep_mask(row, keys[r], j0, plan.threshold);

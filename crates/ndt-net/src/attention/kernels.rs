@@ -82,6 +82,9 @@ impl GemmShape {
 
 /// The kernels of one ISA.
 pub(crate) trait Kernels {
+    /// Whether the target has fused multiply-add (then `f32::mul_add` is one instruction).
+    const FMA: bool;
+
     /// `out (+)= lhs * rhs` for the shape `g`.
     ///
     /// # Safety
@@ -95,6 +98,8 @@ pub(crate) struct Avx512;
 
 #[cfg(target_arch = "x86_64")]
 impl Kernels for Avx512 {
+    const FMA: bool = true;
+
     #[inline(always)]
     unsafe fn gemm(g: GemmShape, lhs: &[f32], rhs: &[f32], out: &mut [f32]) {
         g.check(lhs, rhs, out);
@@ -111,6 +116,8 @@ impl Kernels for Avx512 {
 pub(crate) struct Portable<const FMA: bool>;
 
 impl<const FMA: bool> Kernels for Portable<FMA> {
+    const FMA: bool = FMA;
+
     #[inline(always)]
     unsafe fn gemm(g: GemmShape, lhs: &[f32], rhs: &[f32], out: &mut [f32]) {
         g.check(lhs, rhs, out);
@@ -140,9 +147,6 @@ impl<const FMA: bool> Kernels for Portable<FMA> {
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use super::GemmShape;
-
-    /// Rows per register tile.
-    const R: usize = 8;
 
     /// One vector of 16 lanes.
     type V16 = [f32; 16];
@@ -199,12 +203,13 @@ mod avx512 {
         }
     }
 
-    /// All row tiles of the column panel `[c, c + 16 * NV)`.
+    /// All row tiles of the column panel `[c, c + 16 * NV)`: tiles of `ROWS` rows, then the
+    /// remaining rows in tiles of 8, 4, 2, 1.
     ///
     /// # Safety
     /// As [`tile`].
     #[inline(always)]
-    unsafe fn panel<const NV: usize>(
+    unsafe fn panel<const ROWS: usize, const NV: usize>(
         g: &GemmShape,
         c: usize,
         lhs: *const f32,
@@ -213,24 +218,31 @@ mod avx512 {
     ) {
         // SAFETY: in bounds by the caller's check (rows < m, columns < n).
         unsafe {
+            let at = |r: usize| (lhs.add(r * g.lhs_rs), rhs.add(c), out.add(r * g.out_rs + c));
             let mut r = 0;
-            while r + R <= g.m {
-                tile::<R, NV>(
-                    g,
-                    lhs.add(r * g.lhs_rs),
-                    rhs.add(c),
-                    out.add(r * g.out_rs + c),
-                );
-                r += R;
+            while r + ROWS <= g.m {
+                let (l, rh, o) = at(r);
+                tile::<ROWS, NV>(g, l, rh, o);
+                r += ROWS;
             }
-            while r < g.m {
-                tile::<1, NV>(
-                    g,
-                    lhs.add(r * g.lhs_rs),
-                    rhs.add(c),
-                    out.add(r * g.out_rs + c),
-                );
-                r += 1;
+            if ROWS > 8 && r + 8 <= g.m {
+                let (l, rh, o) = at(r);
+                tile::<8, NV>(g, l, rh, o);
+                r += 8;
+            }
+            if ROWS > 4 && r + 4 <= g.m {
+                let (l, rh, o) = at(r);
+                tile::<4, NV>(g, l, rh, o);
+                r += 4;
+            }
+            if r + 2 <= g.m {
+                let (l, rh, o) = at(r);
+                tile::<2, NV>(g, l, rh, o);
+                r += 2;
+            }
+            if r < g.m {
+                let (l, rh, o) = at(r);
+                tile::<1, NV>(g, l, rh, o);
             }
         }
     }
@@ -243,13 +255,21 @@ mod avx512 {
     pub(super) unsafe fn gemm(g: GemmShape, lhs: *const f32, rhs: *const f32, out: *mut f32) {
         // SAFETY: forwarded from the caller.
         unsafe {
+            // Register tiles of 24 accumulators (of 32 zmm registers).
             let mut c = 0;
+            if g.n.is_multiple_of(64) {
+                while c < g.n {
+                    panel::<6, 4>(&g, c, lhs, rhs, out);
+                    c += 64;
+                }
+                return;
+            }
             while c + 32 <= g.n {
-                panel::<2>(&g, c, lhs, rhs, out);
+                panel::<12, 2>(&g, c, lhs, rhs, out);
                 c += 32;
             }
             if c + 16 <= g.n {
-                panel::<1>(&g, c, lhs, rhs, out);
+                panel::<8, 1>(&g, c, lhs, rhs, out);
             }
         }
     }
@@ -258,9 +278,10 @@ mod avx512 {
 /// `2^x` in f32 for any `x` (clamped to `[-126, 126]`: results below `2^-126` are not needed
 /// by a softmax whose maximum term is 1), relative error ~1e-7: round-to-nearest range
 /// reduction `x = n + f`, `|f| <= 0.5`, degree-7 Taylor polynomial of `e^(f ln 2)`, exponent
-/// bits for `2^n`. Branch-free, so loops over it vectorise.
+/// bits for `2^n`. Branch-free, so loops over it vectorise. `fma`: evaluate the polynomial
+/// with `mul_add` (a constant after inlining; only where the target has FMA).
 #[inline(always)]
-pub(crate) fn exp2(x: f32) -> f32 {
+pub(crate) fn exp2(x: f32, fma: bool) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer.
     const C: [f32; 7] = [
         1.525_273_4e-5,
@@ -275,11 +296,14 @@ pub(crate) fn exp2(x: f32) -> f32 {
     let t = x + MAGIC;
     let n = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
     let f = x - (t - MAGIC);
-    let mut p = C[0];
-    for c in &C[1..] {
-        p = p * f + c;
-    }
-    p = p * f + 1.0;
+    let madd = |a: f32, c: f32| if fma { a.mul_add(f, c) } else { a * f + c };
+    let p = madd(
+        madd(
+            madd(madd(madd(madd(madd(C[0], C[1]), C[2]), C[3]), C[4]), C[5]),
+            C[6],
+        ),
+        1.0,
+    );
     p * f32::from_bits(((n + 127) as u32) << 23)
 }
 
@@ -302,19 +326,19 @@ pub(crate) fn row_max(row: &[f32]) -> f32 {
 
 /// `row[c] = 2^(row[c] - shift)` in place; returns the sum of the new values.
 #[inline(always)]
-pub(crate) fn exp2_shift_sum(row: &mut [f32], shift: f32) -> f32 {
+pub(crate) fn exp2_shift_sum(row: &mut [f32], shift: f32, fma: bool) -> f32 {
     let mut lanes = [0.0f32; 16];
     let mut chunks = row.chunks_exact_mut(16);
     for ch in &mut chunks {
         for (l, x) in lanes.iter_mut().zip(ch.iter_mut()) {
-            let e = exp2(*x - shift);
+            let e = exp2(*x - shift, fma);
             *x = e;
             *l += e;
         }
     }
     let mut s = 0.0f32;
     for x in chunks.into_remainder() {
-        let e = exp2(*x - shift);
+        let e = exp2(*x - shift, fma);
         *x = e;
         s += e;
     }
@@ -342,16 +366,19 @@ mod tests {
     #[test]
     fn exp2_is_accurate() {
         let mut worst = 0.0f64;
-        for i in -120_000..=20_000 {
-            let x = i as f32 * 1e-3;
-            let want = (x as f64).exp2();
-            let got = exp2(x) as f64;
-            worst = worst.max((got - want).abs() / want);
+        for fma in [false, true] {
+            for i in -120_000..=20_000 {
+                let x = i as f32 * 1e-3;
+                let want = (x as f64).exp2();
+                let got = exp2(x, fma) as f64;
+                worst = worst.max((got - want).abs() / want);
+            }
+            assert_eq!(exp2(0.0, fma), 1.0);
+            assert!(exp2(-1e30, fma) <= 2f32.powi(-125));
+            assert!(exp2(f32::NEG_INFINITY, fma) <= 2f32.powi(-125));
+            assert!(exp2(f32::NAN, fma).is_nan());
         }
         assert!(worst < 3e-7, "worst relative error {worst}");
-        assert_eq!(exp2(0.0), 1.0);
-        assert!(exp2(-1e30) <= 2f32.powi(-125));
-        assert!(exp2(f32::NEG_INFINITY) <= 2f32.powi(-125));
     }
 
     fn check_gemm<K: Kernels>(g: GemmShape) {

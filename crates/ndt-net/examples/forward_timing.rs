@@ -1,5 +1,6 @@
 //! Times eval forwards of a preset: `cargo run --release -p ndt-net --example forward_timing --
-//! [paper|small] [batch] [reps]`. Prints ms per cloud and GFLOP/s (see `NetConfig::forward_flops`).
+//! [paper|small] [batch] [reps] [train]`. Prints ms per cloud and GFLOP/s (see
+//! `NetConfig::forward_flops`; with `train`: forward + backward of sum(descriptor^2), 3x flops).
 
 use std::time::Instant;
 
@@ -17,11 +18,26 @@ fn main() -> Result<(), ndt_net::NetError> {
     let cells: Vec<f32> = (0..batch * cfg.n_cells * 12)
         .map(|i| ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * if i % 12 < 3 { 1.0 } else { 1e-3 })
         .collect();
-    net.describe(&cells, batch)?;
+    let train = args.get(4).is_some_and(|s| s == "train");
+    let x = candle_core::Tensor::from_slice(
+        &cells,
+        (batch, cfg.n_cells, 12),
+        &candle_core::Device::Cpu,
+    )?;
+    let step = || -> Result<(), ndt_net::NetError> {
+        if train {
+            let d = net.forward_train(&x)?;
+            d.sqr()?.sum_all()?.backward()?;
+        } else {
+            net.describe(&cells, batch)?;
+        }
+        Ok(())
+    };
+    step()?;
     let mut times = Vec::new();
     for _ in 0..reps {
         let t = Instant::now();
-        net.describe(&cells, batch)?;
+        step()?;
         times.push(t.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
@@ -30,7 +46,7 @@ fn main() -> Result<(), ndt_net::NetError> {
         "batch {batch}: {:.1} ms/iter, {:.1} ms/cloud, {:.1} GFLOP/s (median of {reps})",
         t * 1e3,
         t * 1e3 / batch as f64,
-        cfg.forward_flops() * batch as f64 / t / 1e9
+        cfg.forward_flops() * batch as f64 * if train { 3.0 } else { 1.0 } / t / 1e9
     );
     Ok(())
 }

@@ -310,6 +310,7 @@ fn revisits_share_structure_but_differ() {
     );
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (ms, mf) = (mean(&same), mean(&far));
+    eprintln!("mean NN distance: same place {ms:.3} m ({} pairs), distant {mf:.3} m", same.len());
     assert!(ms < 0.25 * mf, "same place {ms:.2} m vs distant {mf:.2} m");
     // Re-visits are not copies: lane offset, INS noise, parked cars, pedestrians, foliage.
     assert!(ms > 0.05, "same-place submaps nearly identical ({ms:.3} m)");

@@ -598,7 +598,7 @@ fn route_polyline(
     curved: &[bool],
     pos: &dyn Fn([usize; 2]) -> [f64; 2],
     radius: f64,
-) -> Polyline {
+) -> (Polyline, Vec<Polyline>) {
     let p: Vec<[f64; 2]> = nodes.iter().map(|&n| pos(n)).collect();
     let dir = |a: [f64; 2], b: [f64; 2]| {
         let l = (b[0] - a[0]).hypot(b[1] - a[1]).max(1e-9);
@@ -645,6 +645,12 @@ fn route_polyline(
             );
         }
     }
+    let curved_legs: Vec<Polyline> = legs
+        .iter()
+        .zip(curved)
+        .filter(|(_, c)| **c)
+        .map(|(l, _)| Polyline::new(l.clone()))
+        .collect();
     // Fillet corners: trim `radius` from both legs, join with a quadratic Bezier via the corner.
     let mut out: Vec<[f64; 2]> = Vec::new();
     for i in 0..legs.len() {
@@ -680,7 +686,7 @@ fn route_polyline(
         }
         out.extend(leg);
     }
-    Polyline::new(out)
+    (Polyline::new(out), curved_legs)
 }
 
 impl City {
@@ -705,14 +711,11 @@ impl City {
             .collect();
         let pos = |n: [usize; 2]| [north[n[0]], east[n[1]]];
         let (main_nodes, main_curved) = expand_nodes(cfg);
-        let mut routes = vec![route_polyline(
-            &main_nodes,
-            &main_curved,
-            &pos,
-            cfg.route.corner_radius_m,
-        )];
+        let (main_route, curved_streets) =
+            route_polyline(&main_nodes, &main_curved, &pos, cfg.route.corner_radius_m);
+        let mut routes = vec![main_route];
         if let Some((dn, dc)) = detour_nodes(cfg) {
-            routes.push(route_polyline(&dn, &dc, &pos, cfg.route.corner_radius_m));
+            routes.push(route_polyline(&dn, &dc, &pos, cfg.route.corner_radius_m).0);
         }
         // Streets: the full grid lines plus the curved legs of the main route.
         let margin = 60.0;
@@ -725,29 +728,7 @@ impl City {
         for &e in &east {
             streets.push(Polyline::new(vec![[n_lo, e], [n_hi, e]]));
         }
-        for (i, w) in main_nodes.windows(2).enumerate() {
-            if main_curved[i] {
-                let sub = route_polyline(w, &[true], &pos, 0.0);
-                // Recompute with the neighbours' tangents: take that stretch of the main route.
-                let (a, b) = (pos(w[0]), pos(w[1]));
-                let main = &routes[0];
-                let pts: Vec<[f64; 2]> = main
-                    .points()
-                    .iter()
-                    .copied()
-                    .filter(|q| {
-                        let da = (q[0] - a[0]).hypot(q[1] - a[1]);
-                        let db = (q[0] - b[0]).hypot(q[1] - b[1]);
-                        da + db < sub.len_m() * 1.02 + 1.0
-                    })
-                    .collect();
-                streets.push(Polyline::new(if pts.len() > 2 {
-                    pts
-                } else {
-                    sub.points().to_vec()
-                }));
-            }
-        }
+        streets.extend(curved_streets);
         // Raster of roads and the near-route mask.
         let origin = [n_lo - 20.0, e_lo - 20.0];
         let dims = [
@@ -765,7 +746,8 @@ impl City {
             near_dims,
         };
         let road_r = cc.street_half_width_m + cc.sidewalk_m;
-        for st in &streets {
+        // The routes too (fillets at corners), so nothing is ever built on the driven path.
+        for st in streets.iter().chain(&routes) {
             for p in st.sampled(1.0) {
                 raster.stamp_disk(p, road_r, 1);
             }

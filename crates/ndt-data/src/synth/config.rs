@@ -307,7 +307,12 @@ impl SynthConfig {
                 velodyne_crop_m: 40.0,
                 dense_voxel_m: 0.2,
             },
-            outputs: Outputs::default(),
+            // Raw runs are large (about 0.3 GB per run here): opt in with `--outputs raw,...`.
+            outputs: Outputs {
+                raw: false,
+                benchmark: true,
+                dense: true,
+            },
         }
     }
 
@@ -329,6 +334,7 @@ impl SynthConfig {
         c.runs.first_date = "2014-11-14".into();
         c.runs.last_date = "2015-06-09".into();
         c.submaps.ransac_iterations = 40;
+        c.outputs = Outputs::default();
         c
     }
 

@@ -59,9 +59,12 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
         ));
     }
     let (_, _, _, subs) = preview_run(cfg, 0)?;
-    let sub = subs
-        .iter()
-        .max_by_key(|s| s.n_ground_removed)
+    // A typical submap: the median point count (a stop at a traffic light piles up scans).
+    let mut order: Vec<&super::BuiltSubmap> = subs.iter().collect();
+    order.sort_by_key(|s| (s.n_ground_removed, s.timestamp_us));
+    let sub = order
+        .get(order.len() / 2)
+        .copied()
         .ok_or_else(|| DataError::Synth("run 0 has no submap to draw".into()))?;
     let fonts = register_font();
     let dir = path
@@ -213,7 +216,7 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
             b.margin(10);
             if fonts {
                 let what = if top_view {
-                    "from above (north up)"
+                    "from above (forward up)"
                 } else {
                     "from the side (height up)"
                 };

@@ -91,7 +91,7 @@ pub fn plan_runs(cfg: &SynthConfig, city: &City) -> Result<Vec<RunPlan>, DataErr
     for i in 0..n {
         let mut r = rng::stream(cfg.seed, Domain::RunPlan, i as u64, 0);
         let slot = if n > 1 { span / (n - 1) as f64 } else { 0.0 };
-        let jitter = if slot >= 2.0 {
+        let jitter = if slot >= 2.0 && i + 1 < n {
             r.random_range(0.0..(slot * 0.5).floor().max(1.0))
         } else {
             0.0

@@ -6,7 +6,6 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::OnceLock;
 
-use nalgebra::Point3;
 use ndt_data::DataError;
 use ndt_data::synth::{
     self, BuiltSubmap, City, INS_CSV_HEADER, OXFORD_TEST_HALF_WIDTH_M, OXFORD_TEST_REGIONS,
@@ -227,23 +226,18 @@ fn layouts_and_formats_follow_oxford() -> Result<()> {
     Ok(())
 }
 
+/// Mean distance from (a sample of) `a`'s points to their nearest neighbour in `b`, both in their
+/// own submap frame (first scan's INS axes, centroid origin): a shape comparison, as a place
+/// recognition method sees the clouds.
 fn nn_mean(a: &BuiltSubmap, b: &BuiltSubmap) -> f64 {
-    let wa: Vec<Point3<f64>> = a
+    let step = (a.dense_m.len() / 400).max(1);
+    let d: Vec<f64> = a
         .dense_m
-        .iter()
-        .map(|p| p + nalgebra::Vector3::from(a.centroid_local_m))
-        .collect();
-    let wb: Vec<Point3<f64>> = b
-        .dense_m
-        .iter()
-        .map(|p| p + nalgebra::Vector3::from(b.centroid_local_m))
-        .collect();
-    let step = (wa.len() / 400).max(1);
-    let d: Vec<f64> = wa
         .iter()
         .step_by(step)
         .map(|p| {
-            wb.iter()
+            b.dense_m
+                .iter()
                 .map(|q| (p - q).norm_squared())
                 .fold(f64::INFINITY, f64::min)
                 .sqrt()
@@ -310,7 +304,10 @@ fn revisits_share_structure_but_differ() {
     );
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (ms, mf) = (mean(&same), mean(&far));
-    eprintln!("mean NN distance: same place {ms:.3} m ({} pairs), distant {mf:.3} m", same.len());
+    eprintln!(
+        "mean NN distance: same place {ms:.3} m ({} pairs), distant {mf:.3} m",
+        same.len()
+    );
     assert!(ms < 0.25 * mf, "same place {ms:.2} m vs distant {mf:.2} m");
     // Re-visits are not copies: lane offset, INS noise, parked cars, pedestrians, foliage.
     assert!(ms > 0.05, "same-place submaps nearly identical ({ms:.3} m)");

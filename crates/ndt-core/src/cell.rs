@@ -141,6 +141,12 @@ impl MomentAccumulator {
         ]);
     }
 
+    /// An accumulator from precomputed sums of offsets `d = x - origin`: `n` points, `s = sum d`,
+    /// `ss = sum d d^T` as `[xx, xy, xz, yy, yz, zz]`.
+    pub fn from_sums(origin: Vector3<f64>, n: u64, s: [f64; 3], ss: [f64; 6]) -> Self {
+        Self { origin, n, s, ss }
+    }
+
     /// Adds one point given as its offset `d = x - origin` from the accumulator's origin.
     #[inline]
     pub fn push_offset(&mut self, d: [f64; 3]) {

@@ -224,7 +224,13 @@ pub fn cholesky_inverse(a: &Matrix3<f64>) -> Option<(Matrix3<f64>, f64)> {
     let i12 = m21 * m22;
     let i22 = m22 * m22;
     let inv = Matrix3::new(i00, i01, i02, i01, i11, i12, i02, i12, i22);
-    let log_det = 2.0 * (l00.ln() + l11.ln() + l22.ln());
+    // det = (l00 l11 l22)^2; one logarithm unless the product leaves the normal range.
+    let prod = l00 * l11 * l22;
+    let log_det = if prod.is_normal() && prod.is_finite() {
+        2.0 * prod.ln()
+    } else {
+        2.0 * (l00.ln() + l11.ln() + l22.ln())
+    };
     Some((inv, log_det))
 }
 

@@ -12,7 +12,7 @@ use nalgebra::Point3;
 /// Bits per axis of a packed voxel key.
 const KEY_BITS: u32 = 21;
 /// Largest voxel index per axis.
-const KEY_MAX: u64 = (1 << KEY_BITS) - 1;
+pub(crate) const KEY_MAX: u64 = (1 << KEY_BITS) - 1;
 
 /// Packs voxel indices (each `<= KEY_MAX`) as `ix << 42 | iy << 21 | iz`, so that key order is the
 /// lexicographic order of `(ix, iy, iz)`.
@@ -31,6 +31,30 @@ pub(crate) fn unpack(key: u64) -> [u64; 3] {
     ]
 }
 
+/// Point coordinates as three arrays (structure of arrays), relative to a frame minimum.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Coords {
+    /// x of every point.
+    pub x: Vec<f64>,
+    /// y of every point.
+    pub y: Vec<f64>,
+    /// z of every point.
+    pub z: Vec<f64>,
+}
+
+impl Coords {
+    /// Number of points.
+    pub(crate) fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    /// Point `i`.
+    #[inline]
+    pub(crate) fn get(&self, i: usize) -> [f64; 3] {
+        [self.x[i], self.y[i], self.z[i]]
+    }
+}
+
 /// A voxel grid anchored at the bounding-box minimum of a cloud.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct GridFrame {
@@ -42,11 +66,12 @@ pub(crate) struct GridFrame {
 
 impl GridFrame {
     /// Coordinates of `points` relative to `min`.
-    pub(crate) fn relative(&self, points: &[Point3<f64>]) -> Vec<[f64; 3]> {
-        points
-            .iter()
-            .map(|p| [p.x - self.min[0], p.y - self.min[1], p.z - self.min[2]])
-            .collect()
+    pub(crate) fn relative(&self, points: &[Point3<f64>]) -> Coords {
+        Coords {
+            x: points.iter().map(|p| p.x - self.min[0]).collect(),
+            y: points.iter().map(|p| p.y - self.min[1]).collect(),
+            z: points.iter().map(|p| p.z - self.min[2]).collect(),
+        }
     }
 
     pub(crate) fn of(points: &[Point3<f64>]) -> Self {
@@ -78,9 +103,11 @@ impl GridFrame {
     #[inline]
     pub(crate) fn key(rel: &[f64; 3], inv_size: f64) -> u64 {
         // Non-negative by construction; `as` saturates and the min() guards the top edge.
-        let ix = ((rel[0] * inv_size) as u64).min(KEY_MAX);
-        let iy = ((rel[1] * inv_size) as u64).min(KEY_MAX);
-        let iz = ((rel[2] * inv_size) as u64).min(KEY_MAX);
+        // i32 conversion is one instruction; indices never exceed 2^21 (the search keeps
+        // extent / size below that), and rel >= 0.
+        let ix = (((rel[0] * inv_size) as i32).max(0) as u64).min(KEY_MAX);
+        let iy = (((rel[1] * inv_size) as i32).max(0) as u64).min(KEY_MAX);
+        let iz = (((rel[2] * inv_size) as i32).max(0) as u64).min(KEY_MAX);
         pack(ix, iy, iz)
     }
 }
@@ -159,12 +186,12 @@ impl KeyTable {
 /// Occupied voxels at `size`, or `cap + 1` as soon as more than `cap` are found. Points in a
 /// spatially coherent order (as the bucket grid leaves them) mostly repeat the previous key, which
 /// skips the table.
-fn count_voxels(rel: &[[f64; 3]], size: f64, cap: usize) -> usize {
+fn count_voxels(rel: &Coords, size: f64, cap: usize) -> usize {
     let inv = 1.0 / size;
     let mut table = KeyTable::for_keys(cap + 1);
     let mut last = u64::MAX;
-    for p in rel {
-        let key = GridFrame::key(p, inv);
+    for i in 0..rel.len() {
+        let key = GridFrame::key(&rel.get(i), inv);
         if key == last {
             continue;
         }
@@ -206,14 +233,17 @@ pub(crate) struct NotEnoughVoxels {
 ///
 /// If the window cannot be hit (the count jumps over it, or the cloud has too few distinct
 /// voxels), the evaluated size whose count is closest to `target` among counts `>= at_least` is
-/// taken; if no count reaches `at_least`, [`NotEnoughVoxels`].
+/// taken; if no count reaches `at_least`, [`NotEnoughVoxels`]. `first` is the first size to try,
+/// with its exact count when the caller already has it (the bucket grid's occupied cells, same
+/// anchor), which then costs no pass.
 pub(crate) fn downsample(
-    rel: &[[f64; 3]],
+    rel: &Coords,
     frame: &GridFrame,
     target: f64,
     tolerance: f64,
     at_least: usize,
     max_iterations: usize,
+    first: Option<(f64, Option<usize>)>,
 ) -> Result<Seeds, NotEnoughVoxels> {
     let lo = (target * (1.0 - tolerance)).ceil().max(1.0) as usize;
     let hi = ((target * (1.0 + tolerance)).floor() as usize).max(lo);
@@ -232,9 +262,35 @@ pub(crate) fn downsample(
     let mut seen: Vec<(f64, usize)> = Vec::new();
     let mut chosen = None;
     let mut iterations = 0;
-    for _ in 0..max_iterations {
-        iterations += 1;
-        let c = count_voxels(rel, s, cap);
+    let mut pending = None;
+    if let Some((fs, fc)) = first.filter(|&(fs, _)| fs.is_finite() && fs >= s_min && fs <= s_max) {
+        s = fs;
+        // A known count is reported like a capped pass would report it.
+        pending = fc.map(|c| (fs, c.min(cap + 1)));
+    }
+    let mut last_slope = 2.0;
+    while iterations < max_iterations {
+        let c = match pending.take() {
+            Some((ks, kc)) => {
+                s = ks;
+                kc
+            }
+            None => {
+                iterations += 1;
+                count_voxels(rel, s, cap)
+            }
+        };
+        // Local exponent of count ~ size^-slope from the previous evaluation (uncapped only).
+        if let Some(&(ps, pc)) = seen.last()
+            && pc <= cap
+            && c <= cap
+            && (s / ps).ln().abs() > 1e-6
+        {
+            let slope = -((c.max(1) as f64).ln() - (pc.max(1) as f64).ln()) / (s / ps).ln();
+            if slope.is_finite() {
+                last_slope = slope.clamp(0.5, 3.0);
+            }
+        }
         seen.push((s, c));
         if (lo..=hi).contains(&c) {
             chosen = Some(s);
@@ -259,12 +315,12 @@ pub(crate) fn downsample(
                 } else {
                     0.5
                 };
-                (lf + t.clamp(0.1, 0.9) * (lc - lf)).exp()
+                (lf + t.clamp(0.02, 0.98) * (lc - lf)).exp()
             }
             _ => {
-                // One-sided: assume count ~ size^-2; a capped count is a lower bound, so step at
-                // least by 2x.
-                let ratio = (c.max(1) as f64 / target).sqrt();
+                // One-sided: count ~ size^-slope (2 for surfaces until measured); a capped count
+                // is a lower bound, so step at least by 2x.
+                let ratio = (c.max(1) as f64 / target).powf(1.0 / last_slope);
                 let ratio = if c > cap { ratio.max(2.0) } else { ratio };
                 (s * ratio).clamp(s_min, s_max)
             }
@@ -325,7 +381,7 @@ pub(crate) fn downsample(
 
 /// Centroids of the `n` occupied voxels at `size`, sorted by packed key.
 fn voxel_centroids(
-    rel: &[[f64; 3]],
+    rel: &Coords,
     frame: &GridFrame,
     size: f64,
     n: usize,
@@ -334,8 +390,9 @@ fn voxel_centroids(
     let mut table = KeyTable::for_keys(n);
     // Sums relative to the bounding-box minimum keep the centroid accurate far from the origin.
     let mut sums = vec![[0.0f64; 4]; table.capacity()];
-    for p in rel {
-        let (slot, _) = table.insert(GridFrame::key(p, inv));
+    for i in 0..rel.len() {
+        let p = rel.get(i);
+        let (slot, _) = table.insert(GridFrame::key(&p, inv));
         let s = &mut sums[slot];
         s[0] += p[0];
         s[1] += p[1];

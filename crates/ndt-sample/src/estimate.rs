@@ -12,7 +12,7 @@ use nalgebra::Point3;
 use ndt_core::{MomentAccumulator, NdtCell};
 use rayon::prelude::*;
 
-use crate::grid::PointGrid;
+use crate::grid::{LaneSums, PointGrid};
 
 /// The KD-tree over the original points (item = point index).
 pub(crate) type PointTree = ImmutableKdTree<f64, u32, 3, 32>;
@@ -45,7 +45,10 @@ impl<'a> Searcher<'a> {
         match self {
             Searcher::Grid { grid, min } => {
                 let q = [seed.x - min[0], seed.y - min[1], seed.z - min[2]];
-                grid.for_each_within(q, radius, |d| acc.push_offset(d));
+                let mut sums = LaneSums::default();
+                grid.sum_within(q, radius, &mut sums);
+                let (n, s, ss) = sums.reduce();
+                acc = MomentAccumulator::from_sums(seed.coords, n, s, ss);
             }
             Searcher::Tree { tree, points } => {
                 let q = [seed.x, seed.y, seed.z];

@@ -23,7 +23,7 @@ use kiddo::SquaredEuclidean;
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use ndt_core::{GaussianCell, symmetric_kl};
 
-use crate::downsample::{KeyTable, pack, unpack};
+use crate::downsample::{KEY_MAX, KeyTable, pack, unpack};
 
 /// Nearest cells used as candidates when the voxel neighbourhood runs dry.
 const FALLBACK_NEIGHBOURS: usize = 8;
@@ -70,37 +70,118 @@ fn pair_key(kl: f64, a: u32, b: u32) -> PairKey {
     (kl.to_bits(), a.min(b), a.max(b))
 }
 
+/// Cell index by voxel: a dense array over the keys' bounding box when it is small, else a hash.
+enum VoxelIndex {
+    Dense {
+        min: [u64; 3],
+        dims: [u64; 3],
+        index: Vec<u32>,
+    },
+    Hashed {
+        table: KeyTable,
+        index_of_slot: Vec<u32>,
+    },
+}
+
+impl VoxelIndex {
+    fn new(keys: &[u64]) -> Self {
+        let mut min = [u64::MAX; 3];
+        let mut max = [0u64; 3];
+        for &k in keys {
+            let v = unpack(k);
+            for a in 0..3 {
+                min[a] = min[a].min(v[a]);
+                max[a] = max[a].max(v[a]);
+            }
+        }
+        let dims = [
+            max[0] - min[0] + 1,
+            max[1] - min[1] + 1,
+            max[2] - min[2] + 1,
+        ];
+        let volume = dims[0]
+            .checked_mul(dims[1])
+            .and_then(|v| v.checked_mul(dims[2]));
+        if keys.is_empty() || volume.is_none_or(|v| v > 16 * keys.len() as u64 + (1 << 16)) {
+            let mut table = KeyTable::for_keys(keys.len());
+            let mut index_of_slot = vec![u32::MAX; table.capacity()];
+            for (i, &k) in keys.iter().enumerate() {
+                let (slot, _) = table.insert(k);
+                index_of_slot[slot] = i as u32;
+            }
+            return VoxelIndex::Hashed {
+                table,
+                index_of_slot,
+            };
+        }
+        let mut index = vec![u32::MAX; volume.unwrap_or(0) as usize];
+        for (i, &k) in keys.iter().enumerate() {
+            let v = unpack(k);
+            let id = (v[0] - min[0]) + dims[0] * ((v[1] - min[1]) + dims[1] * (v[2] - min[2]));
+            index[id as usize] = i as u32;
+        }
+        VoxelIndex::Dense { min, dims, index }
+    }
+
+    #[inline]
+    fn get(&self, v: [u64; 3]) -> Option<u32> {
+        match self {
+            VoxelIndex::Dense { min, dims, index } => {
+                let mut r = [0u64; 3];
+                for a in 0..3 {
+                    r[a] = v[a].checked_sub(min[a]).filter(|&x| x < dims[a])?;
+                }
+                let i = index[(r[0] + dims[0] * (r[1] + dims[1] * r[2])) as usize];
+                (i != u32::MAX).then_some(i)
+            }
+            VoxelIndex::Hashed {
+                table,
+                index_of_slot,
+            } => {
+                if v.iter().any(|&c| c > KEY_MAX) {
+                    return None;
+                }
+                table
+                    .find(pack(v[0], v[1], v[2]))
+                    .map(|slot| index_of_slot[slot])
+            }
+        }
+    }
+}
+
+/// The 13 offsets of the 3x3x3 neighbourhood that come after the centre in key order.
+const FORWARD: [[i64; 3]; 13] = [
+    [0, 0, 1],
+    [0, 1, -1],
+    [0, 1, 0],
+    [0, 1, 1],
+    [1, -1, -1],
+    [1, -1, 0],
+    [1, -1, 1],
+    [1, 0, -1],
+    [1, 0, 0],
+    [1, 0, 1],
+    [1, 1, -1],
+    [1, 1, 0],
+    [1, 1, 1],
+];
+
 /// Edges between cells in neighbouring voxels (each unordered pair once, `i < j`).
 fn voxel_edges(keys: &[u64], gauss: &[GaussianCell]) -> Vec<(u32, u32, f64)> {
-    let mut table = KeyTable::for_keys(keys.len());
-    let mut index_of_slot = vec![u32::MAX; table.capacity()];
-    for (i, &k) in keys.iter().enumerate() {
-        let (slot, _) = table.insert(k);
-        index_of_slot[slot] = i as u32;
-    }
+    let index = VoxelIndex::new(keys);
     let mut edges = Vec::with_capacity(keys.len() * 8);
     for (i, &k) in keys.iter().enumerate() {
-        let [x, y, z] = unpack(k);
-        for dx in 0..3u64 {
-            for dy in 0..3u64 {
-                for dz in 0..3u64 {
-                    let (Some(nx), Some(ny), Some(nz)) = (
-                        (x + dx).checked_sub(1),
-                        (y + dy).checked_sub(1),
-                        (z + dz).checked_sub(1),
-                    ) else {
-                        continue;
-                    };
-                    let nk = pack(nx, ny, nz);
-                    // Keys are sorted ascending with the cells, so nk > k means j > i.
-                    if nk <= k {
-                        continue;
-                    }
-                    if let Some(slot) = table.find(nk) {
-                        let j = index_of_slot[slot];
-                        edges.push((i as u32, j, symmetric_kl(&gauss[i], &gauss[j as usize])));
-                    }
-                }
+        let v = unpack(k);
+        for d in FORWARD {
+            let (Some(x), Some(y), Some(z)) = (
+                v[0].checked_add_signed(d[0]),
+                v[1].checked_add_signed(d[1]),
+                v[2].checked_add_signed(d[2]),
+            ) else {
+                continue;
+            };
+            if let Some(j) = index.get([x, y, z]) {
+                edges.push((i as u32, j, symmetric_kl(&gauss[i], &gauss[j as usize])));
             }
         }
     }

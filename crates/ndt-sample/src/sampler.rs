@@ -6,7 +6,7 @@ use nalgebra::Point3;
 use ndt_core::{Cloud, GaussianCell, NdtCell};
 use rayon::prelude::*;
 
-use crate::downsample::{GridFrame, downsample};
+use crate::downsample::{Coords, GridFrame, downsample};
 use crate::estimate::{Searcher, estimate_cells};
 use crate::grid::PointGrid;
 use crate::prune::prune;
@@ -88,14 +88,17 @@ pub fn sample_cells_timed(
         });
     }
     let frame = GridFrame::of(points);
-    let mut rel_unsorted = frame.relative(points);
+    let grid_cell = 0.5 * config.radius_m;
     let grid = match config.radius_search {
-        RadiusSearch::Auto => PointGrid::build(&rel_unsorted, &frame, 0.5 * config.radius_m),
+        RadiusSearch::Auto => PointGrid::build(points, &frame, grid_cell),
         RadiusSearch::KdTree => None,
     };
-    if grid.is_some() {
-        rel_unsorted = Vec::new(); // the grid holds a sorted copy
-    }
+    // Without a grid, step 1 needs the relative coordinates in input order.
+    let rel_unsorted = if grid.is_some() {
+        Coords::default()
+    } else {
+        frame.relative(points)
+    };
     let searcher = match grid {
         Some(grid) => Searcher::Grid {
             grid,
@@ -105,13 +108,19 @@ pub fn sample_cells_timed(
     };
     // Step 1 runs on the grid's spatially sorted copy when there is one (same voxel set, and
     // consecutive points mostly share a voxel).
-    let rel: &[[f64; 3]] = match &searcher {
+    let rel: &Coords = match &searcher {
         Searcher::Grid { grid, .. } => &grid.rel,
         Searcher::Tree { .. } => &rel_unsorted,
     };
     lap(&mut times.tree);
     let reg = config.regularisation();
     let mut target = config.seed_target();
+    // The grid's occupied cells are an exact voxel count at its cell size (same anchor).
+    // Both backends start the search at the grid cell size, so they take the same path.
+    let first = match &searcher {
+        Searcher::Grid { grid, .. } => Some((grid.cell_size(), Some(grid.occupied))),
+        Searcher::Tree { .. } => Some((grid_cell, None)),
+    };
     let mut iterations = 0;
     let mut attempt = 0;
     loop {
@@ -122,6 +131,7 @@ pub fn sample_cells_timed(
             config.tolerance,
             k,
             config.max_voxel_iterations,
+            first,
         )
         .map_err(|e| SampleError::TooFewSeeds {
             seeds: e.max_seeds,

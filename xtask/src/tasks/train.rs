@@ -479,12 +479,14 @@ fn time_steps(config: &TrainConfig, net_cfg: NetConfig, steps: usize) -> anyhow:
         let grads = loss.backward()?;
         let t_bwd = t.elapsed().as_secs_f64() - t_fwd;
         drop((loss, d));
+        let t_up = Instant::now();
         let report = optimizer.step(&grads, config.optimizer.lr)?;
+        let t_update = t_up.elapsed().as_secs_f64();
         drop(grads);
         let total = t.elapsed().as_secs_f64();
         println!(
-            "step {step}: {total:.3} s (forward {t_fwd:.3}, backward {t_bwd:.3}, update {:.3}), loss {value:.4}, {} tensors without gradient",
-            total - t_fwd - t_bwd,
+            "step {step}: {total:.3} s (forward {t_fwd:.3}, backward {t_bwd:.3}, optimiser {t_update:.4}, freeing the graph {:.3}), loss {value:.4}, {} tensors without gradient",
+            total - t_fwd - t_bwd - t_update,
             report.without_grad.len()
         );
         times.push(total);

@@ -22,7 +22,9 @@
 //! - Clouds are processed in parallel (rayon, `--threads` or all cores) with a progress bar on
 //!   stderr (drawn only on a terminal). Every output is written atomically. A cloud that fails
 //!   (unreadable, too few points) is reported on stderr and counted; the run then exits non-zero.
-//!   One summary line goes to stdout: clouds, cells, failures, wall time, ms per cloud.
+//!   One summary line goes to stdout: clouds, cells, failures, wall time, ms per cloud and
+//!   clouds/s, and the mean read / sample / write time per converted cloud (writes include the
+//!   `fsync` of the atomic write).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -123,7 +125,8 @@ struct Job {
 /// What a finished cloud reports.
 struct Done {
     cells: usize,
-    seconds: f64,
+    /// Seconds spent reading, sampling and writing (wall time of the worker thread).
+    stages_s: [f64; 3],
 }
 
 /// Runs `ndt cells`.
@@ -168,26 +171,32 @@ pub fn run(args: Args) -> Result<()> {
     let wall_s = start.elapsed().as_secs_f64();
 
     let mut failures = Vec::new();
-    let (mut n_ok, mut n_cells, mut busy_s) = (0usize, 0usize, 0.0f64);
+    let (mut n_ok, mut n_cells, mut stages_s) = (0usize, 0usize, [0.0f64; 3]);
     for result in results {
         match result {
             Ok(done) => {
                 n_ok += 1;
                 n_cells += done.cells;
-                busy_s += done.seconds;
+                for (total, s) in stages_s.iter_mut().zip(done.stages_s) {
+                    *total += s;
+                }
             }
             Err(err) => failures.push(err),
         }
     }
     let n = jobs.len();
+    let per_ok_ms = stages_s.map(|s| 1e3 * s / n_ok.max(1) as f64);
     println!(
         "ndt cells: {n} clouds, {n_cells} cells, {} failed in {:.3} s on {threads} threads: \
-         {:.2} ms per cloud, {:.1} clouds/s ({:.2} ms of work per converted cloud)",
+         {:.2} ms per cloud, {:.1} clouds/s (per converted cloud and thread: read {:.2} ms, \
+         sample {:.2} ms, write {:.2} ms)",
         failures.len(),
         wall_s,
         1e3 * wall_s / n as f64,
         n as f64 / wall_s.max(1e-12),
-        1e3 * busy_s / n_ok.max(1) as f64,
+        per_ok_ms[0],
+        per_ok_ms[1],
+        per_ok_ms[2],
     );
     match failures.len() {
         0 => Ok(()),
@@ -203,13 +212,15 @@ fn convert(
     input_format: InputFormat,
     format: OutputFormat,
 ) -> Result<Done> {
-    let start = Instant::now();
+    let t0 = Instant::now();
     let cloud = match input_format.cloud_format() {
         Some(f) => read_cloud_as(&job.input, f)?,
         None => read_cloud(&job.input)?,
     };
+    let t1 = Instant::now();
     let sampled = sample_cells(&cloud, config).with_context(|| job.input.display().to_string())?;
     let cells = sampled.cells.len();
+    let t2 = Instant::now();
     match format {
         OutputFormat::Official => write_official_cells(&job.output, &sampled.cells)?,
         OutputFormat::Ndt => {
@@ -220,10 +231,9 @@ fn convert(
             )?;
         }
     }
-    Ok(Done {
-        cells,
-        seconds: start.elapsed().as_secs_f64(),
-    })
+    let t3 = Instant::now();
+    let stages_s = [t1 - t0, t2 - t1, t3 - t2].map(|d| d.as_secs_f64());
+    Ok(Done { cells, stages_s })
 }
 
 /// The preset with the overrides, validated.

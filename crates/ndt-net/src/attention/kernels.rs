@@ -25,7 +25,16 @@ impl Isa {
     pub fn detect(head_dim: usize) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            if head_dim.is_multiple_of(16) && std::arch::is_x86_feature_detected!("avx512f") {
+            // Every feature enabled by the `#[target_feature]` wrappers of the Avx512 path.
+            if head_dim.is_multiple_of(16)
+                && std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+                && std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+                && std::arch::is_x86_feature_detected!("bmi2")
+            {
                 return Isa::Avx512;
             }
             if std::arch::is_x86_feature_detected!("avx2")
@@ -459,7 +468,8 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx512_gemm_matches_f64() {
-        if !std::arch::is_x86_feature_detected!("avx512f") {
+        if Isa::detect(16) != Isa::Avx512 {
+            eprintln!("no AVX-512 on this CPU: only the portable kernels are tested");
             return;
         }
         for g in shapes() {

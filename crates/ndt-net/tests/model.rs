@@ -236,3 +236,9 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn the_network_can_be_shared_between_threads() {
+    fn assert_send_sync<T: Send + Sync>() {}
+    assert_send_sync::<NdtTransformer>();
+}

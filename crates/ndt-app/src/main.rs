@@ -19,6 +19,12 @@ enum Command {
     Cells(cmd::cells::Args),
     /// Score per-run descriptor files with the official Oxford evaluation protocol.
     Recall(cmd::recall::Args),
+    /// Describe NDT cell files with the network: a `[n, output_dim]` descriptor npy.
+    Describe(cmd::describe::Args),
+    /// Build or inspect a descriptor database (descriptors + positions).
+    Index(cmd::index::Args),
+    /// Locate point clouds: top-k places of a database with positions and distances.
+    Locate(cmd::locate::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -26,6 +32,9 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Cells(args) => cmd::cells::run(args),
         Command::Recall(args) => cmd::recall::run(args),
+        Command::Describe(args) => cmd::describe::run(args),
+        Command::Index(args) => cmd::index::run(args),
+        Command::Locate(args) => cmd::locate::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

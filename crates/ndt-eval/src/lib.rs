@@ -15,8 +15,10 @@ mod numpy_sum;
 pub mod plot;
 pub mod protocol;
 pub mod report;
+mod table_ii;
 
 pub use error::EvalError;
+pub use table_ii::{PAPER_TABLE_II, table_ii_markdown};
 pub use inputs::{RunDescriptors, database_file_name, query_file_name};
 pub use protocol::{
     NUM_NEIGHBOURS, PairResult, QueryOutcome, RecallResults, evaluate, evaluate_pair,

@@ -12,6 +12,7 @@
 
 pub mod attention;
 mod config;
+mod describe_many;
 mod error;
 mod fused;
 mod layers;
@@ -22,6 +23,7 @@ pub mod train;
 mod weights;
 
 pub use config::{InputMode, NetConfig};
+pub use describe_many::{describe_many, open_weights, parse_net_config, preset};
 pub use error::{MisShaped, NetError};
 pub use mha::AttentionImpl;
 pub use model::{ForwardMode, ForwardOutput, NdtTransformer};

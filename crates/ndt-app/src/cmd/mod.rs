@@ -1,4 +1,8 @@
 //! One module per `ndt` subcommand.
 
 pub mod cells;
+pub mod describe;
+pub mod index;
+pub mod locate;
+pub mod net_args;
 pub mod recall;

@@ -1,0 +1,129 @@
+//! `ndt describe`: NDT cell files to a descriptor matrix.
+//!
+//! ```text
+//! ndt describe --weights W CELLS... --output FILE.npy [--net-config PRESET|JSON] [--batch 8]
+//! ```
+//!
+//! - CELLS: cell files (`.ndt` own format, anything else the official `[N, 12]` float64 layout)
+//!   and/or directories; a directory contributes its `*.ndt` and `*_ndt.bin` files, sorted by
+//!   name. Row `i` of the output is the `i`-th file in that order (the order is printed with
+//!   `--list`).
+//! - The output is a `[n, output_dim]` float32 npy, written atomically once every file has been
+//!   described; any error (missing or malformed file, a cell count other than the network's
+//!   `n_cells`, weights that do not fit the config) is one error line, exit 1, nothing written.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ndt_index::Descriptors;
+use ndt_net::describe_many;
+
+use super::net_args::{NetArgs, cells_to_rows, read_cells};
+
+/// Arguments of `ndt describe`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The network.
+    #[command(flatten)]
+    pub net: NetArgs,
+    /// Cell files or directories of them.
+    #[arg(required = true, value_name = "CELLS")]
+    pub inputs: Vec<PathBuf>,
+    /// Output descriptor matrix (`.npy`, float32 `[n, output_dim]`).
+    #[arg(short, long, value_name = "FILE.npy")]
+    pub output: PathBuf,
+    /// Clouds per network forward.
+    #[arg(long, default_value_t = 8, value_name = "N")]
+    pub batch: usize,
+    /// Print the input files in row order.
+    #[arg(long)]
+    pub list: bool,
+}
+
+/// Is a directory entry a cell file?
+fn is_cell_file(path: &Path) -> bool {
+    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+        return false;
+    };
+    !name.starts_with('.')
+        && path.is_file()
+        && (name.ends_with(".ndt") || name.ends_with("_ndt.bin"))
+}
+
+/// The cell files of the inputs, directories expanded (sorted by name).
+pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for input in inputs {
+        if input.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(input)
+                .with_context(|| format!("{}: cannot list the directory", input.display()))?
+                .map(|e| e.map(|e| e.path()))
+                .collect::<std::io::Result<_>>()
+                .with_context(|| format!("{}: cannot list the directory", input.display()))?;
+            found.retain(|p| is_cell_file(p));
+            found.sort();
+            if found.is_empty() {
+                bail!(
+                    "{}: no cell files (*.ndt, *_ndt.bin) in this directory",
+                    input.display()
+                );
+            }
+            files.extend(found);
+        } else if input.is_file() {
+            files.push(input.clone());
+        } else {
+            bail!("{}: no such file or directory", input.display());
+        }
+    }
+    Ok(files)
+}
+
+/// Runs `ndt describe`.
+pub fn run(args: Args) -> Result<()> {
+    if args.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    if args.output.is_dir() {
+        bail!(
+            "{}: is a directory, expected an .npy file path",
+            args.output.display()
+        );
+    }
+    let files = expand_inputs(&args.inputs)?;
+    let net = args.net.load()?;
+    let cfg = net.config().clone();
+    let progress = indicatif::ProgressBar::new(files.len() as u64);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} clouds, {per_sec}, eta {eta}")
+    {
+        progress.set_style(style);
+    }
+    let start = Instant::now();
+    let rows = describe_many::<anyhow::Error, _, _>(
+        &net,
+        files.len(),
+        args.batch,
+        |i| cells_to_rows(&read_cells(&files[i])?, cfg.n_cells, &files[i]),
+        |done| progress.set_position(done as u64),
+    );
+    progress.finish_and_clear();
+    let rows = rows?;
+    let descriptors = Descriptors::from_vec(rows, cfg.output_dim, "descriptors")?;
+    descriptors.write_npy(&args.output)?;
+    let wall_s = start.elapsed().as_secs_f64();
+    if args.list {
+        for (i, f) in files.iter().enumerate() {
+            println!("{i}\t{}", f.display());
+        }
+    }
+    println!(
+        "ndt describe: {} clouds -> {} [{} x {}] in {wall_s:.3} s ({:.1} ms per cloud)",
+        files.len(),
+        args.output.display(),
+        descriptors.rows(),
+        descriptors.dim(),
+        1e3 * wall_s / files.len().max(1) as f64
+    );
+    Ok(())
+}

@@ -1,0 +1,269 @@
+//! `ndt index`: build and inspect a descriptor database (`DescriptorDb` directory).
+//!
+//! ```text
+//! ndt index build --descriptors FILE.npy --places FILE.csv|FILE.json --output DB
+//! ndt index info DB
+//! ```
+//!
+//! - `--places` gives one place per descriptor row, in row order:
+//!   - CSV with a header naming its columns, any order: `northing` and `easting` (metres,
+//!     also `northing_m` / `easting_m`) are required; `file`, `run` and `timestamp`
+//!     (microseconds) are optional. The Oxford `timestamp,northing,easting` files work as they
+//!     are.
+//!   - JSON: an array of objects with the same keys.
+//! - DB is a new directory (`descriptors.npy` + `places.json`); it is written into a temporary
+//!   directory beside it and renamed, so it appears complete or not at all. An existing DB is
+//!   refused.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use ndt_index::{DescriptorDb, Descriptors, PlaceMeta};
+
+/// Arguments of `ndt index`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// What to do.
+    #[command(subcommand)]
+    pub action: Action,
+}
+
+/// `ndt index` actions.
+#[derive(Debug, clap::Subcommand)]
+pub enum Action {
+    /// Descriptors plus positions -> a database directory.
+    Build(BuildArgs),
+    /// Print the size, dimension, runs and extent of a database.
+    Info {
+        /// The database directory.
+        db: PathBuf,
+    },
+}
+
+/// Arguments of `ndt index build`.
+#[derive(Debug, clap::Args)]
+pub struct BuildArgs {
+    /// Descriptor matrix, `[n, dim]` npy (float32 or float64).
+    #[arg(long, value_name = "FILE.npy")]
+    pub descriptors: PathBuf,
+    /// One place per row: CSV with a header, or a JSON array.
+    #[arg(long, value_name = "FILE.csv|FILE.json")]
+    pub places: PathBuf,
+    /// The database directory to create.
+    #[arg(short, long, value_name = "DB")]
+    pub output: PathBuf,
+}
+
+/// One place as given in a places file (JSON form).
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlaceRow {
+    #[serde(default)]
+    run: String,
+    #[serde(default)]
+    file: String,
+    #[serde(default)]
+    timestamp: i64,
+    #[serde(alias = "northing")]
+    northing_m: f64,
+    #[serde(alias = "easting")]
+    easting_m: f64,
+}
+
+impl From<PlaceRow> for PlaceMeta {
+    fn from(r: PlaceRow) -> Self {
+        PlaceMeta {
+            run: r.run,
+            file: r.file,
+            timestamp: r.timestamp,
+            northing_m: r.northing_m,
+            easting_m: r.easting_m,
+        }
+    }
+}
+
+/// Reads a places CSV (see the module doc).
+pub fn read_places_csv(path: &Path) -> Result<Vec<PlaceMeta>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    let (_, header) = lines
+        .next()
+        .with_context(|| format!("{}: empty file", path.display()))?;
+    let names: Vec<String> = header
+        .split(',')
+        .map(|h| h.trim().to_ascii_lowercase())
+        .collect();
+    let column = |keys: &[&str]| names.iter().position(|n| keys.contains(&n.as_str()));
+    let northing = column(&["northing", "northing_m"]);
+    let easting = column(&["easting", "easting_m"]);
+    let (Some(northing), Some(easting)) = (northing, easting) else {
+        bail!(
+            "{}:1: the header {header:?} must name `northing` and `easting` columns",
+            path.display()
+        );
+    };
+    let (file, run, timestamp) = (column(&["file"]), column(&["run"]), column(&["timestamp"]));
+    let mut places = Vec::new();
+    for (i, line) in lines {
+        let at = || format!("{}:{}", path.display(), i + 1);
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != names.len() {
+            bail!(
+                "{}: {} fields, the header has {}",
+                at(),
+                fields.len(),
+                names.len()
+            );
+        }
+        let number = |c: usize| -> Result<f64> {
+            let v: f64 = fields[c]
+                .parse()
+                .with_context(|| format!("{}: {:?} is not a number", at(), fields[c]))?;
+            if !v.is_finite() {
+                bail!("{}: {:?} is not finite", at(), fields[c]);
+            }
+            Ok(v)
+        };
+        let text_of = |c: Option<usize>| c.map(|c| fields[c].to_string()).unwrap_or_default();
+        let timestamp = match timestamp {
+            None => 0,
+            Some(c) => match fields[c].parse::<i64>() {
+                Ok(t) => t,
+                // Oxford CSVs written by pandas may carry the timestamp as a float.
+                Err(_) => number(c)? as i64,
+            },
+        };
+        places.push(PlaceMeta {
+            run: text_of(run),
+            file: text_of(file),
+            timestamp,
+            northing_m: number(northing)?,
+            easting_m: number(easting)?,
+        });
+    }
+    Ok(places)
+}
+
+/// Reads a places file, CSV or JSON by extension.
+pub fn read_places(path: &Path) -> Result<Vec<PlaceMeta>> {
+    if !path.is_file() {
+        bail!("{}: no such file", path.display());
+    }
+    let json = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+    if !json {
+        return read_places_csv(path);
+    }
+    let bytes = std::fs::read(path).with_context(|| format!("{}", path.display()))?;
+    let rows: Vec<PlaceRow> = serde_json::from_slice(&bytes).with_context(|| {
+        format!(
+            "{}: expected a JSON array of {{northing, easting, file?, run?, timestamp?}}",
+            path.display()
+        )
+    })?;
+    for (i, r) in rows.iter().enumerate() {
+        if !(r.northing_m.is_finite() && r.easting_m.is_finite()) {
+            bail!("{}: place {i} has a non-finite position", path.display());
+        }
+    }
+    Ok(rows.into_iter().map(PlaceMeta::from).collect())
+}
+
+/// Saves `db` as the new directory `dir`: into a temporary sibling, then renamed.
+pub fn save_new_db(db: &DescriptorDb, dir: &Path) -> Result<()> {
+    if dir.exists() {
+        bail!(
+            "{}: already exists; remove it or choose another --output",
+            dir.display()
+        );
+    }
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = dir
+        .file_name()
+        .with_context(|| format!("{}: not a directory name", dir.display()))?
+        .to_string_lossy()
+        .into_owned();
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let result = db.save(&tmp).map_err(anyhow::Error::from).and_then(|()| {
+        std::fs::rename(&tmp, dir).with_context(|| format!("renaming into {}", dir.display()))
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+/// Runs `ndt index`.
+pub fn run(args: Args) -> Result<()> {
+    match args.action {
+        Action::Build(b) => build(b),
+        Action::Info { db } => info(&db),
+    }
+}
+
+fn build(args: BuildArgs) -> Result<()> {
+    if !args.descriptors.is_file() {
+        bail!("{}: no such file", args.descriptors.display());
+    }
+    let descriptors = Descriptors::read_npy(&args.descriptors)?;
+    let places = read_places(&args.places)?;
+    if places.len() != descriptors.rows() {
+        bail!(
+            "{} has {} rows but {} lists {} places",
+            args.descriptors.display(),
+            descriptors.rows(),
+            args.places.display(),
+            places.len()
+        );
+    }
+    let db = DescriptorDb::from_parts(descriptors, places)?;
+    save_new_db(&db, &args.output)?;
+    println!(
+        "ndt index build: {} places of dim {} -> {}",
+        db.len(),
+        db.dim(),
+        args.output.display()
+    );
+    Ok(())
+}
+
+fn info(dir: &Path) -> Result<()> {
+    if !dir.is_dir() {
+        bail!("{}: no such database directory", dir.display());
+    }
+    let db = DescriptorDb::load(dir)?;
+    println!("{}: {} places, dim {}", dir.display(), db.len(), db.dim());
+    let mut runs: BTreeMap<&str, usize> = BTreeMap::new();
+    for p in db.places() {
+        *runs.entry(p.run.as_str()).or_default() += 1;
+    }
+    for (run, n) in &runs {
+        let run = if run.is_empty() { "(no run)" } else { run };
+        println!("  run {run}: {n} places");
+    }
+    if let Some(first) = db.places().first() {
+        let (mut n0, mut n1, mut e0, mut e1) = (
+            first.northing_m,
+            first.northing_m,
+            first.easting_m,
+            first.easting_m,
+        );
+        for p in db.places() {
+            n0 = n0.min(p.northing_m);
+            n1 = n1.max(p.northing_m);
+            e0 = e0.min(p.easting_m);
+            e1 = e1.max(p.easting_m);
+        }
+        println!("  northing {n0:.1} .. {n1:.1} m, easting {e0:.1} .. {e1:.1} m");
+    }
+    Ok(())
+}

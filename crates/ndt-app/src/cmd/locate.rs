@@ -1,0 +1,247 @@
+//! `ndt locate`: point clouds to their nearest places in a descriptor database.
+//!
+//! ```text
+//! ndt locate --weights W --index DB CLOUD... [--top-k 5] [--radius-m R --near N,E]
+//!            [--preset paper|pointnetvlad] [--cell-radius-m R] [--input-format FORMAT]
+//!            [--net-config PRESET|JSON] [--timings]
+//! ```
+//!
+//! Per cloud: read (any format of `ndt_data::cloud_io`), sample the network's `n_cells` NDT
+//! cells (`--preset` sampler, `--cell-radius-m` overriding its radius), one eval forward, exact
+//! top-k search (all places, or only those within `--radius-m` metres of `--near
+//! NORTHING,EASTING`). One JSON line per cloud on stdout:
+//!
+//! ```text
+//! {"cloud":"a.pcd","matches":[{"rank":1,"index":7,"run":"r","file":"f","timestamp":0,
+//!  "northing_m":1.0,"easting_m":2.0,"distance":0.12}, ...]}
+//! ```
+//!
+//! `--timings` adds `"timings_ms": {read, cells, network, search, total}` per cloud and prints
+//! the one-off start-up costs (loading weights and the index) on stderr. The weights' output
+//! dimension must equal the database's. Errors are one line, exit 1; clouds are processed in
+//! order and the first failing one stops the run.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
+use ndt_index::{Backend, DescriptorDb, Descriptors, Neighbour};
+use ndt_sample::{SamplerConfig, sample_cells};
+use serde_json::json;
+
+use super::net_args::{NetArgs, cells_to_rows};
+
+/// Arguments of `ndt locate`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The network.
+    #[command(flatten)]
+    pub net: NetArgs,
+    /// The database directory (`ndt index build`).
+    #[arg(long, value_name = "DB")]
+    pub index: PathBuf,
+    /// Point clouds to locate.
+    #[arg(required = true, value_name = "CLOUD")]
+    pub clouds: Vec<PathBuf>,
+    /// Number of places returned per cloud.
+    #[arg(long, default_value_t = 5, value_name = "K")]
+    pub top_k: usize,
+    /// Search only places within this many metres of `--near`.
+    #[arg(long, value_name = "R", requires = "near")]
+    pub radius_m: Option<f64>,
+    /// Prior position NORTHING,EASTING (metres) for `--radius-m`.
+    #[arg(long, value_name = "N,E", requires = "radius_m")]
+    pub near: Option<String>,
+    /// Base sampler configuration (its cell count is replaced by the network's).
+    #[arg(long, value_enum, default_value_t = Preset::Paper)]
+    pub preset: Preset,
+    /// Cell neighbourhood radius in cloud units (default: the preset's).
+    #[arg(long, value_name = "R")]
+    pub cell_radius_m: Option<f64>,
+    /// Point cloud format (`auto`: from the extension, `.bin` = PointNetVLAD float64).
+    #[arg(long, value_enum, default_value_t = InputFormat::Auto)]
+    pub input_format: InputFormat,
+    /// Add per-stage timings to every JSON line and print start-up costs on stderr.
+    #[arg(long)]
+    pub timings: bool,
+}
+
+/// `--preset`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Preset {
+    /// The paper: r = 0.8 m (dense submaps in metres).
+    Paper,
+    /// PointNetVLAD benchmark clouds (normalised to [-1, 1]).
+    Pointnetvlad,
+}
+
+/// `--input-format`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum InputFormat {
+    /// From the extension (`.bin` = PointNetVLAD float64).
+    Auto,
+    /// Raw float64 x,y,z.
+    PointnetvladBin,
+    /// Raw float32 x,y,z,intensity (KITTI/velodyne).
+    KittiBin,
+    /// PCL PCD.
+    Pcd,
+    /// PLY.
+    Ply,
+    /// LAS.
+    Las,
+    /// numpy [N, >=3].
+    Npy,
+}
+
+impl InputFormat {
+    fn cloud_format(self) -> Option<CloudFormat> {
+        match self {
+            InputFormat::Auto => None,
+            InputFormat::PointnetvladBin => Some(CloudFormat::PointNetVladBin),
+            InputFormat::KittiBin => Some(CloudFormat::KittiBin),
+            InputFormat::Pcd => Some(CloudFormat::Pcd),
+            InputFormat::Ply => Some(CloudFormat::Ply),
+            InputFormat::Las => Some(CloudFormat::Las),
+            InputFormat::Npy => Some(CloudFormat::Npy),
+        }
+    }
+}
+
+fn parse_near(s: &str) -> Result<(f64, f64)> {
+    let parsed = s
+        .split_once(',')
+        .and_then(|(a, b)| Some((a.trim().parse().ok()?, b.trim().parse().ok()?)));
+    parsed.with_context(|| format!("--near {s:?}: expected NORTHING,EASTING in metres"))
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Runs `ndt locate`.
+pub fn run(args: Args) -> Result<()> {
+    if args.top_k == 0 {
+        bail!("--top-k must be at least 1");
+    }
+    let near = match (&args.near, args.radius_m) {
+        (Some(s), Some(r)) => {
+            let (n, e) = parse_near(s)?;
+            if !(r.is_finite() && r >= 0.0) {
+                bail!("--radius-m {r}: must be finite and >= 0");
+            }
+            Some((n, e, r))
+        }
+        _ => None,
+    };
+    for cloud in &args.clouds {
+        if !cloud.is_file() {
+            bail!("{}: no such file", cloud.display());
+        }
+    }
+    let t = Instant::now();
+    if !args.index.is_dir() {
+        bail!("{}: no such database directory", args.index.display());
+    }
+    let db = DescriptorDb::load(&args.index)
+        .with_context(|| format!("loading the index {}", args.index.display()))?;
+    let index_ms = ms(t);
+    let t = Instant::now();
+    let net = args.net.load()?;
+    let weights_ms = ms(t);
+    let cfg = net.config().clone();
+    if cfg.output_dim != db.dim() {
+        bail!(
+            "weights {} give {}-d descriptors but the index {} holds {}-d ones",
+            args.net.weights.display(),
+            cfg.output_dim,
+            args.index.display(),
+            db.dim()
+        );
+    }
+    let mut sampler = match args.preset {
+        Preset::Paper => SamplerConfig::paper(),
+        Preset::Pointnetvlad => SamplerConfig::pointnetvlad(),
+    };
+    sampler.n_cells = cfg.n_cells;
+    if let Some(r) = args.cell_radius_m {
+        sampler.radius_m = r;
+    }
+    sampler.validate().context("invalid --cell-radius-m")?;
+    if args.timings {
+        eprintln!(
+            "ndt locate: index {} places loaded in {index_ms:.1} ms, weights in {weights_ms:.1} ms",
+            db.len()
+        );
+    }
+    for path in &args.clouds {
+        let t_total = Instant::now();
+        let t = Instant::now();
+        let cloud = match args.input_format.cloud_format() {
+            Some(f) => read_cloud_as(path, f)?,
+            None => read_cloud(path)?,
+        };
+        let read_ms = ms(t);
+        let t = Instant::now();
+        let sampled =
+            sample_cells(&cloud, &sampler).with_context(|| format!("{}", path.display()))?;
+        let rows = cells_to_rows(&sampled.cells, cfg.n_cells, path)?;
+        let cells_ms = ms(t);
+        let t = Instant::now();
+        let descriptor = net
+            .describe(&rows, 1)
+            .with_context(|| format!("{}: network", path.display()))?;
+        let network_ms = ms(t);
+        let t = Instant::now();
+        let hits: Vec<Neighbour> = match near {
+            Some((n, e, r)) => db.search_near(&descriptor, args.top_k, n, e, r)?,
+            None => {
+                let q = Descriptors::from_vec(descriptor, cfg.output_dim, "query")?;
+                db.search(&q, args.top_k, Backend::Exact)?
+                    .pop()
+                    .unwrap_or_default()
+            }
+        };
+        let search_ms = ms(t);
+        let total_ms = ms(t_total);
+        let matches: Vec<_> = hits
+            .iter()
+            .enumerate()
+            .map(|(rank, h)| {
+                let p = &db.places()[h.index];
+                json!({
+                    "rank": rank + 1,
+                    "index": h.index,
+                    "run": p.run,
+                    "file": p.file,
+                    "timestamp": p.timestamp,
+                    "northing_m": p.northing_m,
+                    "easting_m": p.easting_m,
+                    "distance": h.distance(),
+                })
+            })
+            .collect();
+        let mut line = json!({
+            "cloud": path.display().to_string(),
+            "points": cloud.len(),
+            "matches": matches,
+        });
+        if args.timings {
+            line["timings_ms"] = json!({
+                "read": read_ms,
+                "cells": cells_ms,
+                "network": network_ms,
+                "search": search_ms,
+                "total": total_ms,
+            });
+            eprintln!(
+                "{}: read {read_ms:.1} ms, cells {cells_ms:.1} ms, network {network_ms:.1} ms, \
+                 search {search_ms:.2} ms, total {total_ms:.1} ms",
+                path.display()
+            );
+        }
+        println!("{line}");
+    }
+    Ok(())
+}

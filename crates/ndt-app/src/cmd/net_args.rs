@@ -1,0 +1,79 @@
+//! Shared by the subcommands that run the network (`describe`, `locate`): the `--weights` /
+//! `--net-config` arguments, loading the network from them, and cell files as network rows.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use ndt_core::NdtCell;
+use ndt_data::cell_io::{read_cell_file, read_official_cells};
+use ndt_net::{NdtTransformer, open_weights, parse_net_config};
+
+/// `--weights FILE [--net-config paper|small|official-small|JSON]`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NetArgs {
+    /// Network weights: own safetensors (config in the metadata) or an official `.pth.tar`.
+    #[arg(long, value_name = "FILE")]
+    pub weights: PathBuf,
+    /// Network sizes: a preset (paper, small, official-small), inline JSON or a JSON file.
+    /// Default: the config stored in the weights, else paper.
+    #[arg(long, value_name = "PRESET|JSON")]
+    pub net_config: Option<String>,
+}
+
+impl NetArgs {
+    /// Loads the network on the CPU.
+    pub fn load(&self) -> Result<NdtTransformer> {
+        if !self.weights.is_file() {
+            anyhow::bail!("{}: no such weight file", self.weights.display());
+        }
+        let config = self
+            .net_config
+            .as_deref()
+            .map(parse_net_config)
+            .transpose()
+            .context("--net-config")?;
+        open_weights(&self.weights, config, &candle_core::Device::Cpu)
+            .map_err(|e| anyhow::anyhow!(one_line(&e.to_string())))
+            .with_context(|| format!("loading weights {}", self.weights.display()))
+    }
+}
+
+/// A multi-line error (a weight mismatch lists every tensor) as one line: the first line, the
+/// first detail and the number of further details.
+fn one_line(message: &str) -> String {
+    let mut lines = message.lines().map(str::trim).filter(|l| !l.is_empty());
+    let mut s = lines.next().unwrap_or_default().to_string();
+    let rest: Vec<&str> = lines.collect();
+    if let Some(first) = rest.first() {
+        s.push_str(&format!("; first: {first}"));
+        if rest.len() > 1 {
+            s.push_str(&format!(" (and {} more)", rest.len() - 1));
+        }
+    }
+    s
+}
+
+/// Reads a cell file: `.ndt` (own format), anything else as an official `[N, 12]` float64 file.
+pub fn read_cells(path: &Path) -> Result<Vec<NdtCell>> {
+    if path.extension().is_some_and(|e| e == "ndt") {
+        Ok(read_cell_file(path)?.cells)
+    } else {
+        Ok(read_official_cells(path)?)
+    }
+}
+
+/// Cells as the network's `[n_cells, 12]` f32 rows; an error naming `path` if their number is
+/// not the network's `n_cells`.
+pub fn cells_to_rows(cells: &[NdtCell], n_cells: usize, path: &Path) -> Result<Vec<f32>> {
+    if cells.len() != n_cells {
+        anyhow::bail!(
+            "{}: {} cells, but the network expects {n_cells} (weights of another cell count?)",
+            path.display(),
+            cells.len()
+        );
+    }
+    Ok(cells
+        .iter()
+        .flat_map(|c| c.to_row12().map(|v| v as f32))
+        .collect())
+}

@@ -1,0 +1,487 @@
+//! `ndt describe`, `ndt index` and `ndt locate` end to end: the binary on a tiny random
+//! network (saved by the test), tiny cell files, clouds and databases.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use ndt_core::{Cloud, NdtCell};
+use ndt_data::cell_io::{CellFile, write_cell_file, write_official_cells};
+use ndt_data::cloud_io::write_pointnetvlad_bin;
+use ndt_index::{DescriptorDb, Descriptors};
+use ndt_net::{NdtTransformer, NetConfig};
+
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+const N_CELLS: usize = 16;
+const DIM: usize = 8;
+
+fn tiny_config() -> NetConfig {
+    NetConfig {
+        n_cells: N_CELLS,
+        d_model: 8,
+        heads: 2,
+        feed_forward: 16,
+        layers: 1,
+        emb_dims: 16,
+        clusters: 4,
+        output_dim: DIM,
+        seed: 7,
+        ..NetConfig::paper()
+    }
+}
+
+/// Saves random tiny weights in `dir` and returns the path and the network.
+fn tiny_weights(dir: &Path) -> Result<(PathBuf, NdtTransformer)> {
+    let net = NdtTransformer::new(tiny_config(), &candle_core::Device::Cpu)?;
+    let path = dir.join("tiny.safetensors");
+    net.save(&path)?;
+    Ok((path, net))
+}
+
+/// A deterministic LCG in [0, 1).
+fn lcg(seed: u64) -> impl FnMut() -> f64 {
+    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+    move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// `n` random cells with symmetric positive covariances.
+fn random_cells(n: usize, seed: u64) -> Vec<NdtCell> {
+    let mut r = lcg(seed);
+    (0..n)
+        .map(|_| {
+            let (a, b, c) = (0.01 + r() * 0.1, 0.01 + r() * 0.1, 0.001 + r() * 0.01);
+            let o = r() * 0.005;
+            let row = [
+                r() * 10.0,
+                r() * 10.0,
+                r() * 3.0,
+                a,
+                o,
+                0.0,
+                o,
+                b,
+                0.0,
+                0.0,
+                0.0,
+                c,
+            ];
+            NdtCell::from_row12(&row, 10)
+        })
+        .collect()
+}
+
+/// A ground plane, two walls and a pole in a 10 m box, 2000 points.
+fn scene(seed: u64) -> Result<Cloud> {
+    let mut r = lcg(seed);
+    let mut xyz = Vec::new();
+    for i in 0..2000 {
+        let (a, b, noise) = (r() * 10.0, r() * 4.0, (r() - 0.5) * 0.02);
+        let p = match i % 4 {
+            0 | 1 => [a, r() * 10.0, noise],
+            2 => [a, noise, b],
+            _ => [noise, a, b],
+        };
+        xyz.extend_from_slice(&p);
+    }
+    Ok(Cloud::from_xyz(&xyz)?)
+}
+
+fn ndt(args: &[&str]) -> Result<Output> {
+    Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
+        .args(args)
+        .output()?)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 temp path")
+}
+
+/// Asserts a failed run with exactly one stderr line containing every `needle`.
+fn assert_one_error(out: &Output, needles: &[&str]) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "expected failure, stderr: {stderr}");
+    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "expected one error line, got: {stderr}");
+    assert!(lines[0].starts_with("error: "), "{}", lines[0]);
+    for n in needles {
+        assert!(lines[0].contains(n), "{:?} not in {:?}", n, lines[0]);
+    }
+}
+
+fn assert_ok(out: &Output) {
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Writes three cell files (two official, one own format) and returns their paths.
+fn cell_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut paths = Vec::new();
+    for i in 0..3u64 {
+        let cells = random_cells(N_CELLS, 100 + i);
+        let path = if i == 1 {
+            let p = dir.join(format!("c{i}.ndt"));
+            write_cell_file(&p, &CellFile::from_cells(cells))?;
+            p
+        } else {
+            let p = dir.join(format!("c{i}_ndt.bin"));
+            write_official_cells(&p, &cells)?;
+            p
+        };
+        paths.push(path);
+    }
+    Ok(paths)
+}
+
+fn rows_of(cells: &[NdtCell]) -> Vec<f32> {
+    cells
+        .iter()
+        .flat_map(|c| c.to_row12().map(|v| v as f32))
+        .collect()
+}
+
+#[test]
+fn describe_matches_the_network_row_by_row() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (weights, net) = tiny_weights(dir.path())?;
+    let files = cell_files(dir.path())?;
+    let out_path = dir.path().join("d.npy");
+    let mut args = vec!["describe", "--weights", s(&weights), "--batch", "2"];
+    args.extend(files.iter().map(|p| s(p)));
+    args.extend(["--output", s(&out_path)]);
+    assert_ok(&ndt(&args)?);
+    let d = Descriptors::read_npy(&out_path)?;
+    assert_eq!((d.rows(), d.dim()), (3, DIM));
+    for (i, f) in files.iter().enumerate() {
+        let cells = random_cells(N_CELLS, 100 + i as u64);
+        let expected = net.describe(&rows_of(&cells), 1)?;
+        for (a, b) in d.row(i).iter().zip(&expected) {
+            assert!((a - b).abs() <= 1e-5, "{}: {a} vs {b}", f.display());
+        }
+    }
+    // A directory gives the same rows, in name order (c0_ndt.bin, c1.ndt, c2_ndt.bin).
+    let out2 = dir.path().join("d2.npy");
+    let cells_dir = dir.path().join("cells");
+    std::fs::create_dir(&cells_dir)?;
+    for f in &files {
+        std::fs::copy(f, cells_dir.join(f.file_name().expect("name")))?;
+    }
+    assert_ok(&ndt(&[
+        "describe",
+        "--weights",
+        s(&weights),
+        s(&cells_dir),
+        "-o",
+        s(&out2),
+    ])?);
+    let d2 = Descriptors::read_npy(&out2)?;
+    for (a, b) in d.as_slice().iter().zip(d2.as_slice()) {
+        assert!((a - b).abs() <= 1e-5);
+    }
+    Ok(())
+}
+
+#[test]
+fn describe_errors_are_one_line_and_write_nothing() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (weights, _) = tiny_weights(dir.path())?;
+    let files = cell_files(dir.path())?;
+    let out = dir.path().join("d.npy");
+    // A cell count the network was not made for.
+    let wrong = dir.path().join("wrong_ndt.bin");
+    write_official_cells(&wrong, &random_cells(N_CELLS + 4, 1))?;
+    let r = ndt(&[
+        "describe",
+        "--weights",
+        s(&weights),
+        s(&files[0]),
+        s(&wrong),
+        "-o",
+        s(&out),
+    ])?;
+    assert_one_error(&r, &["wrong_ndt.bin", "20 cells", "expects 16"]);
+    // A missing cell file.
+    let r = ndt(&[
+        "describe",
+        "--weights",
+        s(&weights),
+        "nope_ndt.bin",
+        "-o",
+        s(&out),
+    ])?;
+    assert_one_error(&r, &["nope_ndt.bin", "no such file"]);
+    // A truncated cell file.
+    let bad = dir.path().join("bad_ndt.bin");
+    std::fs::write(&bad, [0u8; 100])?;
+    let r = ndt(&["describe", "--weights", s(&weights), s(&bad), "-o", s(&out)])?;
+    assert_one_error(&r, &["bad_ndt.bin"]);
+    // Missing, malformed and mismatched weights.
+    let r = ndt(&[
+        "describe",
+        "--weights",
+        "nope.safetensors",
+        s(&files[0]),
+        "-o",
+        s(&out),
+    ])?;
+    assert_one_error(&r, &["nope.safetensors"]);
+    let junk = dir.path().join("junk.safetensors");
+    std::fs::write(&junk, b"not weights at all")?;
+    let r = ndt(&[
+        "describe",
+        "--weights",
+        s(&junk),
+        s(&files[0]),
+        "-o",
+        s(&out),
+    ])?;
+    assert_one_error(&r, &["junk.safetensors"]);
+    let r = ndt(&[
+        "describe",
+        "--weights",
+        s(&weights),
+        "--net-config",
+        "small",
+        s(&files[0]),
+        "-o",
+        s(&out),
+    ])?;
+    assert_one_error(&r, &["tiny.safetensors"]);
+    let r = ndt(&[
+        "describe",
+        "--weights",
+        s(&weights),
+        "--net-config",
+        "huge",
+        s(&files[0]),
+        "-o",
+        s(&out),
+    ])?;
+    assert_one_error(&r, &["--net-config", "huge"]);
+    assert!(!out.exists(), "nothing may be written on failure");
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains("d.npy"))
+        .collect();
+    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
+    Ok(())
+}
+
+/// Writes an `n x DIM` descriptor npy (row `i` all `i`) and a CSV of places (`northing = 10 i`).
+fn tiny_db_inputs(dir: &Path, n: usize) -> Result<(PathBuf, PathBuf)> {
+    let data: Vec<f32> = (0..n)
+        .flat_map(|i| std::iter::repeat_n(i as f32, DIM))
+        .collect();
+    let npy = dir.join("db.npy");
+    Descriptors::from_vec(data, DIM, "test")?.write_npy(&npy)?;
+    let mut csv = String::from("timestamp,northing,easting\n");
+    for i in 0..n {
+        csv.push_str(&format!("{},{}.0,{}.5\n", 1000 + i, 10 * i, i));
+    }
+    let places = dir.join("places.csv");
+    std::fs::write(&places, csv)?;
+    Ok((npy, places))
+}
+
+#[test]
+fn index_build_round_trips_and_refuses_bad_input() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (npy, places) = tiny_db_inputs(dir.path(), 5)?;
+    let db_dir = dir.path().join("db");
+    let build = |places: &Path, out: &Path| {
+        ndt(&[
+            "index",
+            "build",
+            "--descriptors",
+            s(&npy),
+            "--places",
+            s(places),
+            "--output",
+            s(out),
+        ])
+    };
+    assert_ok(&build(&places, &db_dir)?);
+    let db = DescriptorDb::load(&db_dir)?;
+    assert_eq!((db.len(), db.dim()), (5, DIM));
+    assert_eq!(db.places()[3].timestamp, 1003);
+    assert_eq!(db.places()[3].northing_m, 30.0);
+    assert_eq!(db.places()[3].easting_m, 3.5);
+    assert_eq!(db.descriptors().row(3), &[3.0f32; DIM]);
+    let info = ndt(&["index", "info", s(&db_dir)])?;
+    assert_ok(&info);
+    assert!(String::from_utf8_lossy(&info.stdout).contains("5 places, dim 8"));
+
+    // JSON places.
+    let json = dir.path().join("places.json");
+    let rows: Vec<_> = (0..5)
+        .map(|i| serde_json::json!({"run": "r", "file": format!("f{i}"), "northing": i, "easting_m": 0.0}))
+        .collect();
+    std::fs::write(&json, serde_json::to_vec(&rows)?)?;
+    let db2 = dir.path().join("db2");
+    assert_ok(&build(&json, &db2)?);
+    assert_eq!(DescriptorDb::load(&db2)?.places()[4].file, "f4");
+
+    // Existing output, row-count mismatch, bad CSV, missing file: one line, nothing written.
+    assert_one_error(&build(&places, &db_dir)?, &["already exists"]);
+    let short = dir.path().join("short.csv");
+    std::fs::write(&short, "northing,easting\n1,2\n")?;
+    let db3 = dir.path().join("db3");
+    assert_one_error(&build(&short, &db3)?, &["5 rows", "1 places"]);
+    let bad = dir.path().join("bad.csv");
+    std::fs::write(&bad, "northing,easting\n1,2\nx,3\n")?;
+    assert_one_error(&build(&bad, &db3)?, &["bad.csv:3", "\"x\""]);
+    let nohead = dir.path().join("nohead.csv");
+    std::fs::write(&nohead, "1,2\n")?;
+    assert_one_error(&build(&nohead, &db3)?, &["nohead.csv:1", "northing"]);
+    assert_one_error(&build(&dir.path().join("none.csv"), &db3)?, &["none.csv"]);
+    assert!(!db3.exists());
+    let tmp_left = std::fs::read_dir(dir.path())?
+        .filter_map(|e| e.ok())
+        .any(|e| e.file_name().to_string_lossy().contains(".tmp-"));
+    assert!(!tmp_left, "a temporary database directory was left behind");
+    assert_one_error(&ndt(&["index", "info", "no_db"])?, &["no_db"]);
+    Ok(())
+}
+
+#[test]
+fn locate_finds_the_place_whose_cells_match() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (weights, _) = tiny_weights(dir.path())?;
+    let cloud_path = dir.path().join("query.bin");
+    write_pointnetvlad_bin(&cloud_path, &scene(3)?)?;
+    // The same cloud through `ndt cells` + `ndt describe` gives the database row it must find.
+    let cells = dir.path().join("query_ndt.bin");
+    assert_ok(&ndt(&[
+        "cells",
+        s(&cloud_path),
+        "--cells",
+        "16",
+        "-o",
+        s(&cells),
+    ])?);
+    let own = dir.path().join("own.npy");
+    assert_ok(&ndt(&[
+        "describe",
+        "--weights",
+        s(&weights),
+        s(&cells),
+        "-o",
+        s(&own),
+    ])?);
+    let own = Descriptors::read_npy(&own)?;
+    // Database: 6 random rows with the cloud's own descriptor at row 4.
+    let mut r = lcg(9);
+    let mut data: Vec<f32> = (0..6 * DIM).map(|_| (r() * 2.0 - 1.0) as f32).collect();
+    data[4 * DIM..5 * DIM].copy_from_slice(own.row(0));
+    let npy = dir.path().join("db.npy");
+    Descriptors::from_vec(data, DIM, "test")?.write_npy(&npy)?;
+    let places = dir.path().join("places.csv");
+    let mut csv = String::from("file,northing,easting\n");
+    for i in 0..6 {
+        csv.push_str(&format!("p{i},{}.0,0.0\n", 100 * i));
+    }
+    std::fs::write(&places, csv)?;
+    let db = dir.path().join("db");
+    assert_ok(&ndt(&[
+        "index",
+        "build",
+        "--descriptors",
+        s(&npy),
+        "--places",
+        s(&places),
+        "-o",
+        s(&db),
+    ])?);
+
+    let out = ndt(&[
+        "locate",
+        "--weights",
+        s(&weights),
+        "--index",
+        s(&db),
+        s(&cloud_path),
+        "--top-k",
+        "3",
+        "--timings",
+    ])?;
+    assert_ok(&out);
+    let stdout = String::from_utf8(out.stdout)?;
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 1);
+    let v: serde_json::Value = serde_json::from_str(lines[0])?;
+    let matches = v["matches"].as_array().expect("matches");
+    assert_eq!(matches.len(), 3);
+    assert_eq!(matches[0]["index"], 4);
+    assert_eq!(matches[0]["file"], "p4");
+    assert_eq!(matches[0]["northing_m"], 400.0);
+    assert!(matches[0]["distance"].as_f64().expect("distance") < 1e-4);
+    assert!(matches[1]["distance"].as_f64() > matches[0]["distance"].as_f64());
+    for key in ["read", "cells", "network", "search", "total"] {
+        assert!(v["timings_ms"][key].as_f64().is_some(), "timing {key}");
+    }
+
+    // Restricted to 150 m around northing 0: only p0 and p1 qualify.
+    let out = ndt(&[
+        "locate",
+        "--weights",
+        s(&weights),
+        "--index",
+        s(&db),
+        s(&cloud_path),
+        "--radius-m",
+        "150",
+        "--near",
+        "0,0",
+    ])?;
+    assert_ok(&out);
+    let v: serde_json::Value = serde_json::from_str(String::from_utf8(out.stdout)?.trim())?;
+    let idx: Vec<u64> = v["matches"]
+        .as_array()
+        .expect("matches")
+        .iter()
+        .filter_map(|m| m["index"].as_u64())
+        .collect();
+    let mut sorted = idx.clone();
+    sorted.sort();
+    assert_eq!(sorted, vec![0, 1]);
+
+    // Errors: missing cloud, unreadable cloud, missing index, index of another dimension.
+    let base = ["locate", "--weights", s(&weights), "--index"];
+    let with = |extra: &[&str]| -> Result<Output> {
+        let mut a: Vec<&str> = base.to_vec();
+        a.extend_from_slice(extra);
+        ndt(&a)
+    };
+    assert_one_error(&with(&[s(&db), "missing.bin"])?, &["missing.bin"]);
+    let junk = dir.path().join("junk.bin");
+    std::fs::write(&junk, [1u8; 13])?;
+    assert_one_error(&with(&[s(&db), s(&junk)])?, &["junk.bin"]);
+    assert_one_error(&with(&["nodb", s(&cloud_path)])?, &["nodb"]);
+    let (npy4, places4) = {
+        let n = dir.path().join("d4.npy");
+        Descriptors::from_vec(vec![0.0; 4], 4, "t")?.write_npy(&n)?;
+        let p = dir.path().join("p4.csv");
+        std::fs::write(&p, "northing,easting\n0,0\n")?;
+        (n, p)
+    };
+    let db4 = dir.path().join("db4");
+    assert_ok(&ndt(&[
+        "index",
+        "build",
+        "--descriptors",
+        s(&npy4),
+        "--places",
+        s(&places4),
+        "-o",
+        s(&db4),
+    ])?);
+    assert_one_error(&with(&[s(&db4), s(&cloud_path)])?, &["8-d", "4-d"]);
+    Ok(())
+}

@@ -1,0 +1,162 @@
+//! [`describe_many`]: eval-mode descriptors of many clouds, `batch` clouds per forward, the
+//! next batch loaded (in parallel, rayon) on a background thread while the current one runs;
+//! and [`open_weights`]: a network from any weight file (own safetensors with its config, or an
+//! official checkpoint with a given config).
+
+use std::path::Path;
+
+use candle_core::Device;
+use rayon::prelude::*;
+
+use crate::{NdtTransformer, NetConfig, NetError, read_config};
+
+/// Descriptors `[count, output_dim]` (row-major) of clouds `0..count`.
+///
+/// `load(i)` returns the raw cells of cloud `i`, `[n_cells, 12]` row-major f32 (see
+/// [`NdtTransformer::describe`]); its errors are returned as they are, and a cloud of the wrong
+/// length is an [`NetError::InvalidInput`] naming the cloud. `batch` clouds go through one
+/// forward (parallelism comes from the matrix products, so loading is the only nested work).
+/// `progress(done)` is called after every batch with the number of clouds described so far.
+/// Stops at the first error.
+pub fn describe_many<E, L, P>(
+    net: &NdtTransformer,
+    count: usize,
+    batch: usize,
+    load: L,
+    mut progress: P,
+) -> Result<Vec<f32>, E>
+where
+    E: From<NetError> + Send,
+    L: Fn(usize) -> Result<Vec<f32>, E> + Sync,
+    P: FnMut(usize),
+{
+    let per = net.config().n_cells * 12;
+    let batch = batch.max(1);
+    let mut rows = Vec::with_capacity(count * net.config().output_dim);
+    let load = &load;
+    std::thread::scope(|s| -> Result<(), E> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(usize, Vec<f32>), E>>(1);
+        s.spawn(move || {
+            for start in (0..count).step_by(batch) {
+                let end = (start + batch).min(count);
+                let loaded: Result<Vec<Vec<f32>>, E> = (start..end)
+                    .into_par_iter()
+                    .map(|i| {
+                        let cells = load(i)?;
+                        if cells.len() != per {
+                            return Err(E::from(NetError::InvalidInput(format!(
+                                "cloud {i}: {} values ({} cells), the network expects {} cells",
+                                cells.len(),
+                                cells.len() as f64 / 12.0,
+                                per / 12
+                            ))));
+                        }
+                        Ok(cells)
+                    })
+                    .collect();
+                let msg = loaded.map(|c| (end - start, c.concat()));
+                let failed = msg.is_err();
+                if tx.send(msg).is_err() || failed {
+                    break;
+                }
+            }
+        });
+        let mut done = 0;
+        for msg in rx {
+            let (n, cells) = msg?;
+            rows.extend(net.describe(&cells, n)?);
+            done += n;
+            progress(done);
+        }
+        Ok(())
+    })?;
+    Ok(rows)
+}
+
+/// A network preset by name: `paper`, `small`, `official-small` (or `official_small`).
+pub fn preset(name: &str) -> Option<NetConfig> {
+    match name {
+        "paper" => Some(NetConfig::paper()),
+        "small" => Some(NetConfig::small()),
+        "official-small" | "official_small" => Some(NetConfig::official_small()),
+        _ => None,
+    }
+}
+
+/// Parses a `--net-config` value: a preset name ([`preset`]), inline JSON (`{...}`, missing
+/// fields take the paper's values) or the path of a JSON file of a [`NetConfig`]. Validated.
+pub fn parse_net_config(spec: &str) -> Result<NetConfig, NetError> {
+    if let Some(cfg) = preset(spec) {
+        return Ok(cfg);
+    }
+    let bad = |m: String| NetError::InvalidConfig(m);
+    let text = if spec.trim_start().starts_with('{') {
+        spec.to_string()
+    } else {
+        let path = Path::new(spec);
+        if !path.exists() {
+            return Err(bad(format!(
+                "{spec:?} is neither a preset (paper, small, official-small), inline JSON nor an \
+                 existing JSON file"
+            )));
+        }
+        std::fs::read_to_string(path).map_err(|source| NetError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?
+    };
+    let cfg: NetConfig =
+        serde_json::from_str(&text).map_err(|e| bad(format!("{spec}: bad config JSON: {e}")))?;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Whether `path` looks like a safetensors file (a little-endian header length, then `{`).
+fn is_safetensors(path: &Path) -> Result<bool, NetError> {
+    use std::io::Read;
+    let mut head = [0u8; 9];
+    let mut f = std::fs::File::open(path).map_err(|source| NetError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut n = 0;
+    while n < head.len() {
+        match f.read(&mut head[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(source) => {
+                return Err(NetError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                });
+            }
+        }
+    }
+    Ok(n == 9 && head[8] == b'{')
+}
+
+/// A network from any weight file.
+///
+/// - safetensors written by [`NdtTransformer::save`] (config in its metadata): that config,
+///   unless `config` is given, which then must match the file's tensors;
+/// - anything else (official `.pth.tar`, safetensors with the official names and no config):
+///   `config`, or [`NetConfig::paper`] when `None`.
+///
+/// Every tensor is checked by name and shape ([`NdtTransformer::import_weights`]).
+pub fn open_weights(
+    path: impl AsRef<Path>,
+    config: Option<NetConfig>,
+    device: &Device,
+) -> Result<NdtTransformer, NetError> {
+    let path = path.as_ref();
+    let stored = if is_safetensors(path)? {
+        read_config(path).ok()
+    } else {
+        None
+    };
+    match (config, stored) {
+        (Some(cfg), _) => NdtTransformer::from_official(path, cfg, device),
+        (None, Some(_)) => NdtTransformer::load(path, device),
+        (None, None) => NdtTransformer::from_official(path, NetConfig::paper(), device),
+    }
+}

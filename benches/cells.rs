@@ -1,13 +1,29 @@
 //! NDT cells from points: the sampling filter G (single-threaded, as the paper's 0.03 s is per
 //! submap) on a 50k-point urban submap in metres and on a PointNetVLAD-style 4096-point cloud,
-//! plus the classic voxel-grid NDT.
+//! plus the classic voxel-grid NDT and the throughput across clouds on all cores.
 //!
 //! `cargo bench -p ndt-benches --bench cells`
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ndt_benches::{pointnetvlad_cloud, urban_submap};
 use ndt_core::voxel_ndt;
 use ndt_sample::{RadiusSearch, SamplerConfig, sample_cells, sample_many};
+use rayon::ThreadPool;
+
+/// Times `iters` calls of `f` on the one-thread pool (timing inside the pool, so the hand-off to
+/// the pool is not measured; rayon work inside `f` stays on that one thread).
+fn on_one_thread<T>(pool: &ThreadPool, iters: u64, f: impl Fn() -> T + Send + Sync) -> Duration {
+    pool.install(|| {
+        let t0 = Instant::now();
+        for _ in 0..iters {
+            black_box(f());
+        }
+        t0.elapsed()
+    })
+}
 
 fn cells(c: &mut Criterion) {
     let one = rayon::ThreadPoolBuilder::new()
@@ -16,31 +32,35 @@ fn cells(c: &mut Criterion) {
         .expect("thread pool");
     let urban = urban_submap(1);
     let pnv = pointnetvlad_cloud(1);
+    let paper = SamplerConfig::paper();
+    let tree = SamplerConfig {
+        radius_search: RadiusSearch::KdTree,
+        ..SamplerConfig::paper()
+    };
+    let pnv_config = SamplerConfig::pointnetvlad();
     let mut g = c.benchmark_group("cells");
     g.sample_size(50);
-    one.install(|| {
-        g.bench_function("sample_cells/urban_50k/2000/1thread", |b| {
-            b.iter(|| sample_cells(&urban, &SamplerConfig::paper()).expect("samples"))
-        });
-        let tree = SamplerConfig {
-            radius_search: RadiusSearch::KdTree,
-            ..SamplerConfig::paper()
-        };
-        g.bench_function("sample_cells/urban_50k/2000/1thread/kiddo", |b| {
-            b.iter(|| sample_cells(&urban, &tree).expect("samples"))
-        });
-        g.bench_function("sample_cells/pointnetvlad_4096/2000/1thread", |b| {
-            b.iter(|| sample_cells(&pnv, &SamplerConfig::pointnetvlad()).expect("samples"))
-        });
-        g.bench_function("voxel_ndt/urban_50k/0.8m/1thread", |b| {
-            b.iter(|| voxel_ndt(&urban, 0.8, 5).expect("cells"))
-        });
+    g.bench_function("sample_cells/urban_50k/2000/1thread", |b| {
+        b.iter_custom(|n| on_one_thread(&one, n, || sample_cells(&urban, &paper).expect("samples")))
+    });
+    g.bench_function("sample_cells/urban_50k/2000/1thread/kiddo", |b| {
+        b.iter_custom(|n| on_one_thread(&one, n, || sample_cells(&urban, &tree).expect("samples")))
+    });
+    g.bench_function("sample_cells/pointnetvlad_4096/2000/1thread", |b| {
+        b.iter_custom(|n| {
+            on_one_thread(&one, n, || {
+                sample_cells(&pnv, &pnv_config).expect("samples")
+            })
+        })
+    });
+    g.bench_function("voxel_ndt/urban_50k/0.8m/1thread", |b| {
+        b.iter_custom(|n| on_one_thread(&one, n, || voxel_ndt(&urban, 0.8, 5).expect("cells")))
     });
     // Throughput across clouds on all cores (rayon's global pool).
     let many: Vec<_> = (0..16).map(urban_submap).collect();
     g.sample_size(10);
     g.bench_function("sample_many/16_urban_50k/all_threads", |b| {
-        b.iter(|| sample_many(&many, &SamplerConfig::paper()))
+        b.iter(|| sample_many(&many, &paper))
     });
     g.finish();
 }

@@ -4,8 +4,9 @@
 //! (21 bits per axis), and counted in a small open-addressing table. A count pass stops as soon as
 //! it exceeds a cap (a few times the target), so a too-fine voxel size costs no more memory or
 //! time than a good one; each pass is `O(points)` with no sort. The search is a safeguarded secant
-//! in `(ln size, ln count)` (the count of a surface-like cloud falls roughly like `size^-2`), which
-//! typically lands in the window in 3-6 passes.
+//! in `(ln size, ln count)` (the count of a surface-like cloud falls roughly like `size^-2`; the
+//! local exponent is re-estimated from the last two evaluations). The bucket grid of step 2 gives
+//! an exact count at its cell size for free, so the search typically needs 2-3 passes.
 
 use nalgebra::Point3;
 

@@ -1,12 +1,13 @@
 //! `ndt-sample`: the spatially distributed sampling filter G of NDT-Transformer (paper eq. 3).
 //!
 //! Turns a cloud into exactly `k` NDT cells: voxel-grid downsampling to about `k * c` seeds
-//! ([`SamplerConfig::oversample`], binary/secant search on the voxel size), one cell per seed
-//! from the ORIGINAL points within `radius_m` (kiddo), then KL-divergence pruning of the most
-//! redundant cells until `k` remain (priority queue with lazy deletion, no rescans).
+//! ([`SamplerConfig::oversample`], safeguarded secant search on the voxel size), one cell per seed
+//! from the ORIGINAL points within `radius_m` (an exact bucket-grid search, or the kiddo KD-tree,
+//! see [`RadiusSearch`]), then KL-divergence pruning of the most redundant cells until `k` remain
+//! (priority queue with lazy deletion, no rescans).
 //!
-//! Start reading at [`sample_cells`]; each step is a private module (`downsample`, `estimate`,
-//! `prune`) whose doc states its choices.
+//! Start reading at [`sample_cells`] (module `sampler`); each step is a private module
+//! (`downsample`, `estimate` with `grid`, `prune`) whose doc states its choices.
 //!
 //! ```
 //! use ndt_core::Cloud;

@@ -179,9 +179,12 @@ pub fn sample_cells_timed(
         let gauss: Vec<GaussianCell> = cells
             .par_iter()
             .with_min_len(256)
-            .map(|c| GaussianCell::new(c, &reg))
-            .collect::<Result<_, _>>()
-            .map_err(|source| SampleError::DegenerateCell { index: 0, source })?;
+            .enumerate()
+            .map(|(index, c)| {
+                GaussianCell::new(c, &reg)
+                    .map_err(|source| SampleError::DegenerateCell { index, source })
+            })
+            .collect::<Result<_, _>>()?;
         lap(&mut times.regularise);
         let n_points: Vec<u32> = cells.iter().map(|c| c.n_points).collect();
         let kept = prune(&keys, &gauss, &n_points, k);

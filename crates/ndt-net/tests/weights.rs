@@ -80,6 +80,11 @@ fn paper_preset_has_the_official_full_layout() -> Result<()> {
     // About 20.7 M parameters, 82% of them the NetVLAD output projection.
     let n = net.num_trainable();
     assert!((20_600_000..20_800_000).contains(&n), "{n} parameters");
+    let vlad = net.named_tensors()["net_vlad.hidden1_weights"].elem_count();
+    assert!((0.80..0.83).contains(&(vlad as f64 / n as f64)));
+    // The documented size of the `small` preset (about 2.1 M).
+    let small = NdtTransformer::new(NetConfig::small(), &Device::Cpu)?.num_trainable();
+    assert!((2_000_000..2_200_000).contains(&small), "{small} parameters");
     Ok(())
 }
 

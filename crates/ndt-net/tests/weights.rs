@@ -84,7 +84,10 @@ fn paper_preset_has_the_official_full_layout() -> Result<()> {
     assert!((0.80..0.83).contains(&(vlad as f64 / n as f64)));
     // The documented size of the `small` preset (about 2.1 M).
     let small = NdtTransformer::new(NetConfig::small(), &Device::Cpu)?.num_trainable();
-    assert!((2_000_000..2_200_000).contains(&small), "{small} parameters");
+    assert!(
+        (2_000_000..2_200_000).contains(&small),
+        "{small} parameters"
+    );
     Ok(())
 }
 

@@ -21,6 +21,13 @@ pub enum RadiusSearch {
 ///
 /// Lengths are in the units of the cloud (`_m`: metres for dense submaps; for the normalised
 /// PointNetVLAD clouds use [`SamplerConfig::pointnetvlad`], whose lengths are in benchmark units).
+///
+/// Choices the paper leaves open, besides the fields below: seeds are the centroids of the occupied
+/// voxels (PCL VoxelGrid); if no voxel size lands the seed count in the window, the tried size
+/// whose count is closest to `k c` among counts `>= k` is taken; KL candidate pairs are cells in
+/// neighbouring voxels; of the most redundant pair the cell with fewer points is removed, on equal
+/// counts the later one in voxel-key order; fewer than `k` usable cells is an error
+/// ([`SampleError::TooFewCells`]), never padding.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SamplerConfig {

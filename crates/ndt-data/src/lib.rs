@@ -7,6 +7,7 @@
 pub mod atomic;
 pub mod cell_io;
 pub mod cloud_io;
+pub mod kitti_odometry;
 mod error;
 pub mod oxford;
 pub mod pickle;

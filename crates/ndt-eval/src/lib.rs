@@ -11,6 +11,7 @@
 
 mod error;
 mod inputs;
+pub mod loop_closure;
 mod numpy_sum;
 pub mod plot;
 pub mod protocol;

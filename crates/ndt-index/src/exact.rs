@@ -139,7 +139,9 @@ pub fn search(db: &[f32], queries: &[f32], dim: usize, k: usize) -> Vec<Vec<Neig
     let norms = row_norms(db, dim);
     let max_norm = norms.iter().fold(0f32, |a, &b| a.max(b)).sqrt() as f64;
     let threads = rayon::current_num_threads().max(1);
-    let q_block = m.div_ceil(threads).clamp(8, 512);
+    // Several blocks per thread so that work stealing evens out busy cores; 256 rows keep the
+    // products efficient while the database is streamed from memory only m / 256 times.
+    let q_block = m.div_ceil(4 * threads).clamp(8, 256);
     let gamma = 2.0 * (dim as f64 + 4.0) * f32::EPSILON as f64;
     queries
         .par_chunks(q_block * dim)

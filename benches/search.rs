@@ -1,0 +1,101 @@
+//! Exact top-25 retrieval: 1,000 queries over 10k, 100k and 1M 256-d descriptors (unit-norm
+//! Gaussian rows, ChaCha8 seed 42), with `ndt_index::search_exact` (batched GEMM + selection);
+//! the KD-tree backend at 10k (100 queries) for comparison.
+//!
+//! `cargo bench -p ndt-benches --bench search`
+//!
+//! The same data is written once to `$NDT_SEARCH_BENCH_DIR` (default `/tmp/ndt-search-bench`) as
+//! `database.npy` ([1000000, 256] f32) and `queries.npy` ([1000, 256] f32), so
+//! `benches/faiss_search.py` times faiss `IndexFlatL2` on identical inputs.
+
+use std::path::PathBuf;
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use ndt_index::{Backend, DescriptorDb, Descriptors, PlaceMeta, search_exact};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const DIM: usize = 256;
+const N_QUERIES: usize = 1000;
+const K: usize = 25;
+const SIZES: [usize; 3] = [10_000, 100_000, 1_000_000];
+
+/// `n` unit-norm rows of `DIM` Box-Muller normals.
+fn unit_rows(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    let mut v = Vec::with_capacity(n * DIM);
+    for _ in 0..n {
+        let row: Vec<f32> = (0..DIM)
+            .map(|_| {
+                let u1: f32 = rng.random::<f32>().max(1e-30);
+                let u2: f32 = rng.random();
+                (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+            })
+            .collect();
+        let norm = row.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-30);
+        v.extend(row.iter().map(|x| x / norm));
+    }
+    v
+}
+
+fn dump(db: &[f32], queries: &[f32]) {
+    let dir = std::env::var_os("NDT_SEARCH_BENCH_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("/tmp/ndt-search-bench"));
+    let db_path = dir.join("database.npy");
+    if db_path.exists() {
+        return;
+    }
+    let write = |data: &[f32], name: &str| {
+        let d = Descriptors::from_vec(data.to_vec(), DIM, name).expect("finite rows");
+        d.write_npy(&dir.join(name)).expect("write bench data");
+    };
+    write(queries, "queries.npy");
+    write(db, "database.npy");
+}
+
+fn bench(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let queries = unit_rows(&mut rng, N_QUERIES);
+    let db = unit_rows(&mut rng, SIZES[2]);
+    dump(&db, &queries);
+    let mut g = c.benchmark_group("search_top25_1000q_256d");
+    g.sample_size(10)
+        .warm_up_time(std::time::Duration::from_secs(1));
+    for n in SIZES {
+        g.measurement_time(std::time::Duration::from_secs(if n >= 1_000_000 {
+            40
+        } else {
+            10
+        }));
+        let sub = &db[..n * DIM];
+        g.bench_with_input(BenchmarkId::new("exact", n), &n, |b, _| {
+            b.iter(|| search_exact(sub, &queries, DIM, K))
+        });
+    }
+    let n = SIZES[0];
+    let places = (0..n)
+        .map(|i| PlaceMeta {
+            run: "r".into(),
+            file: i.to_string(),
+            timestamp: 0,
+            northing_m: 0.0,
+            easting_m: 0.0,
+        })
+        .collect();
+    let kd = DescriptorDb::from_parts(
+        Descriptors::from_vec(db[..n * DIM].to_vec(), DIM, "db").expect("finite"),
+        places,
+    )
+    .expect("rows match");
+    // 100 queries: at 256-d the KD-tree is ~100x slower than the scan (see checkpoint.md).
+    let q = Descriptors::from_vec(queries[..100 * DIM].to_vec(), DIM, "q").expect("finite");
+    kd.search(&q, K, Backend::KdTree).expect("build once");
+    g.measurement_time(std::time::Duration::from_secs(20));
+    g.bench_with_input(BenchmarkId::new("kdtree_100q", n), &n, |b, _| {
+        b.iter(|| kd.search(&q, K, Backend::KdTree).expect("search"))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

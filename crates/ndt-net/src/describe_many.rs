@@ -160,3 +160,73 @@ pub fn open_weights(
         (None, None) => NdtTransformer::from_official(path, NetConfig::paper(), device),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> NetConfig {
+        NetConfig {
+            n_cells: 8,
+            d_model: 8,
+            heads: 2,
+            feed_forward: 16,
+            layers: 1,
+            emb_dims: 16,
+            clusters: 4,
+            output_dim: 4,
+            ..NetConfig::paper()
+        }
+    }
+
+    fn cloud(i: usize) -> Vec<f32> {
+        (0..8 * 12)
+            .map(|j| ((i * 31 + j * 7) % 13) as f32 * 0.1 + if j % 12 >= 3 { 0.01 } else { 0.0 })
+            .collect()
+    }
+
+    #[test]
+    fn batches_give_the_rows_of_single_forwards() -> Result<(), NetError> {
+        let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
+        let mut seen = Vec::new();
+        let rows = describe_many::<NetError, _, _>(&net, 5, 2, |i| Ok(cloud(i)), |d| seen.push(d))?;
+        assert_eq!(seen, vec![2, 4, 5]);
+        assert_eq!(rows.len(), 5 * 4);
+        for i in 0..5 {
+            let one = net.describe(&cloud(i), 1)?;
+            for (a, b) in rows[i * 4..(i + 1) * 4].iter().zip(&one) {
+                assert!((a - b).abs() <= 1e-5, "cloud {i}: {a} vs {b}");
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn a_cloud_of_the_wrong_length_is_named() -> Result<(), NetError> {
+        let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
+        let err = describe_many::<NetError, _, _>(
+            &net,
+            3,
+            4,
+            |i| Ok(if i == 2 { vec![0.0; 12] } else { cloud(i) }),
+            |_| {},
+        )
+        .expect_err("wrong length");
+        assert!(err.to_string().contains("cloud 2"), "{err}");
+        Ok(())
+    }
+
+    #[test]
+    fn net_config_from_preset_json_or_error() -> Result<(), NetError> {
+        assert_eq!(parse_net_config("small")?, NetConfig::small());
+        assert_eq!(
+            parse_net_config("official-small")?,
+            NetConfig::official_small()
+        );
+        let cfg = parse_net_config(r#"{"n_cells": 500, "tnet": false}"#)?;
+        assert_eq!((cfg.n_cells, cfg.tnet, cfg.d_model), (500, false, 256));
+        assert!(parse_net_config("no-such-preset").is_err());
+        assert!(parse_net_config(r#"{"heads": 3}"#).is_err());
+        Ok(())
+    }
+}

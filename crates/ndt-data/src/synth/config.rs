@@ -338,9 +338,10 @@ impl SynthConfig {
         c
     }
 
-    /// The `oxford` preset: 44 runs of a 7 km route (the small loop plus an outer loop outside the
-    /// test regions), about 26k training-set submaps outside the test regions in all, comparable
-    /// with the real benchmark's 21.7k.
+    /// The `oxford` preset: 44 runs of a 6.3 km route (the small loop plus an outer loop outside
+    /// the test regions). Seed 0 gives 23,713 training-set submaps, 19,213 of them outside the
+    /// test regions (the PointNetVLAD paper's Oxford training set: 21.7k), and 11,842 test-set
+    /// submaps with 2,252 queries.
     pub fn oxford(seed: u64) -> Self {
         let mut c = Self::small(seed);
         c.preset = "oxford".into();

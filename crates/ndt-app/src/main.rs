@@ -25,6 +25,8 @@ enum Command {
     Index(cmd::index::Args),
     /// Locate point clouds: top-k places of a database with positions and distances.
     Locate(cmd::locate::Args),
+    /// Loop-closure candidates over a KITTI-odometry sequence, with precision/recall and max-F1.
+    LoopClosure(cmd::loop_closure::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -35,6 +37,7 @@ fn main() -> std::process::ExitCode {
         Command::Describe(args) => cmd::describe::run(args),
         Command::Index(args) => cmd::index::run(args),
         Command::Locate(args) => cmd::locate::run(args),
+        Command::LoopClosure(args) => cmd::loop_closure::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -4,5 +4,6 @@ pub mod cells;
 pub mod describe;
 pub mod index;
 pub mod locate;
+pub mod loop_closure;
 pub mod net_args;
 pub mod recall;

@@ -1,0 +1,223 @@
+//! `ndt loop-closure`: loop-closure candidates over a KITTI-odometry-style sequence.
+//!
+//! ```text
+//! ndt loop-closure --weights W SEQUENCE [--scans-per-submap 10] [--stride 5] [--anchor middle]
+//!                  [--exclude-s 30 | --exclude-frames N] [--top-k 1] [--max-distance D]
+//!                  [--gt-radius-m 5] [--cell-radius-m R] [--net-config PRESET|JSON]
+//! ```
+//!
+//! `SEQUENCE` holds `velodyne/*.bin` (float32 xyzi), `poses.txt` (3x4 per scan) and optionally
+//! `times.txt` ([`ndt_data::kitti_odometry`]). Submaps of `--scans-per-submap` consecutive scans
+//! every `--stride` scans, in their anchor scan's frame, become the network's `n_cells` cells
+//! (paper sampler) and one descriptor each. For every submap, the `--top-k` nearest earlier
+//! submaps outside the exclusion window (`--exclude-s` seconds on `times.txt`, default 30, or
+//! `--exclude-frames` scans) are candidates ([`ndt_eval::loop_closure`]). stdout, JSON lines:
+//!
+//! ```text
+//! {"type":"pair","query":12,"candidate":3,"rank":1,"distance":0.21,"query_scan":65,
+//!  "candidate_scan":20,"gt_distance_m":1.3,"true_loop":true}
+//! {"type":"metrics","queries":40,"positives":9,"max_f1":{...},"curve":[...10 points]}
+//! ```
+//!
+//! `--max-distance` only filters the printed pairs; the metrics (from the poses, a pair is a true
+//! loop when the anchors are within `--gt-radius-m`) use every rank-1 candidate. A progress
+//! summary goes to stderr. Errors are one line, exit 1.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor};
+use ndt_eval::loop_closure::{loop_candidates, loop_metrics};
+use ndt_sample::{SamplerConfig, sample_cells};
+use rayon::prelude::*;
+use serde_json::json;
+
+use super::net_args::{NetArgs, cells_to_rows};
+
+/// Arguments of `ndt loop-closure`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The network.
+    #[command(flatten)]
+    pub net: NetArgs,
+    /// The sequence directory (`velodyne/*.bin`, `poses.txt`, optional `times.txt`).
+    #[arg(value_name = "SEQUENCE")]
+    pub sequence: PathBuf,
+    /// Consecutive scans per submap.
+    #[arg(long, default_value_t = 10, value_name = "N")]
+    pub scans_per_submap: usize,
+    /// Scans between consecutive submaps.
+    #[arg(long, default_value_t = 5, value_name = "N")]
+    pub stride: usize,
+    /// The scan whose frame a submap is built in.
+    #[arg(long, value_enum, default_value_t = Anchor::Middle)]
+    pub anchor: Anchor,
+    /// Temporal exclusion window in seconds (needs `times.txt`). Default 30.
+    #[arg(long, value_name = "S", conflicts_with = "exclude_frames")]
+    pub exclude_s: Option<f64>,
+    /// Temporal exclusion window in scans (instead of `--exclude-s`).
+    #[arg(long, value_name = "N")]
+    pub exclude_frames: Option<usize>,
+    /// Candidates printed per submap.
+    #[arg(long, default_value_t = 1, value_name = "K")]
+    pub top_k: usize,
+    /// Print only pairs with a descriptor distance at most this.
+    #[arg(long, value_name = "D")]
+    pub max_distance: Option<f32>,
+    /// A pair is a true loop when its submap positions are within this many metres.
+    #[arg(long, default_value_t = 5.0, value_name = "M")]
+    pub gt_radius_m: f64,
+    /// Cell neighbourhood radius in metres (default: the paper's 0.8).
+    #[arg(long, value_name = "R")]
+    pub cell_radius_m: Option<f64>,
+}
+
+/// `--anchor`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Anchor {
+    /// The first scan of the submap.
+    First,
+    /// The middle scan of the submap.
+    Middle,
+}
+
+/// Runs `ndt loop-closure`.
+pub fn run(args: Args) -> Result<()> {
+    if args.top_k == 0 {
+        bail!("--top-k must be at least 1");
+    }
+    if !(args.gt_radius_m.is_finite() && args.gt_radius_m >= 0.0) {
+        bail!(
+            "--gt-radius-m {}: must be finite and >= 0",
+            args.gt_radius_m
+        );
+    }
+    let t0 = Instant::now();
+    let seq = KittiSequence::open(&args.sequence)?;
+    let net = args.net.load()?;
+    let cfg = net.config().clone();
+    let sub_cfg = SequenceSubmapConfig {
+        scans_per_submap: args.scans_per_submap,
+        stride: args.stride,
+        anchor: match args.anchor {
+            Anchor::First => SubmapAnchor::First,
+            Anchor::Middle => SubmapAnchor::Middle,
+        },
+    };
+    let plans = seq.submaps(&sub_cfg)?;
+    if plans.is_empty() {
+        bail!(
+            "{}: {} scans, fewer than --scans-per-submap {}",
+            args.sequence.display(),
+            seq.len(),
+            args.scans_per_submap
+        );
+    }
+    let (keys, window): (Vec<f64>, f64) = match (args.exclude_frames, args.exclude_s) {
+        (Some(n), _) => (plans.iter().map(|p| p.anchor as f64).collect(), n as f64),
+        (None, s) => {
+            let s = s.unwrap_or(30.0);
+            if !(s.is_finite() && s >= 0.0) {
+                bail!("--exclude-s {s}: must be finite and >= 0");
+            }
+            let keys: Option<Vec<f64>> = plans.iter().map(|p| p.time_s).collect();
+            let Some(keys) = keys else {
+                bail!(
+                    "{}: no times.txt, so --exclude-s cannot be used; give --exclude-frames N",
+                    args.sequence.display()
+                );
+            };
+            (keys, s)
+        }
+    };
+    let mut sampler = SamplerConfig::paper();
+    sampler.n_cells = cfg.n_cells;
+    if let Some(r) = args.cell_radius_m {
+        sampler.radius_m = r;
+    }
+    sampler.validate().context("invalid --cell-radius-m")?;
+    // Submaps -> cells in parallel (each reads its own scans), then batched forwards.
+    let rows: Vec<Vec<f32>> = plans
+        .par_iter()
+        .map(|plan| {
+            let anchor = &seq.scans[plan.anchor];
+            let cloud = seq.build_submap(plan)?;
+            let sampled = sample_cells(&cloud, &sampler)
+                .with_context(|| format!("submap at {}", anchor.display()))?;
+            cells_to_rows(&sampled.cells, cfg.n_cells, anchor)
+        })
+        .collect::<Result<_>>()?;
+    let cells_s = t0.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let mut descriptors = Vec::with_capacity(rows.len() * cfg.output_dim);
+    for chunk in rows.chunks(8) {
+        let flat: Vec<f32> = chunk.concat();
+        descriptors.extend(net.describe(&flat, chunk.len()).context("network")?);
+    }
+    let network_s = t.elapsed().as_secs_f64();
+    let candidates = loop_candidates(&descriptors, cfg.output_dim, &keys, window, args.top_k)?;
+    let positions: Vec<[f64; 3]> = plans.iter().map(|p| p.position_m()).collect();
+    let gt = |a: usize, b: usize| {
+        let (p, q) = (positions[a], positions[b]);
+        ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+    };
+    let mut printed = 0;
+    for c in &candidates {
+        if args.max_distance.is_some_and(|d| c.distance > d) {
+            continue;
+        }
+        let d_m = gt(c.query, c.candidate);
+        let line = json!({
+            "type": "pair",
+            "query": c.query,
+            "candidate": c.candidate,
+            "rank": c.rank,
+            "distance": c.distance,
+            "query_scan": plans[c.query].anchor,
+            "candidate_scan": plans[c.candidate].anchor,
+            "gt_distance_m": d_m,
+            "true_loop": d_m <= args.gt_radius_m,
+        });
+        println!("{line}");
+        printed += 1;
+    }
+    let metrics = loop_metrics(&candidates, &positions, &keys, window, args.gt_radius_m)?;
+    // Ten evenly spaced points of the curve keep the line short; max_f1 is over all of it.
+    let n = metrics.curve.len();
+    let curve: Vec<_> = if n <= 10 {
+        metrics.curve.clone()
+    } else {
+        (1..=10).map(|k| metrics.curve[k * n / 10 - 1]).collect()
+    };
+    println!(
+        "{}",
+        json!({
+            "type": "metrics",
+            "submaps": plans.len(),
+            "queries": metrics.queries,
+            "positives": metrics.positives,
+            "gt_radius_m": args.gt_radius_m,
+            "max_f1": metrics.max_f1,
+            "curve": curve,
+        })
+    );
+    let best = metrics.max_f1.map_or_else(
+        || "no query (sequence shorter than the exclusion window)".to_string(),
+        |b| {
+            format!(
+                "max-F1 {:.3} (precision {:.3}, recall {:.3} at distance {:.4})",
+                b.f1, b.precision, b.recall, b.threshold
+            )
+        },
+    );
+    eprintln!(
+        "ndt loop-closure: {} scans -> {} submaps (cells {cells_s:.1} s, network {network_s:.1} \
+         s); {} queries, {} with a true loop, {printed} pairs printed; {best}",
+        seq.len(),
+        plans.len(),
+        metrics.queries,
+        metrics.positives,
+    );
+    Ok(())
+}

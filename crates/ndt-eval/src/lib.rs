@@ -19,9 +19,9 @@ pub mod report;
 mod table_ii;
 
 pub use error::EvalError;
-pub use table_ii::{PAPER_TABLE_II, table_ii_markdown};
 pub use inputs::{RunDescriptors, database_file_name, query_file_name};
 pub use protocol::{
     NUM_NEIGHBOURS, PairResult, QueryOutcome, RecallResults, evaluate, evaluate_pair,
     one_percent_threshold,
 };
+pub use table_ii::{PAPER_TABLE_II, table_ii_markdown};

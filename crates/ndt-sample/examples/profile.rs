@@ -112,9 +112,18 @@ fn main() {
             "urban",
             &fixtures::urban_submap(1),
             &SamplerConfig::paper(),
-            50,
+            reps(),
         ),
     });
+}
+
+/// Repetitions of the urban run: `PROFILE_REPS` (default 50).
+fn reps() -> usize {
+    std::env::var("PROFILE_REPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(50)
+        .max(1)
 }
 
 /// Tiles urban submaps along the street until `n` points.

@@ -27,14 +27,19 @@ pub(crate) struct PointGrid {
     pub rel: Coords,
     /// Number of non-empty cells.
     pub occupied: usize,
+    /// Whether the CPU has AVX2 (the radius query then runs a 256-bit compilation of the same
+    /// arithmetic; results are bit-identical either way).
+    avx2: bool,
 }
 
-/// Lanes of the masked sums: two f64 fill one SSE2 register, and ten accumulators of two lanes
-/// stay in registers (four lanes spilled to the stack on x86-64 baseline).
-const LANES: usize = 2;
+/// Lanes of the masked sums. Fixed at four on every machine, so the summation order (lane `l`
+/// takes every fourth point of a slice, lanes reduced in a fixed order) and hence every result bit
+/// is the same with or without AVX2: one 256-bit register per accumulator with AVX2 (ten
+/// accumulators plus temporaries fit the sixteen ymm registers), two SSE2 registers otherwise.
+const LANES: usize = 4;
 
 /// Sums of one radius query: count, first and second moments of `d = p - q`, per lane.
-#[derive(Default)]
+#[derive(Default, Clone, Copy)]
 pub(crate) struct LaneSums {
     n: [f64; LANES],
     s: [[f64; LANES]; 3],
@@ -45,7 +50,7 @@ pub(crate) struct LaneSums {
 impl LaneSums {
     /// `(n, [sx, sy, sz], [sxx, sxy, sxz, syy, syz, szz])`, lanes reduced in a fixed order.
     pub(crate) fn reduce(&self) -> (u64, [f64; 3], [f64; 6]) {
-        let r = |v: &[f64; LANES]| v[0] + v[1];
+        let r = |v: &[f64; LANES]| (v[0] + v[1]) + (v[2] + v[3]);
         (
             r(&self.n) as u64,
             [r(&self.s[0]), r(&self.s[1]), r(&self.s[2])],
@@ -120,6 +125,7 @@ impl PointGrid {
             starts,
             rel: sorted,
             occupied,
+            avx2: has_avx2(),
         })
     }
 
@@ -132,13 +138,32 @@ impl PointGrid {
     /// to the frame minimum like the points.
     #[inline]
     pub(crate) fn sum_within(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: `avx2` is only set when the running CPU reports AVX2.
+            unsafe { self.sum_within_avx2(q, radius, sums) };
+            return;
+        }
+        self.sum_within_with::<false>(q, radius, sums);
+    }
+
+    /// [`Self::sum_within_with`] compiled for AVX2 (no FMA: same roundings).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sum_within_avx2(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
+        self.sum_within_with::<true>(q, radius, sums);
+    }
+
+    /// The radius query; `AVX2` says whether the caller runs with AVX2 enabled.
+    #[inline(always)]
+    fn sum_within_with<const AVX2: bool>(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
         let r2 = radius * radius;
         // Cell index ranges; `as usize` truncates (= floor for the non-negative values kept) and
         // saturates negatives to 0, so no libm floor call is needed.
         let range = |a: usize| -> Option<(usize, usize)> {
             let lo = (q[a] - radius) * self.inv;
             let hi = (q[a] + radius) * self.inv;
-            if hi < 0.0 || lo > (self.dims[a] - 1) as f64 {
+            if hi < 0.0 || lo >= self.dims[a] as f64 {
                 return None;
             }
             Some((lo as usize, (hi as usize).min(self.dims[a] - 1)))
@@ -168,7 +193,7 @@ impl PointGrid {
                 let h = rem.sqrt();
                 let lo = (q[0] - h) * self.inv;
                 let hi = (q[0] + h) * self.inv;
-                if hi < 0.0 || lo > (nx - 1) as f64 {
+                if hi < 0.0 || lo >= nx as f64 {
                     continue;
                 }
                 let (x0, x1) = (lo as usize, (hi as usize).min(nx - 1));
@@ -177,15 +202,24 @@ impl PointGrid {
                     self.starts[base + x0] as usize,
                     self.starts[base + x1 + 1] as usize,
                 );
-                self.scan(s, e, q, r2, sums);
+                self.scan::<AVX2>(s, e, q, r2, sums);
             }
         }
     }
 
     /// Branch-free masked sums over points `s..e`, `LANES` at a time.
-    #[inline]
-    fn scan(&self, s: usize, e: usize, q: [f64; 3], r2: f64, acc: &mut LaneSums) {
+    #[inline(always)]
+    fn scan<const AVX2: bool>(&self, s: usize, e: usize, q: [f64; 3], r2: f64, out: &mut LaneSums) {
         let (xs, ys, zs) = (&self.rel.x[s..e], &self.rel.y[s..e], &self.rel.z[s..e]);
+        let chunks = xs.len() / LANES;
+        #[cfg(target_arch = "x86_64")]
+        if AVX2 {
+            // SAFETY: `AVX2` is only true inside `sum_within_avx2`, which runs only on AVX2 CPUs.
+            unsafe { chunks_avx2(xs, ys, zs, q, r2, out) };
+        }
+        // Local copy: the accumulators stay in registers for the whole slice.
+        let mut sums = *out;
+        let acc = &mut sums;
         let mut lane = |l: usize, x: f64, y: f64, z: f64| {
             let (dx, dy, dz) = (x - q[0], y - q[1], z - q[2]);
             let m = if dx * dx + dy * dy + dz * dz <= r2 {
@@ -205,8 +239,12 @@ impl PointGrid {
             acc.ss[4][l] += my * dz;
             acc.ss[5][l] += mz * dz;
         };
-        let chunks = xs.len() / LANES;
-        for c in 0..chunks {
+        let done = if cfg!(target_arch = "x86_64") && AVX2 {
+            chunks
+        } else {
+            0
+        };
+        for c in done..chunks {
             let i = LANES * c;
             for l in 0..LANES {
                 lane(l, xs[i + l], ys[i + l], zs[i + l]);
@@ -215,5 +253,165 @@ impl PointGrid {
         for (l, i) in (LANES * chunks..xs.len()).enumerate() {
             lane(l, xs[i], ys[i], zs[i]);
         }
+        *out = sums;
+    }
+}
+
+/// The full `LANES`-point chunks of [`PointGrid::scan`] with AVX2 intrinsics: the same
+/// operations in the same order per lane (a mask `and` gives `+0` where the portable code
+/// multiplies by `0.0` and may give `-0`; the accumulators start at `+0` and a sum of IEEE doubles
+/// is `-0` only if both terms are, so the sums agree bit for bit).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn chunks_avx2(
+    xs: &[f64],
+    ys: &[f64],
+    zs: &[f64],
+    q: [f64; 3],
+    r2: f64,
+    out: &mut LaneSums,
+) {
+    use std::arch::x86_64::*;
+    let chunks = xs.len() / LANES;
+    debug_assert!(ys.len() == xs.len() && zs.len() == xs.len());
+    // SAFETY: every load reads `LANES` doubles at `LANES * c < LANES * chunks <= len` of slices of
+    // equal length; `LaneSums` fields are `[f64; 4]`, read and written unaligned.
+    unsafe {
+        let ld = |v: &[f64; LANES]| _mm256_loadu_pd(v.as_ptr());
+        let (mut n, mut sx, mut sy, mut sz) =
+            (ld(&out.n), ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2]));
+        let (mut xx, mut xy, mut xz) = (ld(&out.ss[0]), ld(&out.ss[1]), ld(&out.ss[2]));
+        let (mut yy, mut yz, mut zz) = (ld(&out.ss[3]), ld(&out.ss[4]), ld(&out.ss[5]));
+        let (qx, qy, qz) = (
+            _mm256_set1_pd(q[0]),
+            _mm256_set1_pd(q[1]),
+            _mm256_set1_pd(q[2]),
+        );
+        let (rr, one) = (_mm256_set1_pd(r2), _mm256_set1_pd(1.0));
+        let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
+        for c in 0..chunks {
+            let i = LANES * c;
+            let dx = _mm256_sub_pd(_mm256_loadu_pd(px.add(i)), qx);
+            let dy = _mm256_sub_pd(_mm256_loadu_pd(py.add(i)), qy);
+            let dz = _mm256_sub_pd(_mm256_loadu_pd(pz.add(i)), qz);
+            let d2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let m = _mm256_cmp_pd::<_CMP_LE_OQ>(d2, rr);
+            let (mx, my, mz) = (
+                _mm256_and_pd(m, dx),
+                _mm256_and_pd(m, dy),
+                _mm256_and_pd(m, dz),
+            );
+            n = _mm256_add_pd(n, _mm256_and_pd(m, one));
+            sx = _mm256_add_pd(sx, mx);
+            sy = _mm256_add_pd(sy, my);
+            sz = _mm256_add_pd(sz, mz);
+            xx = _mm256_add_pd(xx, _mm256_mul_pd(mx, dx));
+            xy = _mm256_add_pd(xy, _mm256_mul_pd(mx, dy));
+            xz = _mm256_add_pd(xz, _mm256_mul_pd(mx, dz));
+            yy = _mm256_add_pd(yy, _mm256_mul_pd(my, dy));
+            yz = _mm256_add_pd(yz, _mm256_mul_pd(my, dz));
+            zz = _mm256_add_pd(zz, _mm256_mul_pd(mz, dz));
+        }
+        let st = |v: &mut [f64; LANES], r: __m256d| _mm256_storeu_pd(v.as_mut_ptr(), r);
+        st(&mut out.n, n);
+        st(&mut out.s[0], sx);
+        st(&mut out.s[1], sy);
+        st(&mut out.s[2], sz);
+        st(&mut out.ss[0], xx);
+        st(&mut out.ss[1], xy);
+        st(&mut out.ss[2], xz);
+        st(&mut out.ss[3], yy);
+        st(&mut out.ss[4], yz);
+        st(&mut out.ss[5], zz);
+    }
+}
+
+/// Whether the running CPU has AVX2 (always false off x86-64).
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+
+    /// Points on a noisy plane plus a noisy pole, in metres (odd counts per cell, so chunk
+    /// remainders of every length occur).
+    fn cloud(n: usize) -> Vec<Point3<f64>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        (0..n)
+            .map(|i| {
+                if i % 5 == 0 {
+                    Point3::new(
+                        3.0 + rng.random_range(-0.1..0.1),
+                        4.0 + rng.random_range(-0.1..0.1),
+                        rng.random_range(0.0..6.0),
+                    )
+                } else {
+                    Point3::new(
+                        rng.random_range(0.0..8.0),
+                        rng.random_range(0.0..8.0),
+                        rng.random_range(-0.02..0.02),
+                    )
+                }
+            })
+            .collect()
+    }
+
+    fn bits(s: &LaneSums) -> Vec<u64> {
+        let (n, m, ss) = s.reduce();
+        let mut v = vec![n];
+        v.extend(m.iter().chain(&ss).map(|x| x.to_bits()));
+        v
+    }
+
+    #[test]
+    fn avx2_and_portable_queries_agree_bit_for_bit() {
+        let points = cloud(20_000);
+        let frame = GridFrame::of(&points);
+        let grid = PointGrid::build(&points, &frame, 0.4).expect("small grid");
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut hits = 0;
+        for _ in 0..300 {
+            let q = [
+                rng.random_range(-0.5..8.5),
+                rng.random_range(-0.5..8.5),
+                rng.random_range(-0.5..6.5),
+            ];
+            let mut portable = LaneSums::default();
+            grid.sum_within_with::<false>(q, 0.8, &mut portable);
+            let mut dispatched = LaneSums::default();
+            grid.sum_within(q, 0.8, &mut dispatched);
+            assert_eq!(bits(&portable), bits(&dispatched), "query {q:?}");
+            // And both equal the brute-force count (also near the far faces of the box, where a
+            // chord starting inside the last cell must still be scanned).
+            let n = grid
+                .rel
+                .x
+                .iter()
+                .zip(&grid.rel.y)
+                .zip(&grid.rel.z)
+                .filter(|((x, y), z)| {
+                    let d = [*x - q[0], *y - q[1], *z - q[2]];
+                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= 0.64
+                })
+                .count();
+            assert_eq!(portable.reduce().0, n as u64);
+            hits += n;
+        }
+        assert!(hits > 10_000, "{hits} hits: queries must mostly hit points");
     }
 }

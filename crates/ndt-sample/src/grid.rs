@@ -144,22 +144,18 @@ impl PointGrid {
             unsafe { self.sum_within_avx2(q, radius, sums) };
             return;
         }
-        self.sum_within_with::<false>(q, radius, sums);
+        let r2 = radius * radius;
+        self.rows(q, radius, |s, e| self.scan(s, e, q, r2, sums));
     }
 
-    /// [`Self::sum_within_with`] compiled for AVX2 (no FMA: same roundings).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn sum_within_avx2(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
-        self.sum_within_with::<true>(q, radius, sums);
-    }
-
-    /// The radius query; `AVX2` says whether the caller runs with AVX2 enabled.
+    /// Calls `visit(s, e)` for the point range `s..e` of every (y, z) row that intersects the
+    /// ball: the cells of the row that the ball's chord touches.
     #[inline(always)]
-    fn sum_within_with<const AVX2: bool>(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
+    fn rows(&self, q: [f64; 3], radius: f64, mut visit: impl FnMut(usize, usize)) {
         let r2 = radius * radius;
         // Cell index ranges; `as usize` truncates (= floor for the non-negative values kept) and
-        // saturates negatives to 0, so no libm floor call is needed.
+        // saturates negatives to 0, so no libm floor call is needed. A range starting at index
+        // `dims - 1` or below touches the grid (`lo` may be fractional within the last cell).
         let range = |a: usize| -> Option<(usize, usize)> {
             let lo = (q[a] - radius) * self.inv;
             let hi = (q[a] + radius) * self.inv;
@@ -202,21 +198,17 @@ impl PointGrid {
                     self.starts[base + x0] as usize,
                     self.starts[base + x1 + 1] as usize,
                 );
-                self.scan::<AVX2>(s, e, q, r2, sums);
+                if s < e {
+                    visit(s, e);
+                }
             }
         }
     }
 
-    /// Branch-free masked sums over points `s..e`, `LANES` at a time.
+    /// Branch-free masked sums over points `s..e`, `LANES` at a time (portable).
     #[inline(always)]
-    fn scan<const AVX2: bool>(&self, s: usize, e: usize, q: [f64; 3], r2: f64, out: &mut LaneSums) {
+    fn scan(&self, s: usize, e: usize, q: [f64; 3], r2: f64, out: &mut LaneSums) {
         let (xs, ys, zs) = (&self.rel.x[s..e], &self.rel.y[s..e], &self.rel.z[s..e]);
-        let chunks = xs.len() / LANES;
-        #[cfg(target_arch = "x86_64")]
-        if AVX2 {
-            // SAFETY: `AVX2` is only true inside `sum_within_avx2`, which runs only on AVX2 CPUs.
-            unsafe { chunks_avx2(xs, ys, zs, q, r2, out) };
-        }
         // Local copy: the accumulators stay in registers for the whole slice.
         let mut sums = *out;
         let acc = &mut sums;
@@ -239,12 +231,8 @@ impl PointGrid {
             acc.ss[4][l] += my * dz;
             acc.ss[5][l] += mz * dz;
         };
-        let done = if cfg!(target_arch = "x86_64") && AVX2 {
-            chunks
-        } else {
-            0
-        };
-        for c in done..chunks {
+        let chunks = xs.len() / LANES;
+        for c in 0..chunks {
             let i = LANES * c;
             for l in 0..LANES {
                 lane(l, xs[i + l], ys[i + l], zs[i + l]);
@@ -255,77 +243,100 @@ impl PointGrid {
         }
         *out = sums;
     }
-}
 
-/// The full `LANES`-point chunks of [`PointGrid::scan`] with AVX2 intrinsics: the same
-/// operations in the same order per lane (a mask `and` gives `+0` where the portable code
-/// multiplies by `0.0` and may give `-0`; the accumulators start at `+0` and a sum of IEEE doubles
-/// is `-0` only if both terms are, so the sums agree bit for bit).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn chunks_avx2(
-    xs: &[f64],
-    ys: &[f64],
-    zs: &[f64],
-    q: [f64; 3],
-    r2: f64,
-    out: &mut LaneSums,
-) {
-    use std::arch::x86_64::*;
-    let chunks = xs.len() / LANES;
-    debug_assert!(ys.len() == xs.len() && zs.len() == xs.len());
-    // SAFETY: every load reads `LANES` doubles at `LANES * c < LANES * chunks <= len` of slices of
-    // equal length; `LaneSums` fields are `[f64; 4]`, read and written unaligned.
-    unsafe {
-        let ld = |v: &[f64; LANES]| _mm256_loadu_pd(v.as_ptr());
-        let (mut n, mut sx, mut sy, mut sz) =
-            (ld(&out.n), ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2]));
-        let (mut xx, mut xy, mut xz) = (ld(&out.ss[0]), ld(&out.ss[1]), ld(&out.ss[2]));
-        let (mut yy, mut yz, mut zz) = (ld(&out.ss[3]), ld(&out.ss[4]), ld(&out.ss[5]));
+    /// The radius query with AVX2 intrinsics: the same operations in the same order per lane as
+    /// [`Self::scan`], so the sums agree bit for bit. (A mask `and` gives `+0` where the portable
+    /// code multiplies by `0.0` and may give `-0`; the accumulators start at `+0`, and an IEEE sum
+    /// is `-0` only if both terms are, so adding either zero leaves them unchanged. The tail of a
+    /// row, fewer than `LANES` points, is one masked step: lane `l` takes tail point `l`, as in
+    /// the portable code.) The accumulators live in registers for the whole query.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sum_within_avx2(&self, q: [f64; 3], radius: f64, out: &mut LaneSums) {
+        use std::arch::x86_64::*;
+        let r2 = radius * radius;
+        let (xs, ys, zs) = (&self.rel.x, &self.rel.y, &self.rel.z);
+        assert!(ys.len() == xs.len() && zs.len() == xs.len());
+        let ld = |v: &[f64; LANES]| unsafe { _mm256_loadu_pd(v.as_ptr()) };
+        let mut n = ld(&out.n);
+        let mut s1 = [ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2])];
+        let mut s2 = [
+            ld(&out.ss[0]),
+            ld(&out.ss[1]),
+            ld(&out.ss[2]),
+            ld(&out.ss[3]),
+            ld(&out.ss[4]),
+            ld(&out.ss[5]),
+        ];
         let (qx, qy, qz) = (
             _mm256_set1_pd(q[0]),
             _mm256_set1_pd(q[1]),
             _mm256_set1_pd(q[2]),
         );
         let (rr, one) = (_mm256_set1_pd(r2), _mm256_set1_pd(1.0));
+        let lane_ids = _mm256_set_epi64x(3, 2, 1, 0);
         let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
-        for c in 0..chunks {
-            let i = LANES * c;
-            let dx = _mm256_sub_pd(_mm256_loadu_pd(px.add(i)), qx);
-            let dy = _mm256_sub_pd(_mm256_loadu_pd(py.add(i)), qy);
-            let dz = _mm256_sub_pd(_mm256_loadu_pd(pz.add(i)), qz);
+        let mut step = |x: __m256d, y: __m256d, z: __m256d, keep: __m256d| {
+            let dx = _mm256_sub_pd(x, qx);
+            let dy = _mm256_sub_pd(y, qy);
+            let dz = _mm256_sub_pd(z, qz);
             let d2 = _mm256_add_pd(
                 _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
                 _mm256_mul_pd(dz, dz),
             );
-            let m = _mm256_cmp_pd::<_CMP_LE_OQ>(d2, rr);
+            let m = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(d2, rr), keep);
             let (mx, my, mz) = (
                 _mm256_and_pd(m, dx),
                 _mm256_and_pd(m, dy),
                 _mm256_and_pd(m, dz),
             );
             n = _mm256_add_pd(n, _mm256_and_pd(m, one));
-            sx = _mm256_add_pd(sx, mx);
-            sy = _mm256_add_pd(sy, my);
-            sz = _mm256_add_pd(sz, mz);
-            xx = _mm256_add_pd(xx, _mm256_mul_pd(mx, dx));
-            xy = _mm256_add_pd(xy, _mm256_mul_pd(mx, dy));
-            xz = _mm256_add_pd(xz, _mm256_mul_pd(mx, dz));
-            yy = _mm256_add_pd(yy, _mm256_mul_pd(my, dy));
-            yz = _mm256_add_pd(yz, _mm256_mul_pd(my, dz));
-            zz = _mm256_add_pd(zz, _mm256_mul_pd(mz, dz));
-        }
-        let st = |v: &mut [f64; LANES], r: __m256d| _mm256_storeu_pd(v.as_mut_ptr(), r);
+            s1[0] = _mm256_add_pd(s1[0], mx);
+            s1[1] = _mm256_add_pd(s1[1], my);
+            s1[2] = _mm256_add_pd(s1[2], mz);
+            s2[0] = _mm256_add_pd(s2[0], _mm256_mul_pd(mx, dx));
+            s2[1] = _mm256_add_pd(s2[1], _mm256_mul_pd(mx, dy));
+            s2[2] = _mm256_add_pd(s2[2], _mm256_mul_pd(mx, dz));
+            s2[3] = _mm256_add_pd(s2[3], _mm256_mul_pd(my, dy));
+            s2[4] = _mm256_add_pd(s2[4], _mm256_mul_pd(my, dz));
+            s2[5] = _mm256_add_pd(s2[5], _mm256_mul_pd(mz, dz));
+        };
+        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        self.rows(q, radius, |s, e| {
+            let chunks = (e - s) / LANES;
+            // SAFETY: `s..e` lies within the coordinate arrays (`starts` is a prefix sum of
+            // their length); full loads read `s + LANES * c + 3 < e`; the masked tail load
+            // touches only lanes `< e - tail`, i.e. indices `< e`.
+            unsafe {
+                for c in 0..chunks {
+                    let i = s + LANES * c;
+                    step(
+                        _mm256_loadu_pd(px.add(i)),
+                        _mm256_loadu_pd(py.add(i)),
+                        _mm256_loadu_pd(pz.add(i)),
+                        all,
+                    );
+                }
+                let tail = s + LANES * chunks;
+                if tail < e {
+                    let live = _mm256_cmpgt_epi64(_mm256_set1_epi64x((e - tail) as i64), lane_ids);
+                    step(
+                        _mm256_maskload_pd(px.add(tail), live),
+                        _mm256_maskload_pd(py.add(tail), live),
+                        _mm256_maskload_pd(pz.add(tail), live),
+                        _mm256_castsi256_pd(live),
+                    );
+                }
+            }
+        });
+        let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
         st(&mut out.n, n);
-        st(&mut out.s[0], sx);
-        st(&mut out.s[1], sy);
-        st(&mut out.s[2], sz);
-        st(&mut out.ss[0], xx);
-        st(&mut out.ss[1], xy);
-        st(&mut out.ss[2], xz);
-        st(&mut out.ss[3], yy);
-        st(&mut out.ss[4], yz);
-        st(&mut out.ss[5], zz);
+        for a in 0..3 {
+            st(&mut out.s[a], s1[a]);
+        }
+        for a in 0..6 {
+            st(&mut out.ss[a], s2[a]);
+        }
     }
 }
 
@@ -392,7 +403,7 @@ mod tests {
                 rng.random_range(-0.5..6.5),
             ];
             let mut portable = LaneSums::default();
-            grid.sum_within_with::<false>(q, 0.8, &mut portable);
+            grid.rows(q, 0.8, |s, e| grid.scan(s, e, q, 0.8 * 0.8, &mut portable));
             let mut dispatched = LaneSums::default();
             grid.sum_within(q, 0.8, &mut dispatched);
             assert_eq!(bits(&portable), bits(&dispatched), "query {q:?}");

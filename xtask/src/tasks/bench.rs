@@ -1,10 +1,329 @@
-//! `cargo xtask bench`.
+//! `cargo xtask bench`: the end-to-end benchmark, written as JSON and CSV so runs can be
+//! compared between commits.
+//!
+//! ```text
+//! cargo xtask bench [--out FILE.json] [--quick]
+//! ```
+//!
+//! Stages (all on the CPU, random network weights, synthetic inputs):
+//! - `cells`: a 50k-point urban submap (`ndt_benches::urban_submap`) to the paper's 2000 cells
+//!   (`SamplerConfig::paper`): median latency on one thread, median latency with all threads,
+//!   and throughput over N different submaps with all threads (one submap per task).
+//! - `network`: one eval forward per cloud (batch 1, and batch 8 divided by 8) for the `paper`
+//!   and `small` configs, cells from the sampler.
+//! - `search`: exact top-25 over 10k and 100k unit-length 256-d random descriptors, 1000 queries
+//!   in one batch (per-query time) and single-query latency.
+//! - `locate`: cells + paper network + top-25 search for one submap against a 10k-place database
+//!   (what `ndt locate` does after reading the file), split per stage.
+//!
+//! Output: `--out` (default `target/bench/bench.json`) and the same path with `.csv`: the commit
+//! (`git rev-parse HEAD`), date (UTC), machine (nproc, CPU model, load average at start and end)
+//! and one row per measurement (`name`, `value`, `unit`). Medians of several repetitions after a
+//! warm-up; `--quick` uses fewer repetitions and submaps (a smoke run, not for comparisons).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use ndt_benches::urban_submap;
+use ndt_core::Cloud;
+use ndt_index::search_exact;
+use ndt_net::{NdtTransformer, NetConfig};
+use ndt_sample::{SamplerConfig, sample_cells};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
 
 /// Arguments of `cargo xtask bench`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Results JSON (a CSV with the same stem is written beside it).
+    #[arg(
+        long,
+        value_name = "FILE.json",
+        default_value = "target/bench/bench.json"
+    )]
+    pub out: PathBuf,
+    /// Fewer repetitions and submaps: a quick smoke run.
+    #[arg(long)]
+    pub quick: bool,
+}
+
+/// One measurement.
+#[derive(Debug, Clone, Serialize)]
+struct Row {
+    name: String,
+    value: f64,
+    unit: &'static str,
+}
+
+/// The whole report.
+#[derive(Debug, Serialize)]
+struct Report {
+    commit: Option<String>,
+    date_utc: String,
+    quick: bool,
+    machine: Machine,
+    results: Vec<Row>,
+}
+
+#[derive(Debug, Serialize)]
+struct Machine {
+    nproc: usize,
+    cpu_model: Option<String>,
+    load_average_start: Option<String>,
+    load_average_end: Option<String>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Median milliseconds of `reps` calls of `f` after one warm-up call.
+fn time_ms<T>(reps: usize, mut f: impl FnMut() -> Result<T>) -> Result<f64> {
+    f()?;
+    let mut v = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let t = Instant::now();
+        std::hint::black_box(f()?);
+        v.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(median(v))
+}
+
+fn pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building a rayon pool")
+}
+
+fn commit() -> Option<String> {
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+fn cpu_model() -> Option<String> {
+    let info = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    info.lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split_once(':'))
+        .map(|(_, v)| v.trim().to_string())
+}
+
+fn load_average() -> Option<String> {
+    let s = std::fs::read_to_string("/proc/loadavg").ok()?;
+    Some(s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+}
+
+fn date_utc() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0);
+    let (y, m, d) = ndt_data::synth::civil_from_days(secs.div_euclid(86_400));
+    let s = secs.rem_euclid(86_400);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        s / 3600,
+        s / 60 % 60,
+        s % 60
+    )
+}
+
+/// The network's `[n_cells, 12]` f32 rows of a cloud.
+fn cell_rows(cloud: &Cloud, n_cells: usize) -> Result<Vec<f32>> {
+    let mut cfg = SamplerConfig::paper();
+    cfg.n_cells = n_cells;
+    let sampled = sample_cells(cloud, &cfg)?;
+    Ok(sampled
+        .cells
+        .iter()
+        .flat_map(|c| c.to_row12().map(|v| v as f32))
+        .collect())
+}
+
+/// `n` unit-length `dim`-d random rows (NetVLAD descriptors are L2-normalised).
+fn random_descriptors(n: usize, dim: usize, seed: u64) -> Vec<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut v = Vec::with_capacity(n * dim);
+    for _ in 0..n {
+        let row: Vec<f32> = (0..dim).map(|_| rng.random::<f32>() - 0.5).collect();
+        let norm = row.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+        v.extend(row.iter().map(|x| x / norm));
+    }
+    v
+}
+
+struct Bench {
+    rows: Vec<Row>,
+}
+
+impl Bench {
+    fn push(&mut self, name: &str, value: f64, unit: &'static str) {
+        eprintln!("  {name:<44} {value:>12.3} {unit}");
+        self.rows.push(Row {
+            name: name.to_string(),
+            value,
+            unit,
+        });
+    }
+}
 
 /// Runs `cargo xtask bench`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("cargo xtask bench is not implemented yet")
+pub fn run(args: Args) -> Result<()> {
+    let nproc = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let load_start = load_average();
+    let (reps, n_submaps) = if args.quick { (2, 2) } else { (7, 8) };
+    eprintln!(
+        "cargo xtask bench: {nproc} threads, load average {}",
+        load_start.as_deref().unwrap_or("?")
+    );
+    let mut b = Bench { rows: Vec::new() };
+
+    // Cells.
+    let submaps: Vec<Cloud> = (0..n_submaps as u64).map(urban_submap).collect();
+    let paper = SamplerConfig::paper();
+    b.push("cells/points_per_submap", submaps[0].len() as f64, "points");
+    let one = pool(1)?;
+    let ms = one.install(|| time_ms(reps, || Ok(sample_cells(&submaps[0], &paper)?)))?;
+    b.push("cells/latency_1_thread", ms, "ms");
+    let all = pool(nproc)?;
+    let ms = all.install(|| time_ms(reps, || Ok(sample_cells(&submaps[0], &paper)?)))?;
+    b.push(&format!("cells/latency_{nproc}_threads"), ms, "ms");
+    let ms = all.install(|| {
+        time_ms(reps.min(3), || {
+            submaps
+                .par_iter()
+                .map(|c| Ok(sample_cells(c, &paper)?))
+                .collect::<Result<Vec<_>>>()
+        })
+    })?;
+    b.push(
+        &format!("cells/per_submap_{nproc}_threads_over_{n_submaps}"),
+        ms / n_submaps as f64,
+        "ms",
+    );
+
+    // Network.
+    let device = candle_core::Device::Cpu;
+    let mut paper_net = None;
+    for (name, cfg) in [("paper", NetConfig::paper()), ("small", NetConfig::small())] {
+        let net = NdtTransformer::new(cfg.clone(), &device)?;
+        let rows = cell_rows(&submaps[0], cfg.n_cells)?;
+        let ms = time_ms(reps, || Ok(net.describe(&rows, 1)?))?;
+        b.push(&format!("network/{name}/batch_1_per_cloud"), ms, "ms");
+        let batch: Vec<f32> = rows.repeat(8);
+        let ms = time_ms(reps.min(3), || Ok(net.describe(&batch, 8)?))?;
+        b.push(&format!("network/{name}/batch_8_per_cloud"), ms / 8.0, "ms");
+        if name == "paper" {
+            paper_net = Some((net, rows));
+        }
+    }
+    let (paper_net, _) = paper_net.context("paper network")?;
+
+    // Search.
+    let dim = 256;
+    let k = 25;
+    let n_queries = 1000;
+    let queries = random_descriptors(n_queries, dim, 1);
+    let mut db_10k = Vec::new();
+    for n in [10_000usize, 100_000] {
+        let db = random_descriptors(n, dim, 2);
+        let ms = time_ms(reps.min(3), || Ok(search_exact(&db, &queries, dim, k)))?;
+        b.push(
+            &format!("search/top{k}_{}k_batch_{n_queries}_per_query", n / 1000),
+            ms / n_queries as f64,
+            "ms",
+        );
+        let mut i = 0;
+        let ms = time_ms(reps * 3, || {
+            i = (i + 1) % n_queries;
+            Ok(search_exact(&db, &queries[i * dim..(i + 1) * dim], dim, k))
+        })?;
+        b.push(
+            &format!("search/top{k}_{}k_single_query", n / 1000),
+            ms,
+            "ms",
+        );
+        if n == 10_000 {
+            db_10k = db;
+        }
+    }
+
+    // Locate: cells + network + search, one submap against 10k places.
+    let cfg = paper_net.config().clone();
+    let (mut c_ms, mut n_ms, mut s_ms, mut t_ms) = (vec![], vec![], vec![], vec![]);
+    for r in 0..=reps {
+        let cloud = &submaps[r % submaps.len()];
+        let t0 = Instant::now();
+        let rows = cell_rows(cloud, cfg.n_cells)?;
+        let t1 = Instant::now();
+        let d = paper_net.describe(&rows, 1)?;
+        let t2 = Instant::now();
+        let hits = search_exact(&db_10k, &d, dim, k);
+        let t3 = Instant::now();
+        std::hint::black_box(hits);
+        if r > 0 {
+            c_ms.push((t1 - t0).as_secs_f64() * 1e3);
+            n_ms.push((t2 - t1).as_secs_f64() * 1e3);
+            s_ms.push((t3 - t2).as_secs_f64() * 1e3);
+            t_ms.push((t3 - t0).as_secs_f64() * 1e3);
+        }
+    }
+    b.push("locate/10k/cells", median(c_ms), "ms");
+    b.push("locate/10k/network", median(n_ms), "ms");
+    b.push("locate/10k/search", median(s_ms), "ms");
+    b.push("locate/10k/total", median(t_ms), "ms");
+
+    let report = Report {
+        commit: commit(),
+        date_utc: date_utc(),
+        quick: args.quick,
+        machine: Machine {
+            nproc,
+            cpu_model: cpu_model(),
+            load_average_start: load_start,
+            load_average_end: load_average(),
+        },
+        results: b.rows,
+    };
+    let json = serde_json::to_string_pretty(&report)?;
+    ndt_data::atomic::write_atomic(&args.out, format!("{json}\n").as_bytes())?;
+    let csv_path = args.out.with_extension("csv");
+    let mut csv = String::from("commit,date_utc,quick,nproc,name,value,unit\n");
+    for r in &report.results {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            report.commit.as_deref().unwrap_or(""),
+            report.date_utc,
+            report.quick,
+            nproc,
+            r.name,
+            r.value,
+            r.unit
+        ));
+    }
+    ndt_data::atomic::write_atomic(&csv_path, csv.as_bytes())?;
+    eprintln!(
+        "wrote {} and {} (load average at the end {})",
+        args.out.display(),
+        csv_path.display(),
+        report.machine.load_average_end.as_deref().unwrap_or("?")
+    );
+    Ok(())
 }

@@ -85,7 +85,7 @@ impl PointGrid {
             return None;
         }
         let m = frame.min;
-        let index = |v: f64, a: usize| ((v * inv) as usize).min(dims[a] - 1);
+        let index = |v: f64, a: usize| floor_index(v * inv).min(dims[a] - 1);
         let ids: Vec<u32> = points
             .iter()
             .map(|p| {
@@ -153,7 +153,7 @@ impl PointGrid {
     #[inline(always)]
     fn rows(&self, q: [f64; 3], radius: f64, mut visit: impl FnMut(usize, usize)) {
         let r2 = radius * radius;
-        // Cell index ranges; `as usize` truncates (= floor for the non-negative values kept) and
+        // Cell index ranges; `floor_index` truncates (= floor for the non-negative values kept) and
         // saturates negatives to 0, so no libm floor call is needed. A range starting at index
         // `dims - 1` or below touches the grid (`lo` may be fractional within the last cell).
         let range = |a: usize| -> Option<(usize, usize)> {
@@ -162,7 +162,7 @@ impl PointGrid {
             if hi < 0.0 || lo >= self.dims[a] as f64 {
                 return None;
             }
-            Some((lo as usize, (hi as usize).min(self.dims[a] - 1)))
+            Some((floor_index(lo), floor_index(hi).min(self.dims[a] - 1)))
         };
         let (Some((y0, y1)), Some((z0, z1))) = (range(1), range(2)) else {
             return;
@@ -192,7 +192,7 @@ impl PointGrid {
                 if hi < 0.0 || lo >= nx as f64 {
                     continue;
                 }
-                let (x0, x1) = (lo as usize, (hi as usize).min(nx - 1));
+                let (x0, x1) = (floor_index(lo), floor_index(hi).min(nx - 1));
                 let base = nx * (iy + ny * iz);
                 let (s, e) = (
                     self.starts[base + x0] as usize,
@@ -338,6 +338,14 @@ impl PointGrid {
             st(&mut out.ss[a], s2[a]);
         }
     }
+}
+
+/// `v as usize` (truncation, negatives and NaN to 0) by way of one signed conversion
+/// instruction: x86-64 has no f64 -> u64 conversion before AVX-512, so `as usize` is a branchy
+/// sequence. Equal to `v as usize` wherever the result is later clamped below `2^63`.
+#[inline(always)]
+fn floor_index(v: f64) -> usize {
+    (v as i64).max(0) as usize
 }
 
 /// Whether the running CPU has AVX2 (always false off x86-64).

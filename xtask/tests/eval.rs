@@ -134,9 +134,9 @@ fn eval_writes_tables_results_and_rescorable_descriptors() -> Result<()> {
     let ablations = root.path().join("ablations");
     std::fs::create_dir(&ablations)?;
     NdtTransformer::new(tiny(true), &candle_core::Device::Cpu)?
-        .save(&ablations.join("full.safetensors"))?;
+        .save(ablations.join("full.safetensors"))?;
     NdtTransformer::new(tiny(false), &candle_core::Device::Cpu)?
-        .save(&ablations.join("noT.safetensors"))?;
+        .save(ablations.join("noT.safetensors"))?;
     let out = root.path().join("out");
     let run = xtask(&[
         Path::new("--data"),

@@ -213,6 +213,10 @@ fn stage_synthetic(args: &Args, dir: &Path) -> anyhow::Result<bool> {
         args.seed,
         dir.display()
     );
+    // Another preset's or an interrupted generation's files must not mix with this one.
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
+    }
     let seed = args.seed.to_string();
     let synth: prepare_synthetic::Args = sub_args(&[
         "--preset",

@@ -188,10 +188,83 @@ impl KeyTable {
 /// spatially coherent order (as the bucket grid leaves them) mostly repeat the previous key, which
 /// skips the table.
 fn count_voxels(rel: &Coords, size: f64, cap: usize) -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU reports AVX2.
+        return unsafe { count_voxels_avx2(rel, size, cap) };
+    }
+    count_voxels_portable(rel, size, cap)
+}
+
+/// [`count_voxels`] for any target.
+fn count_voxels_portable(rel: &Coords, size: f64, cap: usize) -> usize {
     let inv = 1.0 / size;
     let mut table = KeyTable::for_keys(cap + 1);
     let mut last = u64::MAX;
-    for i in 0..rel.len() {
+    for ((&x, &y), &z) in rel.x.iter().zip(&rel.y).zip(&rel.z) {
+        let key = GridFrame::key(&[x, y, z], inv);
+        if key == last {
+            continue;
+        }
+        last = key;
+        let (_, new) = table.insert(key);
+        if new && table.len() > cap {
+            return cap + 1;
+        }
+    }
+    table.len()
+}
+
+/// [`count_voxels`] with the keys of four points computed at once (AVX2). The keys equal
+/// [`GridFrame::key`] for every input: clamping to `KEY_MAX` in f64 first (NaN passes through
+/// `min(KEY_MAX, v)` and truncates to `i32::MIN`) and then to 0 in i32 gives the same indices as
+/// the saturating scalar conversion followed by `max(0)` and `min(KEY_MAX)`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn count_voxels_avx2(rel: &Coords, size: f64, cap: usize) -> usize {
+    use std::arch::x86_64::*;
+    let inv = 1.0 / size;
+    let mut table = KeyTable::for_keys(cap + 1);
+    let mut last = u64::MAX;
+    let n = rel.len();
+    assert!(rel.y.len() == n && rel.z.len() == n);
+    let (px, py, pz) = (rel.x.as_ptr(), rel.y.as_ptr(), rel.z.as_ptr());
+    let vinv = _mm256_set1_pd(inv);
+    let vmax = _mm256_set1_pd(KEY_MAX as f64);
+    let zero = _mm_setzero_si128();
+    let index = |p: *const f64| {
+        // SAFETY: the caller passes `p + 4 <= end` of a coordinate array.
+        let v = _mm256_mul_pd(unsafe { _mm256_loadu_pd(p) }, vinv);
+        let i = _mm_max_epi32(_mm256_cvttpd_epi32(_mm256_min_pd(vmax, v)), zero);
+        _mm256_cvtepi32_epi64(i)
+    };
+    let mut keys = [0u64; 4];
+    let chunks = n / 4;
+    for c in 0..chunks {
+        let i = 4 * c;
+        // SAFETY: `i + 4 <= n` for each array.
+        let (ix, iy, iz) = unsafe { (index(px.add(i)), index(py.add(i)), index(pz.add(i))) };
+        let k = _mm256_or_si256(
+            _mm256_or_si256(
+                _mm256_slli_epi64::<{ 2 * KEY_BITS as i32 }>(ix),
+                _mm256_slli_epi64::<{ KEY_BITS as i32 }>(iy),
+            ),
+            iz,
+        );
+        // SAFETY: `keys` holds four u64.
+        unsafe { _mm256_storeu_si256(keys.as_mut_ptr().cast(), k) };
+        for &key in &keys {
+            if key == last {
+                continue;
+            }
+            last = key;
+            let (_, new) = table.insert(key);
+            if new && table.len() > cap {
+                return cap + 1;
+            }
+        }
+    }
+    for i in 4 * chunks..n {
         let key = GridFrame::key(&rel.get(i), inv);
         if key == last {
             continue;
@@ -414,4 +487,50 @@ fn voxel_centroids(
         .collect();
     out.sort_unstable_by_key(|&(k, _)| k);
     out.into_iter().map(|(k, c)| (c, k)).unzip()
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+
+    #[test]
+    fn avx2_voxel_count_equals_portable() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        // Mostly a spatially coherent walk (repeated keys), some wild values (negative, beyond
+        // KEY_MAX voxels) that exercise the clamps; lengths not a multiple of four.
+        let mut rel = Coords::default();
+        let mut p = [5.0f64; 3];
+        for i in 0..10_003 {
+            for v in &mut p {
+                *v = (*v + rng.random_range(-0.05..0.05)).abs();
+            }
+            let q = if i % 97 == 0 {
+                [rng.random_range(-1e3..1e7), -0.3, 3e9]
+            } else {
+                p
+            };
+            rel.x.push(q[0]);
+            rel.y.push(q[1]);
+            rel.z.push(q[2]);
+        }
+        for size in [0.01, 0.05, 0.2, 1.0] {
+            for cap in [50, 100_000] {
+                let n = rel.len() - (cap % 3);
+                let part = Coords {
+                    x: rel.x[..n].to_vec(),
+                    y: rel.y[..n].to_vec(),
+                    z: rel.z[..n].to_vec(),
+                };
+                assert_eq!(
+                    count_voxels(&part, size, cap),
+                    count_voxels_portable(&part, size, cap),
+                    "size {size} cap {cap}"
+                );
+            }
+        }
+        assert!(count_voxels_portable(&rel, 0.01, 100_000) > 1000);
+    }
 }

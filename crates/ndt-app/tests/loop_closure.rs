@@ -147,10 +147,19 @@ fn loop_closure_on_a_synthetic_sequence() -> Result<()> {
         best["recall"].as_f64().ok_or("r")?,
         best["f1"].as_f64().ok_or("f")?,
     );
-    assert!(
-        f > 0.0 && (f - 2.0 * p * r / (p + r)).abs() < 1e-9,
-        "{best}"
-    );
+    // Random weights: any F1 is possible, but it must be the harmonic mean and the maximum.
+    let harmonic = if p + r > 0.0 {
+        2.0 * p * r / (p + r)
+    } else {
+        0.0
+    };
+    assert!((f - harmonic).abs() < 1e-9, "{best}");
+    for point in m["curve"].as_array().ok_or("curve")? {
+        assert!(
+            point["f1"].as_f64().ok_or("f1")? <= f + 1e-12,
+            "{point} vs {best}"
+        );
+    }
     assert!(stderr.contains("max-F1"), "{stderr}");
 
     // --max-distance 0 prints no pair (random weights never give identical descriptors here)

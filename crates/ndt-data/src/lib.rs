@@ -1,8 +1,8 @@
 //! `ndt-data`: everything that touches files and datasets.
 //!
 //! Point cloud readers ([`cloud_io`]), NDT cell files ([`cell_io`]), Python pickles ([`pickle`]),
-//! the benchmark sets ([`sets`]), the Oxford RobotCar benchmark ([`oxford`]) and the synthetic
-//! city ([`synth`]).
+//! the benchmark sets ([`sets`]), the Oxford RobotCar benchmark ([`oxford`]), KITTI-odometry
+//! sequences and their submaps ([`kitti_odometry`]) and the synthetic city ([`synth`]).
 
 pub mod atomic;
 pub mod cell_io;

@@ -8,6 +8,8 @@
 //!   giving [`RecallResults`] (per pair and averaged).
 //! - [`report`]: results JSON and the Table I markdown beside the paper's rows.
 //! - [`plot`]: Recall@1..25 curves (PNG/SVG, several models) and the retrieval map.
+//! - [`loop_closure`]: loop-closure candidates outside a temporal window, precision/recall and
+//!   max-F1 against ground-truth positions (`ndt loop-closure`).
 
 mod error;
 mod inputs;

@@ -331,11 +331,11 @@ impl PointGrid {
         });
         let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
         st(&mut out.n, n);
-        for a in 0..3 {
-            st(&mut out.s[a], s1[a]);
+        for (v, r) in out.s.iter_mut().zip(s1) {
+            st(v, r);
         }
-        for a in 0..6 {
-            st(&mut out.ss[a], s2[a]);
+        for (v, r) in out.ss.iter_mut().zip(s2) {
+            st(v, r);
         }
     }
 }

@@ -135,6 +135,11 @@ fn date_utc() -> String {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs() as i64)
         .unwrap_or(0);
+    format_utc(secs)
+}
+
+/// `YYYY-MM-DDTHH:MM:SSZ` of Unix seconds.
+fn format_utc(secs: i64) -> String {
     let (y, m, d) = ndt_data::synth::civil_from_days(secs.div_euclid(86_400));
     let s = secs.rem_euclid(86_400);
     format!(
@@ -326,4 +331,30 @@ pub fn run(args: Args) -> Result<()> {
         report.machine.load_average_end.as_deref().unwrap_or("?")
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_and_dates() {
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(vec![4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median(vec![]).is_nan());
+        assert_eq!(format_utc(0), "1970-01-01T00:00:00Z");
+        // 2000-03-01 is day 11017 (after the leap day of 2000).
+        assert_eq!(format_utc(11_017 * 86_400 + 3_723), "2000-03-01T01:02:03Z");
+    }
+
+    #[test]
+    fn random_descriptors_are_unit_rows() {
+        let v = random_descriptors(5, 16, 3);
+        assert_eq!(v.len(), 80);
+        for row in v.chunks_exact(16) {
+            let n: f32 = row.iter().map(|x| x * x).sum();
+            assert!((n - 1.0).abs() < 1e-5);
+        }
+        assert_eq!(v, random_descriptors(5, 16, 3));
+    }
 }

@@ -7,13 +7,19 @@ use std::path::{Path, PathBuf};
 use crate::DataError;
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
-    move |source| DataError::Io { path: path.to_path_buf(), source }
+    move |source| DataError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// The temporary path used while `path` is being written (same directory, hidden, unique per
 /// process and thread so parallel writers never collide).
 fn temp_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tid = format!("{:?}", std::thread::current().id());
     let tid: String = tid.chars().filter(|c| c.is_ascii_digit()).collect();
     path.with_file_name(format!(".{name}.tmp-{}-{tid}", std::process::id()))
@@ -39,7 +45,10 @@ pub fn write_atomic_with(
     })();
     if let Err(source) = result {
         let _ = std::fs::remove_file(&tmp);
-        return Err(DataError::Io { path: path.to_path_buf(), source });
+        return Err(DataError::Io {
+            path: path.to_path_buf(),
+            source,
+        });
     }
     Ok(())
 }
@@ -80,7 +89,12 @@ mod tests {
         });
         assert!(err.is_err());
         assert_eq!(std::fs::read(&path).map_err(io_err(&path))?, b"good");
-        assert_eq!(std::fs::read_dir(dir.path()).map_err(io_err(dir.path()))?.count(), 1);
+        assert_eq!(
+            std::fs::read_dir(dir.path())
+                .map_err(io_err(dir.path()))?
+                .count(),
+            1
+        );
         Ok(())
     }
 }

@@ -7,8 +7,8 @@
 pub mod atomic;
 pub mod cell_io;
 pub mod cloud_io;
-pub mod kitti_odometry;
 mod error;
+pub mod kitti_odometry;
 pub mod oxford;
 pub mod pickle;
 pub mod sets;

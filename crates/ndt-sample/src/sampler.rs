@@ -176,15 +176,26 @@ pub fn sample_cells_timed(
                 needed: k,
             });
         }
-        let gauss: Vec<GaussianCell> = cells
-            .par_iter()
-            .with_min_len(256)
-            .enumerate()
-            .map(|(index, c)| {
-                GaussianCell::new(c, &reg)
-                    .map_err(|source| SampleError::DegenerateCell { index, source })
-            })
-            .collect::<Result<_, _>>()?;
+        let prepare = |(index, c): (usize, &NdtCell)| {
+            GaussianCell::new(c, &reg)
+                .map_err(|source| SampleError::DegenerateCell { index, source })
+        };
+        // One thread: a plain loop into one exactly sized vector (rayon's collect into a
+        // `Result` goes through per-task vectors and a copy). Same cells either way.
+        let gauss: Vec<GaussianCell> = if rayon::current_num_threads() == 1 {
+            cells
+                .iter()
+                .enumerate()
+                .map(prepare)
+                .collect::<Result<_, _>>()?
+        } else {
+            cells
+                .par_iter()
+                .with_min_len(256)
+                .enumerate()
+                .map(prepare)
+                .collect::<Result<_, _>>()?
+        };
         lap(&mut times.regularise);
         let n_points: Vec<u32> = cells.iter().map(|c| c.n_points).collect();
         let kept = prune(&keys, &gauss, &n_points, k);

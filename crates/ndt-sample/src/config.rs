@@ -100,8 +100,11 @@ impl SamplerConfig {
     ///
     /// With 4096 points a 0.8 m ball is too sparse: a tenth of the seeds are dropped and most
     /// covariances come from 5-10 points, which is noise for a 3x3 covariance (6 parameters).
-    /// `radius_m = 0.07` (about 1.4-1.75 m) gives every seed a cell of ~30 points (>= 18 for 90 %)
-    /// while the ball stays a local structure at twice the paper's scale.
+    /// `radius_m = 0.1` (about 2-2.5 m) gives every seed a cell of ~57 points (>= 36 for 90 %),
+    /// enough for a stable covariance, while the ball stays a local structure (a few times the
+    /// paper's scale; 4096 points over ~20-25 m are far sparser than the paper's dense submaps).
+    /// 0.07 would also be usable (~29 points); 0.1 is the value the committed small model was
+    /// trained with (`data/models/`), so it stays the preset.
     pub fn pointnetvlad() -> Self {
         Self {
             radius_m: 0.1,

@@ -85,7 +85,7 @@ enum OutputFormat {
 
 /// `--input-format`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum InputFormat {
+pub enum InputFormat {
     /// From the extension (`.bin` = PointNetVLAD float64).
     Auto,
     /// Raw float64 x,y,z.
@@ -103,7 +103,8 @@ enum InputFormat {
 }
 
 impl InputFormat {
-    fn cloud_format(self) -> Option<CloudFormat> {
+    /// The explicit format, or `None` to choose by extension.
+    pub fn cloud_format(self) -> Option<CloudFormat> {
         match self {
             InputFormat::Auto => None,
             InputFormat::PointnetvladBin => Some(CloudFormat::PointNetVladBin),

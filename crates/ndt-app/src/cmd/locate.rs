@@ -25,7 +25,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
+use ndt_data::cloud_io::{read_cloud, read_cloud_as};
 use ndt_index::{Backend, DescriptorDb, Descriptors, Neighbour};
 use ndt_sample::{SamplerConfig, sample_cells};
 use serde_json::json;
@@ -76,38 +76,8 @@ pub enum Preset {
     Pointnetvlad,
 }
 
-/// `--input-format`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum InputFormat {
-    /// From the extension (`.bin` = PointNetVLAD float64).
-    Auto,
-    /// Raw float64 x,y,z.
-    PointnetvladBin,
-    /// Raw float32 x,y,z,intensity (KITTI/velodyne).
-    KittiBin,
-    /// PCL PCD.
-    Pcd,
-    /// PLY.
-    Ply,
-    /// LAS.
-    Las,
-    /// numpy [N, >=3].
-    Npy,
-}
-
-impl InputFormat {
-    fn cloud_format(self) -> Option<CloudFormat> {
-        match self {
-            InputFormat::Auto => None,
-            InputFormat::PointnetvladBin => Some(CloudFormat::PointNetVladBin),
-            InputFormat::KittiBin => Some(CloudFormat::KittiBin),
-            InputFormat::Pcd => Some(CloudFormat::Pcd),
-            InputFormat::Ply => Some(CloudFormat::Ply),
-            InputFormat::Las => Some(CloudFormat::Las),
-            InputFormat::Npy => Some(CloudFormat::Npy),
-        }
-    }
-}
+/// `--input-format`: the same choices as `ndt cells`.
+pub use super::cells::InputFormat;
 
 fn parse_near(s: &str) -> Result<(f64, f64)> {
     let parsed = s

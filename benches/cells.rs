@@ -65,5 +65,11 @@ fn cells(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, cells);
+// Criterion's plot backend panics on machines without system fonts; the numbers are what
+// matter here, so plots are off (the HTML report still lists every estimate).
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = cells
+}
 criterion_main!(benches);

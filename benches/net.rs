@@ -103,5 +103,11 @@ fn bench_train(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_matmul, bench_forward, bench_train);
+// Criterion's plot backend panics on machines without system fonts; the numbers are what
+// matter here, so plots are off (the HTML report still lists every estimate).
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = bench_matmul, bench_forward, bench_train
+}
 criterion_main!(benches);

@@ -97,5 +97,11 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+// Criterion's plot backend panics on machines without system fonts; the numbers are what
+// matter here, so plots are off (the HTML report still lists every estimate).
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = bench
+}
 criterion_main!(benches);

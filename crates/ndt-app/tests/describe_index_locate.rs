@@ -141,10 +141,7 @@ fn cell_files(dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 fn rows_of(cells: &[NdtCell]) -> Vec<f32> {
-    cells
-        .iter()
-        .flat_map(|c| c.to_row12().map(|v| v as f32))
-        .collect()
+    ndt_core::NdtCell::rows_f32(cells)
 }
 
 #[test]

@@ -44,6 +44,15 @@ impl NdtCell {
         ]
     }
 
+    /// The network input of a cell set: [`NdtCell::to_row12`] of every cell as f32,
+    /// `[cells.len(), 12]` row-major (covariance unscaled).
+    pub fn rows_f32(cells: &[NdtCell]) -> Vec<f32> {
+        cells
+            .iter()
+            .flat_map(|c| c.to_row12().map(|v| v as f32))
+            .collect()
+    }
+
     /// Inverse of [`NdtCell::to_row12`]; the point count is not part of the row.
     pub fn from_row12(row: &[f64; 12], n_points: u32) -> Self {
         Self {

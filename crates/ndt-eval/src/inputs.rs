@@ -95,18 +95,7 @@ impl RunDescriptors {
             )?;
         }
         let dim = self.dim();
-        let named = self
-            .database
-            .iter()
-            .enumerate()
-            .map(|(r, d)| (database_file_name(r), d))
-            .chain(
-                self.queries
-                    .iter()
-                    .enumerate()
-                    .map(|(r, d)| (query_file_name(r), d)),
-            );
-        let first = self
+        let named: Vec<_> = self
             .database
             .iter()
             .enumerate()
@@ -117,8 +106,11 @@ impl RunDescriptors {
                     .enumerate()
                     .map(|(r, d)| (query_file_name(r), d)),
             )
+            .collect();
+        let first = named
+            .iter()
             .find(|(_, d)| !d.is_empty())
-            .map(|(n, _)| n)
+            .map(|(n, _)| n.clone())
             .unwrap_or_default();
         for (name, d) in named {
             if !d.is_empty() && d.dim() != dim {

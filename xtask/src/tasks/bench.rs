@@ -155,11 +155,7 @@ fn cell_rows(cloud: &Cloud, n_cells: usize) -> Result<Vec<f32>> {
     let mut cfg = SamplerConfig::paper();
     cfg.n_cells = n_cells;
     let sampled = sample_cells(cloud, &cfg)?;
-    Ok(sampled
-        .cells
-        .iter()
-        .flat_map(|c| c.to_row12().map(|v| v as f32))
-        .collect())
+    Ok(ndt_core::NdtCell::rows_f32(&sampled.cells))
 }
 
 /// `n` unit-length `dim`-d random rows (NetVLAD descriptors are L2-normalised).

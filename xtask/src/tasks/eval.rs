@@ -228,10 +228,7 @@ pub fn describe_sets(
                     cells.len()
                 );
             }
-            Ok(cells
-                .iter()
-                .flat_map(|c| c.to_row12().map(|v| v as f32))
-                .collect())
+            Ok(ndt_core::NdtCell::rows_f32(&cells))
         },
         |done| progress.set_position(done as u64),
     );

@@ -210,10 +210,7 @@ fn load_rows(
             ),
         });
     }
-    Ok(cells
-        .iter()
-        .flat_map(|c| c.to_row12().map(|x| x as f32))
-        .collect())
+    Ok(ndt_core::NdtCell::rows_f32(&cells))
 }
 
 /// The training set of a prepared benchmark as a `TrainingSource`.

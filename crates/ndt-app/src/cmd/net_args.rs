@@ -72,8 +72,5 @@ pub fn cells_to_rows(cells: &[NdtCell], n_cells: usize, path: &Path) -> Result<V
             cells.len()
         );
     }
-    Ok(cells
-        .iter()
-        .flat_map(|c| c.to_row12().map(|v| v as f32))
-        .collect())
+    Ok(ndt_core::NdtCell::rows_f32(cells))
 }

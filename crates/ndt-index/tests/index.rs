@@ -289,3 +289,37 @@ fn mismatches_are_clear_errors() -> Result<()> {
     ));
     Ok(())
 }
+
+#[test]
+fn truncated_or_missing_places_file_is_an_error_naming_it() -> Result<()> {
+    let dir = tempfile::tempdir().map_err(|source| IndexError::Io {
+        path: "tmp".into(),
+        source,
+    })?;
+    db_of((0..8).map(|x| x as f32).collect(), 4)?.save(dir.path())?;
+    let json = dir.path().join("places.json");
+    let bytes = std::fs::read(&json).map_err(|source| IndexError::Io {
+        path: json.clone(),
+        source,
+    })?;
+    write(&json, &bytes[..bytes.len() / 2])?;
+    let err = DescriptorDb::load(dir.path()).err().map(|e| e.to_string());
+    let err = err.unwrap_or_default();
+    assert!(err.contains("places.json"), "{err}");
+    write(&json, b"{\"format\": 3}")?;
+    let err = DescriptorDb::load(dir.path()).err().map(|e| e.to_string());
+    assert!(
+        err.as_deref().unwrap_or_default().contains("places.json"),
+        "{err:?}"
+    );
+    std::fs::remove_file(&json).map_err(|source| IndexError::Io {
+        path: json.clone(),
+        source,
+    })?;
+    let err = DescriptorDb::load(dir.path()).err().map(|e| e.to_string());
+    assert!(
+        err.as_deref().unwrap_or_default().contains("places.json"),
+        "{err:?}"
+    );
+    Ok(())
+}

@@ -56,6 +56,46 @@ impl Regularisation {
     /// The regularised covariance of a symmetric `cov` (its symmetric part is used).
     pub fn apply(&self, cov: &Matrix3<f64>) -> Matrix3<f64> {
         let c = symmetrised(cov);
+        if self.surely_unfloored(&c) {
+            return c;
+        }
+        self.apply_by_eigenvalues(c)
+    }
+
+    /// A cheap sufficient test that no eigenvalue of the symmetric `c` is below the floor, i.e.
+    /// that [`Self::apply`] returns `c` unchanged (most cells of real clouds), without the
+    /// trigonometric eigenvalues.
+    ///
+    /// With `tr`, `m2` (sum of the principal 2x2 minors) and `det` all positive, the characteristic
+    /// polynomial has no negative root, so `c` is positive definite; then `m2 >= l1 l2` gives
+    /// `l3 = det / (l1 l2) >= det / m2`, and the trigonometric form `l_i = q + 2 p cos(..)` gives
+    /// `l1 <= q + 2 p`. The test asks `det / m2 >= 1.01 max(ratio (q + 2 p), min_eigenvalue)`:
+    /// the 1 % margin exceeds the rounding of `det` (relative error below 1e-4 whenever
+    /// `l3 >= 1e-6 l1`) and of the closed-form eigenvalues (about `1e-15 l1`), so whenever it
+    /// passes, the exact path would also have found `l3 >= floor`. Cells near the floor take the
+    /// exact path.
+    #[inline]
+    fn surely_unfloored(&self, c: &Matrix3<f64>) -> bool {
+        let (a00, a11, a22) = (c[(0, 0)], c[(1, 1)], c[(2, 2)]);
+        let (a01, a02, a12) = (c[(0, 1)], c[(0, 2)], c[(1, 2)]);
+        let tr = a00 + a11 + a22;
+        let m2 = (a00 * a11 - a01 * a01) + (a00 * a22 - a02 * a02) + (a11 * a22 - a12 * a12);
+        let det = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02)
+            + a02 * (a01 * a12 - a11 * a02);
+        if !(tr > 0.0 && m2 > 0.0 && det > 0.0) {
+            return false;
+        }
+        let q = tr / 3.0;
+        let (b00, b11, b22) = (a00 - q, a11 - q, a22 - q);
+        let p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12);
+        let l1_upper = q + 2.0 * (p2 / 6.0).sqrt();
+        let floor_upper = (self.ratio * l1_upper).max(self.min_eigenvalue);
+        // det / m2 >= 1.01 floor, without the division.
+        det >= 1.01 * floor_upper * m2
+    }
+
+    /// [`Self::apply`] by the closed-form eigenvalues (and eigenvectors where a floor applies).
+    fn apply_by_eigenvalues(&self, c: Matrix3<f64>) -> Matrix3<f64> {
         let [l1, l2, l3] = symmetric_eigenvalues(&c);
         let floor = (self.ratio * l1).max(self.min_eigenvalue);
         if l3 >= floor {
@@ -263,4 +303,61 @@ pub fn symmetric_kl(p: &GaussianCell, q: &GaussianCell) -> f64 {
         * (trace_of_product(&q.cov_inv, &p.cov) + trace_of_product(&p.cov_inv, &q.cov) + maha
             - 6.0);
     v.max(0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// xorshift in [0, 1).
+    fn uniform(state: &mut u64) -> f64 {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        (*state >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    #[test]
+    fn fast_path_only_skips_matrices_the_eigenvalue_path_keeps() {
+        // Random rotations of diagonal matrices whose smallest eigenvalue ratio straddles the
+        // floor (1e-3) on a log scale, plus random non-definite symmetric matrices.
+        let reg = Regularisation::default();
+        let mut state = 0x1234_5678_9abc_def0_u64;
+        let (mut fast, mut total) = (0, 0);
+        for i in 0..200_000 {
+            let c = if i % 10 == 9 {
+                let mut m = Matrix3::zeros();
+                for r in 0..3 {
+                    for k in r..3 {
+                        m[(r, k)] = uniform(&mut state) - 0.5;
+                        m[(k, r)] = m[(r, k)];
+                    }
+                }
+                m
+            } else {
+                let l1 = 10f64.powf(6.0 * uniform(&mut state) - 3.0);
+                let l2 = l1 * 10f64.powf(-4.0 * uniform(&mut state));
+                let l3 = l1 * 10f64.powf(-2.0 - 2.0 * uniform(&mut state));
+                let axis = Vector3::new(
+                    uniform(&mut state) - 0.5,
+                    uniform(&mut state) - 0.5,
+                    uniform(&mut state) - 0.5,
+                );
+                let angle = 6.0 * uniform(&mut state);
+                let r = nalgebra::Rotation3::new(axis.normalize() * angle).into_inner();
+                r * Matrix3::from_diagonal(&Vector3::new(l1, l2, l3)) * r.transpose()
+            };
+            let c = symmetrised(&c);
+            total += 1;
+            if reg.surely_unfloored(&c) {
+                fast += 1;
+                assert_eq!(reg.apply_by_eigenvalues(c), c, "{c}");
+            }
+            assert_eq!(reg.apply(&c), reg.apply_by_eigenvalues(c));
+        }
+        assert!(
+            fast > total / 5,
+            "the fast path is taken: {fast} of {total}"
+        );
+    }
 }

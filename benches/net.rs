@@ -49,6 +49,7 @@ fn bench_matmul(c: &mut Criterion) {
 }
 
 fn bench_forward(c: &mut Criterion) {
+    ndt_net::tune_allocator_for_tensors();
     let mut group = c.benchmark_group("net_forward");
     group
         .sample_size(10)
@@ -77,6 +78,7 @@ fn bench_forward(c: &mut Criterion) {
 }
 
 fn bench_train(c: &mut Criterion) {
+    ndt_net::tune_allocator_for_tensors();
     let mut group = c.benchmark_group("net_forward_backward");
     group
         .sample_size(10)

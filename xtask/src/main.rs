@@ -29,6 +29,8 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    // Keep candle's tensor-sized buffers in the heap (see ndt_net::tune_allocator_for_tensors).
+    ndt_net::tune_allocator_for_tensors();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::PrepareOxford(a) => tasks::prepare_oxford::run(a),

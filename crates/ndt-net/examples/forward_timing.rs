@@ -8,6 +8,9 @@ use ndt_net::{NdtTransformer, NetConfig};
 
 fn main() -> Result<(), ndt_net::NetError> {
     let args: Vec<String> = std::env::args().collect();
+    if std::env::var_os("NDT_DEFAULT_MALLOC").is_none() {
+        ndt_net::tune_allocator_for_tensors();
+    }
     let cfg = match args.get(1).map(String::as_str) {
         Some("small") => NetConfig::small(),
         _ => NetConfig::paper(),
@@ -26,8 +29,19 @@ fn main() -> Result<(), ndt_net::NetError> {
     )?;
     let step = || -> Result<(), ndt_net::NetError> {
         if train {
+            let t0 = Instant::now();
             let d = net.forward_train(&x)?;
-            d.sqr()?.sum_all()?.backward()?;
+            let loss = d.sqr()?.sum_all()?;
+            let t1 = Instant::now();
+            loss.backward()?;
+            if std::env::var_os("NDT_TIMING_SPLIT").is_some() {
+                let (f, b) = (t1 - t0, t1.elapsed());
+                eprintln!(
+                    "forward {:.0} ms, backward {:.0} ms",
+                    f.as_secs_f64() * 1e3,
+                    b.as_secs_f64() * 1e3
+                );
+            }
         } else {
             net.describe(&cells, batch)?;
         }

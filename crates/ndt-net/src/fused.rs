@@ -125,7 +125,7 @@ pub(crate) fn gemm_fused(
 
 /// Runs `f` on the f32 CPU data of `t` from its start offset, after checking that the data
 /// covers its layout.
-fn with_cpu_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
+pub(crate) fn with_cpu_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
     let (storage, layout) = t.storage_and_layout();
     match &*storage {
         Storage::Cpu(cpu) => {

@@ -5,6 +5,8 @@ use candle_core::{D, Tensor, Var};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::train_ops;
+
 /// BatchNorm and LayerNorm epsilon (PyTorch default).
 pub(crate) const NORM_EPS: f64 = 1e-5;
 /// BatchNorm momentum, PyTorch convention: `running = (1 - m) running + m batch`.
@@ -31,6 +33,17 @@ pub(crate) fn param(v: &Var, mode: Mode) -> Tensor {
 /// `x . w^T (+ b)` for rows `x: [rows, in]` and a weight `[out, in, ...]` (trailing 1x1 dims of a
 /// convolution are squeezed). No copy of `w`: the matmul reads it transposed.
 pub(crate) fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> candle_core::Result<Tensor> {
+    linear_act(x, w, b, false)
+}
+
+/// [`linear`] followed by a ReLU when `relu`; bias and ReLU are one fused op with a backward
+/// (see [`crate::train_ops::bias_act`]).
+pub(crate) fn linear_act(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    relu: bool,
+) -> candle_core::Result<Tensor> {
     let out = w.dim(0)?;
     let inp = w.elem_count() / out;
     let w = if w.rank() == 2 {
@@ -39,9 +52,14 @@ pub(crate) fn linear(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> candle_core:
         w.reshape((out, inp))?
     };
     let y = x.matmul(&w.t()?)?;
-    match b {
-        Some(b) => y.broadcast_add(b),
-        None => Ok(y),
+    match (b, y.rank()) {
+        (Some(b), 2) => train_ops::bias_act(&y, b, relu),
+        (Some(b), _) => {
+            let s = y.broadcast_add(b)?;
+            if relu { s.relu() } else { Ok(s) }
+        }
+        (None, _) if relu => y.relu(),
+        (None, _) => Ok(y),
     }
 }
 
@@ -70,22 +88,43 @@ impl BatchNorm {
     /// Train: normalise with the biased batch variance, update running stats with the unbiased
     /// one (momentum 0.1). Eval: normalise with the running statistics.
     pub fn forward(&self, x: &Tensor, mode: Mode) -> candle_core::Result<Tensor> {
+        self.forward_act(x, mode, false)
+    }
+
+    /// [`Self::forward`] followed by a ReLU when `relu` (fused into one op with a backward in
+    /// train mode on the CPU, see [`crate::train_ops::batch_norm_train`]).
+    pub fn forward_act(&self, x: &Tensor, mode: Mode, relu: bool) -> candle_core::Result<Tensor> {
         let w = param(&self.weight, mode);
         let b = param(&self.bias, mode);
+        let act = |y: Tensor| if relu { y.relu() } else { Ok(y) };
         match mode {
             Mode::Eval => {
                 let (s, t) = self.eval_scale_shift()?;
-                x.broadcast_mul(&s)?.broadcast_add(&t)
+                act(x.broadcast_mul(&s)?.broadcast_add(&t)?)
             }
             Mode::Train => {
                 let n = x.dim(0)?;
-                let mean = x.mean_keepdim(0)?;
-                let centred = x.broadcast_sub(&mean)?;
-                let var = centred.sqr()?.mean_keepdim(0)?;
-                let y = centred
-                    .broadcast_div(&(&var + NORM_EPS)?.sqrt()?)?
-                    .broadcast_mul(&w)?
-                    .broadcast_add(&b)?;
+                let (y, mean, var) = match train_ops::batch_norm_train(x, &w, &b, NORM_EPS, relu)? {
+                    Some((y, mean, var)) => {
+                        let dev = x.device();
+                        let c = mean.len();
+                        (
+                            y,
+                            Tensor::from_vec(mean, (1, c), dev)?,
+                            Tensor::from_vec(var, (1, c), dev)?,
+                        )
+                    }
+                    None => {
+                        let mean = x.mean_keepdim(0)?;
+                        let centred = x.broadcast_sub(&mean)?;
+                        let var = centred.sqr()?.mean_keepdim(0)?;
+                        let y = centred
+                            .broadcast_div(&(&var + NORM_EPS)?.sqrt()?)?
+                            .broadcast_mul(&w)?
+                            .broadcast_add(&b)?;
+                        (act(y)?, mean, var)
+                    }
+                };
                 let m = BN_MOMENTUM;
                 let unbiased = if n > 1 {
                     (var.detach().squeeze(0)? * (n as f64 / (n - 1) as f64))?
@@ -109,7 +148,10 @@ pub(crate) fn layer_norm(x: &Tensor, w: &Var, b: &Var, mode: Mode) -> candle_cor
     let (wt, bt) = (param(w, mode), param(b, mode));
     match mode {
         Mode::Eval => candle_nn::ops::layer_norm(x, &wt, &bt, NORM_EPS as f32),
-        Mode::Train => candle_nn::ops::layer_norm_slow(x, &wt, &bt, NORM_EPS as f32),
+        Mode::Train => match train_ops::layer_norm_train(x, &wt, &bt, NORM_EPS)? {
+            Some(y) => Ok(y),
+            None => candle_nn::ops::layer_norm_slow(x, &wt, &bt, NORM_EPS as f32),
+        },
     }
 }
 

@@ -10,6 +10,7 @@
 //! # Ok::<(), ndt_net::NetError>(())
 //! ```
 
+mod alloc;
 pub mod attention;
 mod config;
 mod describe_many;
@@ -20,8 +21,10 @@ mod mha;
 mod model;
 mod params;
 pub mod train;
+mod train_ops;
 mod weights;
 
+pub use alloc::tune_allocator_for_tensors;
 pub use config::{InputMode, NetConfig};
 pub use describe_many::{describe_many, open_weights, parse_net_config, preset};
 pub use error::{MisShaped, NetError};

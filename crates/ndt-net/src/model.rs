@@ -14,6 +14,7 @@ use crate::fused::{Init, gemm_fused};
 use crate::layers::{self, BatchNorm, Mode, param};
 use crate::mha::AttentionImpl;
 use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
+use crate::train_ops;
 use crate::{InputMode, NetConfig, NetError};
 
 /// How to run a forward pass.
@@ -412,7 +413,7 @@ impl NdtTransformer {
                 Mode::Train => {
                     let a = drop(&layers::linear(&heads, &ow, Some(&ob))?)?;
                     h = layers::layer_norm(&(h + a)?, &layer.norm1.0, &layer.norm1.1, m)?;
-                    let ff = drop(&layers::linear(&h, &w1, Some(&b1))?.relu()?)?;
+                    let ff = drop(&layers::linear_act(&h, &w1, Some(&b1), true)?)?;
                     let ff = drop(&layers::linear(&ff, &w2, Some(&b2))?)?;
                     h = layers::layer_norm(&(h + ff)?, &layer.norm2.0, &layer.norm2.1, m)?;
                 }
@@ -450,9 +451,7 @@ impl NdtTransformer {
                 let w = flat2(&w.as_detached_tensor())?.broadcast_mul(&s.unsqueeze(1)?)?;
                 gemm_fused(x, &w.t()?, Init::Bias(&t), true)
             }
-            Mode::Train => bn
-                .forward(&layers::linear(x, &param(w, m), None)?, m)?
-                .relu(),
+            Mode::Train => bn.forward_act(&layers::linear(x, &param(w, m), None)?, m, true),
         }
     }
 
@@ -470,25 +469,21 @@ impl NdtTransformer {
             let (w, bias) = (param(w, m), param(bias, m));
             h = match m {
                 Mode::Eval => gemm_fused(&h, &flat2(&w)?.t()?, Init::Bias(&bias), true)?,
-                Mode::Train => layers::linear(&h, &w, Some(&bias))?.relu()?,
+                Mode::Train => layers::linear_act(&h, &w, Some(&bias), true)?,
             };
         }
         // max_n relu(h W^T + b) = relu(max_n(h W^T) + b): bias and ReLU on [B, 1024] only.
         let (w3, b3) = (param(&t.conv[2].0, m), param(&t.conv[2].1, m));
-        let h = match m {
-            Mode::Eval => gemm_fused(&h, &flat2(&w3)?.t()?, Init::Zero, false)?,
-            Mode::Train => layers::linear(&h, &w3, None)?,
+        let pooled = match m {
+            Mode::Eval => gemm_fused(&h, &flat2(&w3)?.t()?, Init::Zero, false)?
+                .reshape((b, n, 1024))?
+                .max(1)?,
+            // One op: the [B*N, 1024] product is never materialised (train_ops::linear_max).
+            Mode::Train => train_ops::linear_max(&h, &flat2(&w3)?, n)?,
         };
-        let mut g = h
-            .reshape((b, n, 1024))?
-            .max(1)?
-            .broadcast_add(&b3)?
-            .relu()?; // [B, 1024]
+        let mut g = train_ops::bias_act(&pooled, &b3, true)?; // [B, 1024]
         for (i, (w, bias)) in t.fc.iter().enumerate() {
-            g = layers::linear(&g, &param(w, m), Some(&param(bias, m)))?;
-            if i < 2 {
-                g = g.relu()?;
-            }
+            g = layers::linear_act(&g, &param(w, m), Some(&param(bias, m)), i < 2)?;
         }
         let eye = Tensor::eye(3, DType::F32, means.device())?.reshape((1, 9))?;
         g.broadcast_add(&eye)?.reshape((b, 3, 3))

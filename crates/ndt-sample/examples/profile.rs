@@ -95,6 +95,7 @@ fn main() {
                 }
             }
         }
+        "checksum" => checksum(),
         "big" => {
             let n: usize = args
                 .get(1)
@@ -115,6 +116,59 @@ fn main() {
             reps(),
         ),
     });
+}
+
+/// FNV-1a of every output bit (cells, seeds, voxel size, counts) on several fixtures and configs,
+/// to check that a speed change keeps the output identical.
+fn checksum() {
+    let kd = SamplerConfig {
+        radius_search: ndt_sample::RadiusSearch::KdTree,
+        ..SamplerConfig::paper()
+    };
+    let mut runs: Vec<(String, Cloud, SamplerConfig)> = Vec::new();
+    for seed in [1, 3, 5, 7] {
+        runs.push((
+            format!("urban {seed}"),
+            fixtures::urban_submap(seed),
+            SamplerConfig::paper(),
+        ));
+    }
+    runs.push(("urban 5 kd".into(), fixtures::urban_submap(5), kd));
+    for seed in 0..3 {
+        runs.push((
+            format!("pnv {seed}"),
+            fixtures::pointnetvlad_cloud(seed),
+            SamplerConfig::pointnetvlad(),
+        ));
+    }
+    runs.push((
+        "big 1M".into(),
+        big_cloud(1_000_000),
+        SamplerConfig::paper(),
+    ));
+    for (name, cloud, config) in &runs {
+        let s = ndt_sample::sample_cells(cloud, config).expect("fixture samples");
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        let mut eat = |v: u64| {
+            for b in v.to_le_bytes() {
+                h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        for c in &s.cells {
+            c.to_row12().iter().for_each(|v| eat(v.to_bits()));
+            eat(u64::from(c.n_points));
+        }
+        s.seeds
+            .iter()
+            .for_each(|p| p.iter().for_each(|v| eat(v.to_bits())));
+        eat(s.voxel_size_m.to_bits());
+        eat(s.n_seeds as u64);
+        eat(s.n_usable as u64);
+        println!(
+            "{name}: {h:016x} (voxel {:.5}, seeds {}, usable {}, passes {})",
+            s.voxel_size_m, s.n_seeds, s.n_usable, s.voxel_iterations
+        );
+    }
 }
 
 /// Repetitions of the urban run: `PROFILE_REPS` (default 50).

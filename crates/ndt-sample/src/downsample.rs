@@ -1,12 +1,15 @@
 //! Step 1 of G: voxel-grid downsampling to about `k * c` seeds, by searching the voxel size.
 //!
 //! Voxel keys are integers relative to the cloud's bounding-box minimum, packed in a `u64`
-//! (21 bits per axis), and counted in a small open-addressing table. A count pass stops as soon as
-//! it exceeds a cap (a few times the target), so a too-fine voxel size costs no more memory or
-//! time than a good one; each pass is `O(points)` with no sort. The search is a safeguarded secant
-//! in `(ln size, ln count)` (the count of a surface-like cloud falls roughly like `size^-2`; the
-//! local exponent is re-estimated from the last two evaluations). The bucket grid of step 2 gives
-//! an exact count at its cell size for free, so the search typically needs 2-3 passes.
+//! (21 bits per axis). A pass numbers the occupied voxels in a dense array over the bounding box
+//! when that is small (a few times the target count), otherwise in an open-addressing table, and
+//! accumulates the voxel sums in the same sweep, so the pass that lands in the window also gives
+//! the seeds ([`VoxelPass`]). A pass stops as soon as it exceeds a cap (a few times the target),
+//! so a too-fine voxel size costs no more memory or time than a good one; each pass is
+//! `O(points)` with no sort. The search is a safeguarded secant in `(ln size, ln count)` (the count
+//! of a surface-like cloud falls roughly like `size^-2`; the local exponent is re-estimated from
+//! the last two evaluations). The bucket grid of step 2 gives exact counts at its cell size and at
+//! twice that for free, so the search typically needs 1-3 passes.
 
 use nalgebra::Point3;
 
@@ -50,7 +53,7 @@ impl Coords {
     }
 
     /// Point `i`.
-    #[inline]
+    #[cfg(test)]
     pub(crate) fn get(&self, i: usize) -> [f64; 3] {
         [self.x[i], self.y[i], self.z[i]]
     }
@@ -66,12 +69,11 @@ pub(crate) struct GridFrame {
 }
 
 impl GridFrame {
-    /// Coordinates of `points` relative to `min`.
-    pub(crate) fn relative(&self, points: &[Point3<f64>]) -> Coords {
-        Coords {
-            x: points.iter().map(|p| p.x - self.min[0]).collect(),
-            y: points.iter().map(|p| p.y - self.min[1]).collect(),
-            z: points.iter().map(|p| p.z - self.min[2]).collect(),
+    /// Coordinates of `points` relative to `min`, into `out` (reusing its memory).
+    pub(crate) fn relative_into(&self, points: &[Point3<f64>], out: &mut Coords) {
+        for (a, v) in [&mut out.x, &mut out.y, &mut out.z].into_iter().enumerate() {
+            v.clear();
+            v.extend(points.iter().map(|p| p[a] - self.min[a]));
         }
     }
 
@@ -123,16 +125,33 @@ pub(crate) struct KeyTable {
 
 const EMPTY: u64 = u64::MAX;
 
+impl Default for KeyTable {
+    fn default() -> Self {
+        Self::for_keys(0)
+    }
+}
+
 impl KeyTable {
     /// A table that holds `n` keys at load factor <= 1/2.
     pub(crate) fn for_keys(n: usize) -> Self {
-        let cap = (2 * n.max(8)).next_power_of_two();
-        Self {
-            keys: vec![EMPTY; cap],
-            shift: 64 - cap.trailing_zeros(),
-            mask: cap - 1,
+        let mut table = Self {
+            keys: Vec::new(),
+            shift: 64,
+            mask: 0,
             len: 0,
-        }
+        };
+        table.reset(n);
+        table
+    }
+
+    /// Empties the table and sizes it for `n` keys at load factor <= 1/2 (reusing its memory).
+    pub(crate) fn reset(&mut self, n: usize) {
+        let cap = (2 * n.max(8)).next_power_of_two();
+        self.keys.clear();
+        self.keys.resize(cap, EMPTY);
+        self.shift = 64 - cap.trailing_zeros();
+        self.mask = cap - 1;
+        self.len = 0;
     }
 
     pub(crate) fn len(&self) -> usize {
@@ -177,105 +196,423 @@ impl KeyTable {
     pub(crate) fn capacity(&self) -> usize {
         self.keys.len()
     }
-
-    /// Key stored in `slot` (or `u64::MAX` if empty).
-    pub(crate) fn key_at(&self, slot: usize) -> u64 {
-        self.keys[slot]
-    }
 }
 
-/// Occupied voxels at `size`, or `cap + 1` as soon as more than `cap` are found. Points in a
-/// spatially coherent order (as the bucket grid leaves them) mostly repeat the previous key, which
-/// skips the table.
-fn count_voxels(rel: &Coords, size: f64, cap: usize) -> usize {
+/// Scratch of step 1, reused across calls: the key table and the per-voxel sums of the last
+/// count pass.
+///
+/// A pass computes every point's voxel key and, in the same sweep, the voxel sums for the
+/// centroids, so the pass whose count lands in the window also gives the seeds. Voxels are
+/// numbered in order of first appearance (`keys`, `sums`); the table maps a key to that number.
+/// Sums are added point by point in input order, the same order and hence the same bits as a
+/// separate centroid pass. Points in a spatially coherent order (as the bucket grid leaves them)
+/// mostly repeat the previous key, which skips the table (the running sums stay in registers).
+#[derive(Default)]
+pub(crate) struct VoxelPass {
+    table: KeyTable,
+    /// Voxel number of the key in each table slot.
+    number_of_slot: Vec<u32>,
+    /// Key of each voxel, by number.
+    keys: Vec<u64>,
+    /// `[sum x, sum y, sum z, n]` of each voxel (relative coordinates), by number.
+    sums: Vec<[f64; 4]>,
+    /// Voxel number of each voxel of the bounding box (dense passes), `u32::MAX` if empty.
+    dense: Vec<u32>,
+    /// Voxel size of the last pass if it completed (its sums are then those of every point).
+    complete: Option<f64>,
+}
+
+impl VoxelPass {
+    /// Occupied voxels at `size`, or `cap + 1` as soon as more than `cap` are found; `extent` is
+    /// the bounding box of `rel` (from 0).
+    fn run(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, cap: usize) -> usize {
+        let inv = 1.0 / size;
+        let dims = extent.map(|e| (e * inv).floor() + 1.0);
+        let volume = dims[0] * dims[1] * dims[2];
+        if volume.is_finite()
+            && volume <= (4 * cap.min(rel.len()) + (1 << 16)) as f64
+            && volume < i32::MAX as f64
+        {
+            let dims = dims.map(|d| d as usize);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU reports AVX2.
+                return unsafe { self.run_dense_avx2(rel, size, cap, dims) };
+            }
+            return self.run_dense(rel, size, cap, dims);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU reports AVX2.
+            return unsafe { self.run_avx2(rel, size, cap) };
+        }
+        self.run_portable(rel, size, cap)
+    }
+
+    /// [`Self::run`] with a dense array of voxel numbers over the `dims` voxels of the bounding
+    /// box instead of the hash table (when that array is small). Same voxels, same numbering,
+    /// same sums: voxel indices are `floor(x / size)` as in [`GridFrame::key`] (no clamp applies
+    /// since `x <= extent`), and each voxel's sums are added point by point in input order.
+    fn run_dense(&mut self, rel: &Coords, size: f64, cap: usize, dims: [usize; 3]) -> usize {
+        let inv = 1.0 / size;
+        self.keys.clear();
+        self.sums.clear();
+        self.complete = None;
+        self.dense.clear();
+        self.dense.resize(dims[0] * dims[1] * dims[2], u32::MAX);
+        let index = |v: f64, a: usize| ((v * inv) as i64).max(0).min(dims[a] as i64 - 1) as usize;
+        for ((&x, &y), &z) in rel.x.iter().zip(&rel.y).zip(&rel.z) {
+            let (ix, iy, iz) = (index(x, 0), index(y, 1), index(z, 2));
+            let slot = &mut self.dense[ix + dims[0] * (iy + dims[1] * iz)];
+            if *slot == u32::MAX {
+                if self.keys.len() >= cap {
+                    return cap + 1;
+                }
+                *slot = self.keys.len() as u32;
+                self.keys.push(pack(ix as u64, iy as u64, iz as u64));
+                self.sums.push([0.0; 4]);
+            }
+            let s = &mut self.sums[*slot as usize];
+            s[0] += x;
+            s[1] += y;
+            s[2] += z;
+            s[3] += 1.0;
+        }
+        self.complete = Some(size);
+        self.keys.len()
+    }
+
+    /// [`Self::run_dense`] with the voxel indices of four points computed at once and each point
+    /// added as one `[x, y, z, 1]` vector: the same indices (truncating `min(v, dims - 1)` then
+    /// `max(0)` equals the scalar clamps for every finite `v`, and the linear index fits `i32`
+    /// because the volume does) and the same four scalar additions per point.
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU reports AVX2.
-        return unsafe { count_voxels_avx2(rel, size, cap) };
-    }
-    count_voxels_portable(rel, size, cap)
-}
-
-/// [`count_voxels`] for any target.
-fn count_voxels_portable(rel: &Coords, size: f64, cap: usize) -> usize {
-    let inv = 1.0 / size;
-    let mut table = KeyTable::for_keys(cap + 1);
-    let mut last = u64::MAX;
-    for ((&x, &y), &z) in rel.x.iter().zip(&rel.y).zip(&rel.z) {
-        let key = GridFrame::key(&[x, y, z], inv);
-        if key == last {
-            continue;
-        }
-        last = key;
-        let (_, new) = table.insert(key);
-        if new && table.len() > cap {
-            return cap + 1;
-        }
-    }
-    table.len()
-}
-
-/// [`count_voxels`] with the keys of four points computed at once (AVX2). The keys equal
-/// [`GridFrame::key`] for every input: clamping to `KEY_MAX` in f64 first (NaN passes through
-/// `min(KEY_MAX, v)` and truncates to `i32::MIN`) and then to 0 in i32 gives the same indices as
-/// the saturating scalar conversion followed by `max(0)` and `min(KEY_MAX)`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn count_voxels_avx2(rel: &Coords, size: f64, cap: usize) -> usize {
-    use std::arch::x86_64::*;
-    let inv = 1.0 / size;
-    let mut table = KeyTable::for_keys(cap + 1);
-    let mut last = u64::MAX;
-    let n = rel.len();
-    assert!(rel.y.len() == n && rel.z.len() == n);
-    let (px, py, pz) = (rel.x.as_ptr(), rel.y.as_ptr(), rel.z.as_ptr());
-    let vinv = _mm256_set1_pd(inv);
-    let vmax = _mm256_set1_pd(KEY_MAX as f64);
-    let zero = _mm_setzero_si128();
-    let index = |p: *const f64| {
-        // SAFETY: the caller passes `p + 4 <= end` of a coordinate array.
-        let v = _mm256_mul_pd(unsafe { _mm256_loadu_pd(p) }, vinv);
-        let i = _mm_max_epi32(_mm256_cvttpd_epi32(_mm256_min_pd(vmax, v)), zero);
-        _mm256_cvtepi32_epi64(i)
-    };
-    let mut keys = [0u64; 4];
-    let chunks = n / 4;
-    for c in 0..chunks {
-        let i = 4 * c;
-        // SAFETY: `i + 4 <= n` for each array.
-        let (ix, iy, iz) = unsafe { (index(px.add(i)), index(py.add(i)), index(pz.add(i))) };
-        let k = _mm256_or_si256(
-            _mm256_or_si256(
-                _mm256_slli_epi64::<{ 2 * KEY_BITS as i32 }>(ix),
-                _mm256_slli_epi64::<{ KEY_BITS as i32 }>(iy),
-            ),
-            iz,
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_dense_avx2(
+        &mut self,
+        rel: &Coords,
+        size: f64,
+        cap: usize,
+        dims: [usize; 3],
+    ) -> usize {
+        use std::arch::x86_64::*;
+        let inv = 1.0 / size;
+        self.keys.clear();
+        self.sums.clear();
+        self.complete = None;
+        self.dense.clear();
+        self.dense.resize(dims[0] * dims[1] * dims[2], u32::MAX);
+        let n = rel.len();
+        assert!(rel.y.len() == n && rel.z.len() == n);
+        let (xs, ys, zs) = (&rel.x[..n], &rel.y[..n], &rel.z[..n]);
+        let vinv = _mm256_set1_pd(inv);
+        let zero = _mm_setzero_si128();
+        let top = dims.map(|d| _mm256_set1_pd((d - 1) as f64));
+        let index = |v: __m256d, a: usize| {
+            let t = _mm256_min_pd(_mm256_mul_pd(v, vinv), top[a]);
+            _mm_max_epi32(_mm256_cvttpd_epi32(t), zero)
+        };
+        let (nx, ny) = (
+            _mm_set1_epi32(dims[0] as i32),
+            _mm_set1_epi32(dims[1] as i32),
         );
-        // SAFETY: `keys` holds four u64.
-        unsafe { _mm256_storeu_si256(keys.as_mut_ptr().cast(), k) };
-        for &key in &keys {
-            if key == last {
+        let one = _mm256_set1_pd(1.0);
+        let mut ids = [0i32; 4];
+        let mut ixyz = [[0i32; 4]; 3];
+        let chunks = n / 4;
+        for c in 0..chunks {
+            let i = 4 * c;
+            // SAFETY: `i + 4 <= n` for each array.
+            let (vx, vy, vz) = unsafe {
+                (
+                    _mm256_loadu_pd(xs.as_ptr().add(i)),
+                    _mm256_loadu_pd(ys.as_ptr().add(i)),
+                    _mm256_loadu_pd(zs.as_ptr().add(i)),
+                )
+            };
+            let (ix, iy, iz) = (index(vx, 0), index(vy, 1), index(vz, 2));
+            let id = _mm_add_epi32(
+                ix,
+                _mm_mullo_epi32(nx, _mm_add_epi32(iy, _mm_mullo_epi32(ny, iz))),
+            );
+            // SAFETY: each array holds four i32.
+            unsafe { _mm_storeu_si128(ids.as_mut_ptr().cast(), id) };
+            // [x, y, z, 1] of each of the four points (4x4 transpose).
+            let xy_lo = _mm256_unpacklo_pd(vx, vy); // x0 y0 x2 y2
+            let xy_hi = _mm256_unpackhi_pd(vx, vy); // x1 y1 x3 y3
+            let z1_lo = _mm256_unpacklo_pd(vz, one); // z0 1 z2 1
+            let z1_hi = _mm256_unpackhi_pd(vz, one); // z1 1 z3 1
+            let pts = [
+                _mm256_permute2f128_pd::<0x20>(xy_lo, z1_lo),
+                _mm256_permute2f128_pd::<0x20>(xy_hi, z1_hi),
+                _mm256_permute2f128_pd::<0x31>(xy_lo, z1_lo),
+                _mm256_permute2f128_pd::<0x31>(xy_hi, z1_hi),
+            ];
+            let mut stored = false;
+            for (l, p) in pts.into_iter().enumerate() {
+                let slot = &mut self.dense[ids[l] as usize];
+                if *slot == u32::MAX {
+                    if self.keys.len() >= cap {
+                        return cap + 1;
+                    }
+                    if !stored {
+                        // SAFETY: each array holds four i32.
+                        unsafe {
+                            _mm_storeu_si128(ixyz[0].as_mut_ptr().cast(), ix);
+                            _mm_storeu_si128(ixyz[1].as_mut_ptr().cast(), iy);
+                            _mm_storeu_si128(ixyz[2].as_mut_ptr().cast(), iz);
+                        }
+                        stored = true;
+                    }
+                    *slot = self.keys.len() as u32;
+                    self.keys.push(pack(
+                        ixyz[0][l] as u64,
+                        ixyz[1][l] as u64,
+                        ixyz[2][l] as u64,
+                    ));
+                    self.sums.push([0.0; 4]);
+                }
+                let s = &mut self.sums[*slot as usize];
+                // SAFETY: `s` is four f64.
+                unsafe {
+                    _mm256_storeu_pd(
+                        s.as_mut_ptr(),
+                        _mm256_add_pd(_mm256_loadu_pd(s.as_ptr()), p),
+                    )
+                };
+            }
+        }
+        let index = |v: f64, a: usize| ((v * inv) as i64).max(0).min(dims[a] as i64 - 1) as usize;
+        for i in 4 * chunks..n {
+            let (x, y, z) = (xs[i], ys[i], zs[i]);
+            let (ix, iy, iz) = (index(x, 0), index(y, 1), index(z, 2));
+            let slot = &mut self.dense[ix + dims[0] * (iy + dims[1] * iz)];
+            if *slot == u32::MAX {
+                if self.keys.len() >= cap {
+                    return cap + 1;
+                }
+                *slot = self.keys.len() as u32;
+                self.keys.push(pack(ix as u64, iy as u64, iz as u64));
+                self.sums.push([0.0; 4]);
+            }
+            let s = &mut self.sums[*slot as usize];
+            s[0] += x;
+            s[1] += y;
+            s[2] += z;
+            s[3] += 1.0;
+        }
+        self.complete = Some(size);
+        self.keys.len()
+    }
+
+    /// Empties the pass; the table starts small (and grows) so that a pass costs memory in
+    /// proportion to the voxels it finds.
+    fn start(&mut self, n_points: usize, cap: usize) {
+        self.table.reset(cap.min(n_points).min(4096));
+        self.number_of_slot.clear();
+        self.number_of_slot.resize(self.table.capacity(), 0);
+        self.keys.clear();
+        self.sums.clear();
+        self.complete = None;
+    }
+
+    /// Voxel number of `key`, adding it if new; `None` once more than `cap` voxels are found.
+    #[inline]
+    fn number(&mut self, key: u64, cap: usize) -> Option<usize> {
+        let (slot, new) = self.table.insert(key);
+        if !new {
+            return Some(self.number_of_slot[slot] as usize);
+        }
+        let number = self.keys.len();
+        if number >= cap {
+            return None;
+        }
+        self.number_of_slot[slot] = number as u32;
+        self.keys.push(key);
+        self.sums.push([0.0; 4]);
+        if 2 * self.table.len() > self.table.capacity() {
+            self.grow();
+        }
+        Some(number)
+    }
+
+    /// Doubles the table and re-inserts the keys in voxel-number order (deterministic).
+    #[cold]
+    fn grow(&mut self) {
+        self.table.reset(2 * self.table.capacity());
+        self.number_of_slot.clear();
+        self.number_of_slot.resize(self.table.capacity(), 0);
+        for (number, &key) in self.keys.iter().enumerate() {
+            let (slot, _) = self.table.insert(key);
+            self.number_of_slot[slot] = number as u32;
+        }
+    }
+
+    /// The hash-table pass: AVX2 keys where the CPU has them.
+    #[cfg(test)]
+    fn run_avx2_or_portable(&mut self, rel: &Coords, size: f64, cap: usize) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU reports AVX2.
+            return unsafe { self.run_avx2(rel, size, cap) };
+        }
+        self.run_portable(rel, size, cap)
+    }
+
+    /// [`Self::run`] for any target.
+    fn run_portable(&mut self, rel: &Coords, size: f64, cap: usize) -> usize {
+        let inv = 1.0 / size;
+        self.start(rel.len(), cap);
+        let mut last = u64::MAX;
+        let mut current = usize::MAX;
+        let mut acc = [0.0f64; 4];
+        for ((&x, &y), &z) in rel.x.iter().zip(&rel.y).zip(&rel.z) {
+            let key = GridFrame::key(&[x, y, z], inv);
+            if key != last {
+                if current != usize::MAX {
+                    self.sums[current] = acc;
+                }
+                last = key;
+                let Some(number) = self.number(key, cap) else {
+                    return cap + 1;
+                };
+                current = number;
+                acc = self.sums[current];
+            }
+            acc[0] += x;
+            acc[1] += y;
+            acc[2] += z;
+            acc[3] += 1.0;
+        }
+        if current != usize::MAX {
+            self.sums[current] = acc;
+        }
+        self.complete = Some(size);
+        self.keys.len()
+    }
+
+    /// [`Self::run`] with the keys of four points computed at once (AVX2). The keys equal
+    /// [`GridFrame::key`] for every input: clamping to `KEY_MAX` in f64 first (NaN passes through
+    /// `min(KEY_MAX, v)` and truncates to `i32::MIN`) and then to 0 in i32 gives the same indices
+    /// as the saturating scalar conversion followed by `max(0)` and `min(KEY_MAX)`. The sums are
+    /// the portable ones (same scalar additions in the same order).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&mut self, rel: &Coords, size: f64, cap: usize) -> usize {
+        use std::arch::x86_64::*;
+        let inv = 1.0 / size;
+        self.start(rel.len(), cap);
+        let n = rel.len();
+        assert!(rel.y.len() == n && rel.z.len() == n);
+        let (xs, ys, zs) = (&rel.x[..n], &rel.y[..n], &rel.z[..n]);
+        let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
+        let vinv = _mm256_set1_pd(inv);
+        let vmax = _mm256_set1_pd(KEY_MAX as f64);
+        let zero = _mm_setzero_si128();
+        let index = |p: *const f64| {
+            // SAFETY: the caller passes `p + 4 <= end` of a coordinate array.
+            let v = _mm256_mul_pd(unsafe { _mm256_loadu_pd(p) }, vinv);
+            let i = _mm_max_epi32(_mm256_cvttpd_epi32(_mm256_min_pd(vmax, v)), zero);
+            _mm256_cvtepi32_epi64(i)
+        };
+        let mut keys = [0u64; 4];
+        let mut last = u64::MAX;
+        let mut current = usize::MAX;
+        let mut acc = [0.0f64; 4];
+        let chunks = n / 4;
+        for c in 0..chunks {
+            let i = 4 * c;
+            // SAFETY: `i + 4 <= n` for each array.
+            let (ix, iy, iz) = unsafe { (index(px.add(i)), index(py.add(i)), index(pz.add(i))) };
+            let k = _mm256_or_si256(
+                _mm256_or_si256(
+                    _mm256_slli_epi64::<{ 2 * KEY_BITS as i32 }>(ix),
+                    _mm256_slli_epi64::<{ KEY_BITS as i32 }>(iy),
+                ),
+                iz,
+            );
+            let same = _mm256_movemask_pd(_mm256_castsi256_pd(_mm256_cmpeq_epi64(
+                k,
+                _mm256_set1_epi64x(last as i64),
+            )));
+            if same == 0b1111 {
+                // The common case: all four in the current voxel. The same scalar additions
+                // in the same order as one point at a time; `n` counts exactly in f64.
+                for l in i..i + 4 {
+                    acc[0] += xs[l];
+                    acc[1] += ys[l];
+                    acc[2] += zs[l];
+                }
+                acc[3] += 4.0;
                 continue;
             }
-            last = key;
-            let (_, new) = table.insert(key);
-            if new && table.len() > cap {
-                return cap + 1;
+            // SAFETY: `keys` holds four u64.
+            unsafe { _mm256_storeu_si256(keys.as_mut_ptr().cast(), k) };
+            for (l, &key) in keys.iter().enumerate() {
+                if key != last {
+                    if current != usize::MAX {
+                        self.sums[current] = acc;
+                    }
+                    last = key;
+                    let Some(number) = self.number(key, cap) else {
+                        return cap + 1;
+                    };
+                    current = number;
+                    acc = self.sums[current];
+                }
+                acc[0] += xs[i + l];
+                acc[1] += ys[i + l];
+                acc[2] += zs[i + l];
+                acc[3] += 1.0;
             }
         }
-    }
-    for i in 4 * chunks..n {
-        let key = GridFrame::key(&rel.get(i), inv);
-        if key == last {
-            continue;
+        for i in 4 * chunks..n {
+            let key = GridFrame::key(&[xs[i], ys[i], zs[i]], inv);
+            if key != last {
+                if current != usize::MAX {
+                    self.sums[current] = acc;
+                }
+                last = key;
+                let Some(number) = self.number(key, cap) else {
+                    return cap + 1;
+                };
+                current = number;
+                acc = self.sums[current];
+            }
+            acc[0] += xs[i];
+            acc[1] += ys[i];
+            acc[2] += zs[i];
+            acc[3] += 1.0;
         }
-        last = key;
-        let (_, new) = table.insert(key);
-        if new && table.len() > cap {
-            return cap + 1;
+        if current != usize::MAX {
+            self.sums[current] = acc;
         }
+        self.complete = Some(size);
+        self.keys.len()
     }
-    table.len()
+
+    /// Centroids (absolute) and keys of the voxels of the last complete pass, sorted by key.
+    fn centroids(&self, frame: &GridFrame) -> (Vec<Point3<f64>>, Vec<u64>) {
+        let mut order: Vec<(u64, u32)> = self
+            .keys
+            .iter()
+            .enumerate()
+            .map(|(number, &k)| (k, number as u32))
+            .collect();
+        order.sort_unstable_by_key(|&(k, _)| k);
+        order
+            .into_iter()
+            .map(|(k, number)| {
+                let s = self.sums[number as usize];
+                let c = Point3::new(
+                    frame.min[0] + s[0] / s[3],
+                    frame.min[1] + s[1] / s[3],
+                    frame.min[2] + s[2] / s[3],
+                );
+                (c, k)
+            })
+            .unzip()
+    }
 }
 
 /// The seeds of step 1.
@@ -307,17 +644,19 @@ pub(crate) struct NotEnoughVoxels {
 ///
 /// If the window cannot be hit (the count jumps over it, or the cloud has too few distinct
 /// voxels), the evaluated size whose count is closest to `target` among counts `>= at_least` is
-/// taken; if no count reaches `at_least`, [`NotEnoughVoxels`]. `first` is the first size to try,
-/// with its exact count when the caller already has it (the bucket grid's occupied cells, same
-/// anchor), which then costs no pass.
+/// taken; if no count reaches `at_least`, [`NotEnoughVoxels`]. `known` are the first sizes to
+/// evaluate, each with its exact count when the caller already has it (the bucket grid's occupied
+/// cells at its cell size and at twice that, same anchor), which then costs no pass.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn downsample(
+    pass: &mut VoxelPass,
     rel: &Coords,
     frame: &GridFrame,
     target: f64,
     tolerance: f64,
     at_least: usize,
     max_iterations: usize,
-    first: Option<(f64, Option<usize>)>,
+    known: &[(f64, Option<usize>)],
 ) -> Result<Seeds, NotEnoughVoxels> {
     let lo = (target * (1.0 - tolerance)).ceil().max(1.0) as usize;
     let hi = ((target * (1.0 + tolerance)).floor() as usize).max(lo);
@@ -336,22 +675,29 @@ pub(crate) fn downsample(
     let mut seen: Vec<(f64, usize)> = Vec::new();
     let mut chosen = None;
     let mut iterations = 0;
-    let mut pending = None;
-    if let Some((fs, fc)) = first.filter(|&(fs, _)| fs.is_finite() && fs >= s_min && fs <= s_max) {
-        s = fs;
-        // A known count is reported like a capped pass would report it.
-        pending = fc.map(|c| (fs, c.min(cap + 1)));
-    }
+    // Sizes to evaluate first, popped from the end.
+    let mut pending: Vec<(f64, Option<usize>)> = known
+        .iter()
+        .rev()
+        .filter(|&&(ks, _)| ks.is_finite() && ks >= s_min && ks <= s_max)
+        .copied()
+        .collect();
     let mut last_slope = 2.0;
     while iterations < max_iterations {
-        let c = match pending.take() {
-            Some((ks, kc)) => {
+        let c = match pending.pop() {
+            // A known count is reported like a capped pass would report it.
+            Some((ks, Some(kc))) => {
                 s = ks;
-                kc
+                kc.min(cap + 1)
+            }
+            Some((ks, None)) => {
+                s = ks;
+                iterations += 1;
+                pass.run(rel, &frame.extent, s, cap)
             }
             None => {
                 iterations += 1;
-                count_voxels(rel, s, cap)
+                pass.run(rel, &frame.extent, s, cap)
             }
         };
         // Local exponent of count ~ size^-slope from the previous evaluation (uncapped only).
@@ -399,7 +745,7 @@ pub(crate) fn downsample(
                 (s * ratio).clamp(s_min, s_max)
             }
         };
-        if next == s {
+        if next == s && pending.is_empty() {
             break;
         }
         s = next;
@@ -438,12 +784,10 @@ pub(crate) fn downsample(
             }
         }
     };
-    let known = seen
-        .iter()
-        .find(|&&(s, c)| s == voxel_size && c <= cap)
-        .map(|&(_, c)| c);
-    let n = known.unwrap_or_else(|| count_voxels(rel, voxel_size, rel.len()));
-    let (centroids, keys) = voxel_centroids(rel, frame, voxel_size, n);
+    if pass.complete != Some(voxel_size) {
+        pass.run(rel, &frame.extent, voxel_size, rel.len());
+    }
+    let (centroids, keys) = pass.centroids(frame);
     Ok(Seeds {
         centroids,
         keys,
@@ -451,42 +795,6 @@ pub(crate) fn downsample(
         iterations,
         in_window: chosen.is_some(),
     })
-}
-
-/// Centroids of the `n` occupied voxels at `size`, sorted by packed key.
-fn voxel_centroids(
-    rel: &Coords,
-    frame: &GridFrame,
-    size: f64,
-    n: usize,
-) -> (Vec<Point3<f64>>, Vec<u64>) {
-    let inv = 1.0 / size;
-    let mut table = KeyTable::for_keys(n);
-    // Sums relative to the bounding-box minimum keep the centroid accurate far from the origin.
-    let mut sums = vec![[0.0f64; 4]; table.capacity()];
-    for i in 0..rel.len() {
-        let p = rel.get(i);
-        let (slot, _) = table.insert(GridFrame::key(&p, inv));
-        let s = &mut sums[slot];
-        s[0] += p[0];
-        s[1] += p[1];
-        s[2] += p[2];
-        s[3] += 1.0;
-    }
-    let mut out: Vec<(u64, Point3<f64>)> = (0..table.capacity())
-        .filter(|&slot| table.key_at(slot) != EMPTY)
-        .map(|slot| {
-            let s = sums[slot];
-            let c = Point3::new(
-                frame.min[0] + s[0] / s[3],
-                frame.min[1] + s[1] / s[3],
-                frame.min[2] + s[2] / s[3],
-            );
-            (table.key_at(slot), c)
-        })
-        .collect();
-    out.sort_unstable_by_key(|&(k, _)| k);
-    out.into_iter().map(|(k, c)| (c, k)).unzip()
 }
 
 #[cfg(test)]
@@ -497,7 +805,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn avx2_voxel_count_equals_portable() {
+    fn avx2_voxel_pass_equals_portable() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         // Mostly a spatially coherent walk (repeated keys), some wild values (negative, beyond
         // KEY_MAX voxels) that exercise the clamps; lengths not a multiple of four.
@@ -516,6 +824,11 @@ mod tests {
             rel.y.push(q[1]);
             rel.z.push(q[2]);
         }
+        let frame = GridFrame {
+            min: [0.0; 3],
+            extent: [1.0; 3],
+        };
+        let (mut a, mut b) = (VoxelPass::default(), VoxelPass::default());
         for size in [0.01, 0.05, 0.2, 1.0] {
             for cap in [50, 100_000] {
                 let n = rel.len() - (cap % 3);
@@ -524,13 +837,118 @@ mod tests {
                     y: rel.y[..n].to_vec(),
                     z: rel.z[..n].to_vec(),
                 };
+                let count = a.run_avx2_or_portable(&part, size, cap);
                 assert_eq!(
-                    count_voxels(&part, size, cap),
-                    count_voxels_portable(&part, size, cap),
+                    count,
+                    b.run_portable(&part, size, cap),
                     "size {size} cap {cap}"
                 );
+                assert_eq!(a.complete, b.complete);
+                if a.complete.is_some() {
+                    let bits = |(c, k): (Vec<Point3<f64>>, Vec<u64>)| {
+                        let mut v = k;
+                        v.extend(c.iter().flat_map(|p| p.iter().map(|x| x.to_bits())));
+                        v
+                    };
+                    assert_eq!(bits(a.centroids(&frame)), bits(b.centroids(&frame)));
+                }
             }
         }
-        assert!(count_voxels_portable(&rel, 0.01, 100_000) > 1000);
+        assert!(b.run_portable(&rel, 0.01, 100_000) > 1000);
+    }
+
+    #[test]
+    fn dense_pass_equals_hashed_pass() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut rel = Coords::default();
+        let mut p = [1.0f64; 3];
+        for _ in 0..30_001 {
+            for v in &mut p {
+                *v = (*v + rng.random_range(-0.05..0.05)).clamp(0.0, 4.0);
+            }
+            rel.x.push(p[0]);
+            rel.y.push(p[1]);
+            rel.z.push(p[2]);
+        }
+        // The exact bounding box, as the sampler's frame gives it.
+        let extent = [0, 1, 2].map(|a| {
+            let v = [&rel.x, &rel.y, &rel.z][a];
+            v.iter().copied().fold(0.0, f64::max)
+        });
+        let frame = GridFrame {
+            min: [0.0; 3],
+            extent,
+        };
+        let (mut dense, mut hashed) = (VoxelPass::default(), VoxelPass::default());
+        for size in [0.013, 0.05, 0.2, 0.7] {
+            for cap in [100, 1_000_000] {
+                let dims = extent.map(|e| ((e / size).floor() + 1.0) as usize);
+                let count = dense.run_dense(&rel, size, cap, dims);
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    let mut simd = VoxelPass::default();
+                    // SAFETY: the CPU reports AVX2.
+                    assert_eq!(count, unsafe { simd.run_dense_avx2(&rel, size, cap, dims) });
+                    assert_eq!((&simd.keys, simd.complete), (&dense.keys, dense.complete));
+                    let bits = |v: &[[f64; 4]]| {
+                        v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()
+                    };
+                    assert_eq!(bits(&simd.sums), bits(&dense.sums));
+                }
+                assert_eq!(
+                    count,
+                    hashed.run_avx2_or_portable(&rel, size, cap),
+                    "size {size}"
+                );
+                assert_eq!(dense.complete, hashed.complete);
+                if dense.complete.is_some() {
+                    let (ca, ka) = dense.centroids(&frame);
+                    let (cb, kb) = hashed.centroids(&frame);
+                    assert_eq!(ka, kb);
+                    assert!(ca.iter().zip(&cb).all(|(a, b)| {
+                        a.coords
+                            .iter()
+                            .zip(b.coords.iter())
+                            .all(|(x, y)| x.to_bits() == y.to_bits())
+                    }));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pass_sums_equal_a_plain_grouping() {
+        // The centroid of every voxel equals the mean of its points (plain BTreeMap grouping).
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut rel = Coords::default();
+        for _ in 0..20_000 {
+            rel.x.push(rng.random_range(0.0..10.0));
+            rel.y.push(rng.random_range(0.0..10.0));
+            rel.z.push(rng.random_range(0.0..1.0));
+        }
+        let frame = GridFrame {
+            min: [1.0, 2.0, 3.0],
+            extent: [10.0, 10.0, 1.0],
+        };
+        let mut pass = VoxelPass::default();
+        let n = pass.run(&rel, &frame.extent, 0.3, rel.len());
+        let (centroids, keys) = pass.centroids(&frame);
+        let mut groups = std::collections::BTreeMap::<u64, (f64, f64, f64, f64)>::new();
+        for i in 0..rel.len() {
+            let g = groups
+                .entry(GridFrame::key(&rel.get(i), 1.0 / 0.3))
+                .or_default();
+            g.0 += rel.x[i];
+            g.1 += rel.y[i];
+            g.2 += rel.z[i];
+            g.3 += 1.0;
+        }
+        assert_eq!(n, groups.len());
+        assert_eq!(keys, groups.keys().copied().collect::<Vec<_>>());
+        for (c, g) in centroids.iter().zip(groups.values()) {
+            assert_eq!(c.x, 1.0 + g.0 / g.3);
+            assert_eq!(c.y, 2.0 + g.1 / g.3);
+            assert_eq!(c.z, 3.0 + g.2 / g.3);
+        }
     }
 }

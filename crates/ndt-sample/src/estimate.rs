@@ -20,7 +20,7 @@ pub(crate) type PointTree = ImmutableKdTree<f64, u32, 3, 32>;
 /// The radius search structure of one cloud, built once.
 pub(crate) enum Searcher<'a> {
     /// Bucket grid over coordinates relative to `min`.
-    Grid { grid: PointGrid, min: [f64; 3] },
+    Grid { grid: &'a PointGrid, min: [f64; 3] },
     /// KD-tree over the original points.
     Tree {
         tree: PointTree,
@@ -64,24 +64,23 @@ impl<'a> Searcher<'a> {
 /// Seeds per rayon task: small enough to balance, large enough to amortise the task.
 const SEEDS_PER_TASK: usize = 128;
 
-/// For each seed, the cell of the original points within `radius`, or `None` below `min_points`.
-/// Output order = seed order.
+/// For each seed, the cell of the original points within `radius`, or `None` below `min_points`,
+/// into `out` (cleared first). Output order = seed order.
 pub(crate) fn estimate_cells(
     searcher: &Searcher<'_>,
     seeds: &[Point3<f64>],
     radius: f64,
     min_points: usize,
-) -> Vec<Option<NdtCell>> {
-    seeds
-        .par_iter()
-        .with_min_len(SEEDS_PER_TASK)
-        .map(|seed| {
-            let acc = searcher.moments(seed, radius);
-            if (acc.len() as usize) < min_points {
-                None
-            } else {
-                acc.cell()
-            }
-        })
-        .collect()
+    out: &mut Vec<Option<NdtCell>>,
+) {
+    out.clear();
+    let cells = seeds.par_iter().with_min_len(SEEDS_PER_TASK).map(|seed| {
+        let acc = searcher.moments(seed, radius);
+        if (acc.len() as usize) < min_points {
+            None
+        } else {
+            acc.cell()
+        }
+    });
+    out.par_extend(cells);
 }

@@ -25,6 +25,8 @@ pub(crate) struct PointGrid {
     starts: Vec<u32>,
     /// Coordinates relative to the frame minimum, sorted by cell id.
     pub rel: Coords,
+    /// Scratch: the cell id of every point in input order.
+    ids: Vec<u32>,
     /// Number of non-empty cells.
     pub occupied: usize,
     /// Whether the CPU has AVX2 (the radius query then runs a 256-bit compilation of the same
@@ -67,66 +69,126 @@ impl LaneSums {
 }
 
 impl PointGrid {
+    /// An empty grid whose buffers [`Self::rebuild`] fills (and reuses on later calls).
+    pub(crate) fn empty() -> Self {
+        Self {
+            cell: 1.0,
+            inv: 1.0,
+            dims: [1; 3],
+            starts: vec![0, 0],
+            rel: Coords::default(),
+            ids: Vec::new(),
+            occupied: 0,
+            avx2: has_avx2(),
+        }
+    }
+
     /// Buckets `points` (made relative to `frame.min`) in cells of edge `cell`; `None` if the
     /// dense index would be too large or the cloud has `u32::MAX` points or more.
+    #[cfg(test)]
     pub(crate) fn build(points: &[Point3<f64>], frame: &GridFrame, cell: f64) -> Option<Self> {
+        let mut grid = Self::empty();
+        grid.rebuild(points, frame, cell).then_some(grid)
+    }
+
+    /// Buckets `points` into this grid's buffers (no allocation once they are large enough);
+    /// `false` (and the grid unusable) if the dense index would be too large.
+    pub(crate) fn rebuild(&mut self, points: &[Point3<f64>], frame: &GridFrame, cell: f64) -> bool {
         let inv = 1.0 / cell;
         let mut dims = [0usize; 3];
         for (dim, extent) in dims.iter_mut().zip(frame.extent) {
             let d = (extent * inv).floor() + 1.0;
             if !(d.is_finite() && d < 1e12) {
-                return None;
+                return false;
             }
             *dim = d as usize;
         }
         let n = points.len();
-        let n_cells = dims[0].checked_mul(dims[1])?.checked_mul(dims[2])?;
+        let Some(n_cells) = dims[0]
+            .checked_mul(dims[1])
+            .and_then(|v| v.checked_mul(dims[2]))
+        else {
+            return false;
+        };
         if n_cells > MAX_CELLS_PER_POINT * n + (1 << 20) || n >= u32::MAX as usize {
-            return None;
+            return false;
         }
         let m = frame.min;
+        self.ids.clear();
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 && n_cells < i32::MAX as usize {
+            // SAFETY: `avx2` is only set when the running CPU reports AVX2.
+            unsafe { cell_ids_avx2(points, &m, inv, dims, &mut self.ids) };
+        }
         let index = |v: f64, a: usize| floor_index(v * inv).min(dims[a] - 1);
-        let ids: Vec<u32> = points
-            .iter()
-            .map(|p| {
-                let (x, y, z) = (p.x - m[0], p.y - m[1], p.z - m[2]);
-                (index(x, 0) + dims[0] * (index(y, 1) + dims[1] * index(z, 2))) as u32
-            })
-            .collect();
-        let mut starts = vec![0u32; n_cells + 1];
+        let done = self.ids.len();
+        self.ids.extend(points[done..].iter().map(|p| {
+            let (x, y, z) = (p.x - m[0], p.y - m[1], p.z - m[2]);
+            (index(x, 0) + dims[0] * (index(y, 1) + dims[1] * index(z, 2))) as u32
+        }));
+        // Counts of cell `id` at `starts[id + 2]`; after the prefix sum `starts[id + 1]` is the
+        // first slot of cell `id`, which the scatter advances to its end, i.e. to the first slot
+        // of cell `id + 1`: then `starts[id]..starts[id + 1]` are the points of cell `id`.
+        let starts = &mut self.starts;
+        starts.clear();
+        starts.resize(n_cells + 2, 0);
         let mut occupied = 0;
-        for &id in &ids {
-            let c = &mut starts[id as usize + 1];
+        for &id in &self.ids {
+            let c = &mut starts[id as usize + 2];
             occupied += usize::from(*c == 0);
             *c += 1;
         }
-        for i in 0..n_cells {
-            starts[i + 1] += starts[i];
+        for i in 2..n_cells + 2 {
+            starts[i] += starts[i - 1];
         }
-        let mut fill = starts.clone();
-        let mut sorted = Coords {
-            x: vec![0.0; n],
-            y: vec![0.0; n],
-            z: vec![0.0; n],
-        };
-        for (p, &id) in points.iter().zip(&ids) {
-            let slot = &mut fill[id as usize];
+        let rel = &mut self.rel;
+        for v in [&mut rel.x, &mut rel.y, &mut rel.z] {
+            v.clear();
+            v.resize(n, 0.0);
+        }
+        for (p, &id) in points.iter().zip(&self.ids) {
+            let slot = &mut starts[id as usize + 1];
             let j = *slot as usize;
             // Same subtraction as for the ids, so a point's cell and coordinates agree.
-            sorted.x[j] = p.x - m[0];
-            sorted.y[j] = p.y - m[1];
-            sorted.z[j] = p.z - m[2];
+            rel.x[j] = p.x - m[0];
+            rel.y[j] = p.y - m[1];
+            rel.z[j] = p.z - m[2];
             *slot += 1;
         }
-        Some(Self {
-            cell,
-            inv,
-            dims,
-            starts,
-            rel: sorted,
-            occupied,
-            avx2: has_avx2(),
-        })
+        starts.truncate(n_cells + 1);
+        self.cell = cell;
+        self.inv = inv;
+        self.dims = dims;
+        self.occupied = occupied;
+        true
+    }
+
+    /// Occupied cells of the grid with cells twice as large (same anchor): exactly the
+    /// occupied voxels of size `2 * cell_size()` (`floor(x / 2c) = floor(floor(x / c) / 2)`, and
+    /// `x * (1 / 2c)` is exactly half of `x * (1 / c)` in floating point, the factor being a power
+    /// of two).
+    pub(crate) fn occupied_double(&self) -> usize {
+        let [nx, ny, nz] = self.dims;
+        let (cx, cy) = (nx.div_ceil(2), ny.div_ceil(2));
+        let mut seen = vec![false; cx * cy * nz.div_ceil(2)];
+        let mut count = 0;
+        for iz in 0..nz {
+            for iy in 0..ny {
+                let base = nx * (iy + ny * iz);
+                if self.starts[base] == self.starts[base + nx] {
+                    continue; // empty row
+                }
+                let coarse_row = cx * ((iy / 2) + cy * (iz / 2));
+                for ix in 0..nx {
+                    if self.starts[base + ix] < self.starts[base + ix + 1] {
+                        let flag = &mut seen[coarse_row + ix / 2];
+                        count += usize::from(!*flag);
+                        *flag = true;
+                    }
+                }
+            }
+        }
+        count
     }
 
     /// Edge of a cell.
@@ -340,6 +402,54 @@ impl PointGrid {
     }
 }
 
+/// The cell ids of the points in whole groups of four (the caller does the rest), appended to
+/// `ids`: the scalar arithmetic of [`PointGrid::rebuild`] four lanes at a time (same subtraction
+/// and product; truncating `min(v, dims - 1)` then `max(0)` equals `floor_index(v).min(dims - 1)`
+/// for every finite `v`; the linear id fits `i32` because the cell count does).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn cell_ids_avx2(
+    points: &[Point3<f64>],
+    min: &[f64; 3],
+    inv: f64,
+    dims: [usize; 3],
+    ids: &mut Vec<u32>,
+) {
+    use std::arch::x86_64::*;
+    let chunks = points.len() / 4;
+    ids.reserve(4 * chunks);
+    let base: *const f64 = points.as_ptr().cast();
+    // Point3<f64> is three contiguous f64 (nalgebra's repr(C) storage).
+    const _: () = assert!(std::mem::size_of::<Point3<f64>>() == 24);
+    let lanes = _mm256_set_epi64x(9, 6, 3, 0);
+    let vinv = _mm256_set1_pd(inv);
+    let zero = _mm_setzero_si128();
+    let (nx, ny) = (
+        _mm_set1_epi32(dims[0] as i32),
+        _mm_set1_epi32(dims[1] as i32),
+    );
+    let axis = |p: *const f64, a: usize| {
+        // SAFETY: the caller passes a chunk start with four whole points behind it.
+        let v = unsafe { _mm256_i64gather_pd::<8>(p.add(a), lanes) };
+        let v = _mm256_sub_pd(v, _mm256_set1_pd(min[a]));
+        let t = _mm256_min_pd(_mm256_mul_pd(v, vinv), _mm256_set1_pd((dims[a] - 1) as f64));
+        _mm_max_epi32(_mm256_cvttpd_epi32(t), zero)
+    };
+    let mut out = [0u32; 4];
+    for c in 0..chunks {
+        // SAFETY: chunk `c` covers points `4c..4c + 4`, all inside the slice.
+        let p = unsafe { base.add(12 * c) };
+        let (ix, iy, iz) = (axis(p, 0), axis(p, 1), axis(p, 2));
+        let id = _mm_add_epi32(
+            ix,
+            _mm_mullo_epi32(nx, _mm_add_epi32(iy, _mm_mullo_epi32(ny, iz))),
+        );
+        // SAFETY: `out` holds four u32.
+        unsafe { _mm_storeu_si128(out.as_mut_ptr().cast(), id) };
+        ids.extend_from_slice(&out);
+    }
+}
+
 /// `v as usize` (truncation, negatives and NaN to 0) by way of one signed conversion
 /// instruction: x86-64 has no f64 -> u64 conversion before AVX-512, so `as usize` is a branchy
 /// sequence. Equal to `v as usize` wherever the result is later clamped below `2^63`.
@@ -395,6 +505,25 @@ mod tests {
         let mut v = vec![n];
         v.extend(m.iter().chain(&ss).map(|x| x.to_bits()));
         v
+    }
+
+    #[test]
+    fn avx2_cell_ids_equal_scalar_ids() {
+        let mut points = cloud(10_003);
+        points.push(Point3::new(-0.3, 9.0, 7.0)); // beyond the frame: clamped like the scalar
+        let frame = GridFrame::of(&points[..10_003]);
+        let grid = PointGrid::build(&points, &frame, 0.4).expect("small grid");
+        let m = frame.min;
+        let index = |v: f64, a: usize| floor_index(v * grid.inv).min(grid.dims[a] - 1);
+        let scalar: Vec<u32> = points
+            .iter()
+            .map(|p| {
+                let (x, y, z) = (p.x - m[0], p.y - m[1], p.z - m[2]);
+                let [nx, ny, _] = grid.dims;
+                (index(x, 0) + nx * (index(y, 1) + ny * index(z, 2))) as u32
+            })
+            .collect();
+        assert_eq!(grid.ids, scalar);
     }
 
     #[test]

@@ -35,4 +35,4 @@ mod sampler;
 
 pub use config::{RadiusSearch, SamplerConfig};
 pub use error::SampleError;
-pub use sampler::{Sampled, StageTimes, sample_cells, sample_cells_timed, sample_many};
+pub use sampler::{Sampled, Sampler, StageTimes, sample_cells, sample_cells_timed, sample_many};

@@ -29,38 +29,68 @@ use crate::downsample::{KEY_MAX, KeyTable, pack, unpack};
 const FALLBACK_NEIGHBOURS: usize = 8;
 
 /// Candidate pairs in compressed sparse rows: `neighbours[offsets[i]..offsets[i + 1]]` with KL.
+#[derive(Default)]
 struct Candidates {
     offsets: Vec<usize>,
     neighbours: Vec<(u32, f64)>,
 }
 
 impl Candidates {
+    #[cfg(test)]
     fn from_edges(n: usize, edges: &[(u32, u32, f64)]) -> Self {
-        let mut offsets = vec![0usize; n + 1];
+        let mut c = Self::default();
+        c.fill(n, edges);
+        c
+    }
+
+    /// Rebuilds the rows from `edges` (each row in edge order), reusing the buffers.
+    fn fill(&mut self, n: usize, edges: &[(u32, u32, f64)]) {
+        // Counts of row `i` at `offsets[i + 2]`; after the prefix sum `offsets[i + 1]` is the
+        // start of row `i`, which the scatter advances to its end (= the start of row `i + 1`).
+        let offsets = &mut self.offsets;
+        offsets.clear();
+        offsets.resize(n + 2, 0);
         for &(i, j, _) in edges {
-            offsets[i as usize + 1] += 1;
-            offsets[j as usize + 1] += 1;
+            offsets[i as usize + 2] += 1;
+            offsets[j as usize + 2] += 1;
         }
-        for i in 0..n {
-            offsets[i + 1] += offsets[i];
+        for i in 2..n + 2 {
+            offsets[i] += offsets[i - 1];
         }
-        let mut fill = offsets.clone();
-        let mut neighbours = vec![(0u32, 0.0f64); offsets[n]];
+        self.neighbours.clear();
+        self.neighbours.resize(2 * edges.len(), (0u32, 0.0f64));
         for &(i, j, kl) in edges {
-            neighbours[fill[i as usize]] = (j, kl);
-            fill[i as usize] += 1;
-            neighbours[fill[j as usize]] = (i, kl);
-            fill[j as usize] += 1;
+            let slot = &mut offsets[i as usize + 1];
+            self.neighbours[*slot] = (j, kl);
+            *slot += 1;
+            let slot = &mut offsets[j as usize + 1];
+            self.neighbours[*slot] = (i, kl);
+            *slot += 1;
         }
-        Self {
-            offsets,
-            neighbours,
-        }
+        offsets.truncate(n + 1);
     }
 
     fn of(&self, i: usize) -> &[(u32, f64)] {
         &self.neighbours[self.offsets[i]..self.offsets[i + 1]]
     }
+}
+
+/// Buffers of step 3, reused across calls.
+#[derive(Default)]
+pub(crate) struct PruneScratch {
+    dense: Vec<u32>,
+    edges: Vec<(u32, u32, f64)>,
+    cands: Candidates,
+    greedy: GreedyScratch,
+    alive: Vec<bool>,
+}
+
+/// Buffers of [`greedy`].
+#[derive(Default)]
+struct GreedyScratch {
+    version: Vec<u32>,
+    best: Vec<Option<PairKey>>,
+    heap: BinaryHeap<Reverse<(PairKey, u32, u32)>>,
 }
 
 /// Pair key ordered by (kl, lower index, higher index); kl >= 0 so its bits order like the value.
@@ -84,7 +114,8 @@ enum VoxelIndex {
 }
 
 impl VoxelIndex {
-    fn new(keys: &[u64]) -> Self {
+    /// The index of `keys`; the dense form takes its array from `buf` (see [`Self::into_buffer`]).
+    fn new(keys: &[u64], mut buf: Vec<u32>) -> Self {
         let mut min = [u64::MAX; 3];
         let mut max = [0u64; 3];
         for &k in keys {
@@ -114,13 +145,23 @@ impl VoxelIndex {
                 index_of_slot,
             };
         }
-        let mut index = vec![u32::MAX; volume.unwrap_or(0) as usize];
+        buf.clear();
+        buf.resize(volume.unwrap_or(0) as usize, u32::MAX);
+        let mut index = buf;
         for (i, &k) in keys.iter().enumerate() {
             let v = unpack(k);
             let id = (v[0] - min[0]) + dims[0] * ((v[1] - min[1]) + dims[1] * (v[2] - min[2]));
             index[id as usize] = i as u32;
         }
         VoxelIndex::Dense { min, dims, index }
+    }
+
+    /// The dense array back, for reuse.
+    fn into_buffer(self) -> Vec<u32> {
+        match self {
+            VoxelIndex::Dense { index, .. } => index,
+            VoxelIndex::Hashed { .. } => Vec::new(),
+        }
     }
 
     #[inline]
@@ -166,10 +207,15 @@ const FORWARD: [[i64; 3]; 13] = [
     [1, 1, 1],
 ];
 
-/// Edges between cells in neighbouring voxels (each unordered pair once, `i < j`).
-fn voxel_edges(keys: &[u64], gauss: &[GaussianCell]) -> Vec<(u32, u32, f64)> {
-    let index = VoxelIndex::new(keys);
-    let mut edges = Vec::with_capacity(keys.len() * 8);
+/// Edges between cells in neighbouring voxels (each unordered pair once, `i < j`) into `edges`.
+fn voxel_edges(
+    keys: &[u64],
+    gauss: &[GaussianCell],
+    edges: &mut Vec<(u32, u32, f64)>,
+    dense: &mut Vec<u32>,
+) {
+    let index = VoxelIndex::new(keys, std::mem::take(dense));
+    edges.clear();
     for (i, &k) in keys.iter().enumerate() {
         let v = unpack(k);
         for d in FORWARD {
@@ -185,7 +231,7 @@ fn voxel_edges(keys: &[u64], gauss: &[GaussianCell]) -> Vec<(u32, u32, f64)> {
             }
         }
     }
-    edges
+    *dense = index.into_buffer();
 }
 
 /// Edges to the nearest alive cells by mean.
@@ -224,6 +270,7 @@ fn greedy(
     alive: &mut [bool],
     alive_count: &mut usize,
     keep: usize,
+    scratch: &mut GreedyScratch,
 ) {
     let n = alive.len();
     let best_of = |i: usize, alive: &[bool]| -> Option<PairKey> {
@@ -234,9 +281,16 @@ fn greedy(
             .map(|&(j, kl)| pair_key(kl, i as u32, j))
             .min()
     };
-    let mut version = vec![0u32; n];
-    let mut best: Vec<Option<PairKey>> = vec![None; n];
-    let mut heap: BinaryHeap<Reverse<(PairKey, u32, u32)>> = BinaryHeap::with_capacity(n);
+    let GreedyScratch {
+        version,
+        best,
+        heap,
+    } = scratch;
+    version.clear();
+    version.resize(n, 0);
+    best.clear();
+    best.resize(n, None);
+    heap.clear();
     for i in 0..n {
         if alive[i] {
             best[i] = best_of(i, alive);
@@ -286,18 +340,42 @@ pub(crate) fn prune(
     gauss: &[GaussianCell],
     n_points: &[u32],
     keep: usize,
+    scratch: &mut PruneScratch,
 ) -> Vec<usize> {
     let n = gauss.len();
-    let mut alive = vec![true; n];
+    let PruneScratch {
+        dense,
+        edges,
+        cands,
+        greedy: greedy_scratch,
+        alive,
+    } = scratch;
+    alive.clear();
+    alive.resize(n, true);
     let mut alive_count = n;
     if n > keep {
-        let cands = Candidates::from_edges(n, &voxel_edges(keys, gauss));
-        greedy(&cands, n_points, &mut alive, &mut alive_count, keep);
+        voxel_edges(keys, gauss, edges, dense);
+        cands.fill(n, edges);
+        greedy(
+            cands,
+            n_points,
+            alive,
+            &mut alive_count,
+            keep,
+            greedy_scratch,
+        );
     }
     while alive_count > keep {
-        let cands = Candidates::from_edges(n, &nearest_edges(&alive, gauss));
+        cands.fill(n, &nearest_edges(alive, gauss));
         let before = alive_count;
-        greedy(&cands, n_points, &mut alive, &mut alive_count, keep);
+        greedy(
+            cands,
+            n_points,
+            alive,
+            &mut alive_count,
+            keep,
+            greedy_scratch,
+        );
         if alive_count == before {
             break; // unreachable with keep >= 1: two alive cells always form a pair
         }
@@ -320,7 +398,8 @@ mod tests {
         n_points: &[u32],
         keep: usize,
     ) -> Vec<usize> {
-        let edges = voxel_edges(keys, gauss);
+        let mut edges = Vec::new();
+        voxel_edges(keys, gauss, &mut edges, &mut Vec::new());
         let mut alive = vec![true; gauss.len()];
         let mut count = gauss.len();
         while count > keep {
@@ -386,12 +465,19 @@ mod tests {
         }
         let n = gauss.len();
         for keep in [n - 1, n * 2 / 3, n / 3, 5] {
-            assert_eq!(prune(&keys, &gauss, &n_points, keep).len(), keep);
+            let mut scratch = PruneScratch::default();
+            assert_eq!(
+                prune(&keys, &gauss, &n_points, keep, &mut scratch).len(),
+                keep
+            );
             let fast: Vec<usize> = {
-                let cands = Candidates::from_edges(n, &voxel_edges(&keys, &gauss));
+                let mut edges = Vec::new();
+                voxel_edges(&keys, &gauss, &mut edges, &mut Vec::new());
+                let cands = Candidates::from_edges(n, &edges);
                 let mut alive = vec![true; n];
                 let mut count = n;
-                greedy(&cands, &n_points, &mut alive, &mut count, keep);
+                let mut g = GreedyScratch::default();
+                greedy(&cands, &n_points, &mut alive, &mut count, keep, &mut g);
                 (0..n).filter(|&i| alive[i]).collect()
             };
             assert_eq!(
@@ -419,7 +505,7 @@ mod tests {
             };
             gauss.push(GaussianCell::new(&cell, &reg).unwrap());
         }
-        let kept = prune(&keys, &gauss, &[10; 10], 4);
+        let kept = prune(&keys, &gauss, &[10; 10], 4, &mut PruneScratch::default());
         assert_eq!(kept.len(), 4);
     }
 }

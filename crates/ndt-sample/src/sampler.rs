@@ -1,15 +1,17 @@
-//! [`sample_cells`] and [`sample_many`]: the three steps of G wired together.
+//! [`Sampler`], [`sample_cells`] and [`sample_many`]: the three steps of G wired together, with
+//! the scratch buffers that one run needs kept for the next.
 
+use std::cell::RefCell;
 use std::time::{Duration, Instant};
 
 use nalgebra::Point3;
 use ndt_core::{Cloud, GaussianCell, NdtCell};
 use rayon::prelude::*;
 
-use crate::downsample::{Coords, GridFrame, downsample};
+use crate::downsample::{Coords, GridFrame, VoxelPass, downsample};
 use crate::estimate::{Searcher, estimate_cells};
 use crate::grid::PointGrid;
-use crate::prune::prune;
+use crate::prune::{PruneScratch, prune};
 use crate::{RadiusSearch, SampleError, SamplerConfig};
 
 /// Exactly `n_cells` cells of one cloud, with what the filter chose on the way.
@@ -37,8 +39,69 @@ pub struct Sampled {
 ///
 /// Deterministic: the same cloud and config give the same cells, bit for bit, on any number of
 /// threads (rayon only parallelises independent per-seed work, collected in seed order).
+///
+/// Reuses the calling thread's scratch buffers between calls (like a [`Sampler`] per thread;
+/// clouds above `KEEP_SCRATCH_POINTS` = 2^18 points do not keep theirs), so a stream of submaps
+/// allocates little after the first.
 pub fn sample_cells(cloud: &Cloud, config: &SamplerConfig) -> Result<Sampled, SampleError> {
     sample_cells_timed(cloud, config).map(|(s, _)| s)
+}
+
+/// Clouds of more points than this do not leave their scratch buffers in the thread's cache
+/// (memory stays bounded by about this many points' worth per thread).
+const KEEP_SCRATCH_POINTS: usize = 1 << 18;
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// A reusable sampler: a validated [`SamplerConfig`] and the scratch buffers of one run (bucket
+/// grid, voxel table, cells, pruning heap), kept between runs so that converting many clouds
+/// allocates little. Gives exactly the cells of [`sample_cells`].
+pub struct Sampler {
+    config: SamplerConfig,
+    scratch: Scratch,
+}
+
+impl Sampler {
+    /// A sampler with `config` (checked).
+    pub fn new(config: SamplerConfig) -> Result<Self, SampleError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            scratch: Scratch::default(),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SamplerConfig {
+        &self.config
+    }
+
+    /// [`sample_cells`] with this sampler's buffers.
+    pub fn sample(&mut self, cloud: &Cloud) -> Result<Sampled, SampleError> {
+        self.sample_timed(cloud).map(|(s, _)| s)
+    }
+
+    /// [`sample_cells_timed`] with this sampler's buffers.
+    pub fn sample_timed(&mut self, cloud: &Cloud) -> Result<(Sampled, StageTimes), SampleError> {
+        run(cloud, &self.config, &mut self.scratch)
+    }
+}
+
+/// Every buffer of one run that can be reused by the next.
+#[derive(Default)]
+struct Scratch {
+    grid: Option<PointGrid>,
+    rel_unsorted: Coords,
+    pass: VoxelPass,
+    estimated: Vec<Option<NdtCell>>,
+    keys: Vec<u64>,
+    cells: Vec<NdtCell>,
+    centres: Vec<Point3<f64>>,
+    gauss: Vec<GaussianCell>,
+    n_points: Vec<u32>,
+    prune: PruneScratch,
 }
 
 /// Wall time of each stage of one [`sample_cells_timed`] run (retries included).
@@ -68,6 +131,37 @@ pub fn sample_cells_timed(
     cloud: &Cloud,
     config: &SamplerConfig,
 ) -> Result<(Sampled, StageTimes), SampleError> {
+    SCRATCH.with(|cached| match cached.try_borrow_mut() {
+        Ok(mut scratch) => {
+            let out = run(cloud, config, &mut scratch);
+            if cloud.len() > KEEP_SCRATCH_POINTS {
+                *scratch = Scratch::default();
+            }
+            out
+        }
+        // Re-entered on this thread (rayon ran another cloud while this one waited): own buffers.
+        Err(_) => run(cloud, config, &mut Scratch::default()),
+    })
+}
+
+/// The filter G with the given buffers.
+fn run(
+    cloud: &Cloud,
+    config: &SamplerConfig,
+    scratch: &mut Scratch,
+) -> Result<(Sampled, StageTimes), SampleError> {
+    let Scratch {
+        grid: grid_buf,
+        rel_unsorted,
+        pass,
+        estimated,
+        keys,
+        cells,
+        centres,
+        gauss,
+        n_points,
+        prune: prune_scratch,
+    } = scratch;
     let mut times = StageTimes::default();
     let mut clock = Instant::now();
     let mut lap = |slot: &mut Duration| {
@@ -90,15 +184,16 @@ pub fn sample_cells_timed(
     let frame = GridFrame::of(points);
     let grid_cell = 0.5 * config.radius_m;
     let grid = match config.radius_search {
-        RadiusSearch::Auto => PointGrid::build(points, &frame, grid_cell),
+        RadiusSearch::Auto => {
+            let grid = grid_buf.get_or_insert_with(PointGrid::empty);
+            grid.rebuild(points, &frame, grid_cell).then_some(&*grid)
+        }
         RadiusSearch::KdTree => None,
     };
     // Without a grid, step 1 needs the relative coordinates in input order.
-    let rel_unsorted = if grid.is_some() {
-        Coords::default()
-    } else {
-        frame.relative(points)
-    };
+    if grid.is_none() {
+        frame.relative_into(points, rel_unsorted);
+    }
     let searcher = match grid {
         Some(grid) => Searcher::Grid {
             grid,
@@ -110,28 +205,32 @@ pub fn sample_cells_timed(
     // consecutive points mostly share a voxel).
     let rel: &Coords = match &searcher {
         Searcher::Grid { grid, .. } => &grid.rel,
-        Searcher::Tree { .. } => &rel_unsorted,
+        Searcher::Tree { .. } => rel_unsorted,
     };
     lap(&mut times.tree);
     let reg = config.regularisation();
     let mut target = config.seed_target();
-    // The grid's occupied cells are an exact voxel count at its cell size (same anchor).
-    // Both backends start the search at the grid cell size, so they take the same path.
-    let first = match &searcher {
-        Searcher::Grid { grid, .. } => Some((grid.cell_size(), Some(grid.occupied))),
-        Searcher::Tree { .. } => Some((grid_cell, None)),
+    // The grid's occupied cells are exact voxel counts at its cell size and at twice that (same
+    // anchor); the KD-tree path counts the same sizes with passes, so both take the same path.
+    let known = match &searcher {
+        Searcher::Grid { grid, .. } => [
+            (grid.cell_size(), Some(grid.occupied)),
+            (2.0 * grid.cell_size(), Some(grid.occupied_double())),
+        ],
+        Searcher::Tree { .. } => [(grid_cell, None), (2.0 * grid_cell, None)],
     };
     let mut iterations = 0;
     let mut attempt = 0;
     loop {
         let seeds = downsample(
+            pass,
             rel,
             &frame,
             target,
             config.tolerance,
             k,
             config.max_voxel_iterations,
-            first,
+            &known,
         )
         .map_err(|e| SampleError::TooFewSeeds {
             seeds: e.max_seeds,
@@ -141,19 +240,20 @@ pub fn sample_cells_timed(
         })?;
         iterations += seeds.iterations;
         lap(&mut times.downsample);
-        let estimated = estimate_cells(
+        estimate_cells(
             &searcher,
             &seeds.centroids,
             config.radius_m,
             config.min_points_per_cell,
+            estimated,
         );
-        let mut keys = Vec::with_capacity(estimated.len());
-        let mut cells = Vec::with_capacity(estimated.len());
-        let mut centres = Vec::with_capacity(estimated.len());
-        for ((cell, &key), seed) in estimated.into_iter().zip(&seeds.keys).zip(&seeds.centroids) {
+        keys.clear();
+        cells.clear();
+        centres.clear();
+        for ((cell, &key), seed) in estimated.iter().zip(&seeds.keys).zip(&seeds.centroids) {
             if let Some(cell) = cell {
                 keys.push(key);
-                cells.push(cell);
+                cells.push(*cell);
                 centres.push(*seed);
             }
         }
@@ -180,25 +280,25 @@ pub fn sample_cells_timed(
             GaussianCell::new(c, &reg)
                 .map_err(|source| SampleError::DegenerateCell { index, source })
         };
-        // One thread: a plain loop into one exactly sized vector (rayon's collect into a
-        // `Result` goes through per-task vectors and a copy). Same cells either way.
-        let gauss: Vec<GaussianCell> = if rayon::current_num_threads() == 1 {
-            cells
-                .iter()
-                .enumerate()
-                .map(prepare)
-                .collect::<Result<_, _>>()?
+        // One thread: a plain loop into the reused vector (rayon's collect into a `Result` goes
+        // through per-task vectors and a copy). Same cells either way.
+        if rayon::current_num_threads() == 1 {
+            gauss.clear();
+            for item in cells.iter().enumerate() {
+                gauss.push(prepare(item)?);
+            }
         } else {
-            cells
+            *gauss = cells
                 .par_iter()
                 .with_min_len(256)
                 .enumerate()
                 .map(prepare)
-                .collect::<Result<_, _>>()?
-        };
+                .collect::<Result<_, _>>()?;
+        }
         lap(&mut times.regularise);
-        let n_points: Vec<u32> = cells.iter().map(|c| c.n_points).collect();
-        let kept = prune(&keys, &gauss, &n_points, k);
+        n_points.clear();
+        n_points.extend(cells.iter().map(|c| c.n_points));
+        let kept = prune(keys, gauss, n_points, k, prune_scratch);
         let out_seeds = kept.iter().map(|&i| centres[i]).collect();
         let cells = kept.into_iter().map(|i| cells[i]).collect();
         lap(&mut times.prune);

@@ -27,9 +27,15 @@ enum Command {
     Locate(cmd::locate::Args),
     /// Loop-closure candidates over a KITTI-odometry sequence, with precision/recall and max-F1.
     LoopClosure(cmd::loop_closure::Args),
+    /// Train a network on a prepared benchmark (config TOML, checkpoints, final weights).
+    Train(cmd::train::Args),
+    /// Generate the synthetic city benchmark (and KITTI-style lidar sequences).
+    Synth(cmd::synth::Args),
 }
 
 fn main() -> std::process::ExitCode {
+    // Keep candle's tensor-sized buffers in the heap (see ndt_net::tune_allocator_for_tensors).
+    ndt_net::tune_allocator_for_tensors();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Cells(args) => cmd::cells::run(args),
@@ -38,6 +44,8 @@ fn main() -> std::process::ExitCode {
         Command::Index(args) => cmd::index::run(args),
         Command::Locate(args) => cmd::locate::run(args),
         Command::LoopClosure(args) => cmd::loop_closure::run(args),
+        Command::Train(args) => cmd::train::run(args),
+        Command::Synth(args) => cmd::synth::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

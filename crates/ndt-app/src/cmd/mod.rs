@@ -7,3 +7,5 @@ pub mod locate;
 pub mod loop_closure;
 pub mod net_args;
 pub mod recall;
+pub mod synth;
+pub mod train;

@@ -33,24 +33,9 @@ impl NetArgs {
             .transpose()
             .context("--net-config")?;
         open_weights(&self.weights, config, &candle_core::Device::Cpu)
-            .map_err(|e| anyhow::anyhow!(one_line(&e.to_string())))
+            .map_err(|e| anyhow::anyhow!(ndt_app::one_line(&e.to_string())))
             .with_context(|| format!("loading weights {}", self.weights.display()))
     }
-}
-
-/// A multi-line error (a weight mismatch lists every tensor) as one line: the first line, the
-/// first detail and the number of further details.
-fn one_line(message: &str) -> String {
-    let mut lines = message.lines().map(str::trim).filter(|l| !l.is_empty());
-    let mut s = lines.next().unwrap_or_default().to_string();
-    let rest: Vec<&str> = lines.collect();
-    if let Some(first) = rest.first() {
-        s.push_str(&format!("; first: {first}"));
-        if rest.len() > 1 {
-            s.push_str(&format!(" (and {} more)", rest.len() - 1));
-        }
-    }
-    s
 }
 
 /// Reads a cell file: `.ndt` (own format), anything else as an official `[N, 12]` float64 file.

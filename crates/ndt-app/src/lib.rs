@@ -1,0 +1,31 @@
+//! The library part of `ndt-app`: the run glue shared by the `ndt` binary and `cargo xtask`, so
+//! both tools have one implementation of each command they share.
+//!
+//! - [`run_train`]: `ndt train` / `cargo xtask train`: a training run of `ndt_net::train` on a
+//!   prepared benchmark (`ndt_data::oxford::Prepared`), validated with `ndt_eval`.
+//! - [`synth`]: `ndt synth` / `cargo xtask prepare-synthetic`: the synthetic city benchmark of
+//!   `ndt_data::synth`, optionally with its figure and the non-learned baselines.
+//! - [`one_line`]: a multi-line library error (a weight mismatch lists every tensor) as one line.
+//!
+//! Glue only: no maths and no file formats of its own; the work is done by the library crates.
+//! Each module's `Args` is a `clap::Args`, so a binary flattens it into its own subcommand:
+//!
+//! ```no_run
+//! use clap::Parser;
+//!
+//! #[derive(Parser)]
+//! struct Cli {
+//!     #[command(flatten)]
+//!     args: ndt_app::run_train::Args,
+//! }
+//!
+//! fn main() -> anyhow::Result<()> {
+//!     ndt_app::run_train::run(Cli::parse().args)
+//! }
+//! ```
+
+mod one_line;
+pub mod run_train;
+pub mod synth;
+
+pub use one_line::one_line;

@@ -1,0 +1,182 @@
+//! `ndt train` and `cargo xtask train`: trains a network on a prepared benchmark
+//! (`cargo xtask prepare-oxford` / `prepare-synthetic` + cells) with `ndt_net::train`, validating
+//! each epoch on the evaluation sets.
+//!
+//! ```text
+//! ndt train --data PREPARED --config CONFIG.toml --out RUN_DIR [--resume] [--init W]
+//!           [--no-validation]
+//! ndt train --config CONFIG.toml --time-steps 3     # time training steps, no data
+//! ```
+//!
+//! CONFIG.toml is a `ndt_net::train::TrainConfig` (every key optional, defaults = the paper)
+//! plus an optional `[net]` table: `preset = "small" | "paper" | "official_small"` (default
+//! "small") and any `ndt_net::NetConfig` field to override, e.g.
+//!
+//! ```toml
+//! epochs = 20
+//! [optimizer]
+//! lr = 1e-4
+//! [net]
+//! preset = "small"
+//! dropout = 0.1
+//! ```
+//!
+//! RUN_DIR receives `net.toml` (the network config) and what `ndt_net::train::train` writes:
+//! `config.toml`, `checkpoints/`, `metrics.jsonl`, `plot.png`, `summary.json` and the final
+//! `weights.safetensors`. Everything that can be checked before training (the config, the
+//! prepared data and its cell count, the `--init` weights, the run directory's state) is checked
+//! before RUN_DIR is created or touched, so such an error leaves nothing behind.
+//!
+//! Glue only: batches, losses, optimisers, checkpoints and metrics live in `ndt_net::train`; the
+//! datasets come from `ndt_data::oxford::Prepared`, validation recall from `ndt_eval::evaluate`
+//! (the official protocol).
+
+mod config;
+mod progress;
+mod sources;
+mod time_steps;
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use candle_core::Device;
+use ndt_data::oxford::Prepared;
+use ndt_net::train::{Descriptors, RunOptions, RunPaths, TrainConfig, Validation, train};
+use ndt_net::{NdtTransformer, NetConfig};
+
+pub use config::{parse_run_config, read_run_config};
+
+use progress::Progress;
+use sources::{EvalClouds, PreparedTraining};
+
+/// The network config file written into the run directory (checked on `--resume`).
+pub const NET_FILE: &str = "net.toml";
+
+/// Arguments of `ndt train` and `cargo xtask train`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Args {
+    /// The prepared benchmark directory (holds manifest.json, training.json, evaluation.json).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// The training config (TOML); defaults (the paper's, small network) without it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The run directory: config, checkpoints, metrics, plot, final weights.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Start from these weights (a file written by a previous run or the network's `save`).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Skip the per-epoch validation.
+    #[arg(long)]
+    pub no_validation: bool,
+    /// Instead of training: time this many training steps of the configured network and batch
+    /// on random cells (no data needed) and print the step time and peak memory.
+    #[arg(long)]
+    pub time_steps: Option<usize>,
+}
+
+/// Runs a training (or, with `--time-steps`, a timing) as `args` say.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (config, net_cfg) = match &args.config {
+        Some(path) => read_run_config(path)?,
+        None => (TrainConfig::default(), NetConfig::small()),
+    };
+    if let Some(steps) = args.time_steps {
+        return time_steps::time_steps(&config, net_cfg, steps);
+    }
+    let (Some(data), Some(out)) = (&args.data, &args.out) else {
+        bail!("--data PREPARED and --out RUN_DIR are required (or --time-steps N)");
+    };
+    let device = Device::Cpu;
+
+    // Checks before anything is written: the data, the network and --init, the run directory.
+    let prepared = Prepared::open(data)
+        .with_context(|| format!("opening prepared benchmark {}", data.display()))?;
+    let set = prepared.training_set()?;
+    let training = PreparedTraining::new(&prepared, set, net_cfg.n_cells)?;
+    let eval = if args.no_validation {
+        None
+    } else {
+        let sets = prepared.eval_sets()?;
+        Some(EvalClouds::new(&prepared, sets, net_cfg.n_cells))
+    };
+    let net = NdtTransformer::new(net_cfg.clone(), &device)?;
+    if let Some(init) = &args.init {
+        net.import_weights(init)
+            .map_err(|e| anyhow::anyhow!(crate::one_line(&e.to_string())))
+            .with_context(|| format!("loading --init {}", init.display()))?;
+    }
+    check_run_dir(out, &net_cfg, args.resume)?;
+
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let net_text = toml::to_string(&net_cfg).context("serialising the network config")?;
+    ndt_net::train::write_atomic(&out.join(NET_FILE), net_text.as_bytes())?;
+    eprintln!(
+        "training set: {} clouds, {} cells each; network: {} trainable parameters",
+        ndt_net::train::CloudSource::len(&training),
+        net_cfg.n_cells,
+        net.num_trainable()
+    );
+    let validation = eval.as_ref().map(|e| Validation {
+        clouds: e,
+        score: Box::new(move |d: &Descriptors| e.score(d)),
+    });
+    let options = RunOptions {
+        resume: args.resume,
+        ..RunOptions::new(out)
+    };
+    let mut observer = Progress::default();
+    let summary = train(
+        &net,
+        &training,
+        validation,
+        &config,
+        &options,
+        &mut observer,
+    )?;
+    observer.finish();
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    println!("run directory: {}", out.display());
+    Ok(())
+}
+
+/// Checks that `out` can take this run: not a file; on `--resume`, a checkpoint to resume and
+/// the same network config as the run's `net.toml`; otherwise no checkpoint to overwrite.
+fn check_run_dir(out: &std::path::Path, net_cfg: &NetConfig, resume: bool) -> anyhow::Result<()> {
+    if out.exists() && !out.is_dir() {
+        bail!("{}: --out exists and is not a directory", out.display());
+    }
+    let paths = RunPaths::new(out);
+    let net_path = out.join(NET_FILE);
+    if resume {
+        if !paths.latest.is_file() {
+            bail!(
+                "{}: nothing to resume (no checkpoint)",
+                paths.latest.display()
+            );
+        }
+        if net_path.exists() {
+            let previous = std::fs::read_to_string(&net_path)
+                .with_context(|| format!("reading {}", net_path.display()))?;
+            let previous: NetConfig = toml::from_str(&previous)
+                .map_err(|e| anyhow::anyhow!("{}: {}", net_path.display(), e.message().trim()))?;
+            if previous != *net_cfg {
+                bail!(
+                    "{}: the run was started with another network config",
+                    net_path.display()
+                );
+            }
+        }
+    } else if paths.latest.exists() {
+        bail!(
+            "{}: the run directory already holds a checkpoint: resume it (--resume) or use a new \
+             --out",
+            paths.latest.display()
+        );
+    }
+    Ok(())
+}

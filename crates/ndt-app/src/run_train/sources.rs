@@ -1,0 +1,255 @@
+//! The datasets of a prepared benchmark (`ndt_data::oxford::Prepared`) as `ndt_net::train`
+//! sources: the training set ([`PreparedTraining`]) and every evaluation cloud for validation
+//! ([`EvalClouds`], scored with the official protocol of `ndt_eval`).
+
+use std::borrow::Cow;
+
+use ndt_data::oxford::Prepared;
+use ndt_data::sets::{EvalSets, Place, TrainingSet};
+use ndt_net::train::{CloudSource, Descriptors, TrainingSource, ValidationScore};
+
+/// Converts stored cells to the network's `[n_cells, 12]` f32 rows.
+fn load_rows(
+    prepared: &Prepared,
+    place: &Place,
+    n_cells: usize,
+    item: usize,
+) -> ndt_net::train::Result<Vec<f32>> {
+    let cells = prepared
+        .load_cells(place)
+        .map_err(|e| ndt_net::train::TrainError::Source {
+            item,
+            message: format!("{e:#}"),
+        })?;
+    if cells.len() != n_cells {
+        return Err(ndt_net::train::TrainError::Source {
+            item,
+            message: format!(
+                "{}: {} cells, the network expects {n_cells}",
+                prepared.cells_path(place).display(),
+                cells.len()
+            ),
+        });
+    }
+    Ok(ndt_core::NdtCell::rows_f32(&cells))
+}
+
+/// The training set of a prepared benchmark as a `TrainingSource`.
+pub(crate) struct PreparedTraining<'a> {
+    prepared: &'a Prepared,
+    set: TrainingSet,
+    n_cells: usize,
+}
+
+impl<'a> PreparedTraining<'a> {
+    /// The training set of `prepared` for a network of `n_cells` cells. Checks that the set is
+    /// not empty and that its first cell file holds `n_cells` cells, so that a mismatch is an
+    /// error before anything is written.
+    pub(crate) fn new(
+        prepared: &'a Prepared,
+        set: TrainingSet,
+        n_cells: usize,
+    ) -> anyhow::Result<Self> {
+        let Some(first) = set.places.first() else {
+            anyhow::bail!(
+                "{}: the training set is empty",
+                prepared
+                    .dir()
+                    .join(ndt_data::oxford::TRAINING_FILE)
+                    .display()
+            );
+        };
+        let found = prepared.load_cells(first)?.len();
+        if found != n_cells {
+            anyhow::bail!(
+                "{}: {found} cells per submap, the network expects {n_cells} (set n_cells in \
+                 the config's [net] table or prepare the cells with {n_cells})",
+                prepared.cells_path(first).display()
+            );
+        }
+        Ok(Self {
+            prepared,
+            set,
+            n_cells,
+        })
+    }
+}
+
+impl CloudSource for PreparedTraining<'_> {
+    fn len(&self) -> usize {
+        self.set.len()
+    }
+
+    fn n_cells(&self) -> usize {
+        self.n_cells
+    }
+
+    fn load_cells(&self, item: usize) -> ndt_net::train::Result<Vec<f32>> {
+        load_rows(self.prepared, &self.set.places[item], self.n_cells, item)
+    }
+}
+
+impl TrainingSource for PreparedTraining<'_> {
+    fn positives(&self, item: usize) -> &[usize] {
+        &self.set.positives[item]
+    }
+
+    fn negatives(&self, item: usize) -> Cow<'_, [usize]> {
+        Cow::Owned(self.set.negatives(item).collect())
+    }
+
+    fn negative_count(&self, item: usize) -> usize {
+        self.set.len() - self.set.near[item].len()
+    }
+}
+
+/// Every evaluation cloud, databases of all runs first, then the queries of all runs.
+pub(crate) struct EvalClouds<'a> {
+    prepared: &'a Prepared,
+    sets: EvalSets,
+    n_cells: usize,
+    /// `(run, index)` of cloud `i` and whether it is a query.
+    items: Vec<(usize, usize, bool)>,
+    /// First cloud index of each run's database.
+    db_offset: Vec<usize>,
+    /// First cloud index of each run's queries.
+    query_offset: Vec<usize>,
+}
+
+impl<'a> EvalClouds<'a> {
+    pub(crate) fn new(prepared: &'a Prepared, sets: EvalSets, n_cells: usize) -> Self {
+        let mut items = Vec::new();
+        let mut db_offset = Vec::new();
+        let mut query_offset = Vec::new();
+        for (run, db) in sets.databases.iter().enumerate() {
+            db_offset.push(items.len());
+            items.extend((0..db.len()).map(|i| (run, i, false)));
+        }
+        for (run, q) in sets.queries.iter().enumerate() {
+            query_offset.push(items.len());
+            items.extend((0..q.len()).map(|i| (run, i, true)));
+        }
+        Self {
+            prepared,
+            sets,
+            n_cells,
+            items,
+            db_offset,
+            query_offset,
+        }
+    }
+
+    /// Average Recall@1 and Recall@1% of descriptors of every cloud in this source's order.
+    pub(crate) fn score(&self, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {
+        recall(&self.sets, d, &self.db_offset, &self.query_offset)
+    }
+}
+
+impl CloudSource for EvalClouds<'_> {
+    fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    fn n_cells(&self) -> usize {
+        self.n_cells
+    }
+
+    fn load_cells(&self, item: usize) -> ndt_net::train::Result<Vec<f32>> {
+        let (run, i, query) = self.items[item];
+        let place = if query {
+            &self.sets.queries[run][i].place
+        } else {
+            &self.sets.databases[run][i]
+        };
+        load_rows(self.prepared, place, self.n_cells, item)
+    }
+}
+
+/// Average Recall@1 and Recall@1% (%) of descriptors laid out as [`EvalClouds`] does (every
+/// run's database, then every run's queries), with the official protocol of `ndt_eval`.
+fn recall(
+    sets: &EvalSets,
+    d: &Descriptors,
+    db_offset: &[usize],
+    query_offset: &[usize],
+) -> ndt_net::train::Result<ValidationScore> {
+    let err = |e: String| ndt_net::train::TrainError::Validation(e);
+    let matrix = |start: usize, len: usize, name: &str| {
+        if len == 0 {
+            return Ok(ndt_index::Descriptors::empty(d.dim));
+        }
+        let rows = d.rows[start * d.dim..(start + len) * d.dim].to_vec();
+        ndt_index::Descriptors::from_vec(rows, d.dim, name).map_err(|e| err(format!("{e:#}")))
+    };
+    let database = (0..sets.databases.len())
+        .map(|r| matrix(db_offset[r], sets.databases[r].len(), "database"))
+        .collect::<ndt_net::train::Result<Vec<_>>>()?;
+    let queries = (0..sets.queries.len())
+        .map(|r| matrix(query_offset[r], sets.queries[r].len(), "queries"))
+        .collect::<ndt_net::train::Result<Vec<_>>>()?;
+    let results = ndt_eval::evaluate(sets, &ndt_eval::RunDescriptors { database, queries })
+        .map_err(|e| err(format!("{e:#}")))?;
+    Ok(ValidationScore {
+        recall_at_1: results
+            .average_recall_at_n
+            .first()
+            .copied()
+            .unwrap_or(f64::NAN),
+        recall_at_1_percent: results.average_recall_at_1_percent,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use ndt_data::sets::EvalQuery;
+
+    use super::*;
+
+    fn place(i: usize) -> Place {
+        Place {
+            file: format!("p{i}.bin"),
+            northing: i as f64,
+            easting: 0.0,
+        }
+    }
+
+    /// Two runs of 3 places (1-d descriptors): run 1's query 0 retrieves its true neighbour,
+    /// query 1 does not (rank 2), query 2 has no true neighbour and is not evaluated.
+    #[test]
+    fn recall_follows_the_official_protocol() {
+        let sets = EvalSets {
+            run_names: vec!["a".into(), "b".into()],
+            databases: vec![(0..3).map(place).collect(), (0..3).map(place).collect()],
+            queries: vec![
+                vec![EvalQuery {
+                    place: place(0),
+                    true_neighbours: BTreeMap::from([(1, vec![0])]),
+                }],
+                vec![
+                    EvalQuery {
+                        place: place(0),
+                        true_neighbours: BTreeMap::from([(0, vec![0])]),
+                    },
+                    EvalQuery {
+                        place: place(1),
+                        true_neighbours: BTreeMap::from([(0, vec![2])]),
+                    },
+                    EvalQuery {
+                        place: place(2),
+                        true_neighbours: BTreeMap::new(),
+                    },
+                ],
+            ],
+        };
+        // databases: run 0 at 0, 10, 20; run 1 at 0, 10, 20; queries: run 0: [0.1]; run 1: [0.2, 9.0, 5.0]
+        let rows = vec![0.0, 10.0, 20.0, 0.0, 10.0, 20.0, 0.1, 0.2, 9.0, 5.0];
+        let d = Descriptors { dim: 1, rows };
+        let s = recall(&sets, &d, &[0, 3], &[6, 7]).expect("recall");
+        // pair (db 0, queries 1): 1 of 2 -> 50 %; pair (db 1, queries 0): 1 of 1 -> 100 %.
+        assert!((s.recall_at_1 - 75.0).abs() < 1e-12, "{s:?}");
+        // k = max(round(3 / 100), 1) = 1: the same.
+        assert!((s.recall_at_1_percent - 75.0).abs() < 1e-12, "{s:?}");
+    }
+}

@@ -1,0 +1,468 @@
+//! `ndt synth` and `ndt train` end to end with the built binary: the synthetic benchmark's files
+//! (and the same bytes as the library makes), the KITTI-style sequence, a two-step training run
+//! on a tiny prepared set whose final weights `ndt describe` loads, and the error cases (one
+//! error line naming the file, exit 1, nothing written).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+use ndt_data::oxford::{CellsMode, EvalOptions, PrepareOptions, RunSelection, TrainingOptions};
+use ndt_data::synth::{self, SynthConfig};
+use ndt_net::{NdtTransformer, NetConfig};
+use ndt_sample::SamplerConfig;
+
+type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+fn ndt(args: &[&str]) -> Result<Output> {
+    Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
+        .args(args)
+        .output()?)
+}
+
+fn s(p: &Path) -> Result<&str> {
+    Ok(p.to_str().ok_or("not a UTF-8 path")?)
+}
+
+fn assert_success(out: &Output) {
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Asserts a failed run with exactly one stderr line containing every `needle`.
+fn assert_one_error(out: &Output, needles: &[&str]) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "expected failure, stderr: {stderr}");
+    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "expected one error line, got: {stderr}");
+    for needle in needles {
+        assert!(lines[0].contains(needle), "{needle:?} not in: {}", lines[0]);
+    }
+}
+
+/// Every file under `dir`, relative, sorted.
+fn files_under(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d)? {
+            let p = e?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p.strip_prefix(dir)?.to_path_buf());
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The tiny network the prepared fixture's cells are made for.
+fn tiny_net() -> NetConfig {
+    NetConfig {
+        n_cells: 64,
+        d_model: 8,
+        heads: 2,
+        feed_forward: 16,
+        layers: 1,
+        emb_dims: 16,
+        clusters: 4,
+        output_dim: 16,
+        seed: 3,
+        ..NetConfig::paper()
+    }
+}
+
+/// The run config of the tiny network: one epoch of two steps of 1 + 1 + 2 + 1 clouds.
+fn tiny_run_config() -> String {
+    let net = tiny_net();
+    format!(
+        "seed = 7\nepochs = 1\nmax_steps_per_epoch = 2\n\n[batch]\nqueries_per_step = 1\n\
+         positives_per_query = 1\nnegatives_per_query = 2\n\n[mining]\nhard_negatives = 1\n\n[validation]\nbatch = 16\n\n\
+         [net]\npreset = \"paper\"\nn_cells = {}\nd_model = {}\nheads = {}\nfeed_forward = {}\n\
+         layers = {}\nemb_dims = {}\nclusters = {}\noutput_dim = {}\nseed = {}\n",
+        net.n_cells,
+        net.d_model,
+        net.heads,
+        net.feed_forward,
+        net.layers,
+        net.emb_dims,
+        net.clusters,
+        net.output_dim,
+        net.seed
+    )
+}
+
+/// The `tiny` synthetic benchmark (2 runs) made by `ndt synth` and its cells (64 per submap,
+/// PointNetVLAD sampler preset) prepared by `ndt_data::oxford::prepare`, once per test binary
+/// under Cargo's temporary directory. Returns `(synthetic dir, prepared dir)`.
+fn fixture() -> Result<&'static (PathBuf, PathBuf)> {
+    static FIXTURE: OnceLock<std::result::Result<(PathBuf, PathBuf), String>> = OnceLock::new();
+    let made = FIXTURE.get_or_init(|| make_fixture().map_err(|e| e.to_string()));
+    made.as_ref().map_err(|e| e.clone().into())
+}
+
+fn make_fixture() -> Result<(PathBuf, PathBuf)> {
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("ndt-app-train-synth");
+    if root.exists() {
+        std::fs::remove_dir_all(&root)?;
+    }
+    let synthetic = root.join("synthetic");
+    let out = ndt(&[
+        "synth",
+        "--preset",
+        "tiny",
+        "--runs",
+        "2",
+        "--outputs",
+        "benchmark",
+        "--out",
+        s(&synthetic)?,
+    ])?;
+    assert_success(&out);
+    let prepared = root.join("prepared");
+    let mut options = PrepareOptions::new(synthetic.join("benchmark_datasets"), &prepared);
+    options.cells = CellsMode::Benchmark;
+    options.sampler = Some(SamplerConfig {
+        n_cells: tiny_net().n_cells,
+        ..SamplerConfig::pointnetvlad()
+    });
+    options.training = TrainingOptions {
+        runs: RunSelection::All,
+        ..TrainingOptions::default()
+    };
+    options.eval = EvalOptions {
+        runs: RunSelection::All,
+        ..EvalOptions::default()
+    };
+    ndt_data::oxford::prepare(&options)?;
+    Ok((synthetic, prepared))
+}
+
+/// `ndt synth` writes the benchmark layout: one folder per run with both CSVs, a `.bin` per CSV
+/// row, the config; byte for byte what `ndt_data::synth::generate` writes for the same flags.
+#[test]
+fn synth_writes_the_benchmark_layout_of_the_library() -> Result<()> {
+    let (synthetic, _) = fixture()?;
+    let oxford = synthetic.join("benchmark_datasets/oxford");
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(&oxford)?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<std::result::Result<_, _>>()?;
+    runs.sort();
+    assert_eq!(runs.len(), 2, "{runs:?}");
+    for run in &runs {
+        for (csv, dir) in [
+            (synth::TEST_CSV, synth::TEST_DIR),
+            (
+                "pointcloud_locations_20m_10overlap.csv",
+                "pointcloud_20m_10overlap",
+            ),
+        ] {
+            let text = std::fs::read_to_string(run.join(csv))?;
+            let rows: Vec<&str> = text.lines().skip(1).collect();
+            assert!(!rows.is_empty(), "{}", run.join(csv).display());
+            for row in rows {
+                let stamp = row.split(',').next().ok_or("empty row")?;
+                let bin = run.join(dir).join(format!("{stamp}.bin"));
+                // 4096 points x 3 float64 (the PointNetVLAD layout).
+                assert_eq!(
+                    std::fs::metadata(&bin)?.len(),
+                    4096 * 3 * 8,
+                    "{}",
+                    bin.display()
+                );
+            }
+        }
+    }
+    // The same files and bytes as the library with the flags' config.
+    let mut cfg = SynthConfig::tiny(0);
+    cfg.runs.n_runs = 2;
+    cfg.outputs = synth::Outputs {
+        raw: false,
+        benchmark: true,
+        dense: false,
+    };
+    let dir = tempfile::tempdir()?;
+    synth::generate(&cfg, dir.path(), &|_| {})?;
+    let files = files_under(synthetic)?;
+    assert_eq!(files, files_under(dir.path())?);
+    for f in &files {
+        assert!(
+            std::fs::read(synthetic.join(f))? == std::fs::read(dir.path().join(f))?,
+            "{} differs",
+            f.display()
+        );
+    }
+    Ok(())
+}
+
+/// `ndt synth --lidar velodyne32 --outputs raw` writes the KITTI-odometry sequence that
+/// `ndt loop-closure` reads (a JSON config keeps it small: one short run, 256 azimuths).
+#[test]
+fn synth_writes_a_kitti_sequence() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let mut cfg = SynthConfig::tiny(5);
+    cfg.route.nodes = vec![[7, 4], [7, 5]];
+    cfg.sensor.velodyne_azimuths = 256;
+    cfg.sensor.velodyne_rate_hz = 1.0;
+    let config = dir.path().join("synth.json");
+    std::fs::write(&config, serde_json::to_string(&cfg)?)?;
+    let out_dir = dir.path().join("synth");
+    let out = ndt(&[
+        "synth",
+        "--config",
+        s(&config)?,
+        "--seed",
+        "5",
+        "--runs",
+        "1",
+        "--lidar",
+        "velodyne32",
+        "--outputs",
+        "raw",
+        "--out",
+        s(&out_dir)?,
+    ])?;
+    assert_success(&out);
+    let seq = out_dir.join("kitti/sequences/00");
+    let poses = std::fs::read_to_string(seq.join("poses.txt"))?;
+    let times = std::fs::read_to_string(seq.join("times.txt"))?;
+    let n = poses.lines().count();
+    assert!(n >= 5, "{n} scans");
+    assert_eq!(times.lines().count(), n);
+    assert!(poses.lines().all(|l| l.split_whitespace().count() == 12));
+    let scans = std::fs::read_dir(seq.join("velodyne"))?.count();
+    assert_eq!(scans, n);
+    let opened = ndt_data::kitti_odometry::KittiSequence::open(&seq)?;
+    assert_eq!(opened.len(), n);
+    assert!(!out_dir.join("benchmark_datasets").exists());
+    Ok(())
+}
+
+#[test]
+fn synth_errors_are_one_line() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let out_dir = dir.path().join("never");
+    let out_s = s(&out_dir)?;
+    let out = ndt(&["synth", "--preset", "enormous", "--out", out_s])?;
+    assert_one_error(&out, &["enormous"]);
+    let out = ndt(&[
+        "synth",
+        "--preset",
+        "tiny",
+        "--outputs",
+        "raw,nope",
+        "--out",
+        out_s,
+    ])?;
+    assert_one_error(&out, &["nope"]);
+    let missing = dir.path().join("missing.json");
+    let out = ndt(&["synth", "--config", s(&missing)?, "--out", out_s])?;
+    assert_one_error(&out, &["missing.json"]);
+    assert!(!out_dir.exists());
+    Ok(())
+}
+
+/// Two training steps on the tiny prepared set, with validation: the run directory holds the
+/// network config, the run config, a checkpoint, metrics, summary and final weights, which
+/// `ndt describe` loads and uses on the prepared cells. A second run into the same directory
+/// without `--resume` is refused before anything is touched.
+#[test]
+fn train_two_steps_writes_weights_that_describe_loads() -> Result<()> {
+    let (_, prepared) = fixture()?;
+    let dir = tempfile::tempdir()?;
+    let config = dir.path().join("run.toml");
+    std::fs::write(&config, tiny_run_config())?;
+    let run_dir = dir.path().join("run");
+    let args = [
+        "train",
+        "--data",
+        s(prepared)?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&run_dir)?,
+    ];
+    let out = ndt(&args)?;
+    assert_success(&out);
+    for f in [
+        "net.toml",
+        "config.toml",
+        "metrics.jsonl",
+        "summary.json",
+        "weights.safetensors",
+        "checkpoints/latest.safetensors",
+    ] {
+        assert!(run_dir.join(f).is_file(), "{f} missing");
+    }
+    let net: NetConfig = toml::from_str(&std::fs::read_to_string(run_dir.join("net.toml"))?)?;
+    assert_eq!(net, tiny_net());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json"))?)?;
+    let metrics = std::fs::read_to_string(run_dir.join("metrics.jsonl"))?;
+    let records: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(serde_json::from_str)
+        .collect::<std::result::Result<_, _>>()?;
+    let steps = records.iter().filter(|r| r["kind"] == "step").count();
+    assert_eq!(steps, 2, "{metrics}");
+    let epoch = records
+        .iter()
+        .find(|r| r["kind"] == "epoch")
+        .ok_or("no epoch record")?;
+    assert!(epoch["recall_at_1"].is_f64(), "validation ran: {epoch}");
+    let weights = run_dir.join("weights.safetensors");
+    let trained = NdtTransformer::load(&weights, &candle_core::Device::Cpu)?;
+    assert_eq!(trained.config(), &tiny_net());
+
+    // `ndt describe` with the final weights on two prepared cell files.
+    let cells = prepared.join(ndt_data::oxford::CELLS_DIR);
+    let mut files: Vec<PathBuf> = Vec::new();
+    let mut stack = vec![cells];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d)? {
+            let p = e?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "ndt") {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    assert!(files.len() >= 2, "{summary}");
+    let npy = dir.path().join("d.npy");
+    let out = ndt(&[
+        "describe",
+        "--weights",
+        s(&weights)?,
+        s(&files[0])?,
+        s(&files[1])?,
+        "--output",
+        s(&npy)?,
+    ])?;
+    assert_success(&out);
+    let d = ndt_index::Descriptors::read_npy(&npy)?;
+    assert_eq!((d.rows(), d.dim()), (2, tiny_net().output_dim));
+    assert!(d.as_slice().iter().all(|x| x.is_finite()));
+
+    // Again without --resume: refused, the run directory untouched.
+    let before = std::fs::read(&weights)?;
+    let listing = files_under(&run_dir)?;
+    let out = ndt(&args)?;
+    assert_one_error(&out, &["latest.safetensors", "--resume"]);
+    assert_eq!(std::fs::read(&weights)?, before);
+    assert_eq!(files_under(&run_dir)?, listing);
+    Ok(())
+}
+
+/// Errors before training: one stderr line naming the file, exit 1, no run directory.
+#[test]
+fn train_errors_are_one_line_and_write_nothing() -> Result<()> {
+    let (_, prepared) = fixture()?;
+    let dir = tempfile::tempdir()?;
+    let good = dir.path().join("run.toml");
+    std::fs::write(&good, tiny_run_config())?;
+    let run_dir = dir.path().join("run");
+    let train = |data: &Path, config: &Path, out: &Path, extra: &[&str]| -> Result<Output> {
+        let mut args = vec![
+            "train",
+            "--data",
+            s(data)?,
+            "--config",
+            s(config)?,
+            "--out",
+            s(out)?,
+        ];
+        args.extend_from_slice(extra);
+        ndt(&args)
+    };
+
+    // A missing prepared directory.
+    let missing = dir.path().join("no-such-prepared");
+    let out = train(&missing, &good, &run_dir, &[])?;
+    assert_one_error(&out, &["no-such-prepared", "manifest.json"]);
+
+    // Bad keys and values in the config: the file, line and key.
+    for (name, text, needles) in [
+        (
+            "key.toml",
+            "epochs = 1\nepohcs = 2\n",
+            &["key.toml:2:1:", "epohcs"][..],
+        ),
+        (
+            "value.toml",
+            "[optimizer]\nlr = \"fast\"\n",
+            &["value.toml:2:6:", "invalid type"],
+        ),
+        (
+            "net.toml",
+            "[net]\nn_celsl = 64\n",
+            &["net.toml:2:1:", "n_celsl"],
+        ),
+        (
+            "range.toml",
+            "[optimizer]\nlr = -1.0\n",
+            &["range.toml", "optimizer.lr must be > 0"],
+        ),
+    ] {
+        let config = dir.path().join(name);
+        std::fs::write(&config, text)?;
+        let out = train(prepared, &config, &run_dir, &[])?;
+        assert_one_error(&out, needles);
+    }
+    let out = train(prepared, &dir.path().join("absent.toml"), &run_dir, &[])?;
+    assert_one_error(&out, &["absent.toml"]);
+
+    // --init weights of another network config.
+    let other = dir.path().join("other.safetensors");
+    NdtTransformer::new(
+        NetConfig {
+            d_model: 16,
+            feed_forward: 32,
+            ..tiny_net()
+        },
+        &candle_core::Device::Cpu,
+    )?
+    .save(&other)?;
+    let out = train(prepared, &good, &run_dir, &["--init", s(&other)?])?;
+    assert_one_error(
+        &out,
+        &[
+            "--init",
+            "other.safetensors",
+            "do not match the network config",
+        ],
+    );
+
+    // A network of another cell count than the prepared cells.
+    let cells = dir.path().join("cells.toml");
+    std::fs::write(
+        &cells,
+        tiny_run_config().replace("n_cells = 64", "n_cells = 32"),
+    )?;
+    let out = train(prepared, &cells, &run_dir, &[])?;
+    assert_one_error(&out, &["64 cells per submap", "expects 32"]);
+
+    // --resume without a checkpoint.
+    let out = train(prepared, &good, &run_dir, &["--resume"])?;
+    assert_one_error(&out, &["nothing to resume"]);
+
+    // An --out that cannot be a directory (inside a regular file), and no --out at all.
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, "x")?;
+    let out = train(prepared, &good, &file.join("run"), &[])?;
+    assert_one_error(&out, &["a-file"]);
+    let out = train(prepared, &good, &file, &[])?;
+    assert_one_error(&out, &["a-file", "not a directory"]);
+    let out = ndt(&["train", "--data", s(prepared)?, "--config", s(&good)?])?;
+    assert_one_error(&out, &["--out"]);
+
+    assert!(!run_dir.exists(), "a failed run left {}", run_dir.display());
+    assert_eq!(std::fs::read(&file)?, b"x");
+    Ok(())
+}

@@ -236,15 +236,35 @@ impl PointGrid {
             (lo - q[a]).max(q[a] - hi).max(0.0)
         };
         let (nx, ny) = (self.dims[0], self.dims[1]);
+        // Squared y gaps, once per query (the usual 5 rows of cells of `radius / 2`).
+        let mut gy2 = [0.0f64; 8];
+        let short = y1 - y0 < gy2.len();
+        if short {
+            for (g, iy) in gy2.iter_mut().zip(y0..=y1) {
+                let gy = gap(1, iy);
+                *g = gy * gy;
+            }
+        }
         for iz in z0..=z1 {
             let gz = gap(2, iz);
             let rz = r2 - gz * gz;
             if rz < 0.0 {
                 continue;
             }
+            let plane = ny * iz;
             for iy in y0..=y1 {
-                let gy = gap(1, iy);
-                let rem = rz - gy * gy;
+                let base = nx * (iy + plane);
+                // An empty row (most of them in 3-D) costs two loads.
+                if self.starts[base] == self.starts[base + nx] {
+                    continue;
+                }
+                let g2 = if short {
+                    gy2[iy - y0]
+                } else {
+                    let gy = gap(1, iy);
+                    gy * gy
+                };
+                let rem = rz - g2;
                 if rem < 0.0 {
                     continue;
                 }
@@ -255,7 +275,6 @@ impl PointGrid {
                     continue;
                 }
                 let (x0, x1) = (floor_index(lo), floor_index(hi).min(nx - 1));
-                let base = nx * (iy + ny * iz);
                 let (s, e) = (
                     self.starts[base + x0] as usize,
                     self.starts[base + x1 + 1] as usize,

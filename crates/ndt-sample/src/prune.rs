@@ -96,6 +96,7 @@ struct GreedyScratch {
 /// Pair key ordered by (kl, lower index, higher index); kl >= 0 so its bits order like the value.
 type PairKey = (u64, u32, u32);
 
+#[cfg(test)]
 fn pair_key(kl: f64, a: u32, b: u32) -> PairKey {
     (kl.to_bits(), a.min(b), a.max(b))
 }
@@ -216,6 +217,38 @@ fn voxel_edges(
 ) {
     let index = VoxelIndex::new(keys, std::mem::take(dense));
     edges.clear();
+    if let VoxelIndex::Dense {
+        min,
+        dims,
+        index: ids,
+    } = &index
+    {
+        // Linear offsets of the forward neighbours; bounds are checked only on the box faces.
+        let offset = |d: [i64; 3]| d[0] + dims[0] as i64 * (d[1] + dims[1] as i64 * d[2]);
+        let offsets = FORWARD.map(offset);
+        for (i, &k) in keys.iter().enumerate() {
+            let v = unpack(k);
+            let r = [v[0] - min[0], v[1] - min[1], v[2] - min[2]];
+            let id = offset([r[0] as i64, r[1] as i64, r[2] as i64]);
+            let interior = (0..3).all(|a| r[a] >= 1 && r[a] + 2 <= dims[a]);
+            for (d, off) in FORWARD.iter().zip(offsets) {
+                if !interior
+                    && (0..3).any(|a| {
+                        let c = r[a] as i64 + d[a];
+                        c < 0 || c >= dims[a] as i64
+                    })
+                {
+                    continue;
+                }
+                let j = ids[(id + off) as usize];
+                if j != u32::MAX {
+                    edges.push((i as u32, j, symmetric_kl(&gauss[i], &gauss[j as usize])));
+                }
+            }
+        }
+        *dense = index.into_buffer();
+        return;
+    }
     for (i, &k) in keys.iter().enumerate() {
         let v = unpack(k);
         for d in FORWARD {
@@ -273,13 +306,20 @@ fn greedy(
     scratch: &mut GreedyScratch,
 ) {
     let n = alive.len();
+    // For a fixed `i`, `pair_key(kl, i, j)` orders like `(kl bits, j)`: on equal KL, partners
+    // `j < i` give `(j, i)` and come first in `j` order, then partners `j > i` give `(i, j)`, again
+    // in `j` order. So the minimum is found on `(bits, j)` and turned into the pair key once.
     let best_of = |i: usize, alive: &[bool]| -> Option<PairKey> {
-        cands
-            .of(i)
-            .iter()
-            .filter(|&&(j, _)| alive[j as usize])
-            .map(|&(j, kl)| pair_key(kl, i as u32, j))
-            .min()
+        let mut best: Option<(u64, u32)> = None;
+        for &(j, kl) in cands.of(i) {
+            if alive[j as usize] {
+                let key = (kl.to_bits(), j);
+                if best.is_none_or(|b| key < b) {
+                    best = Some(key);
+                }
+            }
+        }
+        best.map(|(bits, j)| (bits, (i as u32).min(j), (i as u32).max(j)))
     };
     let GreedyScratch {
         version,

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use criterion::{Criterion, criterion_group, criterion_main};
 use ndt_benches::{pointnetvlad_cloud, urban_submap};
 use ndt_core::voxel_ndt;
-use ndt_sample::{RadiusSearch, SamplerConfig, sample_cells, sample_many};
+use ndt_sample::{RadiusSearch, Sampler, SamplerConfig, sample_cells, sample_many};
 use rayon::ThreadPool;
 
 /// Times `iters` calls of `f` on the one-thread pool (timing inside the pool, so the hand-off to
@@ -42,6 +42,20 @@ fn cells(c: &mut Criterion) {
     g.sample_size(50);
     g.bench_function("sample_cells/urban_50k/2000/1thread", |b| {
         b.iter_custom(|n| on_one_thread(&one, n, || sample_cells(&urban, &paper).expect("samples")))
+    });
+    // The same conversion with an explicit reusable `Sampler` (what `sample_cells` does with its
+    // per-thread scratch buffers).
+    let mut sampler = Sampler::new(paper.clone()).expect("valid config");
+    g.bench_function("sampler/urban_50k/2000/1thread", |b| {
+        b.iter_custom(|n| {
+            one.install(|| {
+                let t0 = Instant::now();
+                for _ in 0..n {
+                    black_box(sampler.sample(&urban).expect("samples"));
+                }
+                t0.elapsed()
+            })
+        })
     });
     g.bench_function("sample_cells/urban_50k/2000/1thread/kiddo", |b| {
         b.iter_custom(|n| on_one_thread(&one, n, || sample_cells(&urban, &tree).expect("samples")))

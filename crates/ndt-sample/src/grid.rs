@@ -144,16 +144,29 @@ impl PointGrid {
         let rel = &mut self.rel;
         for v in [&mut rel.x, &mut rel.y, &mut rel.z] {
             v.clear();
-            v.resize(n, 0.0);
+            v.reserve(n);
         }
+        // The scatter writes straight into the spare capacity (no zeroing first).
+        let (xs, ys, zs) = (
+            &mut rel.x.spare_capacity_mut()[..n],
+            &mut rel.y.spare_capacity_mut()[..n],
+            &mut rel.z.spare_capacity_mut()[..n],
+        );
         for (p, &id) in points.iter().zip(&self.ids) {
             let slot = &mut starts[id as usize + 1];
             let j = *slot as usize;
             // Same subtraction as for the ids, so a point's cell and coordinates agree.
-            rel.x[j] = p.x - m[0];
-            rel.y[j] = p.y - m[1];
-            rel.z[j] = p.z - m[2];
+            xs[j].write(p.x - m[0]);
+            ys[j].write(p.y - m[1]);
+            zs[j].write(p.z - m[2]);
             *slot += 1;
+        }
+        // SAFETY: every index `0..n` was written exactly once: cell `id` writes the slots
+        // `start(id) .. start(id) + count(id)`, and these ranges of the prefix sums tile `0..n`.
+        unsafe {
+            rel.x.set_len(n);
+            rel.y.set_len(n);
+            rel.z.set_len(n);
         }
         starts.truncate(n_cells + 1);
         self.cell = cell;

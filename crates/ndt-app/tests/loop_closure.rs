@@ -187,6 +187,41 @@ fn loop_closure_on_a_synthetic_sequence() -> Result<()> {
     assert_eq!(values.len(), 1);
     assert_eq!(values[0]["type"], "metrics");
 
+    // --normalise (benchmark-style clouds, PointNetVLAD sampler): the same submaps and ground
+    // truth (from the poses), other descriptors, so other candidate distances.
+    let normalised = ndt(&[
+        "loop-closure",
+        "--weights",
+        weights.to_str().ok_or("path")?,
+        seq.to_str().ok_or("path")?,
+        "--scans-per-submap",
+        "3",
+        "--stride",
+        &stride.to_string(),
+        "--exclude-s",
+        &window_s.to_string(),
+        "--top-k",
+        "2",
+        "--gt-radius-m",
+        "15",
+        "--normalise",
+    ])?;
+    assert!(
+        normalised.status.success(),
+        "{}",
+        String::from_utf8_lossy(&normalised.stderr)
+    );
+    let values_n = lines(&normalised)?;
+    let metrics_n = values_n.last().ok_or("no metrics")?;
+    for key in ["submaps", "queries", "positives"] {
+        assert_eq!(metrics_n[key], m[key], "{key}");
+    }
+    let distances =
+        |v: &[&Value]| -> Vec<f64> { v.iter().filter_map(|p| p["distance"].as_f64()).collect() };
+    let pairs_n: Vec<&Value> = values_n.iter().filter(|v| v["type"] == "pair").collect();
+    assert_eq!(pairs_n.len(), pairs.len());
+    assert_ne!(distances(&pairs_n), distances(&pairs));
+
     // Mismatched weights: a network of another cell count still describes (the sampler follows
     // the weights), but weights with a broken config must fail with one line.
     let bad = dir.path().join("bad.safetensors");

@@ -3,13 +3,15 @@
 //! ```text
 //! ndt loop-closure --weights W SEQUENCE [--scans-per-submap 10] [--stride 5] [--anchor middle]
 //!                  [--exclude-s 30 | --exclude-frames N] [--top-k 1] [--max-distance D]
-//!                  [--gt-radius-m 5] [--cell-radius-m R] [--net-config PRESET|JSON]
+//!                  [--gt-radius-m 5] [--cell-radius-m R] [--normalise] [--net-config PRESET|JSON]
 //! ```
 //!
 //! `SEQUENCE` holds `velodyne/*.bin` (float32 xyzi), `poses.txt` (3x4 per scan) and optionally
 //! `times.txt` ([`ndt_data::kitti_odometry`]). Submaps of `--scans-per-submap` consecutive scans
 //! every `--stride` scans, in their anchor scan's frame, become the network's `n_cells` cells
-//! (paper sampler) and one descriptor each. For every submap, the `--top-k` nearest earlier
+//! (paper sampler; with `--normalise`, first made PointNetVLAD benchmark clouds and sampled with
+//! the PointNetVLAD preset, the input of models trained on the benchmark layout) and one
+//! descriptor each. For every submap, the `--top-k` nearest earlier
 //! submaps outside the exclusion window (`--exclude-s` seconds on `times.txt`, default 30, or
 //! `--exclude-frames` scans) are candidates ([`ndt_eval::loop_closure`]). stdout, JSON lines:
 //!
@@ -27,9 +29,12 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use ndt_core::Cloud;
 use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor};
+use ndt_data::synth::{normalise, remove_ground};
 use ndt_eval::loop_closure::{loop_candidates, loop_metrics};
 use ndt_sample::{SamplerConfig, sample_cells};
+use rand::SeedableRng;
 use rayon::prelude::*;
 use serde_json::json;
 
@@ -68,9 +73,15 @@ pub struct Args {
     /// A pair is a true loop when its submap positions are within this many metres.
     #[arg(long, default_value_t = 5.0, value_name = "M")]
     pub gt_radius_m: f64,
-    /// Cell neighbourhood radius in metres (default: the paper's 0.8).
+    /// Cell neighbourhood radius in metres (default: the paper's 0.8; 0.1 with --normalise).
     #[arg(long, value_name = "R")]
     pub cell_radius_m: Option<f64>,
+    /// Make every submap a PointNetVLAD benchmark cloud first (ground removed, 4096 points,
+    /// `[-1, 1]`: `ndt_data::synth::{remove_ground, normalise}`) and sample it with the
+    /// PointNetVLAD preset: for models trained on the benchmark layout, such as
+    /// `data/models/small.safetensors`.
+    #[arg(long)]
+    pub normalise: bool,
 }
 
 /// `--anchor`.
@@ -131,8 +142,13 @@ pub fn run(args: Args) -> Result<()> {
             (keys, s)
         }
     };
-    let mut sampler = SamplerConfig::paper();
+    let mut sampler = if args.normalise {
+        SamplerConfig::pointnetvlad()
+    } else {
+        SamplerConfig::paper()
+    };
     sampler.n_cells = cfg.n_cells;
+    let benchmark = ndt_data::synth::SynthConfig::small(0).submaps;
     if let Some(r) = args.cell_radius_m {
         sampler.radius_m = r;
     }
@@ -140,9 +156,20 @@ pub fn run(args: Args) -> Result<()> {
     // Submaps -> cells in parallel (each reads its own scans), then batched forwards.
     let rows: Vec<Vec<f32>> = plans
         .par_iter()
-        .map(|plan| {
+        .enumerate()
+        .map(|(i, plan)| {
             let anchor = &seq.scans[plan.anchor];
-            let cloud = seq.build_submap(plan)?;
+            let mut cloud = seq.build_submap(plan)?;
+            if args.normalise {
+                // Seeded per submap: the same sequence gives the same clouds on any thread count.
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
+                let ground_free = remove_ground(cloud.points(), &benchmark, &mut rng);
+                if ground_free.is_empty() {
+                    bail!("submap at {}: no points off the ground", anchor.display());
+                }
+                cloud = Cloud::new(normalise(&ground_free, &benchmark, &mut rng))
+                    .with_context(|| format!("submap at {}", anchor.display()))?;
+            }
             let sampled = sample_cells(&cloud, &sampler)
                 .with_context(|| format!("submap at {}", anchor.display()))?;
             cells_to_rows(&sampled.cells, cfg.n_cells, anchor)

@@ -8,8 +8,6 @@ use rayon::prelude::*;
 
 /// What the destination holds before the product is accumulated into it.
 pub(crate) enum Init<'a> {
-    /// Zeros: `y = x . W`.
-    Zero,
     /// A bias `[n]` broadcast over rows: `y = x . W + b`.
     Bias(&'a Tensor),
     /// A bias `[n]` plus a residual `[m, n]`: `y = r + x . W + b`.
@@ -27,7 +25,6 @@ pub(crate) fn gemm_fused(
     if !matches!(x.device(), Device::Cpu) {
         let mut y = x.matmul(rhs)?;
         match init {
-            Init::Zero => {}
             Init::Bias(b) => y = y.broadcast_add(b)?,
             Init::BiasResidual(b, r) => y = (y.broadcast_add(b)? + r)?,
         }
@@ -49,7 +46,6 @@ pub(crate) fn gemm_fused(
     };
     let mut dst = vec![0f32; m * n];
     let read_dst = match init {
-        Init::Zero => false,
         Init::Bias(b) => {
             let b = b.to_vec1::<f32>()?;
             dst.par_chunks_mut(n)
@@ -165,7 +161,6 @@ mod tests {
         };
         let wt = w.t()?;
         let plain = x.matmul(&wt)?;
-        assert!(max_diff(&gemm_fused(&x, &wt, Init::Zero, false)?, &plain)? < 1e-5);
         let e = plain.broadcast_add(&b)?.relu()?;
         assert!(max_diff(&gemm_fused(&x, &wt, Init::Bias(&b), true)?, &e)? < 1e-5);
         let e = (x.matmul(&w_kn)?.broadcast_add(&b)? + &r)?;

@@ -474,13 +474,8 @@ impl NdtTransformer {
         }
         // max_n relu(h W^T + b) = relu(max_n(h W^T) + b): bias and ReLU on [B, 1024] only.
         let (w3, b3) = (param(&t.conv[2].0, m), param(&t.conv[2].1, m));
-        let pooled = match m {
-            Mode::Eval => gemm_fused(&h, &flat2(&w3)?.t()?, Init::Zero, false)?
-                .reshape((b, n, 1024))?
-                .max(1)?,
-            // One op: the [B*N, 1024] product is never materialised (train_ops::linear_max).
-            Mode::Train => train_ops::linear_max(&h, &flat2(&w3)?, n)?,
-        };
+        // One op: the [B*N, 1024] product is never materialised (train_ops::linear_max).
+        let pooled = train_ops::linear_max(&h, &flat2(&w3)?, n)?;
         let mut g = train_ops::bias_act(&pooled, &b3, true)?; // [B, 1024]
         for (i, (w, bias)) in t.fc.iter().enumerate() {
             g = layers::linear_act(&g, &param(w, m), Some(&param(bias, m)), i < 2)?;

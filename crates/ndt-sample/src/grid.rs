@@ -32,6 +32,9 @@ pub(crate) struct PointGrid {
     /// Whether the CPU has AVX2 (the radius query then runs a 256-bit compilation of the same
     /// arithmetic; results are bit-identical either way).
     avx2: bool,
+    /// Whether the CPU also has AVX-512F and AVX-512VL (the radius query then uses the
+    /// compilation with 32 vector registers; same bits).
+    avx512: bool,
 }
 
 /// Lanes of the masked sums. Fixed at four on every machine, so the summation order (lane `l`
@@ -68,6 +71,100 @@ impl LaneSums {
     }
 }
 
+/// The body of the SIMD radius query (see [`PointGrid::sum_within_avx2`]), expanded inside
+/// functions that enable AVX2 (and possibly more).
+#[cfg(target_arch = "x86_64")]
+macro_rules! simd_query {
+    ($grid:ident, $q:ident, $radius:ident, $out:ident) => {{
+        use std::arch::x86_64::*;
+        let (this, q, radius, out): (&PointGrid, [f64; 3], f64, &mut LaneSums) =
+            ($grid, $q, $radius, $out);
+        let r2 = radius * radius;
+        let (xs, ys, zs) = (&this.rel.x, &this.rel.y, &this.rel.z);
+        assert!(ys.len() == xs.len() && zs.len() == xs.len());
+        let ld = |v: &[f64; LANES]| unsafe { _mm256_loadu_pd(v.as_ptr()) };
+        let mut n = ld(&out.n);
+        let mut s1 = [ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2])];
+        let mut s2 = [
+            ld(&out.ss[0]),
+            ld(&out.ss[1]),
+            ld(&out.ss[2]),
+            ld(&out.ss[3]),
+            ld(&out.ss[4]),
+            ld(&out.ss[5]),
+        ];
+        let (qx, qy, qz) = (
+            _mm256_set1_pd(q[0]),
+            _mm256_set1_pd(q[1]),
+            _mm256_set1_pd(q[2]),
+        );
+        let (rr, one) = (_mm256_set1_pd(r2), _mm256_set1_pd(1.0));
+        let lane_ids = _mm256_set_epi64x(3, 2, 1, 0);
+        let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
+        let mut step = |x: __m256d, y: __m256d, z: __m256d, keep: __m256d| {
+            let dx = _mm256_sub_pd(x, qx);
+            let dy = _mm256_sub_pd(y, qy);
+            let dz = _mm256_sub_pd(z, qz);
+            let d2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let m = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(d2, rr), keep);
+            let (mx, my, mz) = (
+                _mm256_and_pd(m, dx),
+                _mm256_and_pd(m, dy),
+                _mm256_and_pd(m, dz),
+            );
+            n = _mm256_add_pd(n, _mm256_and_pd(m, one));
+            s1[0] = _mm256_add_pd(s1[0], mx);
+            s1[1] = _mm256_add_pd(s1[1], my);
+            s1[2] = _mm256_add_pd(s1[2], mz);
+            s2[0] = _mm256_add_pd(s2[0], _mm256_mul_pd(mx, dx));
+            s2[1] = _mm256_add_pd(s2[1], _mm256_mul_pd(mx, dy));
+            s2[2] = _mm256_add_pd(s2[2], _mm256_mul_pd(mx, dz));
+            s2[3] = _mm256_add_pd(s2[3], _mm256_mul_pd(my, dy));
+            s2[4] = _mm256_add_pd(s2[4], _mm256_mul_pd(my, dz));
+            s2[5] = _mm256_add_pd(s2[5], _mm256_mul_pd(mz, dz));
+        };
+        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+        this.rows(q, radius, |s, e| {
+            let chunks = (e - s) / LANES;
+            // SAFETY: `s..e` lies within the coordinate arrays (`starts` is a prefix sum of
+            // their length); full loads read `s + LANES * c + 3 < e`; the masked tail load
+            // touches only lanes `< e - tail`, i.e. indices `< e`.
+            unsafe {
+                for c in 0..chunks {
+                    let i = s + LANES * c;
+                    step(
+                        _mm256_loadu_pd(px.add(i)),
+                        _mm256_loadu_pd(py.add(i)),
+                        _mm256_loadu_pd(pz.add(i)),
+                        all,
+                    );
+                }
+                let tail = s + LANES * chunks;
+                if tail < e {
+                    let live = _mm256_cmpgt_epi64(_mm256_set1_epi64x((e - tail) as i64), lane_ids);
+                    step(
+                        _mm256_maskload_pd(px.add(tail), live),
+                        _mm256_maskload_pd(py.add(tail), live),
+                        _mm256_maskload_pd(pz.add(tail), live),
+                        _mm256_castsi256_pd(live),
+                    );
+                }
+            }
+        });
+        let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
+        st(&mut out.n, n);
+        for (v, r) in out.s.iter_mut().zip(s1) {
+            st(v, r);
+        }
+        for (v, r) in out.ss.iter_mut().zip(s2) {
+            st(v, r);
+        }
+    }};
+}
+
 impl PointGrid {
     /// An empty grid whose buffers [`Self::rebuild`] fills (and reuses on later calls).
     pub(crate) fn empty() -> Self {
@@ -80,6 +177,7 @@ impl PointGrid {
             ids: Vec::new(),
             occupied: 0,
             avx2: has_avx2(),
+            avx512: has_avx512(),
         }
     }
 
@@ -214,6 +312,12 @@ impl PointGrid {
     #[inline]
     pub(crate) fn sum_within(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
         #[cfg(target_arch = "x86_64")]
+        if self.avx512 {
+            // SAFETY: `avx512` is only set when the running CPU reports AVX2, AVX-512F and VL.
+            unsafe { self.sum_within_avx512(q, radius, sums) };
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: `avx2` is only set when the running CPU reports AVX2.
             unsafe { self.sum_within_avx2(q, radius, sums) };
@@ -344,93 +448,21 @@ impl PointGrid {
     /// is `-0` only if both terms are, so adding either zero leaves them unchanged. The tail of a
     /// row, fewer than `LANES` points, is one masked step: lane `l` takes tail point `l`, as in
     /// the portable code.) The accumulators live in registers for the whole query.
+    ///
+    /// Compiled twice from one body (`simd_query!`): for AVX2, and for AVX2 with AVX-512VL, whose
+    /// 32 vector registers hold the ten accumulators without spills (same intrinsics, so the same
+    /// bits).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn sum_within_avx2(&self, q: [f64; 3], radius: f64, out: &mut LaneSums) {
-        use std::arch::x86_64::*;
-        let r2 = radius * radius;
-        let (xs, ys, zs) = (&self.rel.x, &self.rel.y, &self.rel.z);
-        assert!(ys.len() == xs.len() && zs.len() == xs.len());
-        let ld = |v: &[f64; LANES]| unsafe { _mm256_loadu_pd(v.as_ptr()) };
-        let mut n = ld(&out.n);
-        let mut s1 = [ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2])];
-        let mut s2 = [
-            ld(&out.ss[0]),
-            ld(&out.ss[1]),
-            ld(&out.ss[2]),
-            ld(&out.ss[3]),
-            ld(&out.ss[4]),
-            ld(&out.ss[5]),
-        ];
-        let (qx, qy, qz) = (
-            _mm256_set1_pd(q[0]),
-            _mm256_set1_pd(q[1]),
-            _mm256_set1_pd(q[2]),
-        );
-        let (rr, one) = (_mm256_set1_pd(r2), _mm256_set1_pd(1.0));
-        let lane_ids = _mm256_set_epi64x(3, 2, 1, 0);
-        let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
-        let mut step = |x: __m256d, y: __m256d, z: __m256d, keep: __m256d| {
-            let dx = _mm256_sub_pd(x, qx);
-            let dy = _mm256_sub_pd(y, qy);
-            let dz = _mm256_sub_pd(z, qz);
-            let d2 = _mm256_add_pd(
-                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
-                _mm256_mul_pd(dz, dz),
-            );
-            let m = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(d2, rr), keep);
-            let (mx, my, mz) = (
-                _mm256_and_pd(m, dx),
-                _mm256_and_pd(m, dy),
-                _mm256_and_pd(m, dz),
-            );
-            n = _mm256_add_pd(n, _mm256_and_pd(m, one));
-            s1[0] = _mm256_add_pd(s1[0], mx);
-            s1[1] = _mm256_add_pd(s1[1], my);
-            s1[2] = _mm256_add_pd(s1[2], mz);
-            s2[0] = _mm256_add_pd(s2[0], _mm256_mul_pd(mx, dx));
-            s2[1] = _mm256_add_pd(s2[1], _mm256_mul_pd(mx, dy));
-            s2[2] = _mm256_add_pd(s2[2], _mm256_mul_pd(mx, dz));
-            s2[3] = _mm256_add_pd(s2[3], _mm256_mul_pd(my, dy));
-            s2[4] = _mm256_add_pd(s2[4], _mm256_mul_pd(my, dz));
-            s2[5] = _mm256_add_pd(s2[5], _mm256_mul_pd(mz, dz));
-        };
-        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-        self.rows(q, radius, |s, e| {
-            let chunks = (e - s) / LANES;
-            // SAFETY: `s..e` lies within the coordinate arrays (`starts` is a prefix sum of
-            // their length); full loads read `s + LANES * c + 3 < e`; the masked tail load
-            // touches only lanes `< e - tail`, i.e. indices `< e`.
-            unsafe {
-                for c in 0..chunks {
-                    let i = s + LANES * c;
-                    step(
-                        _mm256_loadu_pd(px.add(i)),
-                        _mm256_loadu_pd(py.add(i)),
-                        _mm256_loadu_pd(pz.add(i)),
-                        all,
-                    );
-                }
-                let tail = s + LANES * chunks;
-                if tail < e {
-                    let live = _mm256_cmpgt_epi64(_mm256_set1_epi64x((e - tail) as i64), lane_ids);
-                    step(
-                        _mm256_maskload_pd(px.add(tail), live),
-                        _mm256_maskload_pd(py.add(tail), live),
-                        _mm256_maskload_pd(pz.add(tail), live),
-                        _mm256_castsi256_pd(live),
-                    );
-                }
-            }
-        });
-        let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
-        st(&mut out.n, n);
-        for (v, r) in out.s.iter_mut().zip(s1) {
-            st(v, r);
-        }
-        for (v, r) in out.ss.iter_mut().zip(s2) {
-            st(v, r);
-        }
+        simd_query!(self, q, radius, out)
+    }
+
+    /// [`Self::sum_within_avx2`] compiled with AVX-512F/VL enabled (more registers).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,avx512f,avx512vl")]
+    unsafe fn sum_within_avx512(&self, q: [f64; 3], radius: f64, out: &mut LaneSums) {
+        simd_query!(self, q, radius, out)
     }
 }
 
@@ -488,6 +520,20 @@ unsafe fn cell_ids_avx2(
 #[inline(always)]
 fn floor_index(v: f64) -> usize {
     (v as i64).max(0) as usize
+}
+
+/// Whether the running CPU has AVX2, AVX-512F and AVX-512VL (always false off x86-64).
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 /// Whether the running CPU has AVX2 (always false off x86-64).
@@ -576,6 +622,13 @@ mod tests {
             let mut dispatched = LaneSums::default();
             grid.sum_within(q, 0.8, &mut dispatched);
             assert_eq!(bits(&portable), bits(&dispatched), "query {q:?}");
+            #[cfg(target_arch = "x86_64")]
+            if grid.avx2 {
+                let mut avx2 = LaneSums::default();
+                // SAFETY: `avx2` is only set when the running CPU reports AVX2.
+                unsafe { grid.sum_within_avx2(q, 0.8, &mut avx2) };
+                assert_eq!(bits(&portable), bits(&avx2), "query {q:?}");
+            }
             // And both equal the brute-force count (also near the far faces of the box, where a
             // chord starting inside the last cell must still be scanned).
             let n = grid

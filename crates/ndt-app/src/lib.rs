@@ -5,7 +5,8 @@
 //!   prepared benchmark (`ndt_data::oxford::Prepared`), validated with `ndt_eval`.
 //! - [`synth`]: `ndt synth` / `cargo xtask prepare-synthetic`: the synthetic city benchmark of
 //!   `ndt_data::synth`, optionally with its figure and the non-learned baselines.
-//! - [`one_line`]: a multi-line library error (a weight mismatch lists every tensor) as one line.
+//! - [`one_line`], [`error_line`]: errors as the one line the tools print (a weight mismatch
+//!   lists every tensor; an IO cause is printed once).
 //!
 //! Glue only: no maths and no file formats of its own; the work is done by the library crates.
 //! Each module's `Args` is a `clap::Args`, so a binary flattens it into its own subcommand:
@@ -28,4 +29,4 @@ mod one_line;
 pub mod run_train;
 pub mod synth;
 
-pub use one_line::one_line;
+pub use one_line::{error_line, one_line};

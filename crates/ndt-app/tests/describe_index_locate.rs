@@ -1,8 +1,12 @@
 //! `ndt describe`, `ndt index` and `ndt locate` end to end: the binary on a tiny random
 //! network (saved by the test), tiny cell files, clouds and databases.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+use common::{Result, assert_ok, assert_one_error, ndt};
 
 use ndt_core::{Cloud, NdtCell};
 use ndt_data::cell_io::{CellFile, write_cell_file, write_official_cells};
@@ -10,24 +14,11 @@ use ndt_data::cloud_io::write_pointnetvlad_bin;
 use ndt_index::{DescriptorDb, Descriptors};
 use ndt_net::{NdtTransformer, NetConfig};
 
-type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
-
 const N_CELLS: usize = 16;
 const DIM: usize = 8;
 
 fn tiny_config() -> NetConfig {
-    NetConfig {
-        n_cells: N_CELLS,
-        d_model: 8,
-        heads: 2,
-        feed_forward: 16,
-        layers: 1,
-        emb_dims: 16,
-        clusters: 4,
-        output_dim: DIM,
-        seed: 7,
-        ..NetConfig::paper()
-    }
+    common::tiny_net(N_CELLS, DIM, 7)
 }
 
 /// Saves random tiny weights in `dir` and returns the path and the network.
@@ -91,34 +82,8 @@ fn scene(seed: u64) -> Result<Cloud> {
     Ok(Cloud::from_xyz(&xyz)?)
 }
 
-fn ndt(args: &[&str]) -> Result<Output> {
-    Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
-        .args(args)
-        .output()?)
-}
-
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
-}
-
-/// Asserts a failed run with exactly one stderr line containing every `needle`.
-fn assert_one_error(out: &Output, needles: &[&str]) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected failure, stderr: {stderr}");
-    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "expected one error line, got: {stderr}");
-    assert!(lines[0].starts_with("error: "), "{}", lines[0]);
-    for n in needles {
-        assert!(lines[0].contains(n), "{:?} not in {:?}", n, lines[0]);
-    }
-}
-
-fn assert_ok(out: &Output) {
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 }
 
 /// Writes three cell files (two official, one own format) and returns their paths.

@@ -2,28 +2,19 @@
 //! lidar on a route around one block (it comes back to its start), tiny random weights saved
 //! by the test, and the error cases.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+use common::{Result, ndt};
 
 use ndt_data::synth::{self, LidarKind, Outputs, SynthConfig};
 use ndt_net::{NdtTransformer, NetConfig};
 use serde_json::Value;
 
-type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
-
 fn tiny_config(n_cells: usize, output_dim: usize) -> NetConfig {
-    NetConfig {
-        n_cells,
-        d_model: 8,
-        heads: 2,
-        feed_forward: 16,
-        layers: 1,
-        emb_dims: 16,
-        clusters: 4,
-        output_dim,
-        seed: 3,
-        ..NetConfig::paper()
-    }
+    common::tiny_net(n_cells, output_dim, 3)
 }
 
 fn save_weights(dir: &Path, name: &str, cfg: NetConfig) -> Result<PathBuf> {
@@ -31,12 +22,6 @@ fn save_weights(dir: &Path, name: &str, cfg: NetConfig) -> Result<PathBuf> {
     let path = dir.join(name);
     net.save(&path)?;
     Ok(path)
-}
-
-fn ndt(args: &[&str]) -> Result<Output> {
-    Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
-        .args(args)
-        .output()?)
 }
 
 /// A short sequence once around the block between grid nodes [6, 4] and [7, 5] and on along its

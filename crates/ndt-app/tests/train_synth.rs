@@ -3,44 +3,21 @@
 //! on a tiny prepared set whose final weights `ndt describe` loads, and the error cases (one
 //! error line naming the file, exit 1, nothing written).
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
+
+use common::{Result, assert_ok, assert_one_error, ndt};
 
 use ndt_data::oxford::{CellsMode, EvalOptions, PrepareOptions, RunSelection, TrainingOptions};
 use ndt_data::synth::{self, SynthConfig};
 use ndt_net::{NdtTransformer, NetConfig};
 use ndt_sample::SamplerConfig;
 
-type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
-
-fn ndt(args: &[&str]) -> Result<Output> {
-    Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
-        .args(args)
-        .output()?)
-}
-
 fn s(p: &Path) -> Result<&str> {
     Ok(p.to_str().ok_or("not a UTF-8 path")?)
-}
-
-fn assert_success(out: &Output) {
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-/// Asserts a failed run with exactly one stderr line containing every `needle`.
-fn assert_one_error(out: &Output, needles: &[&str]) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected failure, stderr: {stderr}");
-    let lines: Vec<&str> = stderr.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "expected one error line, got: {stderr}");
-    for needle in needles {
-        assert!(lines[0].contains(needle), "{needle:?} not in: {}", lines[0]);
-    }
 }
 
 /// Every file under `dir`, relative, sorted.
@@ -63,18 +40,7 @@ fn files_under(dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// The tiny network the prepared fixture's cells are made for.
 fn tiny_net() -> NetConfig {
-    NetConfig {
-        n_cells: 64,
-        d_model: 8,
-        heads: 2,
-        feed_forward: 16,
-        layers: 1,
-        emb_dims: 16,
-        clusters: 4,
-        output_dim: 16,
-        seed: 3,
-        ..NetConfig::paper()
-    }
+    common::tiny_net(64, 16, 3)
 }
 
 /// The run config of the tiny network: one epoch of two steps of 1 + 1 + 2 + 1 clouds.
@@ -123,7 +89,7 @@ fn make_fixture() -> Result<(PathBuf, PathBuf)> {
         "--out",
         s(&synthetic)?,
     ])?;
-    assert_success(&out);
+    assert_ok(&out);
     let prepared = root.join("prepared");
     let mut options = PrepareOptions::new(synthetic.join("benchmark_datasets"), &prepared);
     options.cells = CellsMode::Benchmark;
@@ -227,7 +193,7 @@ fn synth_writes_a_kitti_sequence() -> Result<()> {
         "--out",
         s(&out_dir)?,
     ])?;
-    assert_success(&out);
+    assert_ok(&out);
     let seq = out_dir.join("kitti/sequences/00");
     let poses = std::fs::read_to_string(seq.join("poses.txt"))?;
     let times = std::fs::read_to_string(seq.join("times.txt"))?;
@@ -288,7 +254,7 @@ fn train_two_steps_writes_weights_that_describe_loads() -> Result<()> {
         s(&run_dir)?,
     ];
     let out = ndt(&args)?;
-    assert_success(&out);
+    assert_ok(&out);
     for f in [
         "net.toml",
         "config.toml",
@@ -345,7 +311,7 @@ fn train_two_steps_writes_weights_that_describe_loads() -> Result<()> {
         "--output",
         s(&npy)?,
     ])?;
-    assert_success(&out);
+    assert_ok(&out);
     let d = ndt_index::Descriptors::read_npy(&npy)?;
     assert_eq!((d.rows(), d.dim()), (2, tiny_net().output_dim));
     assert!(d.as_slice().iter().all(|x| x.is_finite()));
@@ -386,6 +352,12 @@ fn train_errors_are_one_line_and_write_nothing() -> Result<()> {
     let missing = dir.path().join("no-such-prepared");
     let out = train(&missing, &good, &run_dir, &[])?;
     assert_one_error(&out, &["no-such-prepared", "manifest.json"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        stderr.matches("os error").count(),
+        1,
+        "cause once: {stderr}"
+    );
 
     // Bad keys and values in the config: the file, line and key.
     for (name, text, needles) in [

@@ -59,22 +59,28 @@ fn loop_closure_on_a_synthetic_sequence() -> Result<()> {
     assert!(n_scans > 30, "{n_scans} scans");
     let weights = save_weights(dir.path(), "tiny.safetensors", tiny_config(64, 16))?;
     let (window_s, stride) = (20.0, 2);
-    let out = ndt(&[
-        "loop-closure",
-        "--weights",
-        weights.to_str().ok_or("path")?,
-        seq.to_str().ok_or("path")?,
-        "--scans-per-submap",
-        "3",
-        "--stride",
-        &stride.to_string(),
-        "--exclude-s",
-        &window_s.to_string(),
-        "--top-k",
-        "2",
-        "--gt-radius-m",
-        "15",
-    ])?;
+    let (stride_s, window_text) = (stride.to_string(), window_s.to_string());
+    let run = |extra: &[&str]| -> Result<Output> {
+        let mut args = vec![
+            "loop-closure",
+            "--weights",
+            weights.to_str().ok_or("path")?,
+            seq.to_str().ok_or("path")?,
+            "--scans-per-submap",
+            "3",
+            "--stride",
+            &stride_s,
+            "--exclude-s",
+            &window_text,
+            "--top-k",
+            "2",
+            "--gt-radius-m",
+            "15",
+        ];
+        args.extend_from_slice(extra);
+        ndt(&args)
+    };
+    let out = run(&[])?;
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     let values = lines(&out)?;
@@ -174,23 +180,7 @@ fn loop_closure_on_a_synthetic_sequence() -> Result<()> {
 
     // --normalise (benchmark-style clouds, PointNetVLAD sampler): the same submaps and ground
     // truth (from the poses), other descriptors, so other candidate distances.
-    let normalised = ndt(&[
-        "loop-closure",
-        "--weights",
-        weights.to_str().ok_or("path")?,
-        seq.to_str().ok_or("path")?,
-        "--scans-per-submap",
-        "3",
-        "--stride",
-        &stride.to_string(),
-        "--exclude-s",
-        &window_s.to_string(),
-        "--top-k",
-        "2",
-        "--gt-radius-m",
-        "15",
-        "--normalise",
-    ])?;
+    let normalised = run(&["--normalise"])?;
     assert!(
         normalised.status.success(),
         "{}",

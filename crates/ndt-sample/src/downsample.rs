@@ -658,6 +658,8 @@ pub(crate) fn downsample(
     max_iterations: usize,
     known: &[(f64, Option<usize>)],
 ) -> Result<Seeds, NotEnoughVoxels> {
+    // The pass may hold the sums of an earlier cloud: never reuse them.
+    pass.complete = None;
     let lo = (target * (1.0 - tolerance)).ceil().max(1.0) as usize;
     let hi = ((target * (1.0 + tolerance)).floor() as usize).max(lo);
     let cap = 4 * hi;
@@ -855,6 +857,61 @@ mod tests {
             }
         }
         assert!(b.run_portable(&rel, 0.01, 100_000) > 1000);
+    }
+
+    #[test]
+    fn a_reused_pass_never_serves_an_earlier_clouds_seeds() {
+        // Cloud a: its own pass at 0.4 lands in the window. Cloud b: its known count at 0.4 is
+        // in the window, so no search pass runs; its seeds must still be its own.
+        let cloud = |dx: f64| {
+            let mut rel = Coords::default();
+            for i in 0..150 {
+                for (x, y) in [(0.05, 0.1), (0.1, 0.25)] {
+                    rel.x.push(i as f64 + x + dx);
+                    rel.y.push(y);
+                    rel.z.push(0.1);
+                }
+            }
+            rel
+        };
+        let (a, b) = (cloud(0.0), cloud(0.05));
+        let frame = GridFrame {
+            min: [0.0; 3],
+            extent: [150.0, 0.3, 0.2],
+        };
+        let mut pass = VoxelPass::default();
+        let sa = downsample(&mut pass, &a, &frame, 150.0, 0.05, 100, 10, &[(0.4, None)])
+            .expect("enough voxels");
+        let sb = downsample(
+            &mut pass,
+            &b,
+            &frame,
+            150.0,
+            0.05,
+            100,
+            10,
+            &[(0.4, Some(150))],
+        )
+        .expect("enough voxels");
+        let fresh = downsample(
+            &mut VoxelPass::default(),
+            &b,
+            &frame,
+            150.0,
+            0.05,
+            100,
+            10,
+            &[(0.4, Some(150))],
+        )
+        .expect("enough voxels");
+        assert_eq!((sa.voxel_size, sb.voxel_size), (0.4, 0.4));
+        assert_ne!(sa.centroids, sb.centroids);
+        assert_eq!(sb.centroids, fresh.centroids);
+        assert!(
+            (sb.centroids[0].x - 0.125).abs() < 1e-12,
+            "{:?}",
+            sb.centroids[0]
+        );
     }
 
     #[test]

@@ -7,7 +7,9 @@
 //! (priority queue with lazy deletion, no rescans).
 //!
 //! Start reading at [`sample_cells`] (module `sampler`); each step is a private module
-//! (`downsample`, `estimate` with `grid`, `prune`) whose doc states its choices.
+//! (`downsample`, `estimate` with `grid`, `prune`) whose doc states its choices. A [`Sampler`]
+//! keeps the scratch buffers of one run for the next (as [`sample_cells`] does per thread), so a
+//! stream of submaps allocates little.
 //!
 //! ```
 //! use ndt_core::Cloud;

@@ -6,7 +6,7 @@ mod fixtures;
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use ndt_core::{Cloud, symmetric_eigenvalues};
-use ndt_sample::{RadiusSearch, SampleError, SamplerConfig, sample_cells, sample_many};
+use ndt_sample::{RadiusSearch, SampleError, Sampler, SamplerConfig, sample_cells, sample_many};
 
 type Result<T = ()> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -316,5 +316,43 @@ fn million_point_cloud_is_linear_and_exact() -> Result {
     let s = sample_cells(&cloud, &SamplerConfig::paper())?;
     assert_eq!(s.cells.len(), 2000);
     assert!(t0.elapsed().as_secs_f64() < 20.0, "took {:?}", t0.elapsed());
+    Ok(())
+}
+
+#[test]
+fn a_reused_sampler_gives_the_cells_of_a_fresh_one() -> Result {
+    // Different clouds through one sampler (and through `sample_cells`' per-thread buffers),
+    // including a failing one, each equal to a fresh sampler's result: no state leaks.
+    let config = SamplerConfig {
+        n_cells: 1000,
+        ..SamplerConfig::paper()
+    };
+    let planar: Vec<Point3<f64>> = (0..40_000)
+        .map(|i| Point3::new((i % 200) as f64 * 0.05, (i / 200) as f64 * 0.05, 0.0))
+        .collect();
+    let clouds = [
+        fixtures::urban_submap(11),
+        Cloud::new(planar)?,
+        fixtures::urban_submap(12),
+        Cloud::new(vec![Point3::new(1.0, 2.0, 3.0); 5_000])?,
+        fixtures::urban_submap(11),
+    ];
+    let mut reused = Sampler::new(config.clone())?;
+    for cloud in &clouds {
+        let fresh = Sampler::new(config.clone())?.sample(cloud);
+        let again = reused.sample(cloud);
+        let cached = sample_cells(cloud, &config);
+        match (fresh, again, cached) {
+            (Ok(a), Ok(b), Ok(c)) => {
+                assert_eq!(a, b);
+                assert_eq!(a, c);
+            }
+            (Err(a), Err(b), Err(c)) => {
+                assert_eq!(a.to_string(), b.to_string());
+                assert_eq!(a.to_string(), c.to_string());
+            }
+            (a, b, c) => panic!("outcomes differ: {a:?} / {b:?} / {c:?}"),
+        }
+    }
     Ok(())
 }

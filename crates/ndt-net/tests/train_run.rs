@@ -8,7 +8,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use ndt_net::train::{
     CloudSource, Descriptors, InMemorySource, LossKind, OptimizerKind, Record, RunOptions,
     TrainConfig, TrainError, TrainObserver, TrainableModel, Validation, ValidationScore,
-    batch_loss, load_batch, plan_epoch, plan_step, read_metrics, read_state, train,
+    load_batch, plan_epoch, plan_step, read_metrics, read_state, step_loss, train,
 };
 use ndt_net::{NdtTransformer, NetConfig};
 use rand::{Rng, SeedableRng};
@@ -326,7 +326,8 @@ fn eval_loss(
         let cells = load_batch(source, &items, |_, _| {})?;
         let x = Tensor::from_vec(cells, (items.len(), source.n_cells(), 12), &Device::Cpu)?;
         let d = model.forward_eval(&x)?;
-        sum += f64::from(batch_loss(&d, &config.batch, &config.loss)?.to_scalar::<f32>()?);
+        let loss = step_loss(&d, plan.relations.as_ref(), &config.batch, &config.loss)?;
+        sum += f64::from(loss.to_scalar::<f32>()?);
     }
     Ok(sum / epoch.steps as f64)
 }
@@ -413,6 +414,43 @@ fn triplet_loss_and_sgd_also_train() -> TestResult {
     )?;
     let after = eval_loss(&model, &source, &config)?;
     assert!(after < 0.5 * before, "loss {before} -> {after}");
+    Ok(())
+}
+
+#[test]
+fn batch_hard_loss_trains_with_pairs_and_no_sampled_negatives() -> TestResult {
+    let source = places(12, 3, 6, 0.3)?;
+    let mut config = small_config();
+    config.loss.kind = LossKind::BatchHard;
+    config.batch.queries_per_step = 6;
+    config.batch.positives_per_query = 1;
+    config.batch.negatives_per_query = 0;
+    config.batch.other_negative = false;
+    config.epochs = 4;
+    config.max_steps_per_epoch = None;
+    config.mining.start_epoch = None;
+    config.augment.enabled = false;
+    config.validate(Path::new("test.toml"))?;
+    let model = Tiny::new(6, 16, 8, 2)?;
+    let before = eval_loss(&model, &source, &config)?;
+    let dir = tempfile::tempdir()?;
+    let summary = train(
+        &model,
+        &source,
+        None,
+        &config,
+        &RunOptions::new(dir.path()),
+        &mut ndt_net::train::NoObserver,
+    )?;
+    assert!(
+        summary.finished && summary.global_step == 4 * 6,
+        "{summary:?}"
+    );
+    let after = eval_loss(&model, &source, &config)?;
+    assert!(
+        before > 0.0 && after < 0.5 * before,
+        "loss {before} -> {after}"
+    );
     Ok(())
 }
 

@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use ndt_net::train::{Optimizer, TrainConfig, TrainableModel, batch_loss};
+use ndt_net::train::{Optimizer, PairRelations, TrainConfig, TrainableModel, step_loss};
 use ndt_net::{NdtTransformer, NetConfig};
 
 /// Peak resident memory of this process (Linux `VmHWM`), MiB.
@@ -46,12 +46,14 @@ pub(crate) fn time_steps(
         net.num_trainable(),
         rayon::current_num_threads()
     );
+    // In-batch losses: the step's clouds as (query, positive) pairs of distinct places.
+    let relations = (config.loss.kind.in_batch()).then(|| PairRelations::consecutive_pairs(clouds));
     let mut times = Vec::new();
     for step in 0..steps {
         let t = Instant::now();
         let d = TrainableModel::forward_train(&net, &x, step as u64)?;
         let t_fwd = t.elapsed().as_secs_f64();
-        let loss = batch_loss(&d, &config.batch, &config.loss)?;
+        let loss = step_loss(&d, relations.as_ref(), &config.batch, &config.loss)?;
         let value = loss.to_scalar::<f32>()?;
         let grads = loss.backward()?;
         let t_bwd = t.elapsed().as_secs_f64() - t_fwd;

@@ -1,6 +1,7 @@
 //! Which clouds make each training step (`method.md` section 4): per query `P` positives, `N`
 //! negatives (the nearest `hard_negatives` in descriptor space once mining is on, the rest
-//! random) and one "other negative"; `Q` queries per step.
+//! random) and one "other negative"; `Q` queries per step. For in-batch losses the plan also
+//! holds the 10 m / 50 m relations between all of the step's clouds ([`PairRelations`]).
 //!
 //! Planning is a pure function of `(config, epoch, step, latent cache)` drawn from counter-based
 //! streams ([`super::rng`]), so it can run ahead on the loader thread and after a resume.
@@ -69,6 +70,64 @@ pub struct StepPlan {
     pub dropped_no_other_negative: usize,
     /// Hard negatives used in this step (0 before mining starts).
     pub hard_negatives: usize,
+    /// How every cloud of the step relates to every other, for in-batch losses (`None` for the
+    /// tuple losses).
+    pub relations: Option<PairRelations>,
+}
+
+/// How the `n` clouds of a step relate: `labels[i * n + j]` is 1 when cloud `j` is a positive
+/// of cloud `i` (within the positive radius), -1 when a negative (beyond the negative radius),
+/// 0 otherwise (`i == j`, the same cloud twice, or between the radii).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PairRelations {
+    /// Clouds in the step.
+    pub n: usize,
+    /// Row-major `[n, n]` labels.
+    pub labels: Vec<i8>,
+}
+
+impl PairRelations {
+    /// The relations of `items` (training-set indices, batch order) from the dataset.
+    pub fn from_source(source: &dyn TrainingSource, items: &[usize]) -> Self {
+        let n = items.len();
+        let mut labels = vec![0i8; n * n];
+        for (i, &a) in items.iter().enumerate() {
+            let positives: BTreeSet<usize> = source.positives(a).iter().copied().collect();
+            let negatives: BTreeSet<usize> = source.negatives(a).iter().copied().collect();
+            for (j, &b) in items.iter().enumerate() {
+                if a == b {
+                    continue;
+                }
+                labels[i * n + j] = if positives.contains(&b) {
+                    1
+                } else if negatives.contains(&b) {
+                    -1
+                } else {
+                    0
+                };
+            }
+        }
+        Self { n, labels }
+    }
+
+    /// `n` clouds as consecutive pairs (`2k`, `2k + 1`) of one place each, every other pair a
+    /// negative: the layout of a step of queries with one positive each, for timing and tests.
+    pub fn consecutive_pairs(n: usize) -> Self {
+        let mut labels = vec![0i8; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                if i != j {
+                    labels[i * n + j] = if i / 2 == j / 2 { 1 } else { -1 };
+                }
+            }
+        }
+        Self { n, labels }
+    }
+
+    /// The label of the pair `(i, j)`.
+    pub fn label(&self, i: usize, j: usize) -> i8 {
+        self.labels[i * self.n + j]
+    }
 }
 
 impl StepPlan {
@@ -123,6 +182,7 @@ pub fn plan_step(
         tuples: Vec::with_capacity(q),
         dropped_no_other_negative: 0,
         hard_negatives: 0,
+        relations: None,
     };
     for (slot, &query) in queries.iter().enumerate() {
         let mut rng = rng::stream(config.seed, Purpose::Tuple, epoch.epoch, step, slot);
@@ -134,6 +194,9 @@ pub fn plan_step(
             }
             None => plan.dropped_no_other_negative += 1,
         }
+    }
+    if config.loss.kind.in_batch() {
+        plan.relations = Some(PairRelations::from_source(source, &plan.items()));
     }
     plan
 }

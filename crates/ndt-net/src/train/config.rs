@@ -116,6 +116,22 @@ pub enum LossKind {
     Quadruplet,
     /// Lazy triplet loss (the first term of the quadruplet loss).
     Triplet,
+    /// Batch-hard triplet loss over every cloud of the step (beyond the paper; the in-batch
+    /// mining of MinkLoc3D): each cloud with a positive and a negative in the batch is an
+    /// anchor, with its farthest (or nearest, see `positive`) positive and its nearest negative,
+    /// `[margin_1 + pos - neg]_+` on squared distances. Positives and negatives are the
+    /// dataset's 10 m / 50 m relations between the batch's clouds, so a step of `Q` queries with
+    /// one positive each and no sampled negatives gives `2Q` anchors with `2Q - 2` candidate
+    /// negatives each.
+    BatchHard,
+}
+
+impl LossKind {
+    /// Whether the loss relates every cloud of the step to every other (needs the step's
+    /// [`super::PairRelations`]) rather than working on query tuples.
+    pub fn in_batch(self) -> bool {
+        matches!(self, LossKind::BatchHard)
+    }
 }
 
 /// Which positive distance the loss uses.
@@ -385,7 +401,16 @@ impl TrainConfig {
             })
         };
         let b = &self.batch;
-        if b.queries_per_step == 0 || b.positives_per_query == 0 || b.negatives_per_query == 0 {
+        if self.loss.kind.in_batch() {
+            if b.queries_per_step < 2 || b.positives_per_query == 0 {
+                return bad("batch: an in-batch loss needs queries_per_step >= 2 and \
+                     positives_per_query >= 1"
+                    .into());
+            }
+        } else if b.queries_per_step == 0
+            || b.positives_per_query == 0
+            || b.negatives_per_query == 0
+        {
             return bad("batch: queries, positives and negatives per step must be >= 1".into());
         }
         if self.loss.kind == LossKind::Quadruplet && !b.other_negative {

@@ -40,7 +40,7 @@ mod source;
 mod trainer;
 
 pub use augment::{augment_cells, jitter_means, rotate_cells_z};
-pub use batch::{EpochPlan, QueryTuple, StepPlan, plan_epoch, plan_step};
+pub use batch::{EpochPlan, PairRelations, QueryTuple, StepPlan, plan_epoch, plan_step};
 pub use checkpoint::{
     STATE_FORMAT, STATE_METADATA_KEY, TrainState, load_checkpoint, read_state, save_checkpoint,
     write_atomic,
@@ -50,7 +50,9 @@ pub use config::{
     OptimizerConfig, OptimizerKind, PositiveChoice, ScheduleConfig, TrainConfig, ValidationConfig,
 };
 pub use error::{Result, TrainError};
-pub use loss::{TupleDescriptors, batch_loss, quadruplet_loss, triplet_loss};
+pub use loss::{
+    TupleDescriptors, batch_hard_loss, batch_loss, quadruplet_loss, step_loss, triplet_loss,
+};
 pub use metrics::{
     EpochRecord, MetricsWriter, Record, StepRecord, read_metrics, truncate_for_resume,
 };

@@ -25,7 +25,7 @@ use super::batch::{EpochPlan, StepPlan, plan_epoch, plan_step};
 use super::checkpoint::{TrainState, load_checkpoint, save_checkpoint, write_atomic};
 use super::config::TrainConfig;
 use super::error::{Result, TrainError};
-use super::loss::batch_loss;
+use super::loss::step_loss;
 use super::metrics::{self, EpochRecord, MetricsWriter, Record, StepRecord};
 use super::mining::{Descriptors, LatentCache};
 use super::model::{TrainableModel, describe_all, load_batch};
@@ -288,7 +288,12 @@ impl<M: TrainableModel + ?Sized> Run<'_, M> {
         let desc = self
             .model
             .forward_train(&x, self.state.global_step as u64)?;
-        let loss = batch_loss(&desc, &self.config.batch, &self.config.loss)?;
+        let loss = step_loss(
+            &desc,
+            plan.relations.as_ref(),
+            &self.config.batch,
+            &self.config.loss,
+        )?;
         let loss_value = f64::from(loss.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?);
         let grads = loss.backward()?;
         drop(loss);

@@ -1,6 +1,6 @@
 //! Where the time of `sample_cells` goes, on the bench fixtures (single-threaded by default).
 //!
-//! `cargo run --release -p ndt-sample --example profile -- [urban|pointnetvlad|big N] [threads]`
+//! `cargo run --release -p ndt-sample --example profile -- [urban|urban-kd|pointnetvlad|big N|checksum] [threads]`
 
 #[path = "../../../benches/lib.rs"]
 #[allow(dead_code)]
@@ -96,6 +96,15 @@ fn main() {
             }
         }
         "checksum" => checksum(),
+        "urban-kd" => report(
+            "urban (kiddo)",
+            &fixtures::urban_submap(1),
+            &SamplerConfig {
+                radius_search: ndt_sample::RadiusSearch::KdTree,
+                ..SamplerConfig::paper()
+            },
+            reps(),
+        ),
         "big" => {
             let n: usize = args
                 .get(1)

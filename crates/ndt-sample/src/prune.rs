@@ -16,7 +16,6 @@
 //! is rebuilt from the `FALLBACK_NEIGHBOURS` nearest alive cells by mean (kiddo) and the greedy
 //! continues.
 
-use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 use kiddo::SquaredEuclidean;
@@ -85,12 +84,50 @@ pub(crate) struct PruneScratch {
     alive: Vec<bool>,
 }
 
+/// A heap entry: cell `cell`'s best pair at version `ver`, ordered (as a min-heap) by the pair key
+/// packed in one `u128` (`kl bits, lower index, higher index`). Entries with equal keys are the
+/// two cells of one pair (or stale versions): whichever pops first removes the same victim and
+/// invalidates the other, so their relative order cannot change the result.
+#[derive(Clone, Copy, PartialEq, Eq)]
+struct HeapEntry {
+    key: u128,
+    cell: u32,
+    ver: u32,
+}
+
+impl HeapEntry {
+    fn new((kl, a, b): PairKey, cell: u32, ver: u32) -> Self {
+        let key = (u128::from(kl) << 64) | (u128::from(a) << 32) | u128::from(b);
+        Self { key, cell, ver }
+    }
+
+    fn pair(&self) -> PairKey {
+        (
+            (self.key >> 64) as u64,
+            (self.key >> 32) as u32,
+            self.key as u32,
+        )
+    }
+}
+
+impl Ord for HeapEntry {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other.key.cmp(&self.key) // reversed: BinaryHeap pops the smallest key
+    }
+}
+
+impl PartialOrd for HeapEntry {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
 /// Buffers of [`greedy`].
 #[derive(Default)]
 struct GreedyScratch {
     version: Vec<u32>,
     best: Vec<Option<PairKey>>,
-    heap: BinaryHeap<Reverse<(PairKey, u32, u32)>>,
+    heap: BinaryHeap<HeapEntry>,
 }
 
 /// Pair key ordered by (kl, lower index, higher index); kl >= 0 so its bits order like the value.
@@ -335,14 +372,15 @@ fn greedy(
         if alive[i] {
             best[i] = best_of(i, alive);
             if let Some(key) = best[i] {
-                heap.push(Reverse((key, i as u32, 0)));
+                heap.push(HeapEntry::new(key, i as u32, 0));
             }
         }
     }
     while *alive_count > keep {
-        let Some(Reverse((key, cell, ver))) = heap.pop() else {
+        let Some(entry) = heap.pop() else {
             return;
         };
+        let (key, cell, ver) = (entry.pair(), entry.cell, entry.ver);
         let cell = cell as usize;
         if !alive[cell] || version[cell] != ver {
             continue;
@@ -366,7 +404,7 @@ fn greedy(
                 best[u] = best_of(u, alive);
                 version[u] += 1;
                 if let Some(key) = best[u] {
-                    heap.push(Reverse((key, u as u32, version[u])));
+                    heap.push(HeapEntry::new(key, u as u32, version[u]));
                 }
             }
         }

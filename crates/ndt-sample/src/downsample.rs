@@ -77,10 +77,31 @@ impl GridFrame {
         }
     }
 
+    /// The bounding box of finite `points`.
     pub(crate) fn of(points: &[Point3<f64>]) -> Self {
+        // Four points per step into twelve independent lanes (vectorisable, no chain through
+        // one accumulator); min and max are exact, so the order does not matter.
+        let mut lo = [f64::INFINITY; 12];
+        let mut hi = [f64::NEG_INFINITY; 12];
+        let chunks = points.chunks_exact(4);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for (l, p) in c.iter().enumerate() {
+                for a in 0..3 {
+                    let v = p[a];
+                    let i = 3 * l + a;
+                    lo[i] = if v < lo[i] { v } else { lo[i] };
+                    hi[i] = if v > hi[i] { v } else { hi[i] };
+                }
+            }
+        }
         let mut min = [f64::INFINITY; 3];
         let mut max = [f64::NEG_INFINITY; 3];
-        for p in points {
+        for (i, (&l, &h)) in lo.iter().zip(&hi).enumerate() {
+            min[i % 3] = min[i % 3].min(l);
+            max[i % 3] = max[i % 3].max(h);
+        }
+        for p in rest {
             for a in 0..3 {
                 min[a] = min[a].min(p[a]);
                 max[a] = max[a].max(p[a]);

@@ -236,8 +236,11 @@ impl PointGrid {
             occupied += usize::from(*c == 0);
             *c += 1;
         }
-        for i in 2..n_cells + 2 {
-            starts[i] += starts[i - 1];
+        // Running sum in a register (not `starts[i] += starts[i - 1]`, a chain through memory).
+        let mut sum = 0;
+        for v in &mut starts[2..] {
+            sum += *v;
+            *v = sum;
         }
         let rel = &mut self.rel;
         for v in [&mut rel.x, &mut rel.y, &mut rel.z] {

@@ -53,8 +53,10 @@ impl Candidates {
             offsets[i as usize + 2] += 1;
             offsets[j as usize + 2] += 1;
         }
-        for i in 2..n + 2 {
-            offsets[i] += offsets[i - 1];
+        let mut sum = 0;
+        for v in &mut offsets[2..] {
+            sum += *v;
+            *v = sum;
         }
         self.neighbours.clear();
         self.neighbours.resize(2 * edges.len(), (0u32, 0.0f64));

@@ -369,15 +369,18 @@ fn greedy(
     version.resize(n, 0);
     best.clear();
     best.resize(n, None);
-    heap.clear();
+    // All first entries at once, heapified in O(n) (in the reused buffer).
+    let mut entries = std::mem::take(heap).into_vec();
+    entries.clear();
     for i in 0..n {
         if alive[i] {
             best[i] = best_of(i, alive);
             if let Some(key) = best[i] {
-                heap.push(HeapEntry::new(key, i as u32, 0));
+                entries.push(HeapEntry::new(key, i as u32, 0));
             }
         }
     }
+    *heap = BinaryHeap::from(entries);
     while *alive_count > keep {
         let Some(entry) = heap.pop() else {
             return;

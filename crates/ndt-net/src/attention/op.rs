@@ -1,13 +1,12 @@
 //! The candle `CustomOp3` wrapping the fused CPU forward and backward, and the shape checks.
 
-use std::sync::{Arc, Mutex};
-
 use candle_core::{CpuStorage, DType, Layout, Result, Shape, Storage, Tensor, bail};
 
 use super::backward::{BwdInputs, backward};
 use super::forward::{Dims, forward};
 use super::kernels::Isa;
 use super::mask::DropoutPlan;
+use crate::train_ops::Saved;
 
 /// Checks q `[batch, heads, nq, d]`, k and v `[batch, heads, nk, d]`, all f32 on one device.
 pub(crate) fn check_inputs(q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Dims> {
@@ -95,7 +94,7 @@ pub(crate) struct FusedAttention {
     plan: DropoutPlan,
     isa: Isa,
     /// Row log-sum-exp (base 2) saved by the forward for the backward.
-    lse2: Mutex<Option<Arc<Vec<f32>>>>,
+    lse2: Saved<f32>,
 }
 
 impl FusedAttention {
@@ -103,7 +102,7 @@ impl FusedAttention {
         Self {
             plan,
             isa,
-            lse2: Mutex::new(None),
+            lse2: Saved::empty(),
         }
     }
 }
@@ -143,9 +142,7 @@ impl candle_core::CustomOp3 for FusedAttention {
         let k = cpu_slice(s2, l2, "k")?;
         let v = cpu_slice(s3, l3, "v")?;
         let fwd = forward(self.isa, dims, q, k, v, self.plan);
-        if let Ok(mut slot) = self.lse2.lock() {
-            *slot = Some(Arc::new(fwd.lse2));
-        }
+        self.lse2.store(fwd.lse2);
         let shape = Shape::from((dims.batch, dims.heads, dims.nq, dims.d));
         Ok((CpuStorage::F32(fwd.out), shape))
     }
@@ -158,13 +155,7 @@ impl candle_core::CustomOp3 for FusedAttention {
         res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let lse2 = match self.lse2.lock() {
-            Ok(slot) => slot.clone(),
-            Err(_) => None,
-        };
-        let Some(lse2) = lse2 else {
-            bail!("fused attention backward: the forward's row statistics are missing");
-        };
+        let lse2 = self.lse2.load("fused attention", "row statistics")?;
         let grad_res = grad_res.contiguous()?;
         let res = res.contiguous()?;
         let (sq, lq) = read_cpu(q, "q")?;

@@ -1,7 +1,5 @@
 //! The T-Net's last 1x1 convolution fused with the max over each cloud's cells.
 
-use std::sync::{Arc, Mutex};
-
 use candle_core::{CpuStorage, CustomOp2, Device, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 
@@ -97,9 +95,7 @@ impl CustomOp2 for LinearMax {
             maxima[at..at + best.len()].copy_from_slice(&best);
             argmax[at..at + arg.len()].copy_from_slice(&arg);
         }
-        if let Ok(mut slot) = self.argmax.lock() {
-            *slot = Some(Arc::new(argmax));
-        }
+        self.argmax.store(argmax);
         Ok((CpuStorage::F32(maxima), Shape::from((batch, out))))
     }
 
@@ -110,13 +106,7 @@ impl CustomOp2 for LinearMax {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let argmax = match self.argmax.lock() {
-            Ok(slot) => slot.clone(),
-            Err(_) => None,
-        };
-        let Some(argmax) = argmax else {
-            bail!("linear_max backward: the forward's arg-max rows are missing");
-        };
+        let argmax = self.argmax.load("linear_max", "arg-max rows")?;
         let (rows, inp) = h.dims2()?;
         let (out, _) = w.dims2()?;
         let n = self.n;
@@ -169,7 +159,7 @@ pub(crate) fn linear_max(h: &Tensor, w: &Tensor, n: usize) -> Result<Tensor> {
     }
     let op = LinearMax {
         n,
-        argmax: Mutex::new(None),
+        argmax: Saved::empty(),
     };
     h.contiguous()?.apply_op2(&w.contiguous()?, op)
 }

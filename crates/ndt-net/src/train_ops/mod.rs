@@ -94,8 +94,55 @@ fn check_vec(l: &Layout, cols: usize, what: &str) -> Result<()> {
     Ok(())
 }
 
-/// What the forward of a fused op saves for its backward.
-type Saved<T> = Mutex<Option<Arc<Vec<T>>>>;
+/// What the forward of a fused op saves for its backward (set by `cpu_fwd`, read by `bwd`).
+pub(crate) struct Saved<T>(Mutex<Option<Arc<Vec<T>>>>);
+
+impl<T> Saved<T> {
+    /// Nothing saved yet.
+    pub(crate) fn empty() -> Self {
+        Self(Mutex::new(None))
+    }
+
+    /// Keeps the forward's `values` for the backward.
+    pub(crate) fn store(&self, values: Vec<T>) {
+        if let Ok(mut slot) = self.0.lock() {
+            *slot = Some(Arc::new(values));
+        }
+    }
+
+    /// The saved values; an error naming `op` and `what` when the forward saved none.
+    pub(crate) fn load(&self, op: &str, what: &str) -> Result<Arc<Vec<T>>> {
+        let saved = match self.0.lock() {
+            Ok(slot) => slot.clone(),
+            Err(_) => None,
+        };
+        match saved {
+            Some(v) => Ok(v),
+            None => bail!("{op} backward: the forward's {what} are missing"),
+        }
+    }
+}
+
+/// The gradients of a per-channel affine `y = xhat * w + b` over `[rows, cols]`: `(dw, db)` =
+/// column sums of `g * xhat` and of `g`, where `xhat(r, c)` recomputes the normalised input.
+fn affine_grads(
+    rows: usize,
+    cols: usize,
+    g: &[f32],
+    xhat: impl Fn(usize, usize) -> f32 + Sync,
+) -> (Vec<f32>, Vec<f32>) {
+    let sums = col_reduce(rows, cols, 2, |r, acc| {
+        let gr = &g[r * cols..(r + 1) * cols];
+        let (sg, sgx) = acc.split_at_mut(cols);
+        for c in 0..cols {
+            sg[c] += gr[c];
+            sgx[c] += gr[c] * xhat(r, c);
+        }
+    });
+    let dw = sums[cols..].iter().map(|&s| s as f32).collect();
+    let db = sums[..cols].iter().map(|&s| s as f32).collect();
+    (dw, db)
+}
 
 mod bias;
 mod linear_max;

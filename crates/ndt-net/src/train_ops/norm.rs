@@ -1,11 +1,11 @@
 //! Train-mode BatchNorm (batch statistics, + ReLU) and LayerNorm as fused ops with a backward.
 
-use std::sync::{Arc, Mutex};
-
 use candle_core::{CpuStorage, CustomOp3, Device, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 
-use super::{ROW_CHUNK, Saved, check_vec, col_reduce, contiguous, dims2, map_rows, values};
+use super::{
+    ROW_CHUNK, Saved, affine_grads, check_vec, col_reduce, contiguous, dims2, map_rows, values,
+};
 use crate::fused::with_cpu_slice;
 
 /// A train-mode BatchNorm's output `[rows, C]` with the batch mean and biased variance `[C]`.
@@ -69,18 +69,12 @@ impl CustomOp3 for BnTrain {
             }
         }
         let (mean, inv_std) = (&self.mean, &self.inv_std);
-        // sums[c] = sum_r g, sums[cols + c] = sum_r g * xhat.
-        let sums = col_reduce(rows, cols, 2, |r, acc| {
-            let (xr, gr) = (&xs[r * cols..(r + 1) * cols], &g[r * cols..(r + 1) * cols]);
-            let (sg, sgx) = acc.split_at_mut(cols);
-            for c in 0..cols {
-                sg[c] += gr[c];
-                sgx[c] += gr[c] * (xr[c] - mean[c]) * inv_std[c];
-            }
+        let (dw, db) = affine_grads(rows, cols, &g, |r, c| {
+            (xs[r * cols + c] - mean[c]) * inv_std[c]
         });
-        let n = rows as f64;
-        let mean_g: Vec<f32> = sums[..cols].iter().map(|&s| (s / n) as f32).collect();
-        let mean_gx: Vec<f32> = sums[cols..].iter().map(|&s| (s / n) as f32).collect();
+        let n = rows as f32;
+        let mean_g: Vec<f32> = db.iter().map(|&s| s / n).collect();
+        let mean_gx: Vec<f32> = dw.iter().map(|&s| s / n).collect();
         let k: Vec<f32> = (0..cols).map(|c| ws[c] * inv_std[c]).collect();
         let dx = map_rows(rows, cols, |r, o| {
             let (xr, gr) = (&xs[r * cols..(r + 1) * cols], &g[r * cols..(r + 1) * cols]);
@@ -89,8 +83,6 @@ impl CustomOp3 for BnTrain {
                 o[c] = k[c] * (gr[c] - mean_g[c] - xhat * mean_gx[c]);
             }
         });
-        let dw: Vec<f32> = sums[cols..].iter().map(|&s| s as f32).collect();
-        let db: Vec<f32> = sums[..cols].iter().map(|&s| s as f32).collect();
         let dev = x.device();
         Ok((
             Some(Tensor::from_vec(dx, (rows, cols), dev)?),
@@ -194,9 +186,7 @@ impl CustomOp3 for LnTrain {
                 *o = (x[r * cols + c] - mean) * inv * w[c] + b[c];
             }
         });
-        if let Ok(mut slot) = self.stats.lock() {
-            *slot = Some(Arc::new(stats));
-        }
+        self.stats.store(stats);
         Ok((CpuStorage::F32(out), Shape::from((rows, cols))))
     }
 
@@ -208,13 +198,7 @@ impl CustomOp3 for LnTrain {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let stats = match self.stats.lock() {
-            Ok(slot) => slot.clone(),
-            Err(_) => None,
-        };
-        let Some(stats) = stats else {
-            bail!("layer_norm backward: the forward's row statistics are missing");
-        };
+        let stats = self.stats.load("layer_norm", "row statistics")?;
         let (rows, cols) = x.dims2()?;
         let (xs, ws, g) = (values(x)?, values(w)?, values(grad)?);
         let dx = map_rows(rows, cols, |r, o| {
@@ -232,17 +216,10 @@ impl CustomOp3 for LnTrain {
                 o[c] = inv * (gr[c] * ws[c] - m1 - xhat * m2);
             }
         });
-        let sums = col_reduce(rows, cols, 2, |r, acc| {
+        let (dw, db) = affine_grads(rows, cols, &g, |r, c| {
             let (mean, inv) = stats[r];
-            let (xr, gr) = (&xs[r * cols..(r + 1) * cols], &g[r * cols..(r + 1) * cols]);
-            let (sg, sgx) = acc.split_at_mut(cols);
-            for c in 0..cols {
-                sg[c] += gr[c];
-                sgx[c] += gr[c] * (xr[c] - mean) * inv;
-            }
+            (xs[r * cols + c] - mean) * inv
         });
-        let dw: Vec<f32> = sums[cols..].iter().map(|&s| s as f32).collect();
-        let db: Vec<f32> = sums[..cols].iter().map(|&s| s as f32).collect();
         let dev = x.device();
         Ok((
             Some(Tensor::from_vec(dx, (rows, cols), dev)?),
@@ -265,7 +242,7 @@ pub(crate) fn layer_norm_train(
     }
     let op = LnTrain {
         eps,
-        stats: Mutex::new(None),
+        stats: Saved::empty(),
     };
     Ok(Some(x.contiguous()?.apply_op3(
         &w.contiguous()?,

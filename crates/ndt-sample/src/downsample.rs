@@ -241,9 +241,153 @@ pub(crate) struct VoxelPass {
     dense: Vec<u32>,
     /// Voxel size of the last pass if it completed (its sums are then those of every point).
     complete: Option<f64>,
+    /// Count-only dense passes: the dense voxel id of every point, in input order.
+    ids: Vec<u32>,
+    /// Count-only dense passes: 1 for each occupied voxel of the bounding box.
+    seen: Vec<u8>,
+    /// Voxel size and dims of the last count-only pass (`ids` and `seen` are then its own).
+    counted: Option<(f64, [usize; 3])>,
 }
 
 impl VoxelPass {
+    /// Dims of the dense voxel array at `size` if it is small enough for a dense pass.
+    fn dense_dims(rel: &Coords, extent: &[f64; 3], size: f64, cap: usize) -> Option<[usize; 3]> {
+        let inv = 1.0 / size;
+        let dims = extent.map(|e| (e * inv).floor() + 1.0);
+        let volume = dims[0] * dims[1] * dims[2];
+        (volume.is_finite()
+            && volume <= (4 * cap.min(rel.len()) + (1 << 16)) as f64
+            && volume < i32::MAX as f64)
+            .then(|| dims.map(|d| d as usize))
+    }
+
+    /// What [`Self::run`] returns (occupied voxels at `size`, or `cap + 1` if more than `cap`),
+    /// for the search: with AVX2 and a dense array, a count-only pass that keeps every point's
+    /// voxel id so that [`Self::finish`] can add the sums if this size is chosen; otherwise a
+    /// full pass.
+    fn count(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, cap: usize) -> usize {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(dims) = Self::dense_dims(rel, extent, size, cap)
+            && std::arch::is_x86_feature_detected!("avx2")
+        {
+            // SAFETY: the CPU reports AVX2.
+            let n = unsafe { self.count_dense_avx2(rel, size, dims) };
+            return n.min(cap + 1);
+        }
+        self.run(rel, extent, size, cap)
+    }
+
+    /// Makes the last pass at `size` complete (sums of every voxel): from the count-only pass's
+    /// voxel ids if it was at `size`, else by a full pass.
+    fn finish(&mut self, rel: &Coords, extent: &[f64; 3], size: f64) {
+        if self.complete == Some(size) {
+            return;
+        }
+        match self.counted {
+            Some((s, dims)) if s == size => self.sums_from_ids(rel, size, dims),
+            _ => {
+                self.run(rel, extent, size, rel.len());
+            }
+        }
+    }
+
+    /// The voxel ids (as [`Self::run_dense_avx2`] computes them) of every point into `ids`, the
+    /// occupied voxels flagged in `seen`; returns their number. No sums, no numbering: one byte
+    /// store per point, no branch.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn count_dense_avx2(&mut self, rel: &Coords, size: f64, dims: [usize; 3]) -> usize {
+        use std::arch::x86_64::*;
+        let inv = 1.0 / size;
+        self.complete = None;
+        self.counted = None;
+        let volume = dims[0] * dims[1] * dims[2];
+        self.seen.clear();
+        self.seen.resize(volume, 0);
+        let n = rel.len();
+        assert!(rel.y.len() == n && rel.z.len() == n);
+        let (xs, ys, zs) = (&rel.x[..n], &rel.y[..n], &rel.z[..n]);
+        let vinv = _mm256_set1_pd(inv);
+        let zero = _mm_setzero_si128();
+        let top = dims.map(|d| _mm256_set1_pd((d - 1) as f64));
+        let index = |v: __m256d, a: usize| {
+            let t = _mm256_min_pd(_mm256_mul_pd(v, vinv), top[a]);
+            _mm_max_epi32(_mm256_cvttpd_epi32(t), zero)
+        };
+        let (nx, ny) = (
+            _mm_set1_epi32(dims[0] as i32),
+            _mm_set1_epi32(dims[1] as i32),
+        );
+        self.ids.clear();
+        self.ids.reserve(n);
+        let chunks = n / 4;
+        let mut four = [0u32; 4];
+        let seen = &mut self.seen[..];
+        for c in 0..chunks {
+            let i = 4 * c;
+            // SAFETY: `i + 4 <= n` for each array.
+            let (vx, vy, vz) = unsafe {
+                (
+                    _mm256_loadu_pd(xs.as_ptr().add(i)),
+                    _mm256_loadu_pd(ys.as_ptr().add(i)),
+                    _mm256_loadu_pd(zs.as_ptr().add(i)),
+                )
+            };
+            let id = _mm_add_epi32(
+                index(vx, 0),
+                _mm_mullo_epi32(
+                    nx,
+                    _mm_add_epi32(index(vy, 1), _mm_mullo_epi32(ny, index(vz, 2))),
+                ),
+            );
+            // SAFETY: `four` holds four u32.
+            unsafe { _mm_storeu_si128(four.as_mut_ptr().cast(), id) };
+            for &v in &four {
+                seen[v as usize] = 1;
+            }
+            self.ids.extend_from_slice(&four);
+        }
+        let index = |v: f64, a: usize| ((v * inv) as i64).max(0).min(dims[a] as i64 - 1) as usize;
+        for i in 4 * chunks..n {
+            let id = index(xs[i], 0) + dims[0] * (index(ys[i], 1) + dims[1] * index(zs[i], 2));
+            seen[id] = 1;
+            self.ids.push(id as u32);
+        }
+        self.counted = Some((size, dims));
+        seen.iter().map(|&b| b as usize).sum()
+    }
+
+    /// The voxel sums of the count-only pass at `size` (whose ids and flags are kept): voxels
+    /// numbered in dense id order, each voxel's points added one by one in input order (the same
+    /// additions as [`Self::run_dense`], so the same sums and, after the key sort of
+    /// [`Self::centroids`], the same seeds).
+    fn sums_from_ids(&mut self, rel: &Coords, size: f64, dims: [usize; 3]) {
+        self.keys.clear();
+        self.sums.clear();
+        self.dense.clear();
+        self.dense.resize(self.seen.len(), u32::MAX);
+        let (nx, ny) = (dims[0], dims[1]);
+        for (id, (&flag, number)) in self.seen.iter().zip(self.dense.iter_mut()).enumerate() {
+            if flag != 0 {
+                *number = self.keys.len() as u32;
+                let (ix, rest) = (id % nx, id / nx);
+                let (iy, iz) = (rest % ny, rest / ny);
+                self.keys.push(pack(ix as u64, iy as u64, iz as u64));
+            }
+        }
+        self.sums.resize(self.keys.len(), [0.0; 4]);
+        let n = rel.len();
+        assert!(self.ids.len() == n && rel.y.len() == n && rel.z.len() == n);
+        for (i, &id) in self.ids.iter().enumerate() {
+            let s = &mut self.sums[self.dense[id as usize] as usize];
+            s[0] += rel.x[i];
+            s[1] += rel.y[i];
+            s[2] += rel.z[i];
+            s[3] += 1.0;
+        }
+        self.complete = Some(size);
+    }
+
     /// Occupied voxels at `size`, or `cap + 1` as soon as more than `cap` are found; `extent` is
     /// the bounding box of `rel` (from 0).
     fn run(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, cap: usize) -> usize {
@@ -679,8 +823,9 @@ pub(crate) fn downsample(
     max_iterations: usize,
     known: &[(f64, Option<usize>)],
 ) -> Result<Seeds, NotEnoughVoxels> {
-    // The pass may hold the sums of an earlier cloud: never reuse them.
+    // The pass may hold the sums or ids of an earlier cloud: never reuse them.
     pass.complete = None;
+    pass.counted = None;
     let lo = (target * (1.0 - tolerance)).ceil().max(1.0) as usize;
     let hi = ((target * (1.0 + tolerance)).floor() as usize).max(lo);
     let cap = 4 * hi;
@@ -716,11 +861,11 @@ pub(crate) fn downsample(
             Some((ks, None)) => {
                 s = ks;
                 iterations += 1;
-                pass.run(rel, &frame.extent, s, cap)
+                pass.count(rel, &frame.extent, s, cap)
             }
             None => {
                 iterations += 1;
-                pass.run(rel, &frame.extent, s, cap)
+                pass.count(rel, &frame.extent, s, cap)
             }
         };
         // Local exponent of count ~ size^-slope from the previous evaluation (uncapped only).
@@ -807,9 +952,7 @@ pub(crate) fn downsample(
             }
         }
     };
-    if pass.complete != Some(voxel_size) {
-        pass.run(rel, &frame.extent, voxel_size, rel.len());
-    }
+    pass.finish(rel, &frame.extent, voxel_size);
     let (centroids, keys) = pass.centroids(frame);
     Ok(Seeds {
         centroids,
@@ -992,6 +1135,62 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn count_then_finish_equals_a_full_pass() {
+        // A coherent walk (the sampler's sorted order) plus a uniform scatter.
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut rel = Coords::default();
+        let mut p = [1.0f64; 3];
+        for i in 0..20_003 {
+            for v in &mut p {
+                *v = (*v + rng.random_range(-0.05..0.05)).clamp(0.0, 4.0);
+            }
+            let q = if i % 3 == 0 {
+                [0, 1, 2].map(|_| rng.random_range(0.0..4.0))
+            } else {
+                p
+            };
+            rel.x.push(q[0]);
+            rel.y.push(q[1]);
+            rel.z.push(q[2]);
+        }
+        let extent = [0, 1, 2].map(|a| {
+            let v = [&rel.x, &rel.y, &rel.z][a];
+            v.iter().copied().fold(0.0, f64::max)
+        });
+        let frame = GridFrame {
+            min: [0.5, -1.0, 2.0],
+            extent,
+        };
+        let bits = |(c, k): (Vec<Point3<f64>>, Vec<u64>)| {
+            let mut v = k;
+            v.extend(c.iter().flat_map(|p| p.iter().map(|x| x.to_bits())));
+            v
+        };
+        let mut dense_counts = 0;
+        for size in [0.011, 0.05, 0.2, 0.7, 5.0] {
+            for cap in [100, 1_000_000] {
+                let (mut a, mut b) = (VoxelPass::default(), VoxelPass::default());
+                let count = a.count(&rel, &extent, size, cap);
+                assert_eq!(
+                    count,
+                    b.run(&rel, &extent, size, cap),
+                    "size {size} cap {cap}"
+                );
+                dense_counts += usize::from(a.counted.is_some());
+                a.finish(&rel, &extent, size);
+                b.finish(&rel, &extent, size);
+                assert_eq!(a.complete, Some(size));
+                assert_eq!(bits(a.centroids(&frame)), bits(b.centroids(&frame)));
+            }
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            assert!(dense_counts >= 6, "{dense_counts} count-only passes");
+        }
+        let _ = dense_counts;
     }
 
     #[test]

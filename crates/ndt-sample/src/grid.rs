@@ -4,10 +4,14 @@
 //! coordinate arrays, so the points of consecutive x cells of one (y, z) row are contiguous. A
 //! radius query visits only the rows that intersect the ball and, in each, the x range of the
 //! ball's chord: one contiguous slice per row, no allocation. The slice is scanned four points at a
-//! time without branches (masked sums in four lanes, reduced at the end), which the compiler turns
-//! into SIMD. With cells of `radius / 2` about half of the visited points are hits on surface-like
-//! data. Used when the dense index fits in `MAX_CELLS_PER_POINT * points + 2^20` cells; otherwise
-//! the sampler falls back to the kiddo KD-tree.
+//! time without branches (masked sums in four lanes, reduced at the end). The SIMD queries first
+//! list the chunks of all rows of the ball and then scan them in one flat loop, so the short,
+//! irregular rows cost no loop-exit mispredictions. With cells of `radius / 2` about half of the
+//! visited points are hits on surface-like data. Used when the dense index fits in
+//! `MAX_CELLS_PER_POINT * points + 2^20` cells; otherwise the sampler falls back to the kiddo
+//! KD-tree.
+
+use std::mem::MaybeUninit;
 
 use nalgebra::Point3;
 
@@ -34,6 +38,7 @@ pub(crate) struct PointGrid {
     avx2: bool,
     /// Whether the CPU also has AVX-512F and AVX-512VL (the radius query then uses the
     /// compilation with 32 vector registers; same bits).
+    #[cfg_attr(not(all(target_arch = "x86_64", ndt_avx512)), allow(dead_code))]
     avx512: bool,
 }
 
@@ -71,8 +76,47 @@ impl LaneSums {
     }
 }
 
-/// The body of the SIMD radius query (see [`PointGrid::sum_within_avx2`]), expanded inside
-/// functions that enable AVX2 (and possibly more).
+/// Most chunks listed for one query (the paper's setting lists 20-100); a query of more is
+/// computed by the portable scan instead (the same bits, see [`PointGrid::sum_within`]).
+const LIST_CHUNKS: usize = 256;
+/// Chunk entries written unconditionally per row (rows of more chunks take a slower loop).
+const ROW_CHUNKS: usize = 8;
+
+/// The chunks of `LANES` points that one radius query scans: chunk `i` covers points
+/// `start[i]..min(start[i] + LANES, end[i])` (`end` is the end of its row's slice). Entries
+/// `0..len` are initialised.
+pub(crate) struct ChunkList {
+    start: [MaybeUninit<u32>; LIST_CHUNKS + ROW_CHUNKS],
+    end: [MaybeUninit<u32>; LIST_CHUNKS + ROW_CHUNKS],
+    len: usize,
+}
+
+impl ChunkList {
+    #[inline(always)]
+    fn new() -> Self {
+        Self {
+            start: [const { MaybeUninit::uninit() }; LIST_CHUNKS + ROW_CHUNKS],
+            end: [const { MaybeUninit::uninit() }; LIST_CHUNKS + ROW_CHUNKS],
+            len: 0,
+        }
+    }
+
+    /// `(start, end)` of chunk `i < len`.
+    #[inline(always)]
+    fn get(&self, i: usize) -> (usize, usize) {
+        assert!(i < self.len);
+        // SAFETY: entries `0..len` were written (`ball_chunks` writes every entry it counts).
+        unsafe {
+            (
+                self.start[i].assume_init() as usize,
+                self.end[i].assume_init() as usize,
+            )
+        }
+    }
+}
+
+/// The body of the AVX2 radius query (see [`PointGrid::sum_within_avx2`]), expanded inside a
+/// function that enables AVX2.
 #[cfg(target_arch = "x86_64")]
 macro_rules! simd_query {
     ($grid:ident, $q:ident, $radius:ident, $out:ident) => {{
@@ -126,34 +170,40 @@ macro_rules! simd_query {
             s2[4] = _mm256_add_pd(s2[4], _mm256_mul_pd(my, dz));
             s2[5] = _mm256_add_pd(s2[5], _mm256_mul_pd(mz, dz));
         };
-        let all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-        this.rows(q, radius, |s, e| {
-            let chunks = (e - s) / LANES;
-            // SAFETY: `s..e` lies within the coordinate arrays (`starts` is a prefix sum of
-            // their length); full loads read `s + LANES * c + 3 < e`; the masked tail load
-            // touches only lanes `< e - tail`, i.e. indices `< e`.
-            unsafe {
-                for c in 0..chunks {
-                    let i = s + LANES * c;
-                    step(
-                        _mm256_loadu_pd(px.add(i)),
-                        _mm256_loadu_pd(py.add(i)),
-                        _mm256_loadu_pd(pz.add(i)),
-                        all,
-                    );
+        let n_points = xs.len();
+        // One step per listed chunk: lane `l` takes point `start + l` if `start + l < end` (the
+        // chunk's row end), so a row's chunks are exactly the full chunks and the masked tail of
+        // the per-row scan. One flat loop over all rows' chunks: no loop exit or tail branch per
+        // row.
+        let mut list = ChunkList::new();
+        if !this.ball_chunks(q, radius, &mut list) {
+            // A query of more chunks than a list holds: the portable scan (same bits).
+            this.rows(q, radius, |s, e| this.scan(s, e, q, r2, out));
+            return;
+        }
+        for i in 0..list.len {
+            let (s, e) = list.get(i);
+            let live = _mm256_cmpgt_epi64(_mm256_set1_epi64x((e - s) as i64), lane_ids);
+            // SAFETY: `s < e <= n_points` (`starts` is a prefix sum of the array lengths);
+            // full loads read `s + 3 < n_points`; near the end of the arrays the masked load
+            // touches only live lanes, i.e. indices `< e`.
+            let (x, y, z) = unsafe {
+                if s + LANES <= n_points {
+                    (
+                        _mm256_loadu_pd(px.add(s)),
+                        _mm256_loadu_pd(py.add(s)),
+                        _mm256_loadu_pd(pz.add(s)),
+                    )
+                } else {
+                    (
+                        _mm256_maskload_pd(px.add(s), live),
+                        _mm256_maskload_pd(py.add(s), live),
+                        _mm256_maskload_pd(pz.add(s), live),
+                    )
                 }
-                let tail = s + LANES * chunks;
-                if tail < e {
-                    let live = _mm256_cmpgt_epi64(_mm256_set1_epi64x((e - tail) as i64), lane_ids);
-                    step(
-                        _mm256_maskload_pd(px.add(tail), live),
-                        _mm256_maskload_pd(py.add(tail), live),
-                        _mm256_maskload_pd(pz.add(tail), live),
-                        _mm256_castsi256_pd(live),
-                    );
-                }
-            }
-        });
+            };
+            step(x, y, z, _mm256_castsi256_pd(live));
+        }
         let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
         st(&mut out.n, n);
         for (v, r) in out.s.iter_mut().zip(s1) {
@@ -314,7 +364,7 @@ impl PointGrid {
     /// to the frame minimum like the points.
     #[inline]
     pub(crate) fn sum_within(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
-        #[cfg(target_arch = "x86_64")]
+        #[cfg(all(target_arch = "x86_64", ndt_avx512))]
         if self.avx512 {
             // SAFETY: `avx512` is only set when the running CPU reports AVX2, AVX-512F and VL.
             unsafe { self.sum_within_avx512(q, radius, sums) };
@@ -406,6 +456,101 @@ impl PointGrid {
         }
     }
 
+    /// The chunks of the row slices of [`Self::rows`], in the same order and split the same way
+    /// (full chunks from the slice start, then the tail), into `list`; `false` if they do not
+    /// fit in it. Rows are not tested for emptiness after the two-load check: a missed row lists
+    /// no chunk, and a row's entries are written `ROW_CHUNKS` at a time without a loop of
+    /// data-dependent length.
+    #[inline(always)]
+    fn ball_chunks(&self, q: [f64; 3], radius: f64, list: &mut ChunkList) -> bool {
+        list.len = 0;
+        let r2 = radius * radius;
+        // As in `rows`.
+        let range = |a: usize| -> Option<(usize, usize)> {
+            let lo = (q[a] - radius) * self.inv;
+            let hi = (q[a] + radius) * self.inv;
+            if hi < 0.0 || lo >= self.dims[a] as f64 {
+                return None;
+            }
+            Some((floor_index(lo), floor_index(hi).min(self.dims[a] - 1)))
+        };
+        let (Some((y0, y1)), Some((z0, z1))) = (range(1), range(2)) else {
+            return true;
+        };
+        let gap = |a: usize, i: usize| -> f64 {
+            let lo = i as f64 * self.cell;
+            let hi = lo + self.cell;
+            (lo - q[a]).max(q[a] - hi).max(0.0)
+        };
+        let (nx, ny) = (self.dims[0], self.dims[1]);
+        let starts = &self.starts[..];
+        let mut gy2 = [0.0f64; 8];
+        let short = y1 - y0 < gy2.len();
+        if short {
+            for (g, iy) in gy2.iter_mut().zip(y0..=y1) {
+                let gy = gap(1, iy);
+                *g = gy * gy;
+            }
+        }
+        for iz in z0..=z1 {
+            let gz = gap(2, iz);
+            let rz = r2 - gz * gz;
+            if rz < 0.0 {
+                continue;
+            }
+            let plane = ny * iz;
+            for iy in y0..=y1 {
+                let base = nx * (iy + plane);
+                // An empty row (most of them in 3-D) costs two loads.
+                if starts[base] == starts[base + nx] {
+                    continue;
+                }
+                let g2 = if short {
+                    gy2[iy - y0]
+                } else {
+                    let gy = gap(1, iy);
+                    gy * gy
+                };
+                let rem = rz - g2;
+                let h = rem.max(0.0).sqrt();
+                let lo = (q[0] - h) * self.inv;
+                let hi = (q[0] + h) * self.inv;
+                // The rows that `rows` skips give an empty slice.
+                let hit = rem >= 0.0 && !(hi < 0.0 || lo >= nx as f64);
+                let (x0, x1) = (floor_index(lo).min(nx - 1), floor_index(hi).min(nx - 1));
+                let s = starts[base + x0] as usize;
+                let e = if hit {
+                    starts[base + x1 + 1] as usize
+                } else {
+                    s
+                };
+                let n_chunks = (e - s).div_ceil(LANES);
+                let at = list.len;
+                if at + n_chunks.max(ROW_CHUNKS) > LIST_CHUNKS + ROW_CHUNKS {
+                    return false;
+                }
+                if n_chunks <= ROW_CHUNKS {
+                    let (st, en) = (
+                        &mut list.start[at..at + ROW_CHUNKS],
+                        &mut list.end[at..at + ROW_CHUNKS],
+                    );
+                    for (j, (a, b)) in st.iter_mut().zip(en.iter_mut()).enumerate() {
+                        // Entries past `n_chunks` are overwritten or never read.
+                        a.write((s as u32).wrapping_add((LANES * j) as u32));
+                        b.write(e as u32);
+                    }
+                } else {
+                    for (j, c) in (s..e).step_by(LANES).enumerate() {
+                        list.start[at + j].write(c as u32);
+                        list.end[at + j].write(e as u32);
+                    }
+                }
+                list.len = at + n_chunks;
+            }
+        }
+        true
+    }
+
     /// Branch-free masked sums over points `s..e`, `LANES` at a time (portable).
     #[inline(always)]
     fn scan(&self, s: usize, e: usize, q: [f64; 3], r2: f64, out: &mut LaneSums) {
@@ -452,20 +597,101 @@ impl PointGrid {
     /// row, fewer than `LANES` points, is one masked step: lane `l` takes tail point `l`, as in
     /// the portable code.) The accumulators live in registers for the whole query.
     ///
-    /// Compiled twice from one body (`simd_query!`): for AVX2, and for AVX2 with AVX-512VL, whose
-    /// 32 vector registers hold the ten accumulators without spills (same intrinsics, so the same
-    /// bits).
+    /// The rows' chunks are listed first ([`Self::ball_chunks`]) and scanned in one flat loop.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn sum_within_avx2(&self, q: [f64; 3], radius: f64, out: &mut LaneSums) {
         simd_query!(self, q, radius, out)
     }
 
-    /// [`Self::sum_within_avx2`] compiled with AVX-512F/VL enabled (more registers).
-    #[cfg(target_arch = "x86_64")]
+    /// [`Self::sum_within_avx2`] with AVX-512VL: the mask of each step is a mask register and
+    /// the accumulators take masked adds (`acc = k ? acc + v : acc`), which saves the six `and`s
+    /// of the AVX2 step; 32 vector registers hold every accumulator. The same bits: a lane that
+    /// the AVX2 step adds `+-0` to is left unchanged here, which is the same value (the
+    /// accumulators are never `-0`, see above), and a live lane adds the same product.
+    /// Only built by compilers where these target features are stable (Rust 1.89; `build.rs`).
+    #[cfg(all(target_arch = "x86_64", ndt_avx512))]
+    // The AVX-512 intrinsics are stable since 1.89; `ndt_avx512` is only set by such compilers.
+    #[allow(clippy::incompatible_msrv)]
     #[target_feature(enable = "avx2,avx512f,avx512vl")]
     unsafe fn sum_within_avx512(&self, q: [f64; 3], radius: f64, out: &mut LaneSums) {
-        simd_query!(self, q, radius, out)
+        use std::arch::x86_64::*;
+        let r2 = radius * radius;
+        let (xs, ys, zs) = (&self.rel.x, &self.rel.y, &self.rel.z);
+        let n_points = xs.len();
+        assert!(ys.len() == n_points && zs.len() == n_points);
+        let ld = |v: &[f64; LANES]| unsafe { _mm256_loadu_pd(v.as_ptr()) };
+        let mut n = ld(&out.n);
+        let mut s1 = [ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2])];
+        let mut s2 = [
+            ld(&out.ss[0]),
+            ld(&out.ss[1]),
+            ld(&out.ss[2]),
+            ld(&out.ss[3]),
+            ld(&out.ss[4]),
+            ld(&out.ss[5]),
+        ];
+        let (qx, qy, qz) = (
+            _mm256_set1_pd(q[0]),
+            _mm256_set1_pd(q[1]),
+            _mm256_set1_pd(q[2]),
+        );
+        let (rr, one) = (_mm256_set1_pd(r2), _mm256_set1_pd(1.0));
+        let lane_ids = _mm256_set_epi64x(3, 2, 1, 0);
+        let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
+        let mut list = ChunkList::new();
+        if !self.ball_chunks(q, radius, &mut list) {
+            // A query of more chunks than a list holds: the portable scan (same bits).
+            self.rows(q, radius, |s, e| self.scan(s, e, q, r2, out));
+            return;
+        }
+        for i in 0..list.len {
+            let (s, e) = list.get(i);
+            let live = _mm256_cmpgt_epi64_mask(_mm256_set1_epi64x((e - s) as i64), lane_ids);
+            // SAFETY: as in `simd_query!`: `s < e <= n_points`; the masked loads touch only
+            // live lanes.
+            let (x, y, z) = unsafe {
+                if s + LANES <= n_points {
+                    (
+                        _mm256_loadu_pd(px.add(s)),
+                        _mm256_loadu_pd(py.add(s)),
+                        _mm256_loadu_pd(pz.add(s)),
+                    )
+                } else {
+                    (
+                        _mm256_maskz_loadu_pd(live, px.add(s)),
+                        _mm256_maskz_loadu_pd(live, py.add(s)),
+                        _mm256_maskz_loadu_pd(live, pz.add(s)),
+                    )
+                }
+            };
+            let dx = _mm256_sub_pd(x, qx);
+            let dy = _mm256_sub_pd(y, qy);
+            let dz = _mm256_sub_pd(z, qz);
+            let d2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let k = _mm256_mask_cmp_pd_mask::<_CMP_LE_OQ>(live, d2, rr);
+            n = _mm256_mask_add_pd(n, k, n, one);
+            s1[0] = _mm256_mask_add_pd(s1[0], k, s1[0], dx);
+            s1[1] = _mm256_mask_add_pd(s1[1], k, s1[1], dy);
+            s1[2] = _mm256_mask_add_pd(s1[2], k, s1[2], dz);
+            s2[0] = _mm256_mask_add_pd(s2[0], k, s2[0], _mm256_mul_pd(dx, dx));
+            s2[1] = _mm256_mask_add_pd(s2[1], k, s2[1], _mm256_mul_pd(dx, dy));
+            s2[2] = _mm256_mask_add_pd(s2[2], k, s2[2], _mm256_mul_pd(dx, dz));
+            s2[3] = _mm256_mask_add_pd(s2[3], k, s2[3], _mm256_mul_pd(dy, dy));
+            s2[4] = _mm256_mask_add_pd(s2[4], k, s2[4], _mm256_mul_pd(dy, dz));
+            s2[5] = _mm256_mask_add_pd(s2[5], k, s2[5], _mm256_mul_pd(dz, dz));
+        }
+        let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
+        st(&mut out.n, n);
+        for (v, r) in out.s.iter_mut().zip(s1) {
+            st(v, r);
+        }
+        for (v, r) in out.ss.iter_mut().zip(s2) {
+            st(v, r);
+        }
     }
 }
 
@@ -525,15 +751,16 @@ fn floor_index(v: f64) -> usize {
     (v as i64).max(0) as usize
 }
 
-/// Whether the running CPU has AVX2, AVX-512F and AVX-512VL (always false off x86-64).
+/// Whether the running CPU has AVX2, AVX-512F and AVX-512VL and this build has the AVX-512VL
+/// compilation of the query (always false off x86-64).
 fn has_avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", ndt_avx512))]
     {
         std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
     }
-    #[cfg(not(target_arch = "x86_64"))]
+    #[cfg(not(all(target_arch = "x86_64", ndt_avx512)))]
     {
         false
     }
@@ -605,6 +832,92 @@ mod tests {
             })
             .collect();
         assert_eq!(grid.ids, scalar);
+    }
+
+    /// Portable, dispatched and AVX2 sums of one query, checked equal bit for bit; the count.
+    fn check_query(grid: &PointGrid, q: [f64; 3], radius: f64) -> u64 {
+        let mut portable = LaneSums::default();
+        grid.rows(q, radius, |s, e| {
+            grid.scan(s, e, q, radius * radius, &mut portable)
+        });
+        let mut dispatched = LaneSums::default();
+        grid.sum_within(q, radius, &mut dispatched);
+        assert_eq!(bits(&portable), bits(&dispatched), "query {q:?}");
+        #[cfg(target_arch = "x86_64")]
+        if grid.avx2 {
+            let mut avx2 = LaneSums::default();
+            // SAFETY: `avx2` is only set when the running CPU reports AVX2.
+            unsafe { grid.sum_within_avx2(q, radius, &mut avx2) };
+            assert_eq!(bits(&portable), bits(&avx2), "query {q:?}");
+        }
+        portable.reduce().0
+    }
+
+    #[test]
+    fn crowded_rows_and_long_chunk_lists_give_the_same_bits() {
+        // 30k points in a 1.2 m cube: rows of ~3000 points (the long-row path) and queries of
+        // far more chunks than one list holds (flushes), plus sparse rows around.
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut points: Vec<Point3<f64>> = (0..30_000)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(1.0..2.2),
+                    rng.random_range(1.0..2.2),
+                    rng.random_range(1.0..2.2),
+                )
+            })
+            .collect();
+        points.extend((0..501).map(|i| Point3::new(0.01 * i as f64, 0.0, 3.0)));
+        // A dense pole: rows of ~100 points in one cell (more than `ROW_CHUNKS` chunks), queries
+        // that still fit in one list.
+        points.extend((0..1000).map(|_| {
+            Point3::new(
+                3.3 + rng.random_range(0.0..0.1),
+                0.1 + rng.random_range(0.0..0.1),
+                rng.random_range(0.0..4.0),
+            )
+        }));
+        let frame = GridFrame::of(&points);
+        let grid = PointGrid::build(&points, &frame, 0.4).expect("small grid");
+        let mut total = 0;
+        for i in 0..60 {
+            let q = if i % 3 == 0 {
+                [
+                    3.35,
+                    0.15 + rng.random_range(-0.5..0.5),
+                    rng.random_range(0.0..4.0),
+                ]
+            } else {
+                [
+                    rng.random_range(0.0..3.5),
+                    rng.random_range(0.0..2.5),
+                    rng.random_range(0.5..3.5),
+                ]
+            };
+            let n = check_query(&grid, q, 0.8);
+            let brute = grid
+                .rel
+                .x
+                .iter()
+                .zip(&grid.rel.y)
+                .zip(&grid.rel.z)
+                .filter(|((x, y), z)| {
+                    let d = [*x - q[0], *y - q[1], *z - q[2]];
+                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= 0.64
+                })
+                .count();
+            assert_eq!(n, brute as u64);
+            total += n;
+        }
+        // The last point of the arrays (the end of the sorted order) and queries reaching it.
+        for r in [0.01, 0.3, 0.8, 2.0] {
+            let last = grid.rel.get(grid.rel.len() - 1);
+            assert!(check_query(&grid, last, r) >= 1);
+        }
+        assert!(
+            total > 50_000,
+            "{total} hits: queries must reach the crowded cube"
+        );
     }
 
     #[test]

@@ -2,11 +2,12 @@
 //!
 //! Candidate pairs: cells whose seeds lie in the same 3x3x3 block of voxels of step 1 (the voxel
 //! grid makes this a bounded, local neighbourhood of at most 26 cells). Each cell keeps its best
-//! (lowest-KL) alive partner; a binary min-heap holds one entry per cell, stamped with a version.
+//! (lowest-KL) alive partner; a binary min-heap holds each cell's best pair (one 16-byte key).
 //! Popping the global minimum pair removes one of its cells; only the cells whose best partner was
 //! the removed one recompute their best partner (a scan of their stored candidate KLs) and push a
-//! new entry; stale entries are skipped (lazy deletion). Cost `O(E + removals * deg * log n)`, no
-//! rescans.
+//! new entry; stale entries are skipped (lazy deletion): an entry is stale exactly when one of its
+//! two cells is dead (a cell's best changes only when its partner dies), so no version stamps are
+//! needed. Cost `O(E + removals * deg * log n)`, no rescans.
 //!
 //! Removal rule: of the pair, the cell with fewer points goes; on equal counts the one with the
 //! larger index (later in voxel-key order). Pair order in the heap: `(kl, lower index, higher
@@ -86,21 +87,19 @@ pub(crate) struct PruneScratch {
     alive: Vec<bool>,
 }
 
-/// A heap entry: cell `cell`'s best pair at version `ver`, ordered (as a min-heap) by the pair key
-/// packed in one `u128` (`kl bits, lower index, higher index`). Entries with equal keys are the
-/// two cells of one pair (or stale versions): whichever pops first removes the same victim and
-/// invalidates the other, so their relative order cannot change the result.
+/// A heap entry: a cell's best pair, ordered (as a min-heap) by the pair key packed in one
+/// `u128` (`kl bits, lower index, higher index`). Entries with equal keys are one pair (pushed by
+/// both of its cells): whichever pops first removes the victim and makes the other stale, so
+/// their relative order cannot change the result.
 #[derive(Clone, Copy, PartialEq, Eq)]
 struct HeapEntry {
     key: u128,
-    cell: u32,
-    ver: u32,
 }
 
 impl HeapEntry {
-    fn new((kl, a, b): PairKey, cell: u32, ver: u32) -> Self {
+    fn new((kl, a, b): PairKey) -> Self {
         let key = (u128::from(kl) << 64) | (u128::from(a) << 32) | u128::from(b);
-        Self { key, cell, ver }
+        Self { key }
     }
 
     fn pair(&self) -> PairKey {
@@ -127,7 +126,6 @@ impl PartialOrd for HeapEntry {
 /// Buffers of [`greedy`].
 #[derive(Default)]
 struct GreedyScratch {
-    version: Vec<u32>,
     best: Vec<Option<PairKey>>,
     heap: BinaryHeap<HeapEntry>,
 }
@@ -360,13 +358,7 @@ fn greedy(
         }
         best.map(|(bits, j)| (bits, (i as u32).min(j), (i as u32).max(j)))
     };
-    let GreedyScratch {
-        version,
-        best,
-        heap,
-    } = scratch;
-    version.clear();
-    version.resize(n, 0);
+    let GreedyScratch { best, heap } = scratch;
     best.clear();
     best.resize(n, None);
     // All first entries at once, heapified in O(n) (in the reused buffer).
@@ -376,7 +368,7 @@ fn greedy(
         if alive[i] {
             best[i] = best_of(i, alive);
             if let Some(key) = best[i] {
-                entries.push(HeapEntry::new(key, i as u32, 0));
+                entries.push(HeapEntry::new(key));
             }
         }
     }
@@ -385,13 +377,13 @@ fn greedy(
         let Some(entry) = heap.pop() else {
             return;
         };
-        let (key, cell, ver) = (entry.pair(), entry.cell, entry.ver);
-        let cell = cell as usize;
-        if !alive[cell] || version[cell] != ver {
+        let (_, a, b) = entry.pair();
+        let (a, b) = (a as usize, b as usize);
+        // A pair with a dead cell is a stale entry; a pair of two alive cells is the best pair
+        // of both (their bests only change when a partner dies), hence the global minimum.
+        if !(alive[a] && alive[b]) {
             continue;
         }
-        let (_, a, b) = key;
-        let (a, b) = (a as usize, b as usize);
         let victim = if n_points[a] < n_points[b] {
             a
         } else if n_points[b] < n_points[a] {
@@ -407,9 +399,8 @@ fn greedy(
                 && best[u].is_some_and(|(_, x, y)| x as usize == victim || y as usize == victim)
             {
                 best[u] = best_of(u, alive);
-                version[u] += 1;
                 if let Some(key) = best[u] {
-                    heap.push(HeapEntry::new(key, u as u32, version[u]));
+                    heap.push(HeapEntry::new(key));
                 }
             }
         }

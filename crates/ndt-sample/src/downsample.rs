@@ -358,7 +358,7 @@ impl VoxelPass {
     }
 
     /// The voxel sums of the count-only pass at `size` (whose ids and flags are kept): voxels
-    /// numbered in dense id order, each voxel's points added one by one in input order (the same
+    /// numbered in key order, each voxel's points added one by one in input order (the same
     /// additions as [`Self::run_dense`], so the same sums and, after the key sort of
     /// [`Self::centroids`], the same seeds).
     fn sums_from_ids(&mut self, rel: &Coords, size: f64, dims: [usize; 3]) {
@@ -366,13 +366,18 @@ impl VoxelPass {
         self.sums.clear();
         self.dense.clear();
         self.dense.resize(self.seen.len(), u32::MAX);
-        let (nx, ny) = (dims[0], dims[1]);
-        for (id, (&flag, number)) in self.seen.iter().zip(self.dense.iter_mut()).enumerate() {
-            if flag != 0 {
-                *number = self.keys.len() as u32;
-                let (ix, rest) = (id % nx, id / nx);
-                let (iy, iz) = (rest % ny, rest / ny);
-                self.keys.push(pack(ix as u64, iy as u64, iz as u64));
+        // Numbered in key order (x, then y, then z), so the key sort of `centroids` finds them
+        // sorted already.
+        let [nx, ny, nz] = dims;
+        for ix in 0..nx {
+            for iy in 0..ny {
+                for iz in 0..nz {
+                    let id = ix + nx * (iy + ny * iz);
+                    if self.seen[id] != 0 {
+                        self.dense[id] = self.keys.len() as u32;
+                        self.keys.push(pack(ix as u64, iy as u64, iz as u64));
+                    }
+                }
             }
         }
         self.sums.resize(self.keys.len(), [0.0; 4]);

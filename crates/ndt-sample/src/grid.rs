@@ -80,7 +80,7 @@ impl LaneSums {
 /// computed by the portable scan instead (the same bits, see [`PointGrid::sum_within`]).
 const LIST_CHUNKS: usize = 256;
 /// Chunk entries written unconditionally per row (rows of more chunks take a slower loop).
-const ROW_CHUNKS: usize = 8;
+const ROW_CHUNKS: usize = 16;
 
 /// The chunks of `LANES` points that one radius query scans: chunk `i` covers points
 /// `start[i]..min(start[i] + LANES, end[i])` (`end` is the end of its row's slice). Entries

@@ -67,40 +67,9 @@ pub struct Args {
     fresh: bool,
 }
 
-/// The training recipe of the small model on the small synthetic benchmark (2-core CPU).
-const TRAIN_CONFIG: &str = r#"# Small network on the small synthetic benchmark, sized for a 2-core CPU.
-seed = 42
-epochs = 20
-max_wall_time_s = 1200.0
-
-[batch]
-queries_per_step = 2
-positives_per_query = 2
-negatives_per_query = 8
-other_negative = true
-
-[optimizer]
-kind = "adam"
-lr = 5e-4
-
-[schedule]
-milestones = [9, 15]
-
-[mining]
-start_epoch = 1
-refresh_every_steps = 300
-hard_negatives = 4
-
-[checkpoint]
-every_steps = 50
-
-[validation]
-every_epochs = 1
-batch = 8
-
-[net]
-preset = "small"
-"#;
+/// The training recipe of the committed small model (`data/models/small_synth.toml`: the small
+/// network on the small synthetic benchmark, 30 minutes on a 2-core CPU).
+const TRAIN_CONFIG: &str = include_str!("../../../data/models/small_synth.toml");
 
 /// Name of the Table I row and the plot legend.
 const MODEL_NAME: &str = "NDT-Transformer small (synthetic)";
@@ -448,14 +417,11 @@ mod tests {
     /// The embedded training recipe is a valid `cargo xtask train` config (small network).
     #[test]
     fn embedded_train_config_parses() -> anyhow::Result<()> {
-        let mut table: toml::Table = toml::from_str(TRAIN_CONFIG)?;
-        let net = table.remove("net").context("no [net] table")?;
-        assert_eq!(net.get("preset").and_then(|v| v.as_str()), Some("small"));
-        let config = ndt_net::train::TrainConfig::from_toml_str(
-            &toml::to_string(&table)?,
-            Path::new("demo.rs"),
-        )?;
+        let (config, net) =
+            ndt_app::run_train::parse_run_config(TRAIN_CONFIG, Path::new("small_synth.toml"))?;
+        assert_eq!(net, NetConfig::small());
         assert_eq!(config.seed, 42);
+        assert!(config.max_wall_time_s.is_some_and(|s| s <= 1800.0));
         Ok(())
     }
 

@@ -83,13 +83,24 @@ impl CustomOp3 for BnTrain {
                 o[c] = k[c] * (gr[c] - mean_g[c] - xhat * mean_gx[c]);
             }
         });
-        let dev = x.device();
-        Ok((
-            Some(Tensor::from_vec(dx, (rows, cols), dev)?),
-            Some(Tensor::from_vec(dw, cols, dev)?),
-            Some(Tensor::from_vec(db, cols, dev)?),
-        ))
+        norm_grads(dx, dw, db, rows, cols, x.device())
     }
+}
+
+/// The gradients of a normalisation op with inputs `(x [rows, cols], w [cols], b [cols])`.
+fn norm_grads(
+    dx: Vec<f32>,
+    dw: Vec<f32>,
+    db: Vec<f32>,
+    rows: usize,
+    cols: usize,
+    dev: &Device,
+) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    Ok((
+        Some(Tensor::from_vec(dx, (rows, cols), dev)?),
+        Some(Tensor::from_vec(dw, cols, dev)?),
+        Some(Tensor::from_vec(db, cols, dev)?),
+    ))
 }
 
 /// Train-mode BatchNorm (+ ReLU) of `x: [rows, C]` on the CPU: returns the output and the batch
@@ -220,12 +231,7 @@ impl CustomOp3 for LnTrain {
             let (mean, inv) = stats[r];
             (xs[r * cols + c] - mean) * inv
         });
-        let dev = x.device();
-        Ok((
-            Some(Tensor::from_vec(dx, (rows, cols), dev)?),
-            Some(Tensor::from_vec(dw, cols, dev)?),
-            Some(Tensor::from_vec(db, cols, dev)?),
-        ))
+        norm_grads(dx, dw, db, rows, cols, x.device())
     }
 }
 

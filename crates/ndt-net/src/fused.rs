@@ -36,6 +36,9 @@ pub(crate) fn gemm_fused(
     if k != k2 {
         candle_core::bail!("gemm_fused: x {:?} vs rhs {:?}", x.dims(), rhs.dims());
     }
+    if n.is_multiple_of(16) && crate::cpu_eval::gemm::available() {
+        return packed_fused(&x, rhs, init, relu);
+    }
     let rhs = {
         let s = rhs.stride();
         if s[0] == 1 || s[1] == 1 {
@@ -115,6 +118,61 @@ pub(crate) fn gemm_fused(
                 }
             }
         });
+    }
+    Tensor::from_vec(dst, (m, n), &Device::Cpu)
+}
+
+/// [`gemm_fused`] through the packed AVX-512 kernels: `rhs` is packed (from its `[n, k]`
+/// transpose view when it is one), the bias, residual and ReLU run in the kernel's epilogue.
+fn packed_fused(
+    x: &Tensor,
+    rhs: &Tensor,
+    init: Init<'_>,
+    relu: bool,
+) -> candle_core::Result<Tensor> {
+    use crate::cpu_eval::gemm::{Epilogue, OutMap, PackedRhs, matmul};
+    let (m, k) = x.dims2()?;
+    let (_, n) = rhs.dims2()?;
+    let packed = if rhs.stride() == [1, k] {
+        // The transpose of a contiguous [n, k] weight.
+        let w = rhs.t()?;
+        with_cpu_slice(&w, |ws| PackedRhs::from_out_in(&ws[..n * k], n, k, None))?
+    } else {
+        let b = rhs.contiguous()?;
+        with_cpu_slice(&b, |bs| PackedRhs::from_in_out(&bs[..n * k], k, n, None))?
+    };
+    let (bias, residual) = match init {
+        Init::Bias(b) => (b.to_vec1::<f32>()?, None),
+        Init::BiasResidual(b, r) => {
+            if r.dims() != [m, n] {
+                candle_core::bail!("gemm_fused: residual {:?} vs [{m}, {n}]", r.dims());
+            }
+            (b.to_vec1::<f32>()?, Some(r.contiguous()?))
+        }
+    };
+    if bias.len() != n {
+        candle_core::bail!("gemm_fused: bias of {} values for {n} columns", bias.len());
+    }
+    let mut dst = Vec::with_capacity(m * n);
+    // SAFETY: `matmul` writes all m * n values before anything reads them (f32 has no invalid
+    // bit patterns, so even a logic error could not create an invalid value).
+    #[allow(clippy::uninit_vec)]
+    unsafe {
+        dst.set_len(m * n)
+    };
+    let run = |res: Option<&[f32]>, dst: &mut [f32]| {
+        with_cpu_slice(x, |xs| {
+            let epi = Epilogue {
+                bias: Some(&bias),
+                residual: res.map(|r| &r[..m * n]),
+                relu,
+            };
+            matmul(&xs[..m * k], m, k, &packed, epi, dst, &OutMap::rows(m, n))
+        })
+    };
+    match &residual {
+        Some(r) => with_cpu_slice(r, |rs| run(Some(rs), &mut dst))??,
+        None => run(None, &mut dst)?,
     }
     Tensor::from_vec(dst, (m, n), &Device::Cpu)
 }

@@ -13,6 +13,7 @@
 mod alloc;
 pub mod attention;
 mod config;
+mod cpu_eval;
 mod describe_many;
 mod error;
 mod fused;

@@ -10,6 +10,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 
+use crate::cpu_eval::encoder::EncoderWeights;
+use crate::cpu_eval::gemm::PackedRhs;
 use crate::fused::{Init, gemm_fused};
 use crate::layers::{self, BatchNorm, Mode, param};
 use crate::mha::AttentionImpl;
@@ -384,7 +386,22 @@ impl NdtTransformer {
 
         // Post-norm transformer encoder layers.
         let mut h = f0.clone();
+        let fused_eval = m == Mode::Eval
+            && self.device.is_cpu()
+            && self.attention == AttentionImpl::Fused
+            && EncoderWeights::supports(
+                self.cfg.d_model,
+                self.cfg.heads,
+                self.cfg.feed_forward,
+            );
         for layer in &self.layers {
+            if fused_eval {
+                let w = self.encoder_weights(layer)?;
+                let hs = h.flatten_all()?.to_vec1::<f32>()?;
+                let y = crate::cpu_eval::encoder::encoder_layer(&hs, b, n, &w);
+                h = Tensor::from_vec(y, (b * n, self.cfg.d_model), &self.device)?;
+                continue;
+            }
             let heads = crate::mha::self_attention(
                 &h,
                 b,
@@ -433,6 +450,26 @@ impl NdtTransformer {
             encoder,
             features: feats.reshape((b, n, self.cfg.emb_dims))?,
             descriptor,
+        })
+    }
+
+    /// The packed eval weights of one encoder layer for [`crate::cpu_eval::encoder`].
+    fn encoder_weights(&self, l: &EncoderLayer) -> candle_core::Result<EncoderWeights> {
+        let v = |t: &Var| t.as_detached_tensor().flatten_all()?.to_vec1::<f32>();
+        let (d, ff) = (self.cfg.d_model, self.cfg.feed_forward);
+        Ok(EncoderWeights {
+            heads: self.cfg.heads,
+            qkv: PackedRhs::from_out_in(&v(&l.in_w)?, 3 * d, d, None),
+            qkv_b: v(&l.in_b)?,
+            out: PackedRhs::from_out_in(&v(&l.out_w)?, d, d, None),
+            out_b: v(&l.out_b)?,
+            ff1: PackedRhs::from_out_in(&v(&l.lin1.0)?, ff, d, None),
+            ff1_b: v(&l.lin1.1)?,
+            ff2: PackedRhs::from_out_in(&v(&l.lin2.0)?, d, ff, None),
+            ff2_b: v(&l.lin2.1)?,
+            norm1: (v(&l.norm1.0)?, v(&l.norm1.1)?),
+            norm2: (v(&l.norm2.0)?, v(&l.norm2.1)?),
+            eps: layers::NORM_EPS as f32,
         })
     }
 
@@ -572,3 +609,4 @@ fn flat2(w: &Tensor) -> candle_core::Result<Tensor> {
     let out = w.dim(0)?;
     w.reshape((out, w.elem_count() / out))
 }
+

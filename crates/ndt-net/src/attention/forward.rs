@@ -10,9 +10,9 @@ use super::kernels::{
 use super::mask::{DropoutPlan, apply_keep_mask, row_key};
 
 /// Query rows per task (a multiple of 8, the micro-kernel's row tile).
-pub(crate) const BR: usize = 64;
+pub(crate) const BR: usize = 32;
 /// Key columns per score tile (a multiple of [`COL_PAD`]).
-pub(crate) const BC: usize = 256;
+pub(crate) const BC: usize = 512;
 /// Key columns are padded to a multiple of this in transposed copies.
 pub(crate) const COL_PAD: usize = 32;
 /// Query rows are padded to a multiple of this in scratch copies.
@@ -191,6 +191,8 @@ unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
     let mut s = vec![0.0f32; br_pad * stride];
     let mut m = vec![f32::NEG_INFINITY; br];
     let mut l = vec![0.0f32; br];
+    let mut m_new = vec![0.0f32; br];
+    let mut alpha = vec![0.0f32; br];
 
     let mut j0 = 0;
     while j0 < nk {
@@ -208,20 +210,26 @@ unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
         };
         // SAFETY: forwarded from the caller (ISA support).
         unsafe { K::gemm(scores, &qs, &t.head.kt[j0..], &mut s) };
+        // Row maxima first, then every row's rescale factor in one loop that vectorises over
+        // rows (a scalar exp2 per row would be a long dependency chain).
+        for r in 0..br {
+            m_new[r] = m[r].max(row_max(&s[r * stride..r * stride + bc]));
+        }
+        for ((a, &mo), &mn) in alpha.iter_mut().zip(&m).zip(&m_new) {
+            *a = exp2(mo - mn, K::FMA);
+        }
         for r in 0..br {
             let row = &mut s[r * stride..r * stride + bc];
-            let m_new = m[r].max(row_max(row));
-            let alpha = exp2(m[r] - m_new, K::FMA);
-            let sum = exp2_shift_sum(row, m_new, K::FMA);
-            l[r] = l[r] * alpha + sum;
+            let sum = exp2_shift_sum(row, m_new[r], K::FMA);
+            l[r] = l[r] * alpha[r] + sum;
             if plan.active {
                 apply_keep_mask(row, keys[r], j0, plan.threshold);
             }
-            if alpha != 1.0 {
-                scale_row(&mut o_acc[r * d..(r + 1) * d], alpha);
+            if alpha[r] != 1.0 {
+                scale_row(&mut o_acc[r * d..(r + 1) * d], alpha[r]);
             }
-            m[r] = m_new;
         }
+        m.copy_from_slice(&m_new);
         let pv = GemmShape {
             m: br_pad,
             n: d,

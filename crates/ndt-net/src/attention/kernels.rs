@@ -316,6 +316,20 @@ pub(crate) fn exp2(x: f32, fma: bool) -> f32 {
     p * f32::from_bits(((n + 127) as u32) << 23)
 }
 
+/// Folds 16 lanes into one with a balanced tree of `op` (16 -> 8 -> 4 -> 2 -> 1), which
+/// compiles to a few shuffles instead of a 16-long dependency chain.
+#[inline(always)]
+fn tree16(mut w: [f32; 16], op: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut half = 8;
+    while half > 0 {
+        for i in 0..half {
+            w[i] = op(w[i], w[i + half]);
+        }
+        half /= 2;
+    }
+    w[0]
+}
+
 /// Maximum of a row (`-inf` when empty), 16 independent lanes so it vectorises.
 #[inline(always)]
 pub(crate) fn row_max(row: &[f32]) -> f32 {
@@ -326,11 +340,10 @@ pub(crate) fn row_max(row: &[f32]) -> f32 {
             *l = if x > *l { x } else { *l };
         }
     }
-    let mut m = f32::NEG_INFINITY;
-    for &x in chunks.remainder().iter().chain(&lanes) {
-        m = if x > m { x } else { m };
+    for (l, &x) in lanes.iter_mut().zip(chunks.remainder()) {
+        *l = if x > *l { x } else { *l };
     }
-    m
+    tree16(lanes, |a, b| if b > a { b } else { a })
 }
 
 /// `row[c] = 2^(row[c] - shift)` in place; returns the sum of the new values.
@@ -345,13 +358,12 @@ pub(crate) fn exp2_shift_sum(row: &mut [f32], shift: f32, fma: bool) -> f32 {
             *l += e;
         }
     }
-    let mut s = 0.0f32;
-    for x in chunks.into_remainder() {
+    for (l, x) in lanes.iter_mut().zip(chunks.into_remainder()) {
         let e = exp2(*x - shift, fma);
         *x = e;
-        s += e;
+        *l += e;
     }
-    s + lanes.iter().sum::<f32>()
+    tree16(lanes, |a, b| a + b)
 }
 
 /// `row *= a`.

@@ -110,6 +110,28 @@ pub fn attention_with_kernel(
         .apply_op3_arc(&k.contiguous()?, &v.contiguous()?, Arc::new(Box::new(op)))
 }
 
+/// Eval attention (no dropout) of contiguous `q`, `k`, `v` slices `[batch, heads, seq, hd]`
+/// on the CPU, without a candle tensor: `[batch, heads, seq, hd]`.
+pub(crate) fn attention_eval_slices(
+    batch: usize,
+    heads: usize,
+    seq: usize,
+    hd: usize,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+) -> Vec<f32> {
+    let dims = forward::Dims {
+        batch,
+        heads,
+        nq: seq,
+        nk: seq,
+        d: hd,
+    };
+    let plan = DropoutPlan::new(&AttentionDropout::NONE).expect("p = 0 is valid");
+    forward::forward(Isa::detect(hd), dims, q, k, v, plan).out
+}
+
 /// The same function in plain candle ops (`matmul`, `candle_nn::ops::softmax`, a dense dropout
 /// multiplier with the same mask as [`attention`]); differentiable, `O(seq^2)` memory. The
 /// yardstick of the fused kernel, and its fallback on non-CPU devices.

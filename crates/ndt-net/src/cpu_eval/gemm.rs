@@ -1,0 +1,593 @@
+//! Eval-only CPU matrix products `out = epilogue(x . B)` against a right-hand side `B: [k, n]`
+//! packed once per forward into column panels, with the bias, residual and ReLU applied in
+//! registers before the single store (no separate passes over the output).
+//!
+//! Layout of [`PackedRhs`]: column panels of [`NR`] columns (the last one may be narrower, a
+//! multiple of 16); panel `p` starting at column `c0` with width `w` holds `B(kk, c0 + j)` at
+//! `data[c0 * k + kk * w + j]`, so a micro-kernel reads `w` contiguous values per `kk`.
+//!
+//! Blocking: rows in blocks of [`MB`] (one rayon task each), `k` in steps of [`KC`] (partial
+//! sums go through the output), register tiles of up to 6 rows x 64 columns (24 zmm
+//! accumulators) with the left operand broadcast straight from its rows (no packing of `x`).
+//!
+//! Only the AVX-512 path exists: [`available`] says whether this CPU runs it; callers fall back
+//! to the candle composition otherwise.
+
+use rayon::prelude::*;
+
+/// Columns per packed panel (4 AVX-512 vectors).
+pub(crate) const NR: usize = 64;
+/// Rows per task.
+pub(crate) const MB: usize = 48;
+/// Depth of one pass over a panel (the `KC x NR` slice of the panel, 32 KiB, stays in L1).
+const KC: usize = 128;
+
+/// Whether this CPU runs the packed kernels (AVX-512F with FMA).
+pub(crate) fn available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+            && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// A right-hand side `B: [k, n]` (`n` a multiple of 16) packed into column panels.
+pub(crate) struct PackedRhs {
+    k: usize,
+    n: usize,
+    data: Vec<f32>,
+}
+
+impl PackedRhs {
+    /// Packs `B(kk, c) = get(kk, c)`.
+    fn pack(k: usize, n: usize, get: impl Fn(usize, usize) -> f32 + Sync) -> Self {
+        assert!(
+            n.is_multiple_of(16) && n > 0 && k > 0,
+            "PackedRhs: n ({n}) must be a positive multiple of 16, k ({k}) positive"
+        );
+        let mut data = vec![0.0f32; k * n];
+        data.par_chunks_mut(NR * k)
+            .enumerate()
+            .for_each(|(p, panel)| {
+                let (c0, w) = (p * NR, panel.len() / k);
+                for (kk, row) in panel.chunks_exact_mut(w).enumerate() {
+                    for (j, v) in row.iter_mut().enumerate() {
+                        *v = get(kk, c0 + j);
+                    }
+                }
+            });
+        Self { k, n, data }
+    }
+
+    /// From a torch `Linear` / 1x1-conv weight `w: [n, k]` row-major (`B = w^T`), each output
+    /// column `c` optionally scaled by `col_scale[c]` (a folded BatchNorm).
+    pub fn from_out_in(w: &[f32], n: usize, k: usize, col_scale: Option<&[f32]>) -> Self {
+        assert_eq!(w.len(), n * k, "PackedRhs::from_out_in: weight size");
+        let s = col_scale.inspect(|s| assert_eq!(s.len(), n, "PackedRhs: scale size"));
+        Self::pack(k, n, |kk, c| w[c * k + kk] * s.map_or(1.0, |s| s[c]))
+    }
+
+    /// From a matrix `b: [k, n]` row-major, each column `c` optionally scaled by `col_scale[c]`.
+    pub fn from_in_out(b: &[f32], k: usize, n: usize, col_scale: Option<&[f32]>) -> Self {
+        assert_eq!(b.len(), n * k, "PackedRhs::from_in_out: matrix size");
+        let s = col_scale.inspect(|s| assert_eq!(s.len(), n, "PackedRhs: scale size"));
+        Self::pack(k, n, |kk, c| b[kk * n + c] * s.map_or(1.0, |s| s[c]))
+    }
+
+    /// Rows of `B` (the inner dimension of the product).
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// Columns of `B` (the output width).
+    pub fn n(&self) -> usize {
+        self.n
+    }
+}
+
+/// Where output column group `g` (columns `16g..16g+16`) of row `r` goes:
+/// `out[group_off[g] + r * row_stride ..][..16]`. Built only by the constructors below, which
+/// map different `(row, group)` pairs to disjoint 16-value runs.
+pub(crate) struct OutMap {
+    group_off: Vec<usize>,
+    row_stride: usize,
+    len: usize,
+}
+
+impl OutMap {
+    /// Plain row-major `[rows, n]`.
+    pub fn rows(rows: usize, n: usize) -> Self {
+        Self {
+            group_off: (0..n / 16).map(|g| 16 * g).collect(),
+            row_stride: n,
+            len: rows * n,
+        }
+    }
+
+    /// The `[rows, parts * heads * hd]` output of a fused q/k/v projection of `rows` sequence
+    /// positions written as `[parts, heads, rows, hd]` (`hd` a multiple of 16), the layout the
+    /// attention reads.
+    pub fn heads(rows: usize, parts: usize, heads: usize, hd: usize) -> Self {
+        assert!(hd.is_multiple_of(16), "OutMap::heads: head_dim {hd}");
+        let n = parts * heads * hd;
+        Self {
+            group_off: (0..n / 16)
+                .map(|g| {
+                    let c = 16 * g;
+                    let (ph, j) = (c / hd, c % hd); // ph = part * heads + head
+                    ph * rows * hd + j
+                })
+                .collect(),
+            row_stride: hd,
+            len: rows * n,
+        }
+    }
+
+    /// Offset of the last value written for `rows` rows, plus one.
+    fn span(&self, rows: usize) -> usize {
+        self.group_off.iter().max().map_or(0, |&g| g + 16) + rows.saturating_sub(1) * self.row_stride
+    }
+}
+
+/// What is applied to `x . B` before the store.
+#[derive(Clone, Copy, Default)]
+pub(crate) struct Epilogue<'a> {
+    /// `[n]`, added to every row.
+    pub bias: Option<&'a [f32]>,
+    /// `[m, n]` row-major (the same rows as `x`), added.
+    pub residual: Option<&'a [f32]>,
+    /// `max(0, .)` last.
+    pub relu: bool,
+}
+
+/// A raw output pointer shared by the row-block tasks; each writes only its own rows.
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f32);
+// SAFETY: the tasks write disjoint rows (see `OutMap`), so sharing the pointer is race-free.
+unsafe impl Send for OutPtr {}
+// SAFETY: as above.
+unsafe impl Sync for OutPtr {}
+
+/// `out = epilogue(x . B)` for `x: [m, k]` with row stride `x_rs`, parallel over blocks of
+/// [`MB`] rows. Panics (a bug in the caller, never user input) on inconsistent sizes or when
+/// [`available`] is false.
+pub(crate) fn matmul(
+    x: &[f32],
+    m: usize,
+    x_rs: usize,
+    rhs: &PackedRhs,
+    epi: Epilogue<'_>,
+    out: &mut [f32],
+    map: &OutMap,
+) {
+    matmul_impl(x, m, x_rs, rhs, epi, out, map, true)
+}
+
+/// [`matmul`] on the calling thread only (for callers that already run one task per row
+/// block).
+pub(crate) fn matmul_serial(
+    x: &[f32],
+    m: usize,
+    x_rs: usize,
+    rhs: &PackedRhs,
+    epi: Epilogue<'_>,
+    out: &mut [f32],
+    map: &OutMap,
+) {
+    matmul_impl(x, m, x_rs, rhs, epi, out, map, false)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn matmul_impl(
+    x: &[f32],
+    m: usize,
+    x_rs: usize,
+    rhs: &PackedRhs,
+    epi: Epilogue<'_>,
+    out: &mut [f32],
+    map: &OutMap,
+    parallel: bool,
+) {
+    let (k, n) = (rhs.k, rhs.n);
+    assert!(available(), "packed matmul needs AVX-512");
+    assert!(x_rs >= k && (m == 0 || x.len() >= (m - 1) * x_rs + k), "matmul: x too short");
+    assert_eq!(map.group_off.len(), n / 16, "matmul: map width");
+    assert!(map.len <= out.len() && map.span(m) <= out.len(), "matmul: out too short");
+    if let Some(b) = epi.bias {
+        assert_eq!(b.len(), n, "matmul: bias size");
+    }
+    if let Some(r) = epi.residual {
+        assert!(r.len() >= m * n, "matmul: residual too short");
+    }
+    let ptr = OutPtr(out.as_mut_ptr());
+    let task = |blk: usize| {
+        let r0 = blk * MB;
+        let rows = MB.min(m - r0);
+        let ptr = ptr;
+        // SAFETY: bounds were checked above for all m rows; this task writes rows
+        // [r0, r0 + rows) only, disjoint from every other task's (OutMap invariant); AVX-512
+        // was detected.
+        unsafe { block(&x[r0 * x_rs..], x_rs, rows, rhs, epi, r0, ptr.0, map) }
+    };
+    if parallel {
+        (0..m.div_ceil(MB)).into_par_iter().for_each(task);
+    } else {
+        (0..m.div_ceil(MB)).for_each(task);
+    }
+}
+
+/// One block of `rows` rows starting at global row `r0` (`x` starts at that row).
+///
+/// # Safety
+/// `out` must be valid for the rows' offsets under `map`; the CPU must have AVX-512F.
+#[allow(clippy::too_many_arguments)]
+unsafe fn block(
+    x: &[f32],
+    x_rs: usize,
+    rows: usize,
+    rhs: &PackedRhs,
+    epi: Epilogue<'_>,
+    r0: usize,
+    out: *mut f32,
+    map: &OutMap,
+) {
+    let (k, n) = (rhs.k, rhs.n);
+    let mut c0 = 0;
+    while c0 < n {
+        let w = NR.min(n - c0);
+        let panel = &rhs.data[c0 * k..c0 * k + w * k];
+        let groups = &map.group_off[c0 / 16..(c0 + w) / 16];
+        let mut kb = 0;
+        while kb < k {
+            let kc = KC.min(k - kb);
+            let pass = Pass {
+                x: x[kb..].as_ptr(),
+                x_rs,
+                b: panel[kb * w..].as_ptr(),
+                kc,
+                first: kb == 0,
+                last: kb + kc == k,
+                bias: epi.bias.map(|b| b[c0..].as_ptr()),
+                residual: epi.residual.map(|r| r[r0 * n + c0..].as_ptr()),
+                res_rs: n,
+                relu: epi.relu,
+                out,
+                row_stride: map.row_stride,
+            };
+            // SAFETY: forwarded from the caller; `x` holds `rows` rows of at least `k` values.
+            unsafe { avx512::panel_pass(&pass, rows, r0, groups) };
+            kb += kc;
+        }
+        c0 += w;
+    }
+}
+
+/// One `kc`-deep pass of a row block over one panel.
+struct Pass {
+    /// Row 0 of the block, column `kb`.
+    x: *const f32,
+    x_rs: usize,
+    /// The panel at row `kb`, `w` values per row.
+    b: *const f32,
+    kc: usize,
+    /// No partial sums yet (start from zero).
+    first: bool,
+    /// Apply the epilogue and store the final values.
+    last: bool,
+    /// Bias at the panel's first column.
+    bias: Option<*const f32>,
+    /// Residual at the block's first row and the panel's first column.
+    residual: Option<*const f32>,
+    res_rs: usize,
+    relu: bool,
+    out: *mut f32,
+    row_stride: usize,
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Pass;
+
+    type V16 = [f32; 16];
+
+    /// One `ROWS x 16 NV` register tile: rows `r..r + ROWS` of the block.
+    ///
+    /// # Safety
+    /// Every offset must be in bounds (the caller's checks).
+    #[inline(always)]
+    unsafe fn tile<const ROWS: usize, const NV: usize>(
+        p: &Pass,
+        r: usize,
+        r_glob: usize,
+        groups: &[usize],
+    ) {
+        // SAFETY: in bounds by the caller.
+        unsafe {
+            let w = 16 * NV;
+            let dst = |rr: usize, v: usize| {
+                p.out
+                    .add(groups[v] + (r_glob + rr) * p.row_stride)
+                    .cast::<V16>()
+            };
+            let mut acc = [[[0.0f32; 16]; NV]; ROWS];
+            if !p.first {
+                for (rr, row) in acc.iter_mut().enumerate() {
+                    for (v, a) in row.iter_mut().enumerate() {
+                        *a = dst(rr, v).read_unaligned();
+                    }
+                }
+            }
+            let mut xp = p.x.add(r * p.x_rs);
+            let mut bp = p.b;
+            for _ in 0..p.kc {
+                let mut b = [[0.0f32; 16]; NV];
+                for (v, bv) in b.iter_mut().enumerate() {
+                    *bv = bp.add(16 * v).cast::<V16>().read_unaligned();
+                }
+                for (rr, row) in acc.iter_mut().enumerate() {
+                    let a = *xp.add(rr * p.x_rs);
+                    for (av, bv) in row.iter_mut().zip(&b) {
+                        for (o, &y) in av.iter_mut().zip(bv) {
+                            *o = a.mul_add(y, *o);
+                        }
+                    }
+                }
+                xp = xp.add(1);
+                bp = bp.add(w);
+            }
+            for (rr, row) in acc.iter().enumerate() {
+                for (v, a) in row.iter().enumerate() {
+                    dst(rr, v).write_unaligned(*a);
+                }
+            }
+            // The epilogue re-reads the tile from L1: done on `acc` in registers, LLVM keeps
+            // a stack copy of the accumulators and stores it on every step of the k loop.
+            if p.last && (p.bias.is_some() || p.residual.is_some() || p.relu) {
+                for rr in 0..ROWS {
+                    for v in 0..NV {
+                        epilogue(p, dst(rr, v), r + rr, v);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Bias, residual and ReLU of one stored output vector (block row `r`, vector `v` of the
+    /// panel).
+    ///
+    /// # Safety
+    /// As [`tile`].
+    #[inline(always)]
+    unsafe fn epilogue(p: &Pass, dst: *mut V16, r: usize, v: usize) {
+        // SAFETY: in bounds by the caller.
+        unsafe {
+            let mut a = dst.read_unaligned();
+            if let Some(b) = p.bias {
+                let bv = b.add(16 * v).cast::<V16>().read_unaligned();
+                for (o, &y) in a.iter_mut().zip(&bv) {
+                    *o += y;
+                }
+            }
+            if let Some(res) = p.residual {
+                let rv = res.add(r * p.res_rs + 16 * v).cast::<V16>().read_unaligned();
+                for (o, &y) in a.iter_mut().zip(&rv) {
+                    *o += y;
+                }
+            }
+            if p.relu {
+                for o in a.iter_mut() {
+                    *o = o.max(0.0);
+                }
+            }
+            dst.write_unaligned(a);
+        }
+    }
+
+    /// All row tiles of one panel pass (6 rows at a time, then 4, 2, 1).
+    ///
+    /// # Safety
+    /// As [`tile`].
+    #[inline(always)]
+    unsafe fn tiles<const NV: usize>(p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
+        // SAFETY: forwarded.
+        unsafe {
+            let mut r = 0;
+            while r + 6 <= rows {
+                tile::<6, NV>(p, r, r0 + r, groups);
+                r += 6;
+            }
+            if r + 4 <= rows {
+                tile::<4, NV>(p, r, r0 + r, groups);
+                r += 4;
+            }
+            if r + 2 <= rows {
+                tile::<2, NV>(p, r, r0 + r, groups);
+                r += 2;
+            }
+            if r < rows {
+                tile::<1, NV>(p, r, r0 + r, groups);
+            }
+        }
+    }
+
+    /// One pass of `rows` rows (global row `r0` first) over a panel of `16 * groups.len()`
+    /// columns.
+    ///
+    /// # Safety
+    /// The CPU must support AVX-512F; the pointers of `p` must be valid for the pass.
+    #[target_feature(enable = "avx512f,avx512vl,fma")]
+    pub(super) unsafe fn panel_pass(p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
+        // SAFETY: forwarded.
+        unsafe {
+            match groups.len() {
+                4 => tiles::<4>(p, rows, r0, groups),
+                3 => tiles::<3>(p, rows, r0, groups),
+                2 => tiles::<2>(p, rows, r0, groups),
+                1 => tiles::<1>(p, rows, r0, groups),
+                g => unreachable!("panel of {g} groups"),
+            }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+mod avx512 {
+    use super::Pass;
+
+    /// Never called: [`super::available`] is false off x86-64.
+    pub(super) unsafe fn panel_pass(_: &Pass, _: usize, _: usize, _: &[usize]) {
+        unreachable!("packed kernels need x86-64 AVX-512")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+            })
+            .collect()
+    }
+
+    /// f64 reference of `epilogue(x . w^T)` for `w: [n, k]`.
+    fn reference(
+        x: &[f32],
+        m: usize,
+        x_rs: usize,
+        w: &[f32],
+        n: usize,
+        k: usize,
+        epi: Epilogue<'_>,
+    ) -> Vec<f32> {
+        let mut y = vec![0.0f32; m * n];
+        for r in 0..m {
+            for c in 0..n {
+                let mut s: f64 = (0..k)
+                    .map(|kk| x[r * x_rs + kk] as f64 * w[c * k + kk] as f64)
+                    .sum();
+                s += epi.bias.map_or(0.0, |b| b[c] as f64);
+                s += epi.residual.map_or(0.0, |res| res[r * n + c] as f64);
+                if epi.relu {
+                    s = s.max(0.0);
+                }
+                y[r * n + c] = s as f32;
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn packed_matmul_matches_f64_reference() {
+        if !available() {
+            eprintln!("no AVX-512: packed kernels not tested");
+            return;
+        }
+        // Row counts around the block and tile sizes, widths with narrow last panels, depths
+        // below, at and above KC.
+        for (m, k, n) in [(1, 3, 16), (7, 12, 48), (50, 128, 64), (97, 300, 112), (13, 256, 80)] {
+            let x_rs = k + 5;
+            let x = lcg(m * x_rs, 1);
+            let w = lcg(n * k, 2);
+            let bias = lcg(n, 3);
+            let res = lcg(m * n, 4);
+            let packed = PackedRhs::from_out_in(&w, n, k, None);
+            for epi in [
+                Epilogue::default(),
+                Epilogue {
+                    bias: Some(&bias),
+                    residual: None,
+                    relu: true,
+                },
+                Epilogue {
+                    bias: Some(&bias),
+                    residual: Some(&res),
+                    relu: false,
+                },
+            ] {
+                let want = reference(&x, m, x_rs, &w, n, k, epi);
+                let mut got = vec![f32::NAN; m * n];
+                matmul(&x, m, x_rs, &packed, epi, &mut got, &OutMap::rows(m, n));
+                for (i, (&g, &e)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        (g - e).abs() <= 1e-5 * (1.0 + e.abs()),
+                        "m {m} k {k} n {n} at {i}: {g} vs {e}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn packing_from_in_out_and_scale_equals_from_out_in() {
+        let (k, n) = (5, 32);
+        let w = lcg(n * k, 7); // [n, k]
+        let s = lcg(n, 8);
+        let wt: Vec<f32> = (0..k * n).map(|i| w[(i % n) * k + i / n]).collect(); // [k, n]
+        let a = PackedRhs::from_out_in(&w, n, k, Some(&s));
+        let b = PackedRhs::from_in_out(&wt, k, n, Some(&s));
+        assert_eq!(a.data, b.data);
+    }
+
+    #[test]
+    fn head_map_writes_parts_heads_rows_hd() {
+        if !available() {
+            return;
+        }
+        // qkv of 3 rows, 2 heads of 16: column c = part * 32 + head * 16 + j.
+        let (rows, parts, heads, hd) = (3, 3, 2, 16);
+        let n = parts * heads * hd;
+        let k = 4;
+        let x = lcg(rows * k, 11);
+        let w = lcg(n * k, 12);
+        let packed = PackedRhs::from_out_in(&w, n, k, None);
+        let mut plain = vec![0.0f32; rows * n];
+        matmul(&x, rows, k, &packed, Epilogue::default(), &mut plain, &OutMap::rows(rows, n));
+        let mut split = vec![f32::NAN; rows * n];
+        let map = OutMap::heads(rows, parts, heads, hd);
+        matmul(&x, rows, k, &packed, Epilogue::default(), &mut split, &map);
+        for r in 0..rows {
+            for c in 0..n {
+                let (ph, j) = (c / hd, c % hd);
+                assert_eq!(split[(ph * rows + r) * hd + j], plain[r * n + c]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn time_packed() {
+        for (m, k, n) in [(2000usize, 256usize, 1024usize), (2000, 1024, 256), (2000, 256, 768), (2000, 512, 1024), (2000, 256, 256)] {
+            let x = vec![0.5f32; m * k];
+            let w = vec![0.25f32; n * k];
+            let b = vec![0.1f32; n];
+            let mut out = vec![0f32; m * n];
+            let t = std::time::Instant::now();
+            let p = PackedRhs::from_out_in(&w, n, k, None);
+            let pack = t.elapsed().as_secs_f64();
+            let map = OutMap::rows(m, n);
+            let mut best = f64::MAX;
+            for _ in 0..20 {
+                let t = std::time::Instant::now();
+                matmul(&x, m, k, &p, Epilogue { bias: Some(&b), residual: None, relu: true }, &mut out, &map);
+                best = best.min(t.elapsed().as_secs_f64());
+            }
+            println!("{m}x{k}x{n}: {:.2} ms {:.1} GFLOP/s (pack {:.2} ms)", best * 1e3, (2 * m * k * n) as f64 / best / 1e9, pack * 1e3);
+        }
+    }
+}

@@ -191,9 +191,11 @@ def time_case(name, cfg, batch, train, reps):
         step()
         ts.append(time.perf_counter() - t0)
     t = sorted(ts)[len(ts) // 2]
+    best = min(ts)
     f = flops(cfg) * batch * (3 if train else 1)
     print(f"{name:<28} batch {batch:>3}: {1e3 * t:9.1f} ms/iter {1e3 * t / batch:8.1f} ms/cloud"
-          f" {f / t / 1e9:7.1f} GFLOP/s (median of {reps})")
+          f" {f / t / 1e9:7.1f} GFLOP/s (median of {reps}); best {1e3 * best / batch:.1f}"
+          f" ms/cloud {f / best / 1e9:.1f} GFLOP/s")
 
 
 def main():

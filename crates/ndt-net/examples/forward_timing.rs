@@ -55,12 +55,16 @@ fn main() -> Result<(), ndt_net::NetError> {
         times.push(t.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);
-    let t = times[times.len() / 2];
+    let (best, t) = (times[0], times[times.len() / 2]);
+    let flops = cfg.forward_flops() * batch as f64 * if train { 3.0 } else { 1.0 };
     println!(
-        "batch {batch}: {:.1} ms/iter, {:.1} ms/cloud, {:.1} GFLOP/s (median of {reps})",
+        "batch {batch}: {:.1} ms/iter, {:.1} ms/cloud, {:.1} GFLOP/s (median of {reps}); \
+         best {:.1} ms/cloud, {:.1} GFLOP/s",
         t * 1e3,
         t * 1e3 / batch as f64,
-        cfg.forward_flops() * batch as f64 * if train { 3.0 } else { 1.0 } / t / 1e9
+        flops / t / 1e9,
+        best * 1e3 / batch as f64,
+        flops / best / 1e9
     );
     Ok(())
 }

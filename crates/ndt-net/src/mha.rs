@@ -11,10 +11,12 @@ use crate::layers::{self, Mode};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum AttentionImpl {
     /// The fused, tiled CPU kernel [`crate::attention::attention`] (forward and backward; on
-    /// non-CPU devices it falls back to the reference).
+    /// non-CPU devices it falls back to the reference). In eval mode on an AVX-512 CPU the
+    /// encoder layers and the NetVLAD head also run fused on plain slices (packed weights).
     #[default]
     Fused,
-    /// Plain candle ops [`crate::attention::reference_attention`] (materialises the scores).
+    /// Plain candle ops [`crate::attention::reference_attention`] (materialises the scores)
+    /// and the candle composition of every layer: the yardstick of the fused path.
     Reference,
 }
 

@@ -389,11 +389,7 @@ impl NdtTransformer {
         let fused_eval = m == Mode::Eval
             && self.device.is_cpu()
             && self.attention == AttentionImpl::Fused
-            && EncoderWeights::supports(
-                self.cfg.d_model,
-                self.cfg.heads,
-                self.cfg.feed_forward,
-            );
+            && EncoderWeights::supports(self.cfg.d_model, self.cfg.heads, self.cfg.feed_forward);
         for layer in &self.layers {
             if fused_eval {
                 let w = self.encoder_weights(layer)?;
@@ -456,16 +452,21 @@ impl NdtTransformer {
     /// The packed eval weights of one encoder layer for [`crate::cpu_eval::encoder`].
     fn encoder_weights(&self, l: &EncoderLayer) -> candle_core::Result<EncoderWeights> {
         let v = |t: &Var| t.as_detached_tensor().flatten_all()?.to_vec1::<f32>();
+        // Packed straight from the weight storage (no intermediate copy).
+        let pack = |w: &Var, n: usize, k: usize| -> candle_core::Result<PackedRhs> {
+            let w = w.as_detached_tensor().contiguous()?;
+            crate::fused::with_cpu_slice(&w, |s| PackedRhs::from_out_in(&s[..n * k], n, k, None))
+        };
         let (d, ff) = (self.cfg.d_model, self.cfg.feed_forward);
         Ok(EncoderWeights {
             heads: self.cfg.heads,
-            qkv: PackedRhs::from_out_in(&v(&l.in_w)?, 3 * d, d, None),
+            qkv: pack(&l.in_w, 3 * d, d)?,
             qkv_b: v(&l.in_b)?,
-            out: PackedRhs::from_out_in(&v(&l.out_w)?, d, d, None),
+            out: pack(&l.out_w, d, d)?,
             out_b: v(&l.out_b)?,
-            ff1: PackedRhs::from_out_in(&v(&l.lin1.0)?, ff, d, None),
+            ff1: pack(&l.lin1.0, ff, d)?,
             ff1_b: v(&l.lin1.1)?,
-            ff2: PackedRhs::from_out_in(&v(&l.lin2.0)?, d, ff, None),
+            ff2: pack(&l.lin2.0, d, ff)?,
             ff2_b: v(&l.lin2.1)?,
             norm1: (v(&l.norm1.0)?, v(&l.norm1.1)?),
             norm2: (v(&l.norm2.0)?, v(&l.norm2.1)?),
@@ -521,6 +522,39 @@ impl NdtTransformer {
         g.broadcast_add(&eye)?.reshape((b, 3, 3))
     }
 
+    /// [`Self::netvlad_forward`] in eval mode through [`crate::cpu_eval::vlad`].
+    fn netvlad_eval_cpu(&self, feats: &Tensor, b: usize, n: usize) -> candle_core::Result<Tensor> {
+        use crate::cpu_eval::vlad::{VladWeights, netvlad};
+        use crate::fused::with_cpu_slice;
+        let v = &self.vlad;
+        let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
+        let vec = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
+        let ss = |bn: &BatchNorm| -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
+            let (s, t) = bn.eval_scale_shift()?;
+            Ok((vec(&s)?, vec(&t)?))
+        };
+        let (s1, t1) = ss(&v.bn1)?;
+        let cluster_w = v.cluster_w.as_detached_tensor().contiguous()?;
+        let cluster = with_cpu_slice(&cluster_w, |c| {
+            PackedRhs::from_in_out(&c[..f * k], f, k, Some(&s1))
+        })?;
+        let hidden = v.hidden1_w.as_detached_tensor().contiguous()?;
+        let feats = feats.contiguous()?;
+        let y = with_cpu_slice(&hidden, |h| -> candle_core::Result<Vec<f32>> {
+            let w = VladWeights {
+                cluster,
+                cluster_shift: t1,
+                w2: vec(&v.cluster_w2.as_detached_tensor())?,
+                hidden: &h[..f * k * self.cfg.output_dim],
+                bn2: ss(&v.bn2)?,
+                gating: vec(&v.gating_w.as_detached_tensor())?,
+                gating_bn: ss(&v.gating_bn)?,
+            };
+            with_cpu_slice(&feats, |x| netvlad(&x[..b * n * f], b, n, &w))
+        })??;
+        Tensor::from_vec(y, (b, self.cfg.output_dim), &self.device)
+    }
+
     /// NetVLADLoupe with intra-normalisation, L2 norm, hidden projection, BN and context gating:
     /// features `[B*N, emb]` -> `[B, output_dim]`.
     fn netvlad_forward(
@@ -532,6 +566,13 @@ impl NdtTransformer {
     ) -> candle_core::Result<Tensor> {
         let v = &self.vlad;
         let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
+        if m == Mode::Eval
+            && self.device.is_cpu()
+            && self.attention == AttentionImpl::Fused
+            && crate::cpu_eval::vlad::supports(k)
+        {
+            return self.netvlad_eval_cpu(feats, b, n);
+        }
         let act = match m {
             Mode::Eval => {
                 // BN folded into the cluster weights: x . (W s) + t.
@@ -548,7 +589,7 @@ impl NdtTransformer {
         // vlad[b, d, k] = sum_n x[b, n, d] act[b, n, k]
         let vlad = x.transpose(1, 2)?.matmul(&act)?; // [B, emb, K]
         let vlad = (vlad - a)?;
-        let vlad = layers::l2_normalize(&vlad, 1)?; // intra-normalisation over emb
+        let vlad = layers::l2_normalize(&vlad, 1)?;
         let vlad = vlad.reshape((b, f * k))?; // row-major: index d * K + k
         let vlad = layers::l2_normalize(&vlad, 1)?;
         let vlad = vlad.matmul(&param(&v.hidden1_w, m))?; // [B, out]
@@ -609,4 +650,3 @@ fn flat2(w: &Tensor) -> candle_core::Result<Tensor> {
     let out = w.dim(0)?;
     w.reshape((out, w.elem_count() / out))
 }
-

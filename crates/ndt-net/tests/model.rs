@@ -242,3 +242,87 @@ fn the_network_can_be_shared_between_threads() {
     fn assert_send_sync<T: Send + Sync>() {}
     assert_send_sync::<NdtTransformer>();
 }
+
+/// Deterministic values in `[lo, hi)` (an LCG).
+fn uniform(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(1);
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            lo + ((s >> 40) as f32 / (1u64 << 24) as f32) * (hi - lo)
+        })
+        .collect()
+}
+
+/// Perturbs every vector (biases, norm parameters, BatchNorm running statistics) so that
+/// the folded BatchNorms and LayerNorm affines are not identities.
+fn perturb_vectors(net: &NdtTransformer) -> Result<()> {
+    for (i, (name, var)) in net.named_tensors().iter().enumerate() {
+        if var.rank() != 1 || name.ends_with("num_batches_tracked") {
+            continue;
+        }
+        let n = var.elem_count();
+        let vals = if name.ends_with("running_var") {
+            uniform(n, i as u64, 0.5, 1.5)
+        } else if name.ends_with("running_mean") {
+            uniform(n, i as u64, -0.2, 0.2)
+        } else {
+            let old = var.to_vec1::<f32>()?;
+            let d = uniform(n, i as u64, -0.1, 0.1);
+            old.iter().zip(&d).map(|(a, b)| a + b).collect()
+        };
+        var.set(&Tensor::from_vec(vals, n, &Device::Cpu)?)?;
+    }
+    Ok(())
+}
+
+/// The fused CPU eval path (packed matmuls, fused encoder layers, NetVLAD on slices; used
+/// where heads are a multiple of 16 wide and clusters a multiple of 16) equals the candle
+/// composition of the same weights.
+#[test]
+fn fused_cpu_eval_matches_candle_composition() -> Result<()> {
+    let cfg = NetConfig {
+        n_cells: 70,
+        d_model: 64,
+        heads: 2,
+        feed_forward: 96,
+        layers: 2,
+        emb_dims: 48,
+        clusters: 16,
+        output_dim: 32,
+        seed: 5,
+        ..NetConfig::paper()
+    };
+    let mut nets = Vec::new();
+    for kernel in [
+        ndt_net::AttentionImpl::Fused,
+        ndt_net::AttentionImpl::Reference,
+    ] {
+        let mut net = with_rotating_tnet(cfg.clone())?;
+        perturb_vectors(&net)?;
+        net.set_attention_impl(kernel);
+        nets.push(net);
+    }
+    let batch = 3;
+    let c = cells(batch, cfg.n_cells, 11);
+    let x = tensor(&c, batch, cfg.n_cells)?;
+    let rel = |a: &Tensor, b: &Tensor| -> Result<f32> {
+        let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        Ok(diff / b.abs()?.max_all()?.to_scalar::<f32>()?)
+    };
+    let fused = nets[0].forward_detailed(&x, ForwardMode::Eval)?;
+    let plain = nets[1].forward_detailed(&x, ForwardMode::Eval)?;
+    let e_enc = rel(&fused.encoder, &plain.encoder)?;
+    let e_desc = rel(&fused.descriptor, &plain.descriptor)?;
+    assert!(e_enc < 1e-5, "encoder features differ: {e_enc:e}");
+    assert!(e_desc < 1e-5, "descriptors differ: {e_desc:e}");
+    // And the descriptor really depends on the input (not a constant).
+    let other = nets[0].forward_detailed(
+        &tensor(&cells(batch, cfg.n_cells, 12), batch, cfg.n_cells)?,
+        ForwardMode::Eval,
+    )?;
+    assert!(rel(&other.descriptor, &plain.descriptor)? > 1e-3);
+    Ok(())
+}

@@ -10,9 +10,11 @@ use super::kernels::{
 use super::mask::{DropoutPlan, apply_keep_mask, row_key};
 
 /// Query rows per task (a multiple of 8, the micro-kernel's row tile).
-pub(crate) const BR: usize = 32;
+pub(crate) const BR: usize = 48;
 /// Key columns per score tile (a multiple of [`COL_PAD`]).
-pub(crate) const BC: usize = 512;
+pub(crate) const BC: usize = 256;
+/// Keys per slice of the `P . V` product.
+const PV_K: usize = 128;
 /// Key columns are padded to a multiple of this in transposed copies.
 pub(crate) const COL_PAD: usize = 32;
 /// Query rows are padded to a multiple of this in scratch copies.
@@ -51,6 +53,28 @@ pub(crate) fn transpose_into(x: &[f32], d: usize, row0: usize, cols: usize, out:
     }
 }
 
+/// Keys per panel of the packed transposed keys.
+const KEY_PANEL: usize = 64;
+const _: () = assert!(BC.is_multiple_of(KEY_PANEL));
+
+/// Packs the keys `k: [nk, d]` of one head as `K^T` in panels of [`KEY_PANEL`] keys: panel `p`
+/// is `[d, KEY_PANEL]` at `out[p * d * KEY_PANEL..]` (zero past `nk`), so the score product
+/// reads each panel sequentially.
+fn pack_keys(k: &[f32], d: usize, out: &mut [f32]) {
+    for (p, panel) in out.chunks_exact_mut(d * KEY_PANEL).enumerate() {
+        for (j, row) in k
+            .chunks_exact(d)
+            .skip(p * KEY_PANEL)
+            .take(KEY_PANEL)
+            .enumerate()
+        {
+            for (c, &v) in row.iter().enumerate() {
+                panel[c * KEY_PANEL + j] = v;
+            }
+        }
+    }
+}
+
 /// Output of the forward pass.
 pub(crate) struct Forward {
     /// `[batch, heads, nq, d]`.
@@ -64,7 +88,7 @@ pub(crate) struct Forward {
 struct Head<'a> {
     /// `[nq, d]`.
     q: &'a [f32],
-    /// `[d, nk_pad]`.
+    /// `K^T` in panels of [`KEY_PANEL`] keys (see [`pack_keys`]).
     kt: &'a [f32],
     /// `[nk, d]`.
     v: &'a [f32],
@@ -102,11 +126,11 @@ pub(crate) fn forward(
     if out.is_empty() {
         return Forward { out, lse2 };
     }
-    let nk_pad = round_up(nk, COL_PAD);
+    let nk_pad = round_up(nk, KEY_PANEL);
     let mut kt = vec![0.0f32; bh * d * nk_pad];
     kt.par_chunks_mut(d * nk_pad)
         .zip(k.par_chunks(nk * d))
-        .for_each(|(kt_h, k_h)| transpose_into(k_h, d, 0, nk, kt_h));
+        .for_each(|(kt_h, k_h)| pack_keys(k_h, d, kt_h));
     out.par_chunks_mut(nq * d)
         .zip(lse2.par_chunks_mut(nq))
         .enumerate()
@@ -198,18 +222,24 @@ unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
     while j0 < nk {
         let bc = BC.min(nk - j0);
         let bc_pad = round_up(bc, COL_PAD);
-        let scores = GemmShape {
-            m: br_pad,
-            n: bc_pad,
-            k: d,
-            lhs_rs: d,
-            lhs_cs: 1,
-            rhs_rs: nk_pad,
-            out_rs: stride,
-            accumulate: false,
-        };
-        // SAFETY: forwarded from the caller (ISA support).
-        unsafe { K::gemm(scores, &qs, &t.head.kt[j0..], &mut s) };
+        // Scores one key panel at a time (j0 is a multiple of KEY_PANEL).
+        let mut c = 0;
+        while c < bc_pad {
+            let scores = GemmShape {
+                m: br_pad,
+                n: KEY_PANEL.min(bc_pad - c),
+                k: d,
+                lhs_rs: d,
+                lhs_cs: 1,
+                rhs_rs: KEY_PANEL,
+                out_rs: stride,
+                accumulate: false,
+            };
+            let panel = &t.head.kt[(j0 + c) / KEY_PANEL * d * KEY_PANEL..];
+            // SAFETY: forwarded from the caller (ISA support).
+            unsafe { K::gemm(scores, &qs, panel, &mut s[c..]) };
+            c += KEY_PANEL;
+        }
         // Row maxima first, then every row's rescale factor in one loop that vectorises over
         // rows (a scalar exp2 per row would be a long dependency chain).
         for r in 0..br {
@@ -230,18 +260,25 @@ unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
             }
         }
         m.copy_from_slice(&m_new);
-        let pv = GemmShape {
-            m: br_pad,
-            n: d,
-            k: bc,
-            lhs_rs: stride,
-            lhs_cs: 1,
-            rhs_rs: d,
-            out_rs: d,
-            accumulate: true,
-        };
-        // SAFETY: as above.
-        unsafe { K::gemm(pv, &s, &t.head.v[j0 * d..], &mut o_acc) };
+        // P . V in slices of PV_K keys, so each slice of V (PV_K x d) stays in L1 while
+        // every row tile of the block passes over it.
+        let mut c = 0;
+        while c < bc {
+            let kc = PV_K.min(bc - c);
+            let pv = GemmShape {
+                m: br_pad,
+                n: d,
+                k: kc,
+                lhs_rs: stride,
+                lhs_cs: 1,
+                rhs_rs: d,
+                out_rs: d,
+                accumulate: true,
+            };
+            // SAFETY: as above.
+            unsafe { K::gemm(pv, &s[c..], &t.head.v[(j0 + c) * d..], &mut o_acc) };
+            c += kc;
+        }
         j0 += bc;
     }
     for r in 0..br {

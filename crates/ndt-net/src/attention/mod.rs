@@ -45,6 +45,7 @@ use std::sync::Arc;
 use candle_core::{Result, Tensor};
 
 use kernels::Isa;
+pub(crate) use kernels::exp2;
 use mask::DropoutPlan;
 use op::{FusedAttention, check_inputs};
 
@@ -130,6 +131,47 @@ pub(crate) fn attention_eval_slices(
     };
     let plan = DropoutPlan::new(&AttentionDropout::NONE).expect("p = 0 is valid");
     forward::forward(Isa::detect(hd), dims, q, k, v, plan).out
+}
+
+/// `out[m, n] = lhs[m, k] . rhs[k, n]` with the attention's AVX-512 micro-kernel, for eval
+/// code outside this module: `lhs(r, i) = lhs[r * lhs_rs + i * lhs_cs]` (a transposed operand
+/// is just strides), `rhs(i, c) = rhs[i * rhs_rs + c]`, `out(r, c) = out[r * out_rs + c]`, `n`
+/// a multiple of 16. `k` runs in slices of 128 so each slice of `rhs` stays in L1. Panics if
+/// the CPU lacks AVX-512 (callers check [`crate::cpu_eval::gemm::available`]) or a slice is
+/// too short.
+pub(crate) fn eval_gemm(
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs): (&[f32], usize),
+    (out, out_rs): (&mut [f32], usize),
+    (m, n, k): (usize, usize, usize),
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use kernels::{GemmShape, Kernels};
+        assert_eq!(Isa::detect(16), Isa::Avx512, "eval_gemm needs AVX-512");
+        let mut i0 = 0;
+        while i0 < k.max(1) {
+            let kc = 128.min(k - i0);
+            let g = GemmShape {
+                m,
+                n,
+                k: kc,
+                lhs_rs,
+                lhs_cs,
+                rhs_rs,
+                out_rs,
+                accumulate: i0 > 0,
+            };
+            // SAFETY: AVX-512 was detected above; the kernel checks the slice bounds.
+            unsafe { kernels::Avx512::gemm(g, &lhs[i0 * lhs_cs..], &rhs[i0 * rhs_rs..], out) };
+            i0 += kc.max(1);
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (lhs, lhs_rs, lhs_cs, rhs, rhs_rs, out, out_rs, m, n, k);
+        unreachable!("eval_gemm needs x86-64 AVX-512");
+    }
 }
 
 /// The same function in plain candle ops (`matmul`, `candle_nn::ops::softmax`, a dense dropout

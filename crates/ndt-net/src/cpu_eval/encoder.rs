@@ -8,7 +8,12 @@
 
 use rayon::prelude::*;
 
-use super::gemm::{Epilogue, MB, OutMap, PackedRhs, matmul, matmul_serial};
+use super::gemm::{Epilogue, OutMap, PackedRhs, matmul, matmul_serial};
+
+/// Rows per task of the fused out-proj / feed-forward pipeline: each task streams the layer's
+/// weights (3 MiB at paper size) once, so blocks are large; the `[ROWS, feed_forward]`
+/// intermediate (1 MiB at paper size) stays in L2.
+const ROWS: usize = 256;
 use crate::attention::attention_eval_slices;
 
 /// The packed weights of one encoder layer (torch `TransformerEncoderLayer` names).
@@ -68,7 +73,10 @@ pub(crate) fn encoder_layer(h: &[f32], batch: usize, seq: usize, w: &EncoderWeig
         w.qkv.k() == d && w.qkv.n() == 3 * d && w.out.k() == d && w.ff1.k() == d,
         "encoder_layer: weight shapes"
     );
-    assert!(w.ff2.k() == ff && w.ff2.n() == d, "encoder_layer: weight shapes");
+    assert!(
+        w.ff2.k() == ff && w.ff2.n() == d,
+        "encoder_layer: weight shapes"
+    );
     let mut out = vec![0.0f32; batch * seq * d];
     let map = OutMap::heads(seq, 3, heads, hd);
     let mut qkv = vec![0.0f32; 3 * seq * d];
@@ -82,11 +90,11 @@ pub(crate) fn encoder_layer(h: &[f32], batch: usize, seq: usize, w: &EncoderWeig
         let (k, v) = kv.split_at(seq * d);
         let att = attention_eval_slices(1, heads, seq, hd, q, k, v); // [heads, seq, hd]
         out_b
-            .par_chunks_mut(MB * d)
-            .zip(h_b.par_chunks(MB * d))
+            .par_chunks_mut(ROWS * d)
+            .zip(h_b.par_chunks(ROWS * d))
             .enumerate()
             .for_each(|(blk, (y, h_rows))| {
-                let (r0, rows) = (blk * MB, y.len() / d);
+                let (r0, rows) = (blk * ROWS, y.len() / d);
                 // The heads of these rows side by side: [rows, d].
                 let mut a = vec![0.0f32; rows * d];
                 for (r, a_row) in a.chunks_exact_mut(d).enumerate() {

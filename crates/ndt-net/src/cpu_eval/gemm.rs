@@ -65,11 +65,35 @@ impl PackedRhs {
     }
 
     /// From a torch `Linear` / 1x1-conv weight `w: [n, k]` row-major (`B = w^T`), each output
-    /// column `c` optionally scaled by `col_scale[c]` (a folded BatchNorm).
+    /// column `c` optionally scaled by `col_scale[c]` (a folded BatchNorm). A blocked
+    /// transpose: 16 values of a weight row at a time into 16 panel rows.
     pub fn from_out_in(w: &[f32], n: usize, k: usize, col_scale: Option<&[f32]>) -> Self {
         assert_eq!(w.len(), n * k, "PackedRhs::from_out_in: weight size");
-        let s = col_scale.inspect(|s| assert_eq!(s.len(), n, "PackedRhs: scale size"));
-        Self::pack(k, n, |kk, c| w[c * k + kk] * s.map_or(1.0, |s| s[c]))
+        assert!(
+            n.is_multiple_of(16) && n > 0 && k > 0,
+            "PackedRhs: n ({n}) must be a positive multiple of 16, k ({k}) positive"
+        );
+        if let Some(s) = col_scale {
+            assert_eq!(s.len(), n, "PackedRhs: scale size");
+        }
+        let mut data = vec![0.0f32; k * n];
+        data.par_chunks_mut(NR * k)
+            .enumerate()
+            .for_each(|(p, panel)| {
+                let (c0, width) = (p * NR, panel.len() / k);
+                for kk0 in (0..k).step_by(16) {
+                    let kn = 16.min(k - kk0);
+                    for j in 0..width {
+                        let c = c0 + j;
+                        let sc = col_scale.map_or(1.0, |s| s[c]);
+                        let src = &w[c * k + kk0..c * k + kk0 + kn];
+                        for (t, &v) in src.iter().enumerate() {
+                            panel[(kk0 + t) * width + j] = v * sc;
+                        }
+                    }
+                }
+            });
+        Self { k, n, data }
     }
 
     /// From a matrix `b: [k, n]` row-major, each column `c` optionally scaled by `col_scale[c]`.
@@ -130,7 +154,8 @@ impl OutMap {
 
     /// Offset of the last value written for `rows` rows, plus one.
     fn span(&self, rows: usize) -> usize {
-        self.group_off.iter().max().map_or(0, |&g| g + 16) + rows.saturating_sub(1) * self.row_stride
+        self.group_off.iter().max().map_or(0, |&g| g + 16)
+            + rows.saturating_sub(1) * self.row_stride
     }
 }
 
@@ -152,6 +177,13 @@ struct OutPtr(*mut f32);
 unsafe impl Send for OutPtr {}
 // SAFETY: as above.
 unsafe impl Sync for OutPtr {}
+
+impl OutPtr {
+    /// The pointer (a method, so closures capture the `Sync` wrapper, not the raw field).
+    fn get(&self) -> *mut f32 {
+        self.0
+    }
+}
 
 /// `out = epilogue(x . B)` for `x: [m, k]` with row stride `x_rs`, parallel over blocks of
 /// [`MB`] rows. Panics (a bug in the caller, never user input) on inconsistent sizes or when
@@ -195,9 +227,15 @@ fn matmul_impl(
 ) {
     let (k, n) = (rhs.k, rhs.n);
     assert!(available(), "packed matmul needs AVX-512");
-    assert!(x_rs >= k && (m == 0 || x.len() >= (m - 1) * x_rs + k), "matmul: x too short");
+    assert!(
+        x_rs >= k && (m == 0 || x.len() >= (m - 1) * x_rs + k),
+        "matmul: x too short"
+    );
     assert_eq!(map.group_off.len(), n / 16, "matmul: map width");
-    assert!(map.len <= out.len() && map.span(m) <= out.len(), "matmul: out too short");
+    assert!(
+        map.len <= out.len() && map.span(m) <= out.len(),
+        "matmul: out too short"
+    );
     if let Some(b) = epi.bias {
         assert_eq!(b.len(), n, "matmul: bias size");
     }
@@ -208,16 +246,17 @@ fn matmul_impl(
     let task = |blk: usize| {
         let r0 = blk * MB;
         let rows = MB.min(m - r0);
-        let ptr = ptr;
         // SAFETY: bounds were checked above for all m rows; this task writes rows
         // [r0, r0 + rows) only, disjoint from every other task's (OutMap invariant); AVX-512
         // was detected.
-        unsafe { block(&x[r0 * x_rs..], x_rs, rows, rhs, epi, r0, ptr.0, map) }
+        unsafe { block(&x[r0 * x_rs..], x_rs, rows, rhs, epi, r0, ptr.get(), map) }
     };
     if parallel {
         (0..m.div_ceil(MB)).into_par_iter().for_each(task);
     } else {
-        (0..m.div_ceil(MB)).for_each(task);
+        // One block: each panel slice is loaded into L1 once for all rows.
+        // SAFETY: as above, for all m rows on this thread.
+        unsafe { block(x, x_rs, m, rhs, epi, 0, ptr.get(), map) }
     }
 }
 
@@ -374,7 +413,10 @@ mod avx512 {
                 }
             }
             if let Some(res) = p.residual {
-                let rv = res.add(r * p.res_rs + 16 * v).cast::<V16>().read_unaligned();
+                let rv = res
+                    .add(r * p.res_rs + 16 * v)
+                    .cast::<V16>()
+                    .read_unaligned();
                 for (o, &y) in a.iter_mut().zip(&rv) {
                     *o += y;
                 }
@@ -496,7 +538,13 @@ mod tests {
         }
         // Row counts around the block and tile sizes, widths with narrow last panels, depths
         // below, at and above KC.
-        for (m, k, n) in [(1, 3, 16), (7, 12, 48), (50, 128, 64), (97, 300, 112), (13, 256, 80)] {
+        for (m, k, n) in [
+            (1, 3, 16),
+            (7, 12, 48),
+            (50, 128, 64),
+            (97, 300, 112),
+            (13, 256, 80),
+        ] {
             let x_rs = k + 5;
             let x = lcg(m * x_rs, 1);
             let w = lcg(n * k, 2);
@@ -553,7 +601,15 @@ mod tests {
         let w = lcg(n * k, 12);
         let packed = PackedRhs::from_out_in(&w, n, k, None);
         let mut plain = vec![0.0f32; rows * n];
-        matmul(&x, rows, k, &packed, Epilogue::default(), &mut plain, &OutMap::rows(rows, n));
+        matmul(
+            &x,
+            rows,
+            k,
+            &packed,
+            Epilogue::default(),
+            &mut plain,
+            &OutMap::rows(rows, n),
+        );
         let mut split = vec![f32::NAN; rows * n];
         let map = OutMap::heads(rows, parts, heads, hd);
         matmul(&x, rows, k, &packed, Epilogue::default(), &mut split, &map);
@@ -562,32 +618,6 @@ mod tests {
                 let (ph, j) = (c / hd, c % hd);
                 assert_eq!(split[(ph * rows + r) * hd + j], plain[r * n + c]);
             }
-        }
-    }
-}
-
-#[cfg(test)]
-mod timing {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn time_packed() {
-        for (m, k, n) in [(2000usize, 256usize, 1024usize), (2000, 1024, 256), (2000, 256, 768), (2000, 512, 1024), (2000, 256, 256)] {
-            let x = vec![0.5f32; m * k];
-            let w = vec![0.25f32; n * k];
-            let b = vec![0.1f32; n];
-            let mut out = vec![0f32; m * n];
-            let t = std::time::Instant::now();
-            let p = PackedRhs::from_out_in(&w, n, k, None);
-            let pack = t.elapsed().as_secs_f64();
-            let map = OutMap::rows(m, n);
-            let mut best = f64::MAX;
-            for _ in 0..20 {
-                let t = std::time::Instant::now();
-                matmul(&x, m, k, &p, Epilogue { bias: Some(&b), residual: None, relu: true }, &mut out, &map);
-                best = best.min(t.elapsed().as_secs_f64());
-            }
-            println!("{m}x{k}x{n}: {:.2} ms {:.1} GFLOP/s (pack {:.2} ms)", best * 1e3, (2 * m * k * n) as f64 / best / 1e9, pack * 1e3);
         }
     }
 }

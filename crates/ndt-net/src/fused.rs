@@ -153,13 +153,7 @@ fn packed_fused(
     if bias.len() != n {
         candle_core::bail!("gemm_fused: bias of {} values for {n} columns", bias.len());
     }
-    let mut dst = Vec::with_capacity(m * n);
-    // SAFETY: `matmul` writes all m * n values before anything reads them (f32 has no invalid
-    // bit patterns, so even a logic error could not create an invalid value).
-    #[allow(clippy::uninit_vec)]
-    unsafe {
-        dst.set_len(m * n)
-    };
+    let mut dst = vec![0.0f32; m * n];
     let run = |res: Option<&[f32]>, dst: &mut [f32]| {
         with_cpu_slice(x, |xs| {
             let epi = Epilogue {

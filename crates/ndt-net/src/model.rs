@@ -390,14 +390,17 @@ impl NdtTransformer {
             && self.device.is_cpu()
             && self.attention == AttentionImpl::Fused
             && EncoderWeights::supports(self.cfg.d_model, self.cfg.heads, self.cfg.feed_forward);
-        for layer in &self.layers {
-            if fused_eval {
+        if fused_eval {
+            // Plain slices from the first layer to the last (one copy in, one out).
+            let mut hs = h.flatten_all()?.to_vec1::<f32>()?;
+            let mut qkv = Vec::new();
+            for layer in &self.layers {
                 let w = self.encoder_weights(layer)?;
-                let hs = h.flatten_all()?.to_vec1::<f32>()?;
-                let y = crate::cpu_eval::encoder::encoder_layer(&hs, b, n, &w);
-                h = Tensor::from_vec(y, (b * n, self.cfg.d_model), &self.device)?;
-                continue;
+                hs = crate::cpu_eval::encoder::encoder_layer(&hs, b, n, &w, &mut qkv);
             }
+            h = Tensor::from_vec(hs, (b * n, self.cfg.d_model), &self.device)?;
+        }
+        for layer in self.layers.iter().filter(|_| !fused_eval) {
             let heads = crate::mha::self_attention(
                 &h,
                 b,

@@ -62,8 +62,15 @@ pub(crate) fn layer_norm_rows(x: &mut [f32], d: usize, weight: &[f32], bias: &[f
     }
 }
 
-/// The layer's output `[batch * seq, d]` for `h: [batch * seq, d]`.
-pub(crate) fn encoder_layer(h: &[f32], batch: usize, seq: usize, w: &EncoderWeights) -> Vec<f32> {
+/// The layer's output `[batch * seq, d]` for `h: [batch * seq, d]`; `qkv` is scratch space
+/// (resized to `3 * seq * d`), reused across layers.
+pub(crate) fn encoder_layer(
+    h: &[f32],
+    batch: usize,
+    seq: usize,
+    w: &EncoderWeights,
+    qkv: &mut Vec<f32>,
+) -> Vec<f32> {
     let d = w.out.n();
     let ff = w.ff1.n();
     let heads = w.heads;
@@ -79,13 +86,13 @@ pub(crate) fn encoder_layer(h: &[f32], batch: usize, seq: usize, w: &EncoderWeig
     );
     let mut out = vec![0.0f32; batch * seq * d];
     let map = OutMap::heads(seq, 3, heads, hd);
-    let mut qkv = vec![0.0f32; 3 * seq * d];
+    qkv.resize(3 * seq * d, 0.0);
     for (h_b, out_b) in h.chunks_exact(seq * d).zip(out.chunks_exact_mut(seq * d)) {
         let epi = Epilogue {
             bias: Some(&w.qkv_b),
             ..Epilogue::default()
         };
-        matmul(h_b, seq, d, &w.qkv, epi, &mut qkv, &map); // [3, heads, seq, hd]
+        matmul(h_b, seq, d, &w.qkv, epi, qkv, &map); // [3, heads, seq, hd]
         let (q, kv) = qkv.split_at(seq * d);
         let (k, v) = kv.split_at(seq * d);
         let att = attention_eval_slices(1, heads, seq, hd, q, k, v); // [heads, seq, hd]

@@ -13,6 +13,8 @@
 //! Only the AVX-512 path exists: [`available`] says whether this CPU runs it; callers fall back
 //! to the candle composition otherwise.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 /// Columns per packed panel (4 AVX-512 vectors).
@@ -36,6 +38,17 @@ pub(crate) fn available() -> bool {
     }
 }
 
+/// A vector of `len` values all written by `fill` (skips zeroing a buffer that is about to be
+/// overwritten). Private: both callers' loops write every index of the slice exactly once
+/// (panels partition it, `k` rows partition each panel, `width` columns each row).
+fn filled(len: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Vec<f32> {
+    let mut v: Vec<f32> = Vec::with_capacity(len);
+    fill(&mut v.spare_capacity_mut()[..len]);
+    // SAFETY: `fill` initialised all `len` elements (see above).
+    unsafe { v.set_len(len) };
+    v
+}
+
 /// A right-hand side `B: [k, n]` (`n` a multiple of 16) packed into column panels.
 pub(crate) struct PackedRhs {
     k: usize,
@@ -50,17 +63,18 @@ impl PackedRhs {
             n.is_multiple_of(16) && n > 0 && k > 0,
             "PackedRhs: n ({n}) must be a positive multiple of 16, k ({k}) positive"
         );
-        let mut data = vec![0.0f32; k * n];
-        data.par_chunks_mut(NR * k)
-            .enumerate()
-            .for_each(|(p, panel)| {
-                let (c0, w) = (p * NR, panel.len() / k);
-                for (kk, row) in panel.chunks_exact_mut(w).enumerate() {
-                    for (j, v) in row.iter_mut().enumerate() {
-                        *v = get(kk, c0 + j);
+        let data = filled(k * n, |data| {
+            data.par_chunks_mut(NR * k)
+                .enumerate()
+                .for_each(|(p, panel)| {
+                    let (c0, w) = (p * NR, panel.len() / k);
+                    for (kk, row) in panel.chunks_exact_mut(w).enumerate() {
+                        for (j, v) in row.iter_mut().enumerate() {
+                            v.write(get(kk, c0 + j));
+                        }
                     }
-                }
-            });
+                })
+        });
         Self { k, n, data }
     }
 
@@ -76,23 +90,24 @@ impl PackedRhs {
         if let Some(s) = col_scale {
             assert_eq!(s.len(), n, "PackedRhs: scale size");
         }
-        let mut data = vec![0.0f32; k * n];
-        data.par_chunks_mut(NR * k)
-            .enumerate()
-            .for_each(|(p, panel)| {
-                let (c0, width) = (p * NR, panel.len() / k);
-                for kk0 in (0..k).step_by(16) {
-                    let kn = 16.min(k - kk0);
-                    for j in 0..width {
-                        let c = c0 + j;
-                        let sc = col_scale.map_or(1.0, |s| s[c]);
-                        let src = &w[c * k + kk0..c * k + kk0 + kn];
-                        for (t, &v) in src.iter().enumerate() {
-                            panel[(kk0 + t) * width + j] = v * sc;
+        let data = filled(k * n, |data| {
+            data.par_chunks_mut(NR * k)
+                .enumerate()
+                .for_each(|(p, panel)| {
+                    let (c0, width) = (p * NR, panel.len() / k);
+                    for kk0 in (0..k).step_by(16) {
+                        let kn = 16.min(k - kk0);
+                        for j in 0..width {
+                            let c = c0 + j;
+                            let sc = col_scale.map_or(1.0, |s| s[c]);
+                            let src = &w[c * k + kk0..c * k + kk0 + kn];
+                            for (t, &v) in src.iter().enumerate() {
+                                panel[(kk0 + t) * width + j].write(v * sc);
+                            }
                         }
                     }
-                }
-            });
+                })
+        });
         Self { k, n, data }
     }
 
@@ -361,23 +376,22 @@ mod avx512 {
                     }
                 }
             }
-            let mut xp = p.x.add(r * p.x_rs);
+            let mut xs = [p.x; ROWS];
+            for (rr, x) in xs.iter_mut().enumerate() {
+                *x = p.x.add((r + rr) * p.x_rs);
+            }
             let mut bp = p.b;
-            for _ in 0..p.kc {
-                let mut b = [[0.0f32; 16]; NV];
-                for (v, bv) in b.iter_mut().enumerate() {
-                    *bv = bp.add(16 * v).cast::<V16>().read_unaligned();
+            // Two steps of k per iteration (fewer loop and pointer updates per FMA).
+            for _ in 0..p.kc / 2 {
+                step::<ROWS, NV>(&mut acc, &xs, 0, bp);
+                step::<ROWS, NV>(&mut acc, &xs, 1, bp.add(w));
+                for x in xs.iter_mut() {
+                    *x = x.add(2);
                 }
-                for (rr, row) in acc.iter_mut().enumerate() {
-                    let a = *xp.add(rr * p.x_rs);
-                    for (av, bv) in row.iter_mut().zip(&b) {
-                        for (o, &y) in av.iter_mut().zip(bv) {
-                            *o = a.mul_add(y, *o);
-                        }
-                    }
-                }
-                xp = xp.add(1);
-                bp = bp.add(w);
+                bp = bp.add(2 * w);
+            }
+            if p.kc % 2 == 1 {
+                step::<ROWS, NV>(&mut acc, &xs, 0, bp);
             }
             for (rr, row) in acc.iter().enumerate() {
                 for (v, a) in row.iter().enumerate() {
@@ -427,6 +441,34 @@ mod avx512 {
                 }
             }
             dst.write_unaligned(a);
+        }
+    }
+
+    /// One step of k: `acc[rr] += x[rr][off] * b[..16 NV]`.
+    ///
+    /// # Safety
+    /// As [`tile`].
+    #[inline(always)]
+    unsafe fn step<const ROWS: usize, const NV: usize>(
+        acc: &mut [[V16; NV]; ROWS],
+        xs: &[*const f32; ROWS],
+        off: usize,
+        bp: *const f32,
+    ) {
+        // SAFETY: in bounds by the caller.
+        unsafe {
+            let mut b = [[0.0f32; 16]; NV];
+            for (v, bv) in b.iter_mut().enumerate() {
+                *bv = bp.add(16 * v).cast::<V16>().read_unaligned();
+            }
+            for (row, x) in acc.iter_mut().zip(xs) {
+                let a = *x.add(off);
+                for (av, bv) in row.iter_mut().zip(&b) {
+                    for (o, &y) in av.iter_mut().zip(bv) {
+                        *o = a.mul_add(y, *o);
+                    }
+                }
+            }
         }
     }
 

@@ -1,6 +1,7 @@
 //! The NDT-Transformer network at realistic sizes: paper-size eval forward (1 cloud, batch 8),
 //! `small`-preset forward and forward+backward for a 44-cloud training batch, beside the matmul
-//! throughput of this machine measured in the same run.
+//! throughput of this machine measured in the same run (candle's matmul, i.e. the `gemm`
+//! crate, and the packed AVX-512 kernels the eval forward uses).
 //!
 //! `cargo bench -p ndt-benches --bench net`. Throughput is reported as elements = flops
 //! ([`NetConfig::forward_flops`] per cloud; forward+backward counted as 3x forward), so
@@ -44,6 +45,17 @@ fn bench_matmul(c: &mut Criterion) {
             &(),
             |b, _| b.iter(|| black_box(&a).matmul(&w.t().expect("t")).expect("matmul")),
         );
+        // The packed AVX-512 kernels of the eval forward (weight packed once, as a layer is).
+        if ndt_net::PackedLinear::available() {
+            let xs = a.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("x");
+            let ws = w.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("w");
+            let lin = ndt_net::PackedLinear::new(&ws, n, k, None, false).expect("packed");
+            group.bench_with_input(
+                BenchmarkId::new("packed_x_wT", format!("{m}x{k}x{n}")),
+                &(),
+                |b, _| b.iter(|| lin.forward(black_box(&xs), m).expect("packed matmul")),
+            );
+        }
     }
     group.finish();
 }

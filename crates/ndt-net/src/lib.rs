@@ -13,7 +13,7 @@
 mod alloc;
 pub mod attention;
 mod config;
-mod cpu_eval;
+pub(crate) mod cpu_eval;
 mod describe_many;
 mod error;
 mod fused;
@@ -27,6 +27,7 @@ mod weights;
 
 pub use alloc::tune_allocator_for_tensors;
 pub use config::{InputMode, NetConfig};
+pub use cpu_eval::PackedLinear;
 pub use describe_many::{describe_many, open_weights, parse_net_config, preset};
 pub use error::{MisShaped, NetError};
 pub use mha::AttentionImpl;

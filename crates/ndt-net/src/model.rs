@@ -515,8 +515,27 @@ impl NdtTransformer {
         }
         // max_n relu(h W^T + b) = relu(max_n(h W^T) + b): bias and ReLU on [B, 1024] only.
         let (w3, b3) = (param(&t.conv[2].0, m), param(&t.conv[2].1, m));
-        // One op: the [B*N, 1024] product is never materialised (train_ops::linear_max).
-        let pooled = train_ops::linear_max(&h, &flat2(&w3)?, n)?;
+        // One op: the [B*N, 1024] product is never materialised (train_ops::linear_max; in
+        // eval on an AVX-512 CPU the packed cpu_eval::linear_max).
+        let out3 = w3.dim(0)?;
+        let pooled = if m == Mode::Eval
+            && self.device.is_cpu()
+            && out3.is_multiple_of(16)
+            && crate::cpu_eval::gemm::available()
+        {
+            let w = flat2(&w3)?.contiguous()?;
+            let k = w.dim(1)?;
+            let packed = crate::fused::with_cpu_slice(&w, |s| {
+                PackedRhs::from_out_in(&s[..out3 * k], out3, k, None)
+            })?;
+            let h = h.contiguous()?;
+            let y = crate::fused::with_cpu_slice(&h, |hs| {
+                crate::cpu_eval::linear_max(&hs[..b * n * k], b, n, &packed)
+            })?;
+            Tensor::from_vec(y, (b, out3), &self.device)?
+        } else {
+            train_ops::linear_max(&h, &flat2(&w3)?, n)?
+        };
         let mut g = train_ops::bias_act(&pooled, &b3, true)?; // [B, 1024]
         for (i, (w, bias)) in t.fc.iter().enumerate() {
             g = layers::linear_act(&g, &param(w, m), Some(&param(bias, m)), i < 2)?;

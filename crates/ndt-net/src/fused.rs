@@ -130,7 +130,7 @@ fn packed_fused(
     init: Init<'_>,
     relu: bool,
 ) -> candle_core::Result<Tensor> {
-    use crate::cpu_eval::gemm::{Epilogue, OutMap, PackedRhs, matmul};
+    use crate::cpu_eval::gemm::PackedRhs;
     let (m, k) = x.dims2()?;
     let (_, n) = rhs.dims2()?;
     let packed = if rhs.stride() == [1, k] {
@@ -150,21 +150,68 @@ fn packed_fused(
             (b.to_vec1::<f32>()?, Some(r.contiguous()?))
         }
     };
-    if bias.len() != n {
-        candle_core::bail!("gemm_fused: bias of {} values for {n} columns", bias.len());
+    packed_run(x, &packed, &bias, residual.as_ref(), relu)
+}
+
+/// `act(x . (W^T s) + t)` in eval: a bias-free layer `w: [n, k]` followed by a BatchNorm
+/// folded as per-output `scale`/`shift` (`[n]`), `act` = ReLU when `relu`. On an AVX-512 CPU
+/// with `n` a multiple of 16 the scale is applied while packing the weight; otherwise the
+/// folded weight goes through [`gemm_fused`].
+pub(crate) fn linear_scaled(
+    x: &Tensor,
+    w: &Tensor,
+    scale: &Tensor,
+    shift: &Tensor,
+    relu: bool,
+) -> candle_core::Result<Tensor> {
+    let (n, k) = w.dims2()?;
+    if matches!(x.device(), Device::Cpu)
+        && n.is_multiple_of(16)
+        && crate::cpu_eval::gemm::available()
+    {
+        let x = x.contiguous()?;
+        let w = w.contiguous()?;
+        let s = scale.to_vec1::<f32>()?;
+        let packed = with_cpu_slice(&w, |ws| {
+            crate::cpu_eval::gemm::PackedRhs::from_out_in(&ws[..n * k], n, k, Some(&s))
+        })?;
+        return packed_run(&x, &packed, &shift.to_vec1::<f32>()?, None, relu);
+    }
+    let w = w.broadcast_mul(&scale.unsqueeze(1)?)?;
+    gemm_fused(x, &w.t()?, Init::Bias(shift), relu)
+}
+
+/// `act(x . B + bias (+ residual))` for contiguous `x: [m, k]` through the packed kernels.
+fn packed_run(
+    x: &Tensor,
+    packed: &crate::cpu_eval::gemm::PackedRhs,
+    bias: &[f32],
+    residual: Option<&Tensor>,
+    relu: bool,
+) -> candle_core::Result<Tensor> {
+    use crate::cpu_eval::gemm::{Epilogue, OutMap, matmul};
+    let (m, k) = x.dims2()?;
+    let n = packed.n();
+    if packed.k() != k || bias.len() != n {
+        candle_core::bail!(
+            "packed gemm: x {:?}, B [{}, {n}], bias of {} values",
+            x.dims(),
+            packed.k(),
+            bias.len()
+        );
     }
     let mut dst = vec![0.0f32; m * n];
     let run = |res: Option<&[f32]>, dst: &mut [f32]| {
         with_cpu_slice(x, |xs| {
             let epi = Epilogue {
-                bias: Some(&bias),
+                bias: Some(bias),
                 residual: res.map(|r| &r[..m * n]),
                 relu,
             };
-            matmul(&xs[..m * k], m, k, &packed, epi, dst, &OutMap::rows(m, n))
+            matmul(&xs[..m * k], m, k, packed, epi, dst, &OutMap::rows(m, n))
         })
     };
-    match &residual {
+    match residual {
         Some(r) => with_cpu_slice(r, |rs| run(Some(rs), &mut dst))??,
         None => run(None, &mut dst)?,
     }

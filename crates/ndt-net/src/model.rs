@@ -489,8 +489,7 @@ impl NdtTransformer {
         match m {
             Mode::Eval => {
                 let (s, t) = bn.eval_scale_shift()?;
-                let w = flat2(&w.as_detached_tensor())?.broadcast_mul(&s.unsqueeze(1)?)?;
-                gemm_fused(x, &w.t()?, Init::Bias(&t), true)
+                crate::fused::linear_scaled(x, &flat2(&w.as_detached_tensor())?, &s, &t, true)
             }
             Mode::Train => bn.forward_act(&layers::linear(x, &param(w, m), None)?, m, true),
         }

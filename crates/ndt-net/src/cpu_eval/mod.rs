@@ -128,14 +128,21 @@ mod tests {
             return Ok(());
         }
         let (rows, inp, out) = (9, 7, 32);
-        let w: Vec<f32> = (0..out * inp).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+        let w: Vec<f32> = (0..out * inp)
+            .map(|i| ((i * 37) % 11) as f32 - 5.0)
+            .collect();
         let b: Vec<f32> = (0..out).map(|i| i as f32 * 0.5 - 4.0).collect();
-        let x: Vec<f32> = (0..rows * inp).map(|i| ((i * 13) % 7) as f32 - 3.0).collect();
+        let x: Vec<f32> = (0..rows * inp)
+            .map(|i| ((i * 13) % 7) as f32 - 3.0)
+            .collect();
         let lin = PackedLinear::new(&w, out, inp, Some(&b), true)?;
         let y = lin.forward(&x, rows)?;
         for r in 0..rows {
             for c in 0..out {
-                let s: f32 = (0..inp).map(|i| x[r * inp + i] * w[c * inp + i]).sum::<f32>() + b[c];
+                let s: f32 = (0..inp)
+                    .map(|i| x[r * inp + i] * w[c * inp + i])
+                    .sum::<f32>()
+                    + b[c];
                 assert_eq!(y[r * out + c], s.max(0.0), "row {r} col {c}");
             }
         }

@@ -189,7 +189,7 @@ fn packed_run(
     residual: Option<&Tensor>,
     relu: bool,
 ) -> candle_core::Result<Tensor> {
-    use crate::cpu_eval::gemm::{Epilogue, OutMap, matmul};
+    use crate::cpu_eval::gemm::{Epilogue, OutMap, Threads, matmul};
     let (m, k) = x.dims2()?;
     let n = packed.n();
     if packed.k() != k || bias.len() != n {
@@ -208,7 +208,15 @@ fn packed_run(
                 residual: res.map(|r| &r[..m * n]),
                 relu,
             };
-            matmul(&xs[..m * k], m, k, packed, epi, dst, &OutMap::rows(m, n))
+            let map = OutMap::rows(m, n);
+            matmul(
+                (&xs[..m * k], m, k),
+                packed,
+                epi,
+                dst,
+                &map,
+                Threads::Parallel,
+            )
         })
     };
     match residual {

@@ -8,7 +8,7 @@
 
 use rayon::prelude::*;
 
-use super::gemm::{Epilogue, OutMap, PackedRhs, matmul, matmul_serial};
+use super::gemm::{Epilogue, OutMap, PackedRhs, Threads, matmul};
 
 /// Rows per task of the fused out-proj / feed-forward pipeline: each task streams the layer's
 /// weights (3 MiB at paper size) once, so blocks are large; the `[ROWS, feed_forward]`
@@ -92,7 +92,7 @@ pub(crate) fn encoder_layer(
             bias: Some(&w.qkv_b),
             ..Epilogue::default()
         };
-        matmul(h_b, seq, d, &w.qkv, epi, qkv, &map); // [3, heads, seq, hd]
+        matmul((h_b, seq, d), &w.qkv, epi, qkv, &map, Threads::Parallel); // [3, heads, seq, hd]
         let (q, kv) = qkv.split_at(seq * d);
         let (k, v) = kv.split_at(seq * d);
         let att = attention_eval_slices(1, heads, seq, hd, q, k, v); // [heads, seq, hd]
@@ -117,7 +117,7 @@ pub(crate) fn encoder_layer(
                     residual: Some(h_rows),
                     relu: false,
                 };
-                matmul_serial(&a, rows, d, &w.out, epi, &mut h1, &plain);
+                matmul((&a, rows, d), &w.out, epi, &mut h1, &plain, Threads::Serial);
                 layer_norm_rows(&mut h1, d, &w.norm1.0, &w.norm1.1, w.eps);
                 let mut f = vec![0.0f32; rows * ff];
                 let epi = Epilogue {
@@ -125,13 +125,21 @@ pub(crate) fn encoder_layer(
                     residual: None,
                     relu: true,
                 };
-                matmul_serial(&h1, rows, d, &w.ff1, epi, &mut f, &OutMap::rows(rows, ff));
+                let ff_map = OutMap::rows(rows, ff);
+                matmul(
+                    (&h1, rows, d),
+                    &w.ff1,
+                    epi,
+                    &mut f,
+                    &ff_map,
+                    Threads::Serial,
+                );
                 let epi = Epilogue {
                     bias: Some(&w.ff2_b),
                     residual: Some(&h1),
                     relu: false,
                 };
-                matmul_serial(&f, rows, ff, &w.ff2, epi, y, &plain);
+                matmul((&f, rows, ff), &w.ff2, epi, y, &plain, Threads::Serial);
                 layer_norm_rows(y, d, &w.norm2.0, &w.norm2.1, w.eps);
             });
     }

@@ -200,45 +200,25 @@ impl OutPtr {
     }
 }
 
-/// `out = epilogue(x . B)` for `x: [m, k]` with row stride `x_rs`, parallel over blocks of
-/// [`MB`] rows. Panics (a bug in the caller, never user input) on inconsistent sizes or when
-/// [`available`] is false.
+/// Whether a product splits its rows over the rayon pool.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Threads {
+    /// Blocks of [`MB`] rows as rayon tasks.
+    Parallel,
+    /// All rows on the calling thread, as one block (for callers that already run one task per
+    /// block of rows; each panel slice is then loaded into L1 once for all rows).
+    Serial,
+}
+
+/// `out = epilogue(x . B)` for `x: [m, k]` with row stride `x_rs`. Panics (a bug in the
+/// caller, never user input) on inconsistent sizes or when [`available`] is false.
 pub(crate) fn matmul(
-    x: &[f32],
-    m: usize,
-    x_rs: usize,
+    (x, m, x_rs): (&[f32], usize, usize),
     rhs: &PackedRhs,
     epi: Epilogue<'_>,
     out: &mut [f32],
     map: &OutMap,
-) {
-    matmul_impl(x, m, x_rs, rhs, epi, out, map, true)
-}
-
-/// [`matmul`] on the calling thread only (for callers that already run one task per row
-/// block).
-pub(crate) fn matmul_serial(
-    x: &[f32],
-    m: usize,
-    x_rs: usize,
-    rhs: &PackedRhs,
-    epi: Epilogue<'_>,
-    out: &mut [f32],
-    map: &OutMap,
-) {
-    matmul_impl(x, m, x_rs, rhs, epi, out, map, false)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn matmul_impl(
-    x: &[f32],
-    m: usize,
-    x_rs: usize,
-    rhs: &PackedRhs,
-    epi: Epilogue<'_>,
-    out: &mut [f32],
-    map: &OutMap,
-    parallel: bool,
+    threads: Threads,
 ) {
     let (k, n) = (rhs.k, rhs.n);
     assert!(available(), "packed matmul needs AVX-512");
@@ -266,7 +246,7 @@ fn matmul_impl(
         // was detected.
         unsafe { block(&x[r0 * x_rs..], x_rs, rows, rhs, epi, r0, ptr.get(), map) }
     };
-    if parallel {
+    if threads == Threads::Parallel {
         (0..m.div_ceil(MB)).into_par_iter().for_each(task);
     } else {
         // One block: each panel slice is loaded into L1 once for all rows.
@@ -608,7 +588,15 @@ mod tests {
             ] {
                 let want = reference(&x, m, x_rs, &w, n, k, epi);
                 let mut got = vec![f32::NAN; m * n];
-                matmul(&x, m, x_rs, &packed, epi, &mut got, &OutMap::rows(m, n));
+                let map = OutMap::rows(m, n);
+                matmul(
+                    (&x, m, x_rs),
+                    &packed,
+                    epi,
+                    &mut got,
+                    &map,
+                    Threads::Parallel,
+                );
                 for (i, (&g, &e)) in got.iter().zip(&want).enumerate() {
                     assert!(
                         (g - e).abs() <= 1e-5 * (1.0 + e.abs()),
@@ -643,18 +631,26 @@ mod tests {
         let w = lcg(n * k, 12);
         let packed = PackedRhs::from_out_in(&w, n, k, None);
         let mut plain = vec![0.0f32; rows * n];
+        let epi = Epilogue::default();
+        let plain_map = OutMap::rows(rows, n);
         matmul(
-            &x,
-            rows,
-            k,
+            (&x, rows, k),
             &packed,
-            Epilogue::default(),
+            epi,
             &mut plain,
-            &OutMap::rows(rows, n),
+            &plain_map,
+            Threads::Serial,
         );
         let mut split = vec![f32::NAN; rows * n];
         let map = OutMap::heads(rows, parts, heads, hd);
-        matmul(&x, rows, k, &packed, Epilogue::default(), &mut split, &map);
+        matmul(
+            (&x, rows, k),
+            &packed,
+            epi,
+            &mut split,
+            &map,
+            Threads::Parallel,
+        );
         for r in 0..rows {
             for c in 0..n {
                 let (ph, j) = (c / hd, c % hd);

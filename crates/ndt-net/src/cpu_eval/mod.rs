@@ -7,7 +7,7 @@ pub(crate) mod gemm;
 pub(crate) mod vlad;
 
 use crate::NetError;
-use gemm::{Epilogue, OutMap, PackedRhs};
+use gemm::{Epilogue, OutMap, PackedRhs, Threads};
 
 /// A linear layer `y = act(x . W^T + b)` on the CPU with its weight packed once for the
 /// AVX-512 kernels the network's eval forward uses (the same code as its 1x1 convolutions and
@@ -74,7 +74,15 @@ impl PackedLinear {
             residual: None,
             relu: self.relu,
         };
-        gemm::matmul(x, rows, k, &self.rhs, epi, &mut y, &OutMap::rows(rows, n));
+        let map = OutMap::rows(rows, n);
+        gemm::matmul(
+            (x, rows, k),
+            &self.rhs,
+            epi,
+            &mut y,
+            &map,
+            Threads::Parallel,
+        );
         Ok(y)
     }
 }
@@ -97,7 +105,15 @@ pub(crate) fn linear_max(h: &[f32], batch: usize, n: usize, rhs: &PackedRhs) -> 
                 let rows = rows_h.len() / k;
                 let mut prod = vec![0.0f32; rows * out];
                 let map = OutMap::rows(rows, out);
-                gemm::matmul_serial(rows_h, rows, k, rhs, Epilogue::default(), &mut prod, &map);
+                let epi = Epilogue::default();
+                gemm::matmul(
+                    (rows_h, rows, k),
+                    rhs,
+                    epi,
+                    &mut prod,
+                    &map,
+                    Threads::Serial,
+                );
                 let mut m = vec![f32::NEG_INFINITY; out];
                 for row in prod.chunks_exact(out) {
                     for (a, &b) in m.iter_mut().zip(row) {

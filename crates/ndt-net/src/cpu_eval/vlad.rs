@@ -10,7 +10,7 @@
 
 use rayon::prelude::*;
 
-use super::gemm::{Epilogue, OutMap, PackedRhs, matmul};
+use super::gemm::{Epilogue, OutMap, PackedRhs, Threads, matmul};
 use crate::attention::{eval_gemm, exp2};
 
 /// The eval weights of the NetVLAD head, BatchNorms as `(scale, shift)`.
@@ -63,14 +63,14 @@ pub(crate) fn netvlad(feats: &[f32], batch: usize, n: usize, w: &VladWeights<'_>
         bias: Some(&w.cluster_shift),
         ..Epilogue::default()
     };
+    let map = OutMap::rows(batch * n, k);
     matmul(
-        feats,
-        batch * n,
-        emb,
+        (feats, batch * n, emb),
         &w.cluster,
         epi,
         &mut act,
-        &OutMap::rows(batch * n, k),
+        &map,
+        Threads::Parallel,
     );
     act.par_chunks_mut(k * 64).for_each(|rows| {
         // SAFETY: `supports` (checked by the caller) detected AVX-512F and FMA.

@@ -6,6 +6,8 @@
 use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
 
+use crate::cpu_eval::gemm::PackedRhs;
+
 /// What the destination holds before the product is accumulated into it.
 pub(crate) enum Init<'a> {
     /// A bias `[n]` broadcast over rows: `y = x . W + b`.
@@ -130,16 +132,13 @@ fn packed_fused(
     init: Init<'_>,
     relu: bool,
 ) -> candle_core::Result<Tensor> {
-    use crate::cpu_eval::gemm::PackedRhs;
     let (m, k) = x.dims2()?;
-    let (_, n) = rhs.dims2()?;
+    let n = rhs.dim(1)?;
     let packed = if rhs.stride() == [1, k] {
         // The transpose of a contiguous [n, k] weight.
-        let w = rhs.t()?;
-        with_cpu_slice(&w, |ws| PackedRhs::from_out_in(&ws[..n * k], n, k, None))?
+        pack_out_in(&rhs.t()?, None)?
     } else {
-        let b = rhs.contiguous()?;
-        with_cpu_slice(&b, |bs| PackedRhs::from_in_out(&bs[..n * k], k, n, None))?
+        pack_in_out(rhs, None)?
     };
     let (bias, residual) = match init {
         Init::Bias(b) => (b.to_vec1::<f32>()?, None),
@@ -164,27 +163,44 @@ pub(crate) fn linear_scaled(
     shift: &Tensor,
     relu: bool,
 ) -> candle_core::Result<Tensor> {
-    let (n, k) = w.dims2()?;
+    let n = w.dim(0)?;
     if matches!(x.device(), Device::Cpu)
         && n.is_multiple_of(16)
         && crate::cpu_eval::gemm::available()
     {
-        let x = x.contiguous()?;
-        let w = w.contiguous()?;
-        let s = scale.to_vec1::<f32>()?;
-        let packed = with_cpu_slice(&w, |ws| {
-            crate::cpu_eval::gemm::PackedRhs::from_out_in(&ws[..n * k], n, k, Some(&s))
-        })?;
-        return packed_run(&x, &packed, &shift.to_vec1::<f32>()?, None, relu);
+        let packed = pack_out_in(w, Some(&scale.to_vec1::<f32>()?))?;
+        return packed_run(
+            &x.contiguous()?,
+            &packed,
+            &shift.to_vec1::<f32>()?,
+            None,
+            relu,
+        );
     }
     let w = w.broadcast_mul(&scale.unsqueeze(1)?)?;
     gemm_fused(x, &w.t()?, Init::Bias(shift), relu)
 }
 
+/// Packs a CPU weight `w: [n, k]` (torch layout, `B = w^T`) straight from its storage,
+/// output columns optionally scaled (a folded BatchNorm).
+pub(crate) fn pack_out_in(w: &Tensor, col_scale: Option<&[f32]>) -> candle_core::Result<PackedRhs> {
+    let (n, k) = w.dims2()?;
+    let w = w.contiguous()?;
+    with_cpu_slice(&w, |s| PackedRhs::from_out_in(&s[..n * k], n, k, col_scale))
+}
+
+/// Packs a CPU matrix `b: [k, n]` (`B = b`) straight from its storage, columns optionally
+/// scaled.
+pub(crate) fn pack_in_out(b: &Tensor, col_scale: Option<&[f32]>) -> candle_core::Result<PackedRhs> {
+    let (k, n) = b.dims2()?;
+    let b = b.contiguous()?;
+    with_cpu_slice(&b, |s| PackedRhs::from_in_out(&s[..k * n], k, n, col_scale))
+}
+
 /// `act(x . B + bias (+ residual))` for contiguous `x: [m, k]` through the packed kernels.
 fn packed_run(
     x: &Tensor,
-    packed: &crate::cpu_eval::gemm::PackedRhs,
+    packed: &PackedRhs,
     bias: &[f32],
     residual: Option<&Tensor>,
     relu: bool,

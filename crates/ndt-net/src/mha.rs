@@ -16,7 +16,8 @@ pub enum AttentionImpl {
     #[default]
     Fused,
     /// Plain candle ops [`crate::attention::reference_attention`] (materialises the scores)
-    /// and the candle composition of every layer: the yardstick of the fused path.
+    /// and the candle composition of the encoder layers and the NetVLAD head: the yardstick of
+    /// the fused path (the 1x1 convolutions use the packed kernels either way).
     Reference,
 }
 

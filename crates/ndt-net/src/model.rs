@@ -11,8 +11,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 
 use crate::cpu_eval::encoder::EncoderWeights;
-use crate::cpu_eval::gemm::PackedRhs;
-use crate::fused::{Init, gemm_fused};
+use crate::fused::{Init, gemm_fused, pack_in_out, pack_out_in, with_cpu_slice};
 use crate::layers::{self, BatchNorm, Mode, param};
 use crate::mha::AttentionImpl;
 use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
@@ -386,9 +385,7 @@ impl NdtTransformer {
 
         // Post-norm transformer encoder layers.
         let mut h = f0.clone();
-        let fused_eval = m == Mode::Eval
-            && self.device.is_cpu()
-            && self.attention == AttentionImpl::Fused
+        let fused_eval = self.fused_cpu_eval(m)
             && EncoderWeights::supports(self.cfg.d_model, self.cfg.heads, self.cfg.feed_forward);
         if fused_eval {
             // Plain slices from the first layer to the last (one copy in, one out).
@@ -452,24 +449,27 @@ impl NdtTransformer {
         })
     }
 
+    /// Whether a forward in mode `m` may take the fused CPU eval path of the encoder and the
+    /// NetVLAD head (each also needs its sizes supported): eval, on the CPU, with
+    /// [`AttentionImpl::Fused`] ([`AttentionImpl::Reference`] keeps the candle composition).
+    fn fused_cpu_eval(&self, m: Mode) -> bool {
+        m == Mode::Eval && self.device.is_cpu() && self.attention == AttentionImpl::Fused
+    }
+
     /// The packed eval weights of one encoder layer for [`crate::cpu_eval::encoder`].
     fn encoder_weights(&self, l: &EncoderLayer) -> candle_core::Result<EncoderWeights> {
         let v = |t: &Var| t.as_detached_tensor().flatten_all()?.to_vec1::<f32>();
         // Packed straight from the weight storage (no intermediate copy).
-        let pack = |w: &Var, n: usize, k: usize| -> candle_core::Result<PackedRhs> {
-            let w = w.as_detached_tensor().contiguous()?;
-            crate::fused::with_cpu_slice(&w, |s| PackedRhs::from_out_in(&s[..n * k], n, k, None))
-        };
-        let (d, ff) = (self.cfg.d_model, self.cfg.feed_forward);
+        let pack = |w: &Var| pack_out_in(&w.as_detached_tensor(), None);
         Ok(EncoderWeights {
             heads: self.cfg.heads,
-            qkv: pack(&l.in_w, 3 * d, d)?,
+            qkv: pack(&l.in_w)?,
             qkv_b: v(&l.in_b)?,
-            out: pack(&l.out_w, d, d)?,
+            out: pack(&l.out_w)?,
             out_b: v(&l.out_b)?,
-            ff1: pack(&l.lin1.0, ff, d)?,
+            ff1: pack(&l.lin1.0)?,
             ff1_b: v(&l.lin1.1)?,
-            ff2: pack(&l.lin2.0, d, ff)?,
+            ff2: pack(&l.lin2.0)?,
             ff2_b: v(&l.lin2.1)?,
             norm1: (v(&l.norm1.0)?, v(&l.norm1.1)?),
             norm2: (v(&l.norm2.0)?, v(&l.norm2.1)?),
@@ -522,13 +522,10 @@ impl NdtTransformer {
             && out3.is_multiple_of(16)
             && crate::cpu_eval::gemm::available()
         {
-            let w = flat2(&w3)?.contiguous()?;
-            let k = w.dim(1)?;
-            let packed = crate::fused::with_cpu_slice(&w, |s| {
-                PackedRhs::from_out_in(&s[..out3 * k], out3, k, None)
-            })?;
+            let packed = pack_out_in(&flat2(&w3)?, None)?;
+            let k = packed.k();
             let h = h.contiguous()?;
-            let y = crate::fused::with_cpu_slice(&h, |hs| {
+            let y = with_cpu_slice(&h, |hs| {
                 crate::cpu_eval::linear_max(&hs[..b * n * k], b, n, &packed)
             })?;
             Tensor::from_vec(y, (b, out3), &self.device)?
@@ -546,7 +543,6 @@ impl NdtTransformer {
     /// [`Self::netvlad_forward`] in eval mode through [`crate::cpu_eval::vlad`].
     fn netvlad_eval_cpu(&self, feats: &Tensor, b: usize, n: usize) -> candle_core::Result<Tensor> {
         use crate::cpu_eval::vlad::{VladWeights, netvlad};
-        use crate::fused::with_cpu_slice;
         let v = &self.vlad;
         let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
         let vec = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
@@ -555,10 +551,7 @@ impl NdtTransformer {
             Ok((vec(&s)?, vec(&t)?))
         };
         let (s1, t1) = ss(&v.bn1)?;
-        let cluster_w = v.cluster_w.as_detached_tensor().contiguous()?;
-        let cluster = with_cpu_slice(&cluster_w, |c| {
-            PackedRhs::from_in_out(&c[..f * k], f, k, Some(&s1))
-        })?;
+        let cluster = pack_in_out(&v.cluster_w.as_detached_tensor(), Some(&s1))?;
         let hidden = v.hidden1_w.as_detached_tensor().contiguous()?;
         let feats = feats.contiguous()?;
         let y = with_cpu_slice(&hidden, |h| -> candle_core::Result<Vec<f32>> {
@@ -587,11 +580,7 @@ impl NdtTransformer {
     ) -> candle_core::Result<Tensor> {
         let v = &self.vlad;
         let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
-        if m == Mode::Eval
-            && self.device.is_cpu()
-            && self.attention == AttentionImpl::Fused
-            && crate::cpu_eval::vlad::supports(k)
-        {
+        if self.fused_cpu_eval(m) && crate::cpu_eval::vlad::supports(k) {
             return self.netvlad_eval_cpu(feats, b, n);
         }
         let act = match m {
@@ -610,7 +599,7 @@ impl NdtTransformer {
         // vlad[b, d, k] = sum_n x[b, n, d] act[b, n, k]
         let vlad = x.transpose(1, 2)?.matmul(&act)?; // [B, emb, K]
         let vlad = (vlad - a)?;
-        let vlad = layers::l2_normalize(&vlad, 1)?;
+        let vlad = layers::l2_normalize(&vlad, 1)?; // intra-normalisation over emb
         let vlad = vlad.reshape((b, f * k))?; // row-major: index d * K + k
         let vlad = layers::l2_normalize(&vlad, 1)?;
         let vlad = vlad.matmul(&param(&v.hidden1_w, m))?; // [B, out]

@@ -49,6 +49,14 @@ fn filled(len: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Vec<f32> {
     v
 }
 
+/// Panics unless `n` is a positive multiple of 16 and `k` positive (a bug in the caller).
+fn check_sizes(k: usize, n: usize) {
+    assert!(
+        n.is_multiple_of(16) && n > 0 && k > 0,
+        "PackedRhs: n ({n}) must be a positive multiple of 16, k ({k}) positive"
+    );
+}
+
 /// A right-hand side `B: [k, n]` (`n` a multiple of 16) packed into column panels.
 pub(crate) struct PackedRhs {
     k: usize,
@@ -59,10 +67,7 @@ pub(crate) struct PackedRhs {
 impl PackedRhs {
     /// Packs `B(kk, c) = get(kk, c)`.
     fn pack(k: usize, n: usize, get: impl Fn(usize, usize) -> f32 + Sync) -> Self {
-        assert!(
-            n.is_multiple_of(16) && n > 0 && k > 0,
-            "PackedRhs: n ({n}) must be a positive multiple of 16, k ({k}) positive"
-        );
+        check_sizes(k, n);
         let data = filled(k * n, |data| {
             data.par_chunks_mut(NR * k)
                 .enumerate()
@@ -83,10 +88,7 @@ impl PackedRhs {
     /// transpose: 16 values of a weight row at a time into 16 panel rows.
     pub fn from_out_in(w: &[f32], n: usize, k: usize, col_scale: Option<&[f32]>) -> Self {
         assert_eq!(w.len(), n * k, "PackedRhs::from_out_in: weight size");
-        assert!(
-            n.is_multiple_of(16) && n > 0 && k > 0,
-            "PackedRhs: n ({n}) must be a positive multiple of 16, k ({k}) positive"
-        );
+        check_sizes(k, n);
         if let Some(s) = col_scale {
             assert_eq!(s.len(), n, "PackedRhs: scale size");
         }

@@ -1,6 +1,9 @@
 //! Times eval forwards of a preset: `cargo run --release -p ndt-net --example forward_timing --
-//! [paper|small] [batch] [reps] [train]`. Prints ms per cloud and GFLOP/s (see
+//! [paper|small] [batch] [reps] [train|composition]`. Prints the CPU and kernel level
+//! (`NDT_ISA=avx2|portable` lowers it), ms per cloud and GFLOP/s (see
 //! `NetConfig::forward_flops`; with `train`: forward + backward of sum(descriptor^2), 3x flops).
+//! Eval runs a [`ndt_net::FrozenNet`] (weights packed once); `composition` times the candle
+//! composition (`AttentionImpl::Reference`, the gemm crate) instead.
 
 use std::time::Instant;
 
@@ -17,7 +20,21 @@ fn main() -> Result<(), ndt_net::NetError> {
     };
     let batch: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
     let reps: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(5);
-    let net = NdtTransformer::new(cfg.clone(), &candle_core::Device::Cpu)?;
+    let mut net = NdtTransformer::new(cfg.clone(), &candle_core::Device::Cpu)?;
+    let composition = args.get(4).is_some_and(|s| s == "composition");
+    if composition {
+        net.set_attention_impl(ndt_net::AttentionImpl::Reference);
+    }
+    let frozen = ndt_net::FrozenNet::new(&net)?;
+    eprintln!(
+        "{}; {}",
+        ndt_cpu::describe(),
+        if composition {
+            "candle composition".to_string()
+        } else {
+            format!("packed kernels: {:?}", frozen.level())
+        }
+    );
     let cells: Vec<f32> = (0..batch * cfg.n_cells * 12)
         .map(|i| ((i * 7919 % 1000) as f32 / 500.0 - 1.0) * if i % 12 < 3 { 1.0 } else { 1e-3 })
         .collect();
@@ -42,8 +59,10 @@ fn main() -> Result<(), ndt_net::NetError> {
                     b.as_secs_f64() * 1e3
                 );
             }
-        } else {
+        } else if composition {
             net.describe(&cells, batch)?;
+        } else {
+            frozen.describe(&cells, batch)?;
         }
         Ok(())
     };

@@ -8,18 +8,18 @@ use std::path::Path;
 use candle_core::Device;
 use rayon::prelude::*;
 
-use crate::{NdtTransformer, NetConfig, NetError, read_config};
+use crate::{Describe, NdtTransformer, NetConfig, NetError, read_config};
 
 /// Descriptors `[count, output_dim]` (row-major) of clouds `0..count`.
 ///
 /// `load(i)` returns the raw cells of cloud `i`, `[n_cells, 12]` row-major f32 (see
-/// [`NdtTransformer::describe`]); its errors are returned as they are, and a cloud of the wrong
+/// [`Describe::describe`]; a [`crate::FrozenNet`] or an [`NdtTransformer`]); its errors are returned as they are, and a cloud of the wrong
 /// length is an [`NetError::InvalidInput`] naming the cloud. `batch` clouds go through one
 /// forward (parallelism comes from the matrix products, so loading is the only nested work).
 /// `progress(done)` is called after every batch with the number of clouds described so far.
 /// Stops at the first error.
 pub fn describe_many<E, L, P>(
-    net: &NdtTransformer,
+    net: &(impl Describe + ?Sized),
     count: usize,
     batch: usize,
     load: L,

@@ -1,12 +1,13 @@
-//! Eval-only fused linear layers on the CPU: one `gemm` call whose destination is preloaded with
-//! the bias (and optionally a residual), followed by an in-place ReLU. Saves the separate bias,
-//! residual and activation passes (and their allocations) of the plain candle composition.
+//! Eval-only fused linear layers on the CPU: one `gemm`-crate call whose destination is preloaded
+//! with the bias (and optionally a residual), followed by an in-place ReLU ([`gemm_fused`], the
+//! candle composition's layers); and the tensor glue of the packed kernels ([`packed_linear`]).
 //! Other devices, and train mode, use the plain candle ops.
 
 use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
 
-use crate::cpu_eval::gemm::PackedRhs;
+use crate::cpu_eval::gemm::{Isa, PackedRhs};
+use crate::cpu_eval::packed::PackedBn;
 
 /// What the destination holds before the product is accumulated into it.
 pub(crate) enum Init<'a> {
@@ -37,9 +38,6 @@ pub(crate) fn gemm_fused(
     let (k2, n) = rhs.dims2()?;
     if k != k2 {
         candle_core::bail!("gemm_fused: x {:?} vs rhs {:?}", x.dims(), rhs.dims());
-    }
-    if n.is_multiple_of(16) && crate::cpu_eval::gemm::available() {
-        return packed_fused(&x, rhs, init, relu);
     }
     let rhs = {
         let s = rhs.stride();
@@ -124,38 +122,9 @@ pub(crate) fn gemm_fused(
     Tensor::from_vec(dst, (m, n), &Device::Cpu)
 }
 
-/// [`gemm_fused`] through the packed AVX-512 kernels: `rhs` is packed (from its `[n, k]`
-/// transpose view when it is one), the bias, residual and ReLU run in the kernel's epilogue.
-fn packed_fused(
-    x: &Tensor,
-    rhs: &Tensor,
-    init: Init<'_>,
-    relu: bool,
-) -> candle_core::Result<Tensor> {
-    let (m, k) = x.dims2()?;
-    let n = rhs.dim(1)?;
-    let packed = if rhs.stride() == [1, k] {
-        // The transpose of a contiguous [n, k] weight.
-        pack_out_in(&rhs.t()?, None)?
-    } else {
-        pack_in_out(rhs, None)?
-    };
-    let (bias, residual) = match init {
-        Init::Bias(b) => (b.to_vec1::<f32>()?, None),
-        Init::BiasResidual(b, r) => {
-            if r.dims() != [m, n] {
-                candle_core::bail!("gemm_fused: residual {:?} vs [{m}, {n}]", r.dims());
-            }
-            (b.to_vec1::<f32>()?, Some(r.contiguous()?))
-        }
-    };
-    packed_run(x, &packed, &bias, residual.as_ref(), relu)
-}
-
 /// `act(x . (W^T s) + t)` in eval: a bias-free layer `w: [n, k]` followed by a BatchNorm
-/// folded as per-output `scale`/`shift` (`[n]`), `act` = ReLU when `relu`. On an AVX-512 CPU
-/// with `n` a multiple of 16 the scale is applied while packing the weight; otherwise the
-/// folded weight goes through [`gemm_fused`].
+/// folded as per-output `scale`/`shift` (`[n]`), `act` = ReLU when `relu`: the folded weight
+/// goes through [`gemm_fused`] (the packed path is [`packed_bn_relu`]).
 pub(crate) fn linear_scaled(
     x: &Tensor,
     w: &Tensor,
@@ -163,38 +132,52 @@ pub(crate) fn linear_scaled(
     shift: &Tensor,
     relu: bool,
 ) -> candle_core::Result<Tensor> {
-    let n = w.dim(0)?;
-    if matches!(x.device(), Device::Cpu)
-        && n.is_multiple_of(16)
-        && crate::cpu_eval::gemm::available()
-    {
-        let packed = pack_out_in(w, Some(&scale.to_vec1::<f32>()?))?;
-        return packed_run(
-            &x.contiguous()?,
-            &packed,
-            &shift.to_vec1::<f32>()?,
-            None,
-            relu,
-        );
-    }
     let w = w.broadcast_mul(&scale.unsqueeze(1)?)?;
     gemm_fused(x, &w.t()?, Init::Bias(shift), relu)
 }
 
-/// Packs a CPU weight `w: [n, k]` (torch layout, `B = w^T`) straight from its storage,
-/// output columns optionally scaled (a folded BatchNorm).
-pub(crate) fn pack_out_in(w: &Tensor, col_scale: Option<&[f32]>) -> candle_core::Result<PackedRhs> {
+/// Packs a CPU weight `w: [n, k]` (torch layout, `B = w^T`) straight from its storage for
+/// the kernels of `level`, output columns optionally scaled (a folded BatchNorm).
+pub(crate) fn pack_out_in(
+    level: Isa,
+    w: &Tensor,
+    col_scale: Option<&[f32]>,
+) -> candle_core::Result<PackedRhs> {
     let (n, k) = w.dims2()?;
     let w = w.contiguous()?;
-    with_cpu_slice(&w, |s| PackedRhs::from_out_in(&s[..n * k], n, k, col_scale))
+    with_cpu_slice(&w, |s| {
+        PackedRhs::from_out_in_for(level, &s[..n * k], n, k, col_scale)
+    })
 }
 
-/// Packs a CPU matrix `b: [k, n]` (`B = b`) straight from its storage, columns optionally
-/// scaled.
-pub(crate) fn pack_in_out(b: &Tensor, col_scale: Option<&[f32]>) -> candle_core::Result<PackedRhs> {
+/// Packs a CPU matrix `b: [k, n]` (`B = b`) straight from its storage for the kernels of
+/// `level`, columns optionally scaled.
+pub(crate) fn pack_in_out(
+    level: Isa,
+    b: &Tensor,
+    col_scale: Option<&[f32]>,
+) -> candle_core::Result<PackedRhs> {
     let (k, n) = b.dims2()?;
     let b = b.contiguous()?;
-    with_cpu_slice(&b, |s| PackedRhs::from_in_out(&s[..k * n], k, n, col_scale))
+    with_cpu_slice(&b, |s| {
+        PackedRhs::from_in_out_for(level, &s[..k * n], k, n, col_scale)
+    })
+}
+
+/// `act(x . B + bias)` for `x: [m, k]` (any CPU tensor) through the packed kernels: a folded
+/// BatchNorm layer ([`PackedBn`]) or a biased 1x1 convolution.
+pub(crate) fn packed_linear(
+    x: &Tensor,
+    rhs: &PackedRhs,
+    bias: &[f32],
+    relu: bool,
+) -> candle_core::Result<Tensor> {
+    packed_run(&x.contiguous()?, rhs, bias, None, relu)
+}
+
+/// [`packed_linear`] of a folded BatchNorm layer.
+pub(crate) fn packed_bn_relu(x: &Tensor, p: &PackedBn, relu: bool) -> candle_core::Result<Tensor> {
+    packed_linear(x, &p.rhs, &p.shift, relu)
 }
 
 /// `act(x . B + bias (+ residual))` for contiguous `x: [m, k]` through the packed kernels.

@@ -11,7 +11,11 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 
 use crate::cpu_eval::encoder::EncoderWeights;
-use crate::fused::{Init, gemm_fused, pack_in_out, pack_out_in, with_cpu_slice};
+use crate::cpu_eval::gemm::Isa;
+use crate::cpu_eval::packed::{PackedBn, PackedWeights, TNetPacked, VladPacked};
+use crate::fused::{
+    Init, gemm_fused, pack_in_out, pack_out_in, packed_bn_relu, packed_linear, with_cpu_slice,
+};
 use crate::layers::{self, BatchNorm, Mode, param};
 use crate::mha::AttentionImpl;
 use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
@@ -266,23 +270,7 @@ impl NdtTransformer {
     /// covariance unscaled (the model applies `cov_scale`). Returns `[batch, output_dim]`
     /// row-major. Eval mode.
     pub fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
-        let per = self.cfg.n_cells * 12;
-        if batch == 0 || cells.len() != batch * per {
-            return Err(NetError::InvalidInput(format!(
-                "expected batch {batch} x n_cells {} x 12 = {} values, got {}",
-                self.cfg.n_cells,
-                batch * per,
-                cells.len()
-            )));
-        }
-        if let Some(i) = cells.iter().position(|v| !v.is_finite()) {
-            return Err(NetError::InvalidInput(format!(
-                "non-finite value at cloud {}, cell {}, channel {}",
-                i / per,
-                (i % per) / 12,
-                i % 12
-            )));
-        }
+        check_cells(cells, batch, self.cfg.n_cells)?;
         let x = Tensor::from_slice(cells, (batch, self.cfg.n_cells, 12), &self.device)?;
         let y = self.forward_t(&x, false)?;
         Ok(y.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
@@ -312,6 +300,18 @@ impl NdtTransformer {
         &self,
         cells: &Tensor,
         mode: ForwardMode,
+    ) -> Result<ForwardOutput, NetError> {
+        self.forward_with(cells, mode, None)
+    }
+
+    /// [`Self::forward_detailed`] with the packed eval weights `frozen` (a [`crate::FrozenNet`]'s,
+    /// packed from these very parameters); without them a fused CPU eval forward packs its
+    /// weights itself.
+    pub(crate) fn forward_with(
+        &self,
+        cells: &Tensor,
+        mode: ForwardMode,
+        frozen: Option<&PackedWeights>,
     ) -> Result<ForwardOutput, NetError> {
         let (b, n, c) = cells.dims3().map_err(|_| {
             NetError::InvalidInput(format!(
@@ -347,6 +347,16 @@ impl NdtTransformer {
                 Mode::Eval => Ok(x.clone()),
             }
         };
+        // The packed weights of a fused CPU eval forward (none: the candle composition).
+        let fresh;
+        let packs: Option<&PackedWeights> = match frozen {
+            Some(p) if self.fused_cpu_eval(m) => Some(p),
+            None if self.fused_cpu_eval(m) => {
+                fresh = self.packed_weights(ndt_cpu::isa())?;
+                Some(&fresh)
+            }
+            _ => None,
+        };
         let cells = cells.to_dtype(DType::F32)?;
         let means = cells.narrow(2, 0, 3)?.contiguous()?; // [B, N, 3]
         let cov = (cells.narrow(2, 3, 9)? * self.cfg.cov_scale as f64)?; // [B, N, 9]
@@ -354,7 +364,8 @@ impl NdtTransformer {
         // T-Net and the transform of the means (and optionally of the covariances).
         let (tnet_transform, means, cov) = match &self.tnet {
             Some(t) => {
-                let tr = self.tnet_forward(t, &means, b, n, m)?; // [B, 3, 3]
+                let tp = packs.and_then(|p| p.tnet.as_ref());
+                let tr = self.tnet_forward(t, tp, &means, b, n, m)?; // [B, 3, 3]
                 let means_t = means.matmul(&tr)?; // rows: mu . T
                 let cov = if self.cfg.covariance_transform {
                     // C' = T^T C T per cell: M = C T, then (M^T T)^T = T^T C T.
@@ -381,19 +392,19 @@ impl NdtTransformer {
         let x = x.reshape((b * n, self.cfg.input.channels()))?;
 
         // conv1 + BN + ReLU -> F.
-        let f0 = self.linear_bn_relu(&x, &self.conv1, &self.bn1, m)?; // [B*N, d]
+        let p1 = packs.and_then(|p| p.conv1.as_ref());
+        let f0 = self.linear_bn_relu(&x, &self.conv1, &self.bn1, m, p1)?; // [B*N, d]
 
         // Post-norm transformer encoder layers.
         let mut h = f0.clone();
-        let fused_eval = self.fused_cpu_eval(m)
-            && EncoderWeights::supports(self.cfg.d_model, self.cfg.heads, self.cfg.feed_forward);
-        if fused_eval {
+        let fused_layers = packs.and_then(|p| p.encoder.as_ref());
+        let fused_eval = fused_layers.is_some();
+        if let Some(layers) = fused_layers {
             // Plain slices from the first layer to the last (one copy in, one out).
             let mut hs = h.flatten_all()?.to_vec1::<f32>()?;
             let mut qkv = Vec::new();
-            for layer in &self.layers {
-                let w = self.encoder_weights(layer)?;
-                hs = crate::cpu_eval::encoder::encoder_layer(&hs, b, n, &w, &mut qkv);
+            for w in layers {
+                hs = crate::cpu_eval::encoder::encoder_layer(&hs, b, n, w, &mut qkv);
             }
             h = Tensor::from_vec(hs, (b * n, self.cfg.d_model), &self.device)?;
         }
@@ -437,9 +448,11 @@ impl NdtTransformer {
 
         // Skip concat [F, encoder] -> conv2 + BN + ReLU.
         let cat = Tensor::cat(&[&f0, &h], 1)?; // [B*N, 2d]
-        let feats = self.linear_bn_relu(&cat, &self.conv2, &self.bn2, m)?; // [B*N, emb]
+        let p2 = packs.and_then(|p| p.conv2.as_ref());
+        let feats = self.linear_bn_relu(&cat, &self.conv2, &self.bn2, m, p2)?; // [B*N, emb]
 
-        let descriptor = self.netvlad_forward(&feats, b, n, m)?;
+        let vp = packs.and_then(|p| p.vlad.as_ref());
+        let descriptor = self.netvlad_forward(&feats, b, n, m, vp)?;
         Ok(ForwardOutput {
             tnet_transform,
             network_input,
@@ -449,6 +462,18 @@ impl NdtTransformer {
         })
     }
 
+    /// A copy of this network whose parameters share no storage with it (what a
+    /// [`crate::FrozenNet`] owns).
+    pub(crate) fn deep_copy(&self) -> Result<Self, NetError> {
+        let mut copy = NdtTransformer::new(self.cfg.clone(), &self.device)?;
+        for (name, var) in &self.vars {
+            // `Var::set` copies the values into the copy's own storage.
+            copy.vars[name].set(&var.as_detached_tensor())?;
+        }
+        copy.attention = self.attention;
+        Ok(copy)
+    }
+
     /// Whether a forward in mode `m` may take the fused CPU eval path of the encoder and the
     /// NetVLAD head (each also needs its sizes supported): eval, on the CPU, with
     /// [`AttentionImpl::Fused`] ([`AttentionImpl::Reference`] keeps the candle composition).
@@ -456,24 +481,94 @@ impl NdtTransformer {
         m == Mode::Eval && self.device.is_cpu() && self.attention == AttentionImpl::Fused
     }
 
-    /// The packed eval weights of one encoder layer for [`crate::cpu_eval::encoder`].
-    fn encoder_weights(&self, l: &EncoderLayer) -> candle_core::Result<EncoderWeights> {
+    /// Every packed eval stage of this network for the kernels of `level` (which must run on
+    /// this CPU); stages whose widths the packed kernels do not take are `None`.
+    pub(crate) fn packed_weights(&self, level: Isa) -> candle_core::Result<PackedWeights> {
         let v = |t: &Var| t.as_detached_tensor().flatten_all()?.to_vec1::<f32>();
+        let ss = |bn: &BatchNorm| -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
+            let (s, t) = bn.eval_scale_shift()?;
+            Ok((s.to_vec1::<f32>()?, t.to_vec1::<f32>()?))
+        };
         // Packed straight from the weight storage (no intermediate copy).
-        let pack = |w: &Var| pack_out_in(&w.as_detached_tensor(), None);
-        Ok(EncoderWeights {
-            heads: self.cfg.heads,
-            qkv: pack(&l.in_w)?,
-            qkv_b: v(&l.in_b)?,
-            out: pack(&l.out_w)?,
-            out_b: v(&l.out_b)?,
-            ff1: pack(&l.lin1.0)?,
-            ff1_b: v(&l.lin1.1)?,
-            ff2: pack(&l.lin2.0)?,
-            ff2_b: v(&l.lin2.1)?,
-            norm1: (v(&l.norm1.0)?, v(&l.norm1.1)?),
-            norm2: (v(&l.norm2.0)?, v(&l.norm2.1)?),
-            eps: layers::NORM_EPS as f32,
+        let pack = |w: &Var| pack_out_in(level, &flat2(&w.as_detached_tensor())?, None);
+        let bn_layer = |w: &Var, bn: &BatchNorm| -> candle_core::Result<Option<PackedBn>> {
+            let out = w.dim(0)?;
+            if !out.is_multiple_of(16) {
+                return Ok(None);
+            }
+            let (s, t) = ss(bn)?;
+            let rhs = pack_out_in(level, &flat2(&w.as_detached_tensor())?, Some(&s))?;
+            Ok(Some(PackedBn { rhs, shift: t }))
+        };
+        let tnet = match &self.tnet {
+            Some(t) => Some(TNetPacked {
+                conv: [
+                    (pack(&t.conv[0].0)?, v(&t.conv[0].1)?),
+                    (pack(&t.conv[1].0)?, v(&t.conv[1].1)?),
+                ],
+                conv3: pack(&t.conv[2].0)?,
+            }),
+            None => None,
+        };
+        let c = &self.cfg;
+        let encoder = if EncoderWeights::supports(c.d_model, c.heads, c.feed_forward) {
+            let layer = |l: &EncoderLayer| -> candle_core::Result<EncoderWeights> {
+                Ok(EncoderWeights {
+                    heads: c.heads,
+                    qkv: pack(&l.in_w)?,
+                    qkv_b: v(&l.in_b)?,
+                    out: pack(&l.out_w)?,
+                    out_b: v(&l.out_b)?,
+                    ff1: pack(&l.lin1.0)?,
+                    ff1_b: v(&l.lin1.1)?,
+                    ff2: pack(&l.lin2.0)?,
+                    ff2_b: v(&l.lin2.1)?,
+                    norm1: (v(&l.norm1.0)?, v(&l.norm1.1)?),
+                    norm2: (v(&l.norm2.0)?, v(&l.norm2.1)?),
+                    eps: layers::NORM_EPS as f32,
+                })
+            };
+            Some(
+                self.layers
+                    .iter()
+                    .map(layer)
+                    .collect::<candle_core::Result<Vec<_>>>()?,
+            )
+        } else {
+            None
+        };
+        let vl = &self.vlad;
+        let (k, k16) = (c.clusters, c.clusters.div_ceil(16) * 16);
+        // Soft-assignment weights padded to a multiple of 16 clusters: zero columns whose
+        // shift is -inf, so their probability is 0.
+        let (s1, t1) = ss(&vl.bn1)?;
+        let cw = vl.cluster_w.as_detached_tensor(); // [emb, K]
+        let (cw, s1) = if k16 > k {
+            let pad = Tensor::zeros((c.emb_dims, k16 - k), DType::F32, cw.device())?;
+            let mut s1 = s1;
+            s1.resize(k16, 0.0);
+            (Tensor::cat(&[&cw, &pad], 1)?, s1)
+        } else {
+            (cw, s1)
+        };
+        let mut t1 = t1;
+        t1.resize(k16, f32::NEG_INFINITY);
+        let vlad = Some(VladPacked {
+            cluster: pack_in_out(level, &cw, Some(&s1))?,
+            cluster_shift: t1,
+            clusters: k,
+            w2: v(&vl.cluster_w2)?,
+            bn2: ss(&vl.bn2)?,
+            gating: v(&vl.gating_w)?,
+            gating_bn: ss(&vl.gating_bn)?,
+        });
+        Ok(PackedWeights {
+            level,
+            conv1: bn_layer(&self.conv1, &self.bn1)?,
+            tnet,
+            encoder,
+            conv2: bn_layer(&self.conv2, &self.bn2)?,
+            vlad,
         })
     }
 
@@ -485,8 +580,10 @@ impl NdtTransformer {
         w: &Var,
         bn: &BatchNorm,
         m: Mode,
+        packed: Option<&PackedBn>,
     ) -> candle_core::Result<Tensor> {
         match m {
+            Mode::Eval if packed.is_some() => packed_bn_relu(x, packed.expect("checked"), true),
             Mode::Eval => {
                 let (s, t) = bn.eval_scale_shift()?;
                 crate::fused::linear_scaled(x, &flat2(&w.as_detached_tensor())?, &s, &t, true)
@@ -499,34 +596,31 @@ impl NdtTransformer {
     fn tnet_forward(
         &self,
         t: &TNetParams,
+        packed: Option<&TNetPacked>,
         means: &Tensor,
         b: usize,
         n: usize,
         m: Mode,
     ) -> candle_core::Result<Tensor> {
         let mut h = means.reshape((b * n, 3))?;
-        for (w, bias) in &t.conv[..2] {
+        for (i, (w, bias)) in t.conv[..2].iter().enumerate() {
             let (w, bias) = (param(w, m), param(bias, m));
-            h = match m {
-                Mode::Eval => gemm_fused(&h, &flat2(&w)?.t()?, Init::Bias(&bias), true)?,
-                Mode::Train => layers::linear_act(&h, &w, Some(&bias), true)?,
+            h = match (m, packed) {
+                (Mode::Eval, Some(p)) => packed_linear(&h, &p.conv[i].0, &p.conv[i].1, true)?,
+                (Mode::Eval, None) => gemm_fused(&h, &flat2(&w)?.t()?, Init::Bias(&bias), true)?,
+                (Mode::Train, _) => layers::linear_act(&h, &w, Some(&bias), true)?,
             };
         }
         // max_n relu(h W^T + b) = relu(max_n(h W^T) + b): bias and ReLU on [B, 1024] only.
         let (w3, b3) = (param(&t.conv[2].0, m), param(&t.conv[2].1, m));
         // One op: the [B*N, 1024] product is never materialised (train_ops::linear_max; in
-        // eval on an AVX-512 CPU the packed cpu_eval::linear_max).
+        // a fused CPU eval the packed cpu_eval::linear_max).
         let out3 = w3.dim(0)?;
-        let pooled = if m == Mode::Eval
-            && self.device.is_cpu()
-            && out3.is_multiple_of(16)
-            && crate::cpu_eval::gemm::available()
-        {
-            let packed = pack_out_in(&flat2(&w3)?, None)?;
-            let k = packed.k();
+        let pooled = if let (Mode::Eval, Some(p)) = (m, packed) {
+            let k = p.conv3.k();
             let h = h.contiguous()?;
             let y = with_cpu_slice(&h, |hs| {
-                crate::cpu_eval::linear_max(&hs[..b * n * k], b, n, &packed)
+                crate::cpu_eval::linear_max(&hs[..b * n * k], b, n, &p.conv3)
             })?;
             Tensor::from_vec(y, (b, out3), &self.device)?
         } else {
@@ -541,30 +635,26 @@ impl NdtTransformer {
     }
 
     /// [`Self::netvlad_forward`] in eval mode through [`crate::cpu_eval::vlad`].
-    fn netvlad_eval_cpu(&self, feats: &Tensor, b: usize, n: usize) -> candle_core::Result<Tensor> {
-        use crate::cpu_eval::vlad::{VladWeights, netvlad};
-        let v = &self.vlad;
+    fn netvlad_eval_cpu(
+        &self,
+        feats: &Tensor,
+        b: usize,
+        n: usize,
+        w: &VladPacked,
+    ) -> candle_core::Result<Tensor> {
         let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
-        let vec = |t: &Tensor| t.flatten_all()?.to_vec1::<f32>();
-        let ss = |bn: &BatchNorm| -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
-            let (s, t) = bn.eval_scale_shift()?;
-            Ok((vec(&s)?, vec(&t)?))
-        };
-        let (s1, t1) = ss(&v.bn1)?;
-        let cluster = pack_in_out(&v.cluster_w.as_detached_tensor(), Some(&s1))?;
-        let hidden = v.hidden1_w.as_detached_tensor().contiguous()?;
+        let hidden = self.vlad.hidden1_w.as_detached_tensor().contiguous()?;
         let feats = feats.contiguous()?;
-        let y = with_cpu_slice(&hidden, |h| -> candle_core::Result<Vec<f32>> {
-            let w = VladWeights {
-                cluster,
-                cluster_shift: t1,
-                w2: vec(&v.cluster_w2.as_detached_tensor())?,
-                hidden: &h[..f * k * self.cfg.output_dim],
-                bn2: ss(&v.bn2)?,
-                gating: vec(&v.gating_w.as_detached_tensor())?,
-                gating_bn: ss(&v.gating_bn)?,
-            };
-            with_cpu_slice(&feats, |x| netvlad(&x[..b * n * f], b, n, &w))
+        let y = with_cpu_slice(&hidden, |h| {
+            with_cpu_slice(&feats, |x| {
+                crate::cpu_eval::vlad::netvlad(
+                    &x[..b * n * f],
+                    b,
+                    n,
+                    w,
+                    &h[..f * k * self.cfg.output_dim],
+                )
+            })
         })??;
         Tensor::from_vec(y, (b, self.cfg.output_dim), &self.device)
     }
@@ -577,11 +667,12 @@ impl NdtTransformer {
         b: usize,
         n: usize,
         m: Mode,
+        packed: Option<&VladPacked>,
     ) -> candle_core::Result<Tensor> {
         let v = &self.vlad;
         let (f, k) = (self.cfg.emb_dims, self.cfg.clusters);
-        if self.fused_cpu_eval(m) && crate::cpu_eval::vlad::supports(k) {
-            return self.netvlad_eval_cpu(feats, b, n);
+        if let (Mode::Eval, Some(p)) = (m, packed) {
+            return self.netvlad_eval_cpu(feats, b, n, p);
         }
         let act = match m {
             Mode::Eval => {
@@ -659,4 +750,26 @@ impl NdtTransformer {
 fn flat2(w: &Tensor) -> candle_core::Result<Tensor> {
     let out = w.dim(0)?;
     w.reshape((out, w.elem_count() / out))
+}
+
+/// Checks `batch` clouds of raw cells `[batch, n_cells, 12]`: the length and finite values
+/// (an error names the cloud, cell and channel).
+pub(crate) fn check_cells(cells: &[f32], batch: usize, n_cells: usize) -> Result<(), NetError> {
+    let per = n_cells * 12;
+    if batch == 0 || cells.len() != batch * per {
+        return Err(NetError::InvalidInput(format!(
+            "expected batch {batch} x n_cells {n_cells} x 12 = {} values, got {}",
+            batch * per,
+            cells.len()
+        )));
+    }
+    if let Some(i) = cells.iter().position(|v| !v.is_finite()) {
+        return Err(NetError::InvalidInput(format!(
+            "non-finite value at cloud {}, cell {}, channel {}",
+            i / per,
+            (i % per) / 12,
+            i % 12
+        )));
+    }
+    Ok(())
 }

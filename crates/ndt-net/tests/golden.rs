@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
-use ndt_net::{AttentionImpl, ForwardMode, NdtTransformer, NetConfig};
+use ndt_net::{AttentionImpl, ForwardMode, FrozenNet, NdtTransformer, NetConfig};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -176,6 +176,40 @@ fn eval_case(dev: &Device) -> Result<()> {
         let desc = Tensor::from_vec(desc, (3, 32), &Device::Cpu)?;
         check("describe", &desc, &r["descriptor_eval"], 1e-4)?;
     }
+    Ok(())
+}
+
+/// The frozen inference model on every kernel level this CPU runs (AVX-512, AVX2 + FMA,
+/// portable: packed matmuls, fused encoder, NetVLAD on slices with the 8 clusters padded to
+/// 16) against the official PyTorch outputs.
+#[test]
+fn frozen_net_matches_official_on_every_isa() -> Result<()> {
+    let r = reference()?;
+    let net = official_net()?;
+    let levels = ndt_cpu::runnable();
+    for &level in &levels {
+        let frozen = FrozenNet::with_level(&net, level)?;
+        assert_eq!(frozen.level(), Some(level));
+        eprintln!("level {level}");
+        let out = frozen.forward_detailed(&r["input_raw"])?;
+        let t = out.tnet_transform.ok_or("no T-Net transform")?;
+        check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
+        let feats = out.features.transpose(1, 2)?.contiguous()?;
+        check(
+            "transformer_features",
+            &feats,
+            &r["transformer_features"],
+            1e-4,
+        )?;
+        check(
+            "descriptor_eval",
+            &out.descriptor,
+            &r["descriptor_eval"],
+            1e-4,
+        )?;
+    }
+    eprintln!("frozen net checked against PyTorch on: {levels:?}");
+    ndt_cpu::require_env()?;
     Ok(())
 }
 

@@ -278,12 +278,30 @@ fn perturb_vectors(net: &NdtTransformer) -> Result<()> {
     Ok(())
 }
 
-/// The fused CPU eval path (packed matmuls, fused encoder layers, NetVLAD on slices; used
-/// where heads are a multiple of 16 wide and clusters a multiple of 16) equals the candle
-/// composition of the same weights.
+/// max |a - b| / max |b|.
+fn rel(a: &Tensor, b: &Tensor) -> Result<f32> {
+    let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+    Ok(diff / b.abs()?.max_all()?.to_scalar::<f32>()?)
+}
+
+/// A net with a rotating T-Net and perturbed vectors, with the given attention kernel.
+fn perturbed(cfg: &NetConfig, kernel: ndt_net::AttentionImpl) -> Result<NdtTransformer> {
+    let mut net = with_rotating_tnet(cfg.clone())?;
+    perturb_vectors(&net)?;
+    net.set_attention_impl(kernel);
+    Ok(net)
+}
+
+/// Every kernel level this CPU runs (AVX-512, AVX2 + FMA, portable), through the frozen
+/// inference model and through the per-forward packing of `NdtTransformer`, equals the candle
+/// composition (`AttentionImpl::Reference`: the gemm crate and candle ops, no packed kernel)
+/// within 1e-5 relative, on configs that reach every branch: heads of 32, clusters that are a
+/// multiple of 16 and clusters padded to 16, feature widths off the 16-grid (`emb_dims` 20 and
+/// 100: the aggregation's last block) and an encoder that the fused path cannot take (head
+/// width 8: the candle encoder with packed convolutions and NetVLAD).
 #[test]
-fn fused_cpu_eval_matches_candle_composition() -> Result<()> {
-    let cfg = NetConfig {
+fn every_isa_matches_the_candle_composition() -> Result<()> {
+    let base = NetConfig {
         n_cells: 70,
         d_model: 64,
         heads: 2,
@@ -295,34 +313,98 @@ fn fused_cpu_eval_matches_candle_composition() -> Result<()> {
         seed: 5,
         ..NetConfig::paper()
     };
-    let mut nets = Vec::new();
-    for kernel in [
-        ndt_net::AttentionImpl::Fused,
-        ndt_net::AttentionImpl::Reference,
-    ] {
-        let mut net = with_rotating_tnet(cfg.clone())?;
-        perturb_vectors(&net)?;
-        net.set_attention_impl(kernel);
-        nets.push(net);
-    }
+    let configs = [
+        base.clone(),
+        NetConfig {
+            emb_dims: 20,
+            ..base.clone()
+        },
+        NetConfig {
+            emb_dims: 100,
+            clusters: 8,
+            ..base.clone()
+        },
+        NetConfig {
+            heads: 8,
+            clusters: 5,
+            ..base.clone()
+        },
+    ];
+    let levels = ndt_cpu::runnable();
     let batch = 3;
-    let c = cells(batch, cfg.n_cells, 11);
-    let x = tensor(&c, batch, cfg.n_cells)?;
-    let rel = |a: &Tensor, b: &Tensor| -> Result<f32> {
-        let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
-        Ok(diff / b.abs()?.max_all()?.to_scalar::<f32>()?)
+    for cfg in &configs {
+        let reference = perturbed(cfg, ndt_net::AttentionImpl::Reference)?;
+        let fused = perturbed(cfg, ndt_net::AttentionImpl::Fused)?;
+        let c = cells(batch, cfg.n_cells, 11);
+        let x = tensor(&c, batch, cfg.n_cells)?;
+        let plain = reference.forward_detailed(&x, ForwardMode::Eval)?;
+        let what = format!(
+            "emb {} clusters {} heads {}",
+            cfg.emb_dims, cfg.clusters, cfg.heads
+        );
+        for &level in &levels {
+            let frozen = ndt_net::FrozenNet::with_level(&fused, level)?;
+            let out = frozen.forward_detailed(&x)?;
+            let e_enc = rel(&out.encoder, &plain.encoder)?;
+            let e_desc = rel(&out.descriptor, &plain.descriptor)?;
+            eprintln!("{what}, {level}: encoder {e_enc:.2e}, descriptor {e_desc:.2e}");
+            assert!(
+                e_enc < 1e-5,
+                "{what}, {level}: encoder features differ: {e_enc:e}"
+            );
+            assert!(
+                e_desc < 1e-5,
+                "{what}, {level}: descriptors differ: {e_desc:e}"
+            );
+            let d = frozen.describe(&c, batch)?;
+            assert_eq!(d, out.descriptor.flatten_all()?.to_vec1::<f32>()?);
+        }
+        // The per-forward packing of the Var-backed model (the process's level).
+        let per_forward = fused.forward_detailed(&x, ForwardMode::Eval)?;
+        assert!(
+            rel(&per_forward.descriptor, &plain.descriptor)? < 1e-5,
+            "{what}"
+        );
+        // And the descriptor really depends on the input (not a constant).
+        let other = fused.forward_detailed(
+            &tensor(&cells(batch, cfg.n_cells, 12), batch, cfg.n_cells)?,
+            ForwardMode::Eval,
+        )?;
+        assert!(rel(&other.descriptor, &plain.descriptor)? > 1e-3, "{what}");
+    }
+    eprintln!(
+        "cross-ISA eval checked on {:?} ({})",
+        levels,
+        ndt_cpu::describe()
+    );
+    ndt_cpu::require_env()?;
+    Ok(())
+}
+
+/// A frozen model owns its parameters: changing the network it was made from afterwards
+/// changes that network's descriptors, not the frozen ones.
+#[test]
+fn a_frozen_net_cannot_go_stale() -> Result<()> {
+    let cfg = NetConfig {
+        n_cells: 40,
+        d_model: 32,
+        heads: 2,
+        feed_forward: 64,
+        layers: 1,
+        emb_dims: 32,
+        clusters: 16,
+        output_dim: 16,
+        seed: 9,
+        ..NetConfig::paper()
     };
-    let fused = nets[0].forward_detailed(&x, ForwardMode::Eval)?;
-    let plain = nets[1].forward_detailed(&x, ForwardMode::Eval)?;
-    let e_enc = rel(&fused.encoder, &plain.encoder)?;
-    let e_desc = rel(&fused.descriptor, &plain.descriptor)?;
-    assert!(e_enc < 1e-5, "encoder features differ: {e_enc:e}");
-    assert!(e_desc < 1e-5, "descriptors differ: {e_desc:e}");
-    // And the descriptor really depends on the input (not a constant).
-    let other = nets[0].forward_detailed(
-        &tensor(&cells(batch, cfg.n_cells, 12), batch, cfg.n_cells)?,
-        ForwardMode::Eval,
-    )?;
-    assert!(rel(&other.descriptor, &plain.descriptor)? > 1e-3);
+    let net = perturbed(&cfg, ndt_net::AttentionImpl::Fused)?;
+    let frozen = ndt_net::FrozenNet::new(&net)?;
+    let c = cells(2, cfg.n_cells, 4);
+    let before = frozen.describe(&c, 2)?;
+    assert_eq!(before, net.describe(&c, 2)?);
+    perturb_vectors(&net)?; // in place, through the shared Vars
+    let changed = net.describe(&c, 2)?;
+    assert_ne!(changed, before);
+    assert_eq!(frozen.describe(&c, 2)?, before);
     Ok(())
 }

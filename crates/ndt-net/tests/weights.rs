@@ -122,11 +122,26 @@ fn full_size_official_checkpoint_loads() -> Result<()> {
             .to_scalar::<f32>()?;
         assert_eq!(diff, 0.0, "{name}");
     }
-    // And it runs: one descriptor of the right length, finite.
+    // And it runs: one descriptor of the right length, finite, and the paper-size packed
+    // path (frozen, every level this CPU runs) equals the candle composition.
     let cells = random_cells(1, 2000, 1);
     let d = net.describe(&cells, 1)?;
     assert_eq!(d.len(), 256);
     assert!(d.iter().all(|v| v.is_finite()));
+    let mut reference = NdtTransformer::from_official(&path, NetConfig::paper(), &dev)?;
+    reference.set_attention_impl(ndt_net::AttentionImpl::Reference);
+    let want = reference.describe(&cells, 1)?;
+    let scale = want.iter().fold(0f32, |a, b| a.max(b.abs()));
+    for level in ndt_cpu::runnable() {
+        let got = ndt_net::FrozenNet::with_level(&net, level)?.describe(&cells, 1)?;
+        let err = got
+            .iter()
+            .zip(&want)
+            .fold(0f32, |a, (g, w)| a.max((g - w).abs()))
+            / scale;
+        eprintln!("paper size, {level}: relative error {err:.2e} vs the candle composition");
+        assert!(err < 1e-5, "{level}: {err:e}");
+    }
     Ok(())
 }
 

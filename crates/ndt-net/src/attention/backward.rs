@@ -10,7 +10,7 @@
 use rayon::prelude::*;
 
 use super::forward::{BC, BR, COL_PAD, Dims, ROW_PAD, transpose_into};
-use super::kernels::{GemmShape, Isa, Kernels, Portable, exp2, round_up};
+use super::kernels::{GemmShape, Isa, Kernels, PORTABLE_FMA, Portable, exp2, round_up};
 use super::mask::{DropoutPlan, cell_hash, row_key};
 
 /// Inputs of the backward pass, all contiguous, in the layouts of [`Dims`].
@@ -137,7 +137,7 @@ fn run_task(isa: Isa, task: &Task<'_>, dk: &mut [f32], dv: &mut [f32]) -> Vec<f3
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2Fma => unsafe { task_avx2(task, dk, dv) },
         // SAFETY: the baseline kernels need no CPU feature.
-        Isa::Portable => unsafe { task_body::<Portable<false>>(task, dk, dv) },
+        Isa::Portable => unsafe { task_body::<Portable<PORTABLE_FMA>>(task, dk, dv) },
     }
 }
 
@@ -151,8 +151,8 @@ unsafe fn task_avx512(task: &Task<'_>, dk: &mut [f32], dv: &mut [f32]) -> Vec<f3
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn task_avx2(task: &Task<'_>, dk: &mut [f32], dv: &mut [f32]) -> Vec<f32> {
-    // SAFETY: the portable kernels need no feature; FMA is enabled here.
-    unsafe { task_body::<Portable<true>>(task, dk, dv) }
+    // SAFETY: AVX2 and FMA are enabled for this function.
+    unsafe { task_body::<super::kernels::Avx2>(task, dk, dv) }
 }
 
 /// Gradients of one chunk of key columns; `dk`, `dv`: `[ncols, d]` (written), returns the

@@ -5,7 +5,8 @@
 use rayon::prelude::*;
 
 use super::kernels::{
-    GemmShape, Isa, Kernels, Portable, exp2, exp2_shift_sum, round_up, row_max, scale_row,
+    GemmShape, Isa, Kernels, PORTABLE_FMA, Portable, exp2, exp2_shift_sum, round_up, row_max,
+    scale_row,
 };
 use super::mask::{DropoutPlan, apply_keep_mask, row_key};
 
@@ -168,7 +169,7 @@ fn run_block(isa: Isa, task: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2Fma => unsafe { block_avx2(task, out, lse2) },
         // SAFETY: the baseline kernels need no CPU feature.
-        Isa::Portable => unsafe { block::<Portable<false>>(task, out, lse2) },
+        Isa::Portable => unsafe { block::<Portable<PORTABLE_FMA>>(task, out, lse2) },
     }
 }
 
@@ -182,8 +183,8 @@ unsafe fn block_avx512(task: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn block_avx2(task: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
-    // SAFETY: the portable kernels need no feature; FMA is enabled here.
-    unsafe { block::<Portable<true>>(task, out, lse2) }
+    // SAFETY: AVX2 and FMA are enabled for this function.
+    unsafe { block::<super::kernels::Avx2>(task, out, lse2) }
 }
 
 /// Online-softmax attention of one block of query rows; `out`: `[br, d]`, `lse2`: `[br]`.

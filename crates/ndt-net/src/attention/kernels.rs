@@ -13,7 +13,7 @@ pub(crate) enum Isa {
     /// AVX-512F micro-kernels (requires `head_dim % 16 == 0`).
     #[cfg(target_arch = "x86_64")]
     Avx512,
-    /// Portable kernels compiled with AVX2 + FMA enabled.
+    /// AVX2 + FMA micro-kernels (6 x 16 register tiles; any `head_dim`).
     #[cfg(target_arch = "x86_64")]
     Avx2Fma,
     /// Portable kernels, baseline target features.
@@ -21,32 +21,29 @@ pub(crate) enum Isa {
 }
 
 impl Isa {
-    /// The fastest ISA this CPU supports for head dimension `head_dim`.
+    /// The fastest kernels for head dimension `head_dim` at the process's level
+    /// ([`ndt_cpu::isa`]: detected once, lowered by `NDT_ISA`).
     pub fn detect(head_dim: usize) -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            // Every feature enabled by the `#[target_feature]` wrappers of the Avx512 path.
-            if head_dim.is_multiple_of(16)
-                && std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512vl")
-                && std::arch::is_x86_feature_detected!("avx512dq")
-                && std::arch::is_x86_feature_detected!("avx512bw")
-                && std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-                && std::arch::is_x86_feature_detected!("bmi2")
-            {
-                return Isa::Avx512;
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return Isa::Avx2Fma;
-            }
+        Self::for_level(ndt_cpu::isa(), head_dim)
+    }
+
+    /// The kernels of `level` (which must run on this CPU) for head dimension `head_dim`: the
+    /// AVX-512 micro-kernels need `head_dim % 16 == 0`, else the AVX2 ones run.
+    pub fn for_level(level: ndt_cpu::Isa, head_dim: usize) -> Self {
+        match level {
+            #[cfg(target_arch = "x86_64")]
+            ndt_cpu::Isa::Avx512 if head_dim.is_multiple_of(16) => Isa::Avx512,
+            #[cfg(target_arch = "x86_64")]
+            ndt_cpu::Isa::Avx512 | ndt_cpu::Isa::Avx2 => Isa::Avx2Fma,
+            _ => Isa::Portable,
         }
-        let _ = head_dim;
-        Isa::Portable
     }
 }
+
+/// Whether the portable kernels fuse multiply-adds (only where the baseline target has FMA:
+/// aarch64, or an x86-64 build with `-C target-feature=+fma`; elsewhere `mul_add` is a libm
+/// call).
+pub(crate) const PORTABLE_FMA: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
 
 /// Shape and strides of one micro-GEMM `out[m x n] (+)= lhs[m x k] * rhs[k x n]`.
 ///
@@ -117,7 +114,28 @@ impl Kernels for Avx512 {
             "avx512 gemm: n must be a multiple of 16"
         );
         // SAFETY: bounds checked above; the caller guarantees AVX-512F.
-        unsafe { avx512::gemm(g, lhs.as_ptr(), rhs.as_ptr(), out.as_mut_ptr()) }
+        unsafe { tiled::gemm_avx512(g, lhs.as_ptr(), rhs.as_ptr(), out.as_mut_ptr()) }
+    }
+}
+
+/// AVX2 + FMA micro-kernels: the register-tiled code of [`tiled`] with 6 x 16 tiles (12 of the
+/// 16 ymm registers); widths that are not a multiple of 16 take the portable loop.
+#[cfg(target_arch = "x86_64")]
+pub(crate) struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl Kernels for Avx2 {
+    const FMA: bool = true;
+
+    #[inline(always)]
+    unsafe fn gemm(g: GemmShape, lhs: &[f32], rhs: &[f32], out: &mut [f32]) {
+        if !g.n.is_multiple_of(16) {
+            // SAFETY: the portable loop needs no feature (FMA is present: AVX2 level).
+            return unsafe { Portable::<true>::gemm(g, lhs, rhs, out) };
+        }
+        g.check(lhs, rhs, out);
+        // SAFETY: bounds checked above; the caller guarantees AVX2 + FMA.
+        unsafe { tiled::gemm_avx2(g, lhs.as_ptr(), rhs.as_ptr(), out.as_mut_ptr()) }
     }
 }
 
@@ -150,11 +168,12 @@ impl<const FMA: bool> Kernels for Portable<FMA> {
     }
 }
 
-/// AVX-512 micro-kernels written as portable Rust over `[f32; 16]` lanes and compiled with
-/// `#[target_feature(enable = "avx512f")]`: LLVM maps each `[f32; 16]` to one zmm register and
-/// `mul_add` to `vfmadd` (no `std::arch` intrinsics, so the crate's MSRV is unaffected).
+/// Register-tiled micro-kernels written as portable Rust over `[f32; 16]` lanes, instantiated
+/// in one `#[target_feature]` entry per level: under AVX-512 LLVM maps each `[f32; 16]` to one
+/// zmm register, under AVX2 to two ymm registers, and `mul_add` to `vfmadd` (no `std::arch`
+/// intrinsics).
 #[cfg(target_arch = "x86_64")]
-mod avx512 {
+mod tiled {
     use super::GemmShape;
 
     /// One vector of 16 lanes.
@@ -259,9 +278,32 @@ mod avx512 {
     /// `out (+)= lhs * rhs`; `g.n` must be a multiple of 16 and the pointers in bounds.
     ///
     /// # Safety
+    /// The CPU must support AVX2 and FMA; the pointers must be valid for the shape `g`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gemm_avx2(g: GemmShape, lhs: *const f32, rhs: *const f32, out: *mut f32) {
+        // SAFETY: forwarded from the caller.
+        unsafe {
+            // Tiles of 12 ymm accumulators (of 16), two registers for the rhs row, one
+            // broadcast.
+            let mut c = 0;
+            while c + 16 <= g.n {
+                panel::<6, 1>(&g, c, lhs, rhs, out);
+                c += 16;
+            }
+        }
+    }
+
+    /// `out (+)= lhs * rhs`; `g.n` must be a multiple of 16 and the pointers in bounds.
+    ///
+    /// # Safety
     /// The CPU must support AVX-512F; the pointers must be valid for the shape `g`.
     #[target_feature(enable = "avx512f,avx512vl,fma")]
-    pub(super) unsafe fn gemm(g: GemmShape, lhs: *const f32, rhs: *const f32, out: *mut f32) {
+    pub(super) unsafe fn gemm_avx512(
+        g: GemmShape,
+        lhs: *const f32,
+        rhs: *const f32,
+        out: *mut f32,
+    ) {
         // SAFETY: forwarded from the caller.
         unsafe {
             // Register tiles of 24 accumulators (of 32 zmm registers).
@@ -477,15 +519,35 @@ mod tests {
         }
     }
 
+    /// Every tiled kernel this CPU runs, against f64 (the portable ones always run above).
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn avx512_gemm_matches_f64() {
-        if Isa::detect(16) != Isa::Avx512 {
-            eprintln!("no AVX-512 on this CPU: only the portable kernels are tested");
-            return;
+    fn tiled_gemms_match_f64_on_every_runnable_level() {
+        let mut ran = vec!["portable"];
+        let mut odd = shapes();
+        for g in &mut odd {
+            g.n += 3; // widths off the 16-grid take the AVX2 fallback loop
+            g.rhs_rs += 3;
+            g.out_rs += 3;
         }
-        for g in shapes() {
-            check_gemm::<Avx512>(g);
+        for level in ndt_cpu::runnable() {
+            match level {
+                ndt_cpu::Isa::Avx512 => {
+                    for g in shapes() {
+                        check_gemm::<Avx512>(g);
+                    }
+                    ran.push("avx512");
+                }
+                ndt_cpu::Isa::Avx2 => {
+                    for g in shapes().into_iter().chain(odd.iter().copied()) {
+                        check_gemm::<Avx2>(g);
+                    }
+                    ran.push("avx2");
+                }
+                ndt_cpu::Isa::Portable => {}
+            }
         }
+        eprintln!("attention micro-gemm checked on: {ran:?}");
+        assert_eq!(ran.len(), ndt_cpu::runnable().len());
     }
 }

@@ -45,7 +45,7 @@ use std::sync::Arc;
 use candle_core::{Result, Tensor};
 
 use kernels::Isa;
-pub(crate) use kernels::exp2;
+pub(crate) use kernels::{PORTABLE_FMA, exp2};
 use mask::DropoutPlan;
 use op::{FusedAttention, check_inputs};
 
@@ -112,8 +112,11 @@ pub fn attention_with_kernel(
 }
 
 /// Eval attention (no dropout) of contiguous `q`, `k`, `v` slices `[batch, heads, seq, hd]`
-/// on the CPU, without a candle tensor: `[batch, heads, seq, hd]`.
+/// on the CPU, without a candle tensor, with the kernels of `level` (which must run on this
+/// CPU): `[batch, heads, seq, hd]`.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn attention_eval_slices(
+    level: ndt_cpu::Isa,
     batch: usize,
     heads: usize,
     seq: usize,
@@ -130,47 +133,50 @@ pub(crate) fn attention_eval_slices(
         d: hd,
     };
     let plan = DropoutPlan::new(&AttentionDropout::NONE).expect("p = 0 is valid");
-    forward::forward(Isa::detect(hd), dims, q, k, v, plan).out
+    forward::forward(Isa::for_level(level, hd), dims, q, k, v, plan).out
 }
 
-/// `out[m, n] = lhs[m, k] . rhs[k, n]` with the attention's AVX-512 micro-kernel, for eval
-/// code outside this module: `lhs(r, i) = lhs[r * lhs_rs + i * lhs_cs]` (a transposed operand
-/// is just strides), `rhs(i, c) = rhs[i * rhs_rs + c]`, `out(r, c) = out[r * out_rs + c]`, `n`
-/// a multiple of 16. `k` runs in slices of 128 so each slice of `rhs` stays in L1. Panics if
-/// the CPU lacks AVX-512 (callers check [`crate::cpu_eval::gemm::available`]) or a slice is
-/// too short.
+/// `out[m, n] = lhs[m, k] . rhs[k, n]` with the attention's register-tiled micro-kernel of
+/// `level` (which must run on this CPU), for eval code outside this module:
+/// `lhs(r, i) = lhs[r * lhs_rs + i * lhs_cs]` (a transposed operand is just strides),
+/// `rhs(i, c) = rhs[i * rhs_rs + c]`, `out(r, c) = out[r * out_rs + c]`. `k` runs in slices of
+/// 128 so each slice of `rhs` stays in L1 (the sums are still taken in index order). Panics if
+/// a slice is too short or `level` does not run here.
 pub(crate) fn eval_gemm(
+    level: ndt_cpu::Isa,
     (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
     (rhs, rhs_rs): (&[f32], usize),
     (out, out_rs): (&mut [f32], usize),
     (m, n, k): (usize, usize, usize),
 ) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use kernels::{GemmShape, Kernels};
-        assert_eq!(Isa::detect(16), Isa::Avx512, "eval_gemm needs AVX-512");
-        let mut i0 = 0;
-        while i0 < k.max(1) {
-            let kc = 128.min(k - i0);
-            let g = GemmShape {
-                m,
-                n,
-                k: kc,
-                lhs_rs,
-                lhs_cs,
-                rhs_rs,
-                out_rs,
-                accumulate: i0 > 0,
-            };
-            // SAFETY: AVX-512 was detected above; the kernel checks the slice bounds.
-            unsafe { kernels::Avx512::gemm(g, &lhs[i0 * lhs_cs..], &rhs[i0 * rhs_rs..], out) };
-            i0 += kc.max(1);
+    use kernels::{GemmShape, Kernels};
+    assert!(level.supported(), "eval_gemm: {level} does not run here");
+    let isa = Isa::for_level(level, n);
+    let mut i0 = 0;
+    while i0 < k.max(1) {
+        let kc = 128.min(k - i0);
+        let g = GemmShape {
+            m,
+            n,
+            k: kc,
+            lhs_rs,
+            lhs_cs,
+            rhs_rs,
+            out_rs,
+            accumulate: i0 > 0,
+        };
+        let (l, r) = (&lhs[i0 * lhs_cs..], &rhs[i0 * rhs_rs..]);
+        // SAFETY: `level` runs on this CPU (asserted above); the kernels check the bounds.
+        unsafe {
+            match isa {
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx512 => kernels::Avx512::gemm(g, l, r, out),
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx2Fma => kernels::Avx2::gemm(g, l, r, out),
+                Isa::Portable => kernels::Portable::<{ kernels::PORTABLE_FMA }>::gemm(g, l, r, out),
+            }
         }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = (lhs, lhs_rs, lhs_cs, rhs, rhs_rs, out, out_rs, m, n, k);
-        unreachable!("eval_gemm needs x86-64 AVX-512");
+        i0 += kc.max(1);
     }
 }
 

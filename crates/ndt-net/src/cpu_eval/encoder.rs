@@ -39,13 +39,12 @@ pub(crate) struct EncoderWeights {
 
 impl EncoderWeights {
     /// Whether the fused path handles these sizes (the packed kernels need widths that are
-    /// multiples of 16, the heads too).
+    /// multiples of 16, the heads too); every CPU runs it.
     pub fn supports(d: usize, heads: usize, feed_forward: usize) -> bool {
         heads > 0
             && d.is_multiple_of(heads)
             && (d / heads).is_multiple_of(16)
             && feed_forward.is_multiple_of(16)
-            && super::gemm::available()
     }
 }
 
@@ -95,7 +94,8 @@ pub(crate) fn encoder_layer(
         matmul((h_b, seq, d), &w.qkv, epi, qkv, &map, Threads::Parallel); // [3, heads, seq, hd]
         let (q, kv) = qkv.split_at(seq * d);
         let (k, v) = kv.split_at(seq * d);
-        let att = attention_eval_slices(1, heads, seq, hd, q, k, v); // [heads, seq, hd]
+        let level = w.qkv.isa();
+        let att = attention_eval_slices(level, 1, heads, seq, hd, q, k, v); // [heads, seq, hd]
         out_b
             .par_chunks_mut(ROWS * d)
             .zip(h_b.par_chunks(ROWS * d))

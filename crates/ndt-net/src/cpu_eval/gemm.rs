@@ -2,39 +2,45 @@
 //! packed once per forward into column panels, with the bias, residual and ReLU applied in
 //! registers before the single store (no separate passes over the output).
 //!
-//! Layout of [`PackedRhs`]: column panels of [`NR`] columns (the last one may be narrower, a
-//! multiple of 16); panel `p` starting at column `c0` with width `w` holds `B(kk, c0 + j)` at
+//! Layout of [`PackedRhs`]: column panels of [`panel_width`] columns (the last one may be
+//! narrower, a multiple of 16); panel `p` starting at column `c0` with width `w` holds `B(kk, c0 + j)` at
 //! `data[c0 * k + kk * w + j]`, so a micro-kernel reads `w` contiguous values per `kk`.
 //!
 //! Blocking: rows in blocks of [`MB`] (one rayon task each), `k` in steps of [`KC`] (partial
-//! sums go through the output), register tiles of up to 6 rows x 64 columns (24 zmm
-//! accumulators) with the left operand broadcast straight from its rows (no packing of `x`).
+//! sums go through the output), register tiles with the left operand broadcast straight from
+//! its rows (no packing of `x`).
 //!
-//! Only the AVX-512 path exists: [`available`] says whether this CPU runs it; callers fall back
-//! to the candle composition otherwise.
+//! One kernel family for every instruction-set level ([`ndt_cpu::Isa`]): the tile code below is
+//! generic Rust over `[f32; 16]` lanes (`ROWS` rows x `16 NV` columns, `FMA` selecting
+//! `mul_add`), instantiated once per level inside a `#[target_feature]` entry, so LLVM maps the
+//! lanes to the registers of that level:
+//! - AVX-512: panels of 64 columns, tiles of 6 x 64 (24 of 32 zmm registers);
+//! - AVX2 + FMA: panels of 16 columns, tiles of 6 x 16 (12 of 16 ymm registers);
+//! - portable (baseline features: SSE2 on x86-64, NEON on aarch64): panels of 16, tiles of
+//!   4 x 16, multiply-add fused only where the baseline target has it (aarch64).
+//!
+//! A weight is packed for one level ([`PackedRhs::isa`], the panel width differs) and every
+//! product against it runs that level's kernel. A new level (e.g. explicit NEON) is one more
+//! [`Level`] entry and one `#[target_feature]` function; nothing else changes.
 
 use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
-/// Columns per packed panel (4 AVX-512 vectors).
-pub(crate) const NR: usize = 64;
 /// Rows per task.
 pub(crate) const MB: usize = 48;
-/// Depth of one pass over a panel (the `KC x NR` slice of the panel, 32 KiB, stays in L1).
+/// Depth of one pass over a panel (the `KC x panel_width` slice of the panel, at most 32 KiB,
+/// stays in L1).
 const KC: usize = 128;
 
-/// Whether this CPU runs the packed kernels (AVX-512F with FMA).
-pub(crate) fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-            && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+pub(crate) use ndt_cpu::Isa;
+
+/// Columns per packed panel for the kernels of `isa` (4 zmm vectors on AVX-512, one tile's
+/// 16 columns otherwise).
+pub(crate) fn panel_width(isa: Isa) -> usize {
+    match isa {
+        Isa::Avx512 => 64,
+        Isa::Avx2 | Isa::Portable => 16,
     }
 }
 
@@ -57,22 +63,25 @@ fn check_sizes(k: usize, n: usize) {
     );
 }
 
-/// A right-hand side `B: [k, n]` (`n` a multiple of 16) packed into column panels.
+/// A right-hand side `B: [k, n]` (`n` a multiple of 16) packed into column panels for the
+/// kernels of one [`Isa`].
 pub(crate) struct PackedRhs {
     k: usize,
     n: usize,
+    isa: Isa,
     data: Vec<f32>,
 }
 
 impl PackedRhs {
-    /// Packs `B(kk, c) = get(kk, c)`.
-    fn pack(k: usize, n: usize, get: impl Fn(usize, usize) -> f32 + Sync) -> Self {
+    /// Packs `B(kk, c) = get(kk, c)` for `isa`.
+    fn pack(isa: Isa, k: usize, n: usize, get: impl Fn(usize, usize) -> f32 + Sync) -> Self {
         check_sizes(k, n);
+        let nr = panel_width(isa);
         let data = filled(k * n, |data| {
-            data.par_chunks_mut(NR * k)
+            data.par_chunks_mut(nr * k)
                 .enumerate()
                 .for_each(|(p, panel)| {
-                    let (c0, w) = (p * NR, panel.len() / k);
+                    let (c0, w) = (p * nr, panel.len() / k);
                     for (kk, row) in panel.chunks_exact_mut(w).enumerate() {
                         for (j, v) in row.iter_mut().enumerate() {
                             v.write(get(kk, c0 + j));
@@ -80,23 +89,31 @@ impl PackedRhs {
                     }
                 })
         });
-        Self { k, n, data }
+        Self { k, n, isa, data }
     }
 
     /// From a torch `Linear` / 1x1-conv weight `w: [n, k]` row-major (`B = w^T`), each output
     /// column `c` optionally scaled by `col_scale[c]` (a folded BatchNorm). A blocked
-    /// transpose: 16 values of a weight row at a time into 16 panel rows.
-    pub fn from_out_in(w: &[f32], n: usize, k: usize, col_scale: Option<&[f32]>) -> Self {
+    /// transpose: 16 values of a weight row at a time into 16 panel rows. For the kernels of
+    /// `isa` (which must run on this CPU).
+    pub fn from_out_in_for(
+        isa: Isa,
+        w: &[f32],
+        n: usize,
+        k: usize,
+        col_scale: Option<&[f32]>,
+    ) -> Self {
         assert_eq!(w.len(), n * k, "PackedRhs::from_out_in: weight size");
         check_sizes(k, n);
         if let Some(s) = col_scale {
             assert_eq!(s.len(), n, "PackedRhs: scale size");
         }
+        let nr = panel_width(isa);
         let data = filled(k * n, |data| {
-            data.par_chunks_mut(NR * k)
+            data.par_chunks_mut(nr * k)
                 .enumerate()
                 .for_each(|(p, panel)| {
-                    let (c0, width) = (p * NR, panel.len() / k);
+                    let (c0, width) = (p * nr, panel.len() / k);
                     for kk0 in (0..k).step_by(16) {
                         let kn = 16.min(k - kk0);
                         for j in 0..width {
@@ -110,14 +127,31 @@ impl PackedRhs {
                     }
                 })
         });
-        Self { k, n, data }
+        Self { k, n, isa, data }
     }
 
-    /// From a matrix `b: [k, n]` row-major, each column `c` optionally scaled by `col_scale[c]`.
-    pub fn from_in_out(b: &[f32], k: usize, n: usize, col_scale: Option<&[f32]>) -> Self {
+    /// From a matrix `b: [k, n]` row-major, each column `c` optionally scaled by `col_scale[c]`,
+    /// for the kernels of `isa` (which must run on this CPU).
+    pub fn from_in_out_for(
+        isa: Isa,
+        b: &[f32],
+        k: usize,
+        n: usize,
+        col_scale: Option<&[f32]>,
+    ) -> Self {
         assert_eq!(b.len(), n * k, "PackedRhs::from_in_out: matrix size");
         let s = col_scale.inspect(|s| assert_eq!(s.len(), n, "PackedRhs: scale size"));
-        Self::pack(k, n, |kk, c| b[kk * n + c] * s.map_or(1.0, |s| s[c]))
+        Self::pack(isa, k, n, |kk, c| b[kk * n + c] * s.map_or(1.0, |s| s[c]))
+    }
+
+    /// The level whose kernels this packing is for.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Bytes held by the packed values.
+    pub fn bytes(&self) -> usize {
+        self.data.len() * std::mem::size_of::<f32>()
     }
 
     /// Rows of `B` (the inner dimension of the product).
@@ -212,8 +246,9 @@ pub(crate) enum Threads {
     Serial,
 }
 
-/// `out = epilogue(x . B)` for `x: [m, k]` with row stride `x_rs`. Panics (a bug in the
-/// caller, never user input) on inconsistent sizes or when [`available`] is false.
+/// `out = epilogue(x . B)` for `x: [m, k]` with row stride `x_rs`, with the kernels of the
+/// level `rhs` was packed for. Panics (a bug in the caller, never user input) on inconsistent
+/// sizes or a packing for a level this CPU lacks.
 pub(crate) fn matmul(
     (x, m, x_rs): (&[f32], usize, usize),
     rhs: &PackedRhs,
@@ -223,7 +258,11 @@ pub(crate) fn matmul(
     threads: Threads,
 ) {
     let (k, n) = (rhs.k, rhs.n);
-    assert!(available(), "packed matmul needs AVX-512");
+    assert!(
+        rhs.isa.supported(),
+        "packed matmul: weights packed for {} on a CPU without it",
+        rhs.isa
+    );
     assert!(
         x_rs >= k && (m == 0 || x.len() >= (m - 1) * x_rs + k),
         "matmul: x too short"
@@ -244,8 +283,8 @@ pub(crate) fn matmul(
         let r0 = blk * MB;
         let rows = MB.min(m - r0);
         // SAFETY: bounds were checked above for all m rows; this task writes rows
-        // [r0, r0 + rows) only, disjoint from every other task's (OutMap invariant); AVX-512
-        // was detected.
+        // [r0, r0 + rows) only, disjoint from every other task's (OutMap invariant); the
+        // packing's level runs on this CPU (checked above).
         unsafe { block(&x[r0 * x_rs..], x_rs, rows, rhs, epi, r0, ptr.get(), map) }
     };
     if threads == Threads::Parallel {
@@ -260,7 +299,7 @@ pub(crate) fn matmul(
 /// One block of `rows` rows starting at global row `r0` (`x` starts at that row).
 ///
 /// # Safety
-/// `out` must be valid for the rows' offsets under `map`; the CPU must have AVX-512F.
+/// `out` must be valid for the rows' offsets under `map`; the CPU must run `rhs.isa`.
 #[allow(clippy::too_many_arguments)]
 unsafe fn block(
     x: &[f32],
@@ -273,9 +312,10 @@ unsafe fn block(
     map: &OutMap,
 ) {
     let (k, n) = (rhs.k, rhs.n);
+    let nr = panel_width(rhs.isa);
     let mut c0 = 0;
     while c0 < n {
-        let w = NR.min(n - c0);
+        let w = nr.min(n - c0);
         let panel = &rhs.data[c0 * k..c0 * k + w * k];
         let groups = &map.group_off[c0 / 16..(c0 + w) / 16];
         let mut kb = 0;
@@ -296,7 +336,7 @@ unsafe fn block(
                 row_stride: map.row_stride,
             };
             // SAFETY: forwarded from the caller; `x` holds `rows` rows of at least `k` values.
-            unsafe { avx512::panel_pass(&pass, rows, r0, groups) };
+            unsafe { panel_pass(rhs.isa, &pass, rows, r0, groups) };
             kb += kc;
         }
         c0 += w;
@@ -325,189 +365,231 @@ struct Pass {
     row_stride: usize,
 }
 
-#[cfg(target_arch = "x86_64")]
-mod avx512 {
-    use super::Pass;
-
-    type V16 = [f32; 16];
-
-    /// One `ROWS x 16 NV` register tile: rows `r..r + ROWS` of the block.
-    ///
-    /// # Safety
-    /// Every offset must be in bounds (the caller's checks).
-    #[inline(always)]
-    unsafe fn tile<const ROWS: usize, const NV: usize>(
-        p: &Pass,
-        r: usize,
-        r_glob: usize,
-        groups: &[usize],
-    ) {
-        // SAFETY: in bounds by the caller.
-        unsafe {
-            let w = 16 * NV;
-            let dst = |rr: usize, v: usize| {
-                p.out
-                    .add(groups[v] + (r_glob + rr) * p.row_stride)
-                    .cast::<V16>()
-            };
-            let mut acc = [[[0.0f32; 16]; NV]; ROWS];
-            if !p.first {
-                for (rr, row) in acc.iter_mut().enumerate() {
-                    for (v, a) in row.iter_mut().enumerate() {
-                        *a = dst(rr, v).read_unaligned();
-                    }
-                }
-            }
-            let mut xs = [p.x; ROWS];
-            for (rr, x) in xs.iter_mut().enumerate() {
-                *x = p.x.add((r + rr) * p.x_rs);
-            }
-            let mut bp = p.b;
-            // Two steps of k per iteration (fewer loop and pointer updates per FMA).
-            for _ in 0..p.kc / 2 {
-                step::<ROWS, NV>(&mut acc, &xs, 0, bp);
-                step::<ROWS, NV>(&mut acc, &xs, 1, bp.add(w));
-                for x in xs.iter_mut() {
-                    *x = x.add(2);
-                }
-                bp = bp.add(2 * w);
-            }
-            if p.kc % 2 == 1 {
-                step::<ROWS, NV>(&mut acc, &xs, 0, bp);
-            }
-            for (rr, row) in acc.iter().enumerate() {
-                for (v, a) in row.iter().enumerate() {
-                    dst(rr, v).write_unaligned(*a);
-                }
-            }
-            // The epilogue re-reads the tile from L1: done on `acc` in registers, LLVM keeps
-            // a stack copy of the accumulators and stores it on every step of the k loop.
-            if p.last && (p.bias.is_some() || p.residual.is_some() || p.relu) {
-                for rr in 0..ROWS {
-                    for v in 0..NV {
-                        epilogue(p, dst(rr, v), r + rr, v);
-                    }
-                }
-            }
+/// Dispatches one panel pass to the entry of `isa`.
+///
+/// # Safety
+/// The CPU must run `isa`; the pointers of `p` must be valid for the pass.
+unsafe fn panel_pass(isa: Isa, p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
+    // SAFETY: forwarded from the caller.
+    unsafe {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => level::avx512(p, rows, r0, groups),
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => level::avx2(p, rows, r0, groups),
+            #[cfg(not(target_arch = "x86_64"))]
+            Isa::Avx512 | Isa::Avx2 => unreachable!("x86-64 levels off x86-64"),
+            Isa::Portable => level::portable(p, rows, r0, groups),
         }
     }
+}
 
-    /// Bias, residual and ReLU of one stored output vector (block row `r`, vector `v` of the
-    /// panel).
+/// One `#[target_feature]` entry per level, each instantiating the generic [`tiles`] code.
+mod level {
+    use super::{Pass, tiles};
+
+    /// Whether the portable build has fused multiply-add in its baseline (aarch64 NEON, or an
+    /// x86-64 build with `-C target-feature=+fma`); elsewhere `mul_add` is a libm call.
+    const PORTABLE_FMA: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
+
+    /// AVX-512: panels of up to 4 vectors, tiles of 6 rows (24 zmm accumulators).
     ///
     /// # Safety
-    /// As [`tile`].
-    #[inline(always)]
-    unsafe fn epilogue(p: &Pass, dst: *mut V16, r: usize, v: usize) {
-        // SAFETY: in bounds by the caller.
-        unsafe {
-            let mut a = dst.read_unaligned();
-            if let Some(b) = p.bias {
-                let bv = b.add(16 * v).cast::<V16>().read_unaligned();
-                for (o, &y) in a.iter_mut().zip(&bv) {
-                    *o += y;
-                }
-            }
-            if let Some(res) = p.residual {
-                let rv = res
-                    .add(r * p.res_rs + 16 * v)
-                    .cast::<V16>()
-                    .read_unaligned();
-                for (o, &y) in a.iter_mut().zip(&rv) {
-                    *o += y;
-                }
-            }
-            if p.relu {
-                for o in a.iter_mut() {
-                    *o = o.max(0.0);
-                }
-            }
-            dst.write_unaligned(a);
-        }
-    }
-
-    /// One step of k: `acc[rr] += x[rr][off] * b[..16 NV]`.
-    ///
-    /// # Safety
-    /// As [`tile`].
-    #[inline(always)]
-    unsafe fn step<const ROWS: usize, const NV: usize>(
-        acc: &mut [[V16; NV]; ROWS],
-        xs: &[*const f32; ROWS],
-        off: usize,
-        bp: *const f32,
-    ) {
-        // SAFETY: in bounds by the caller.
-        unsafe {
-            let mut b = [[0.0f32; 16]; NV];
-            for (v, bv) in b.iter_mut().enumerate() {
-                *bv = bp.add(16 * v).cast::<V16>().read_unaligned();
-            }
-            for (row, x) in acc.iter_mut().zip(xs) {
-                let a = *x.add(off);
-                for (av, bv) in row.iter_mut().zip(&b) {
-                    for (o, &y) in av.iter_mut().zip(bv) {
-                        *o = a.mul_add(y, *o);
-                    }
-                }
-            }
-        }
-    }
-
-    /// All row tiles of one panel pass (6 rows at a time, then 4, 2, 1).
-    ///
-    /// # Safety
-    /// As [`tile`].
-    #[inline(always)]
-    unsafe fn tiles<const NV: usize>(p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
-        // SAFETY: forwarded.
-        unsafe {
-            let mut r = 0;
-            while r + 6 <= rows {
-                tile::<6, NV>(p, r, r0 + r, groups);
-                r += 6;
-            }
-            if r + 4 <= rows {
-                tile::<4, NV>(p, r, r0 + r, groups);
-                r += 4;
-            }
-            if r + 2 <= rows {
-                tile::<2, NV>(p, r, r0 + r, groups);
-                r += 2;
-            }
-            if r < rows {
-                tile::<1, NV>(p, r, r0 + r, groups);
-            }
-        }
-    }
-
-    /// One pass of `rows` rows (global row `r0` first) over a panel of `16 * groups.len()`
-    /// columns.
-    ///
-    /// # Safety
-    /// The CPU must support AVX-512F; the pointers of `p` must be valid for the pass.
+    /// The CPU must support AVX-512F/VL and FMA; the pointers of `p` must be valid.
+    #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512vl,fma")]
-    pub(super) unsafe fn panel_pass(p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
+    pub(super) unsafe fn avx512(p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
         // SAFETY: forwarded.
         unsafe {
             match groups.len() {
-                4 => tiles::<4>(p, rows, r0, groups),
-                3 => tiles::<3>(p, rows, r0, groups),
-                2 => tiles::<2>(p, rows, r0, groups),
-                1 => tiles::<1>(p, rows, r0, groups),
+                4 => tiles::<6, 4, true>(p, rows, r0, groups),
+                3 => tiles::<6, 3, true>(p, rows, r0, groups),
+                2 => tiles::<6, 2, true>(p, rows, r0, groups),
+                1 => tiles::<6, 1, true>(p, rows, r0, groups),
                 g => unreachable!("panel of {g} groups"),
+            }
+        }
+    }
+
+    /// AVX2 + FMA: panels of one 16-column group, tiles of 6 rows (12 ymm accumulators, two
+    /// for the panel row, one broadcast).
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA; the pointers of `p` must be valid.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn avx2(p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
+        debug_assert_eq!(groups.len(), 1);
+        // SAFETY: forwarded.
+        unsafe { tiles::<6, 1, true>(p, rows, r0, groups) }
+    }
+
+    /// Baseline features: panels of 16 columns, tiles of 4 rows (16 accumulators of four lanes
+    /// on SSE2 / NEON).
+    ///
+    /// # Safety
+    /// The pointers of `p` must be valid.
+    pub(super) unsafe fn portable(p: &Pass, rows: usize, r0: usize, groups: &[usize]) {
+        debug_assert_eq!(groups.len(), 1);
+        // SAFETY: forwarded.
+        unsafe { tiles::<4, 1, PORTABLE_FMA>(p, rows, r0, groups) }
+    }
+}
+
+type V16 = [f32; 16];
+
+/// One `ROWS x 16 NV` register tile: rows `r..r + ROWS` of the block.
+///
+/// # Safety
+/// Every offset must be in bounds (the caller's checks).
+#[inline(always)]
+unsafe fn tile<const ROWS: usize, const NV: usize, const FMA: bool>(
+    p: &Pass,
+    r: usize,
+    r_glob: usize,
+    groups: &[usize],
+) {
+    // SAFETY: in bounds by the caller.
+    unsafe {
+        let w = 16 * NV;
+        let dst = |rr: usize, v: usize| {
+            p.out
+                .add(groups[v] + (r_glob + rr) * p.row_stride)
+                .cast::<V16>()
+        };
+        let mut acc = [[[0.0f32; 16]; NV]; ROWS];
+        if !p.first {
+            for (rr, row) in acc.iter_mut().enumerate() {
+                for (v, a) in row.iter_mut().enumerate() {
+                    *a = dst(rr, v).read_unaligned();
+                }
+            }
+        }
+        let mut xs = [p.x; ROWS];
+        for (rr, x) in xs.iter_mut().enumerate() {
+            *x = p.x.add((r + rr) * p.x_rs);
+        }
+        let mut bp = p.b;
+        // Two steps of k per iteration (fewer loop and pointer updates per FMA).
+        for _ in 0..p.kc / 2 {
+            step::<ROWS, NV, FMA>(&mut acc, &xs, 0, bp);
+            step::<ROWS, NV, FMA>(&mut acc, &xs, 1, bp.add(w));
+            for x in xs.iter_mut() {
+                *x = x.add(2);
+            }
+            bp = bp.add(2 * w);
+        }
+        if p.kc % 2 == 1 {
+            step::<ROWS, NV, FMA>(&mut acc, &xs, 0, bp);
+        }
+        for (rr, row) in acc.iter().enumerate() {
+            for (v, a) in row.iter().enumerate() {
+                dst(rr, v).write_unaligned(*a);
+            }
+        }
+        // The epilogue re-reads the tile from L1: done on `acc` in registers, LLVM keeps
+        // a stack copy of the accumulators and stores it on every step of the k loop.
+        if p.last && (p.bias.is_some() || p.residual.is_some() || p.relu) {
+            for rr in 0..ROWS {
+                for v in 0..NV {
+                    epilogue(p, dst(rr, v), r + rr, v);
+                }
             }
         }
     }
 }
 
-#[cfg(not(target_arch = "x86_64"))]
-mod avx512 {
-    use super::Pass;
+/// Bias, residual and ReLU of one stored output vector (block row `r`, vector `v` of the
+/// panel).
+///
+/// # Safety
+/// As [`tile`].
+#[inline(always)]
+unsafe fn epilogue(p: &Pass, dst: *mut V16, r: usize, v: usize) {
+    // SAFETY: in bounds by the caller.
+    unsafe {
+        let mut a = dst.read_unaligned();
+        if let Some(b) = p.bias {
+            let bv = b.add(16 * v).cast::<V16>().read_unaligned();
+            for (o, &y) in a.iter_mut().zip(&bv) {
+                *o += y;
+            }
+        }
+        if let Some(res) = p.residual {
+            let rv = res
+                .add(r * p.res_rs + 16 * v)
+                .cast::<V16>()
+                .read_unaligned();
+            for (o, &y) in a.iter_mut().zip(&rv) {
+                *o += y;
+            }
+        }
+        if p.relu {
+            for o in a.iter_mut() {
+                *o = o.max(0.0);
+            }
+        }
+        dst.write_unaligned(a);
+    }
+}
 
-    /// Never called: [`super::available`] is false off x86-64.
-    pub(super) unsafe fn panel_pass(_: &Pass, _: usize, _: usize, _: &[usize]) {
-        unreachable!("packed kernels need x86-64 AVX-512")
+/// One step of k: `acc[rr] += x[rr][off] * b[..16 NV]` (fused where `FMA`).
+///
+/// # Safety
+/// As [`tile`].
+#[inline(always)]
+unsafe fn step<const ROWS: usize, const NV: usize, const FMA: bool>(
+    acc: &mut [[V16; NV]; ROWS],
+    xs: &[*const f32; ROWS],
+    off: usize,
+    bp: *const f32,
+) {
+    // SAFETY: in bounds by the caller.
+    unsafe {
+        let mut b = [[0.0f32; 16]; NV];
+        for (v, bv) in b.iter_mut().enumerate() {
+            *bv = bp.add(16 * v).cast::<V16>().read_unaligned();
+        }
+        for (row, x) in acc.iter_mut().zip(xs) {
+            let a = *x.add(off);
+            for (av, bv) in row.iter_mut().zip(&b) {
+                for (o, &y) in av.iter_mut().zip(bv) {
+                    *o = if FMA { a.mul_add(y, *o) } else { *o + a * y };
+                }
+            }
+        }
+    }
+}
+
+/// All row tiles of one panel pass: `ROWS` rows at a time (6 or 4), then 4, 2, 1.
+///
+/// # Safety
+/// As [`tile`].
+#[inline(always)]
+unsafe fn tiles<const ROWS: usize, const NV: usize, const FMA: bool>(
+    p: &Pass,
+    rows: usize,
+    r0: usize,
+    groups: &[usize],
+) {
+    // SAFETY: forwarded.
+    unsafe {
+        let mut r = 0;
+        while r + ROWS <= rows {
+            tile::<ROWS, NV, FMA>(p, r, r0 + r, groups);
+            r += ROWS;
+        }
+        if ROWS > 4 && r + 4 <= rows {
+            tile::<4, NV, FMA>(p, r, r0 + r, groups);
+            r += 4;
+        }
+        if r + 2 <= rows {
+            tile::<2, NV, FMA>(p, r, r0 + r, groups);
+            r += 2;
+        }
+        if r < rows {
+            tile::<1, NV, FMA>(p, r, r0 + r, groups);
+        }
     }
 }
 
@@ -556,10 +638,13 @@ mod tests {
 
     #[test]
     fn packed_matmul_matches_f64_reference() {
-        if !available() {
-            eprintln!("no AVX-512: packed kernels not tested");
-            return;
+        for isa in ndt_cpu::runnable() {
+            check_against_reference(isa);
         }
+        eprintln!("packed matmul checked on: {:?}", ndt_cpu::runnable());
+    }
+
+    fn check_against_reference(isa: Isa) {
         // Row counts around the block and tile sizes, widths with narrow last panels, depths
         // below, at and above KC.
         for (m, k, n) in [
@@ -574,7 +659,8 @@ mod tests {
             let w = lcg(n * k, 2);
             let bias = lcg(n, 3);
             let res = lcg(m * n, 4);
-            let packed = PackedRhs::from_out_in(&w, n, k, None);
+            let packed = PackedRhs::from_out_in_for(isa, &w, n, k, None);
+            assert_eq!(packed.isa(), isa);
             for epi in [
                 Epilogue::default(),
                 Epilogue {
@@ -602,7 +688,7 @@ mod tests {
                 for (i, (&g, &e)) in got.iter().zip(&want).enumerate() {
                     assert!(
                         (g - e).abs() <= 1e-5 * (1.0 + e.abs()),
-                        "m {m} k {k} n {n} at {i}: {g} vs {e}"
+                        "{isa}: m {m} k {k} n {n} at {i}: {g} vs {e}"
                     );
                 }
             }
@@ -615,23 +701,28 @@ mod tests {
         let w = lcg(n * k, 7); // [n, k]
         let s = lcg(n, 8);
         let wt: Vec<f32> = (0..k * n).map(|i| w[(i % n) * k + i / n]).collect(); // [k, n]
-        let a = PackedRhs::from_out_in(&w, n, k, Some(&s));
-        let b = PackedRhs::from_in_out(&wt, k, n, Some(&s));
-        assert_eq!(a.data, b.data);
+        for isa in ndt_cpu::runnable() {
+            let a = PackedRhs::from_out_in_for(isa, &w, n, k, Some(&s));
+            let b = PackedRhs::from_in_out_for(isa, &wt, k, n, Some(&s));
+            assert_eq!(a.data, b.data, "{isa}");
+        }
     }
 
     #[test]
     fn head_map_writes_parts_heads_rows_hd() {
-        if !available() {
-            return;
+        for isa in ndt_cpu::runnable() {
+            head_map_case(isa);
         }
+    }
+
+    fn head_map_case(isa: Isa) {
         // qkv of 3 rows, 2 heads of 16: column c = part * 32 + head * 16 + j.
         let (rows, parts, heads, hd) = (3, 3, 2, 16);
         let n = parts * heads * hd;
         let k = 4;
         let x = lcg(rows * k, 11);
         let w = lcg(n * k, 12);
-        let packed = PackedRhs::from_out_in(&w, n, k, None);
+        let packed = PackedRhs::from_out_in_for(isa, &w, n, k, None);
         let mut plain = vec![0.0f32; rows * n];
         let epi = Epilogue::default();
         let plain_map = OutMap::rows(rows, n);

@@ -4,14 +4,16 @@
 
 pub(crate) mod encoder;
 pub(crate) mod gemm;
+pub(crate) mod packed;
 pub(crate) mod vlad;
 
 use crate::NetError;
 use gemm::{Epilogue, OutMap, PackedRhs, Threads};
 
 /// A linear layer `y = act(x . W^T + b)` on the CPU with its weight packed once for the
-/// AVX-512 kernels the network's eval forward uses (the same code as its 1x1 convolutions and
-/// feed-forward layers). Plain slices in and out: `x: [rows, in]`, `y: [rows, out]` row-major.
+/// kernels the network's eval forward uses (the same code as its 1x1 convolutions and
+/// feed-forward layers: AVX-512, AVX2 + FMA or portable, see [`ndt_cpu`]). Plain slices in and
+/// out: `x: [rows, in]`, `y: [rows, out]` row-major.
 pub struct PackedLinear {
     rhs: PackedRhs,
     bias: Option<Vec<f32>>,
@@ -19,12 +21,8 @@ pub struct PackedLinear {
 }
 
 impl PackedLinear {
-    /// Whether this CPU runs the packed kernels (AVX-512F + FMA).
-    pub fn available() -> bool {
-        gemm::available()
-    }
-
-    /// Packs a torch-layout weight `[out, in]` row-major; `out` must be a multiple of 16.
+    /// Packs a torch-layout weight `[out, in]` row-major for the process's level
+    /// ([`ndt_cpu::isa`]); `out` must be a multiple of 16.
     pub fn new(
         weight: &[f32],
         out: usize,
@@ -32,10 +30,23 @@ impl PackedLinear {
         bias: Option<&[f32]>,
         relu: bool,
     ) -> Result<Self, NetError> {
-        if !Self::available() {
-            return Err(NetError::InvalidInput(
-                "PackedLinear needs a CPU with AVX-512F and FMA".into(),
-            ));
+        Self::with_level(ndt_cpu::isa(), weight, out, inp, bias, relu)
+    }
+
+    /// [`Self::new`] for the kernels of `level`, which must run on this CPU.
+    pub fn with_level(
+        level: ndt_cpu::Isa,
+        weight: &[f32],
+        out: usize,
+        inp: usize,
+        bias: Option<&[f32]>,
+        relu: bool,
+    ) -> Result<Self, NetError> {
+        if !level.supported() {
+            return Err(NetError::InvalidInput(format!(
+                "PackedLinear: this CPU does not run {level} kernels (up to {})",
+                ndt_cpu::detected()
+            )));
         }
         if out == 0 || inp == 0 || !out.is_multiple_of(16) || weight.len() != out * inp {
             return Err(NetError::InvalidInput(format!(
@@ -53,10 +64,15 @@ impl PackedLinear {
             )));
         }
         Ok(Self {
-            rhs: PackedRhs::from_out_in(weight, out, inp, None),
+            rhs: PackedRhs::from_out_in_for(level, weight, out, inp, None),
             bias: bias.map(<[f32]>::to_vec),
             relu,
         })
+    }
+
+    /// The level whose kernels this layer runs.
+    pub fn level(&self) -> ndt_cpu::Isa {
+        self.rhs.isa()
     }
 
     /// `y = act(x . W^T + b)` for `x: [rows, in]`, parallel over blocks of rows.
@@ -139,10 +155,14 @@ mod tests {
 
     #[test]
     fn packed_linear_matches_naive_and_rejects_bad_sizes() -> Result<(), NetError> {
-        if !PackedLinear::available() {
-            assert!(PackedLinear::new(&[0.0; 16], 16, 1, None, false).is_err());
-            return Ok(());
+        for level in ndt_cpu::runnable() {
+            packed_linear_case(level)?;
         }
+        eprintln!("PackedLinear checked on: {:?}", ndt_cpu::runnable());
+        Ok(())
+    }
+
+    fn packed_linear_case(level: ndt_cpu::Isa) -> Result<(), NetError> {
         let (rows, inp, out) = (9, 7, 32);
         let w: Vec<f32> = (0..out * inp)
             .map(|i| ((i * 37) % 11) as f32 - 5.0)
@@ -151,7 +171,8 @@ mod tests {
         let x: Vec<f32> = (0..rows * inp)
             .map(|i| ((i * 13) % 7) as f32 - 3.0)
             .collect();
-        let lin = PackedLinear::new(&w, out, inp, Some(&b), true)?;
+        let lin = PackedLinear::with_level(level, &w, out, inp, Some(&b), true)?;
+        assert_eq!(lin.level(), level);
         let y = lin.forward(&x, rows)?;
         for r in 0..rows {
             for c in 0..out {
@@ -159,7 +180,8 @@ mod tests {
                     .map(|i| x[r * inp + i] * w[c * inp + i])
                     .sum::<f32>()
                     + b[c];
-                assert_eq!(y[r * out + c], s.max(0.0), "row {r} col {c}");
+                // Small integers: exact in any summation order, fused or not.
+                assert_eq!(y[r * out + c], s.max(0.0), "{level}: row {r} col {c}");
             }
         }
         assert!(PackedLinear::new(&w, 31, inp, None, false).is_err());

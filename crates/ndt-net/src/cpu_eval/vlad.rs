@@ -4,44 +4,22 @@
 //! as one bandwidth-bound pass over its `[emb * clusters, output_dim]` weight for the whole
 //! batch, BN and the gating.
 //!
-//! Shapes: features `[batch * n, emb]`, clusters `K` (a multiple of 16), descriptor
+//! Shapes: features `[batch * n, emb]`, clusters `K` (any: the soft assignment is padded to a
+//! multiple of 16 with columns of probability 0), descriptor
 //! `[batch, output_dim]`. Reductions use a fixed chunking, so results do not depend on the
 //! number of threads.
 
 use rayon::prelude::*;
 
-use super::gemm::{Epilogue, OutMap, PackedRhs, Threads, matmul};
+use super::gemm::{Epilogue, Isa, OutMap, Threads, matmul};
+use super::packed::VladPacked;
 use crate::attention::{eval_gemm, exp2};
-
-/// The eval weights of the NetVLAD head, BatchNorms as `(scale, shift)`.
-pub(crate) struct VladWeights<'a> {
-    /// `cluster_weights * bn1 scale`, packed `[emb, K]`.
-    pub cluster: PackedRhs,
-    /// bn1 shift `[K]`.
-    pub cluster_shift: Vec<f32>,
-    /// `cluster_weights2`, `[emb, K]` row-major.
-    pub w2: Vec<f32>,
-    /// `hidden1_weights`, `[emb * K, out]` row-major (row index `d * K + k`), borrowed from
-    /// the model (64 MiB at paper size: never copied).
-    pub hidden: &'a [f32],
-    /// bn2 `(scale, shift)`, `[out]` each.
-    pub bn2: (Vec<f32>, Vec<f32>),
-    /// `gating_weights`, `[out, out]` row-major.
-    pub gating: Vec<f32>,
-    /// Gating BN `(scale, shift)`, `[out]` each.
-    pub gating_bn: (Vec<f32>, Vec<f32>),
-}
 
 /// Feature dims per task of the aggregation (a multiple of 16).
 const AGG_COLS: usize = 128;
 
 /// Rows of the hidden weight per task of the projection (fixed, for determinism).
 const HIDDEN_ROWS: usize = 2048;
-
-/// Whether the fused path handles `clusters` (the kernels need multiples of 16).
-pub(crate) fn supports(clusters: usize) -> bool {
-    clusters.is_multiple_of(16) && super::gemm::available()
-}
 
 /// `x / max(||x||, 1e-12)` in place (torch `F.normalize`).
 fn l2_normalize(x: &mut [f32]) {
@@ -51,19 +29,31 @@ fn l2_normalize(x: &mut [f32]) {
     }
 }
 
-/// Descriptors `[batch, out]` of `feats: [batch * n, emb]`.
-pub(crate) fn netvlad(feats: &[f32], batch: usize, n: usize, w: &VladWeights<'_>) -> Vec<f32> {
-    let (emb, k) = (w.cluster.k(), w.cluster.n());
+/// Descriptors `[batch, out]` of `feats: [batch * n, emb]`; `hidden`: `hidden1_weights`,
+/// `[emb * K, out]` row-major (row index `d * K + k`).
+pub(crate) fn netvlad(
+    feats: &[f32],
+    batch: usize,
+    n: usize,
+    w: &VladPacked,
+    hidden: &[f32],
+) -> Vec<f32> {
+    let (emb, k16, k) = (w.cluster.k(), w.cluster.n(), w.clusters);
+    let level = w.cluster.isa();
     let out_dim = w.bn2.0.len();
     assert_eq!(feats.len(), batch * n * emb, "netvlad: features size");
-    assert_eq!(w.hidden.len(), emb * k * out_dim, "netvlad: hidden size");
-    // Soft assignment: softmax over clusters of x . (W s) + t.
-    let mut act = vec![0.0f32; batch * n * k];
+    assert_eq!(hidden.len(), emb * k * out_dim, "netvlad: hidden size");
+    assert!(
+        k <= k16 && k16 == w.cluster_shift.len(),
+        "netvlad: cluster padding"
+    );
+    // Soft assignment: softmax over clusters of x . (W s) + t (padding columns: -inf).
+    let mut act = vec![0.0f32; batch * n * k16];
     let epi = Epilogue {
         bias: Some(&w.cluster_shift),
         ..Epilogue::default()
     };
-    let map = OutMap::rows(batch * n, k);
+    let map = OutMap::rows(batch * n, k16);
     matmul(
         (feats, batch * n, emb),
         &w.cluster,
@@ -72,10 +62,16 @@ pub(crate) fn netvlad(feats: &[f32], batch: usize, n: usize, w: &VladWeights<'_>
         &map,
         Threads::Parallel,
     );
-    act.par_chunks_mut(k * 64).for_each(|rows| {
-        // SAFETY: `supports` (checked by the caller) detected AVX-512F and FMA.
-        unsafe { softmax_rows(rows, k) }
-    });
+    act.par_chunks_mut(k16 * 64)
+        .for_each(|rows| softmax_rows(level, rows, k16));
+    if k < k16 {
+        // Drop the padding columns (their probabilities are below 2^-126).
+        let mut compact = vec![0.0f32; batch * n * k];
+        for (dst, src) in compact.chunks_exact_mut(k).zip(act.chunks_exact(k16)) {
+            dst.copy_from_slice(&src[..k]);
+        }
+        act = compact;
+    }
     // vlad[b, d, k] = sum_n x[n, d] act[n, k] - a_sum[k] w2[d, k], normalised over d for each
     // k, then over all d * K values.
     let mut vlad = vec![0.0f32; batch * emb * k];
@@ -98,7 +94,13 @@ pub(crate) fn netvlad(feats: &[f32], batch: usize, n: usize, w: &VladWeights<'_>
                 let d0 = blk * AGG_COLS;
                 let cols = out.len() / k;
                 let mut vt = vec![0.0f32; k * cols];
-                eval_gemm((a, 1, k), (&x[d0..], emb), (&mut vt, cols), (k, cols, n));
+                eval_gemm(
+                    level,
+                    (a, 1, k),
+                    (&x[d0..], emb),
+                    (&mut vt, cols),
+                    (k, cols, n),
+                );
                 for (r, row) in out.chunks_exact_mut(k).enumerate() {
                     let w2 = &w.w2[(d0 + r) * k..(d0 + r + 1) * k];
                     for (c, (o, (&s, &wc))) in row.iter_mut().zip(a_sum.iter().zip(w2)).enumerate()
@@ -123,15 +125,13 @@ pub(crate) fn netvlad(feats: &[f32], batch: usize, n: usize, w: &VladWeights<'_>
     // Hidden projection: one pass over the weight for all clouds; partial sums per chunk of
     // rows, added in chunk order.
     let rows_total = emb * k;
-    let partials: Vec<Vec<f32>> = w
-        .hidden
+    let partials: Vec<Vec<f32>> = hidden
         .par_chunks(HIDDEN_ROWS * out_dim)
         .enumerate()
         .map(|(c, h)| {
             let i0 = c * HIDDEN_ROWS;
             let mut acc = vec![0.0f32; batch * out_dim];
-            // SAFETY: `supports` (checked by the caller) detected AVX-512F and FMA.
-            unsafe { hidden_chunk(h, out_dim, &vlad, rows_total, i0, &mut acc) };
+            hidden_chunk(level, h, out_dim, &vlad, rows_total, i0, &mut acc);
             acc
         })
         .collect();
@@ -166,15 +166,10 @@ pub(crate) fn netvlad(feats: &[f32], batch: usize, n: usize, w: &VladWeights<'_>
 }
 
 /// `acc[b, :] += sum_r vlad[b, i0 + r] * h[r, :]` over the rows `r` of the chunk `h`
-/// (`[rows, out_dim]`), for every cloud `b` (`vlad` holds `rows_total` values per cloud).
-///
-/// # Safety
-/// The CPU must support AVX-512F and FMA.
-#[cfg_attr(
-    target_arch = "x86_64",
-    target_feature(enable = "avx512f,avx512vl,fma")
-)]
-unsafe fn hidden_chunk(
+/// (`[rows, out_dim]`), for every cloud `b` (`vlad` holds `rows_total` values per cloud), with
+/// the code compiled for `level` (which must run on this CPU).
+fn hidden_chunk(
+    level: Isa,
     h: &[f32],
     out_dim: usize,
     vlad: &[f32],
@@ -182,30 +177,89 @@ unsafe fn hidden_chunk(
     i0: usize,
     acc: &mut [f32],
 ) {
+    assert!(level.supported(), "hidden_chunk: {level} does not run here");
+    let args = (h, out_dim, vlad, rows_total, i0, acc);
+    // SAFETY: `level` runs on this CPU (asserted above).
+    match level {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { hidden_chunk_avx512(args) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { hidden_chunk_avx2(args) },
+        _ => hidden_chunk_body::<{ crate::attention::PORTABLE_FMA }>(args),
+    }
+}
+
+/// The arguments of [`hidden_chunk`], passed through its per-level entries.
+type HiddenArgs<'a> = (&'a [f32], usize, &'a [f32], usize, usize, &'a mut [f32]);
+
+/// # Safety
+/// The CPU must support AVX-512F and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,fma")]
+unsafe fn hidden_chunk_avx512(a: HiddenArgs<'_>) {
+    hidden_chunk_body::<true>(a)
+}
+
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn hidden_chunk_avx2(a: HiddenArgs<'_>) {
+    hidden_chunk_body::<true>(a)
+}
+
+#[inline(always)]
+fn hidden_chunk_body<const FMA: bool>((h, out_dim, vlad, rows_total, i0, acc): HiddenArgs<'_>) {
     for (r, h_row) in h.chunks_exact(out_dim).enumerate() {
         for (b, acc_b) in acc.chunks_exact_mut(out_dim).enumerate() {
             let xv = vlad[b * rows_total + i0 + r];
             for (o, &hv) in acc_b.iter_mut().zip(h_row) {
-                *o = xv.mul_add(hv, *o);
+                *o = if FMA {
+                    xv.mul_add(hv, *o)
+                } else {
+                    *o + xv * hv
+                };
             }
         }
     }
 }
 
-/// In-place softmax of each `k`-wide row.
-///
+/// In-place softmax of each `k`-wide row, compiled for `level` (which must run here).
+fn softmax_rows(level: Isa, rows: &mut [f32], k: usize) {
+    assert!(level.supported(), "softmax_rows: {level} does not run here");
+    // SAFETY: `level` runs on this CPU (asserted above).
+    match level {
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { softmax_rows_avx512(rows, k) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { softmax_rows_avx2(rows, k) },
+        _ => softmax_rows_body::<{ crate::attention::PORTABLE_FMA }>(rows, k),
+    }
+}
+
 /// # Safety
 /// The CPU must support AVX-512F and FMA.
-#[cfg_attr(
-    target_arch = "x86_64",
-    target_feature(enable = "avx512f,avx512vl,fma")
-)]
-unsafe fn softmax_rows(rows: &mut [f32], k: usize) {
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,fma")]
+unsafe fn softmax_rows_avx512(rows: &mut [f32], k: usize) {
+    softmax_rows_body::<true>(rows, k)
+}
+
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn softmax_rows_avx2(rows: &mut [f32], k: usize) {
+    softmax_rows_body::<true>(rows, k)
+}
+
+#[inline(always)]
+fn softmax_rows_body<const FMA: bool>(rows: &mut [f32], k: usize) {
     for row in rows.chunks_exact_mut(k) {
         let m = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
         let mut s = 0.0f32;
         for v in row.iter_mut() {
-            *v = exp2((*v - m) * std::f32::consts::LOG2_E, true);
+            *v = exp2((*v - m) * std::f32::consts::LOG2_E, FMA);
             s += *v;
         }
         let inv = 1.0 / s;

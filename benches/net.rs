@@ -45,17 +45,16 @@ fn bench_matmul(c: &mut Criterion) {
             &(),
             |b, _| b.iter(|| black_box(&a).matmul(&w.t().expect("t")).expect("matmul")),
         );
-        // The packed AVX-512 kernels of the eval forward (weight packed once, as a layer is).
-        if ndt_net::PackedLinear::available() {
-            let xs = a.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("x");
-            let ws = w.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("w");
-            let lin = ndt_net::PackedLinear::new(&ws, n, k, None, false).expect("packed");
-            group.bench_with_input(
-                BenchmarkId::new("packed_x_wT", format!("{m}x{k}x{n}")),
-                &(),
-                |b, _| b.iter(|| lin.forward(black_box(&xs), m).expect("packed matmul")),
-            );
-        }
+        // The packed kernels of the eval forward (weight packed once, as a layer is), at the
+        // process's level (`NDT_ISA` lowers it).
+        let xs = a.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("x");
+        let ws = w.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("w");
+        let lin = ndt_net::PackedLinear::new(&ws, n, k, None, false).expect("packed");
+        group.bench_with_input(
+            BenchmarkId::new(format!("packed_{}_x_wT", lin.level()), format!("{m}x{k}x{n}")),
+            &(),
+            |b, _| b.iter(|| lin.forward(black_box(&xs), m).expect("packed matmul")),
+        );
     }
     group.finish();
 }
@@ -74,16 +73,22 @@ fn bench_forward(c: &mut Criterion) {
         ("paper", NetConfig::paper(), 8, AttentionImpl::Fused),
         ("small", NetConfig::small(), 44, AttentionImpl::Fused),
     ];
+    eprintln!("net_forward: {}", ndt_cpu::describe());
     for (name, cfg, batch, kernel) in cases {
         let mut net = NdtTransformer::new(cfg.clone(), &dev).expect("net");
         net.set_attention_impl(kernel);
+        // Fused: the frozen inference model (packed once); Reference: the candle composition.
+        let frozen = ndt_net::FrozenNet::new(&net).expect("frozen");
         let x = cells(batch, cfg.n_cells, 1);
         group.throughput(Throughput::Elements(
             (cfg.forward_flops() * batch as f64) as u64,
         ));
         let id = BenchmarkId::new(format!("{name}_{kernel:?}").to_lowercase(), batch);
         group.bench_with_input(id, &(), |b, _| {
-            b.iter(|| net.describe(black_box(&x), batch).expect("forward"))
+            b.iter(|| match kernel {
+                AttentionImpl::Fused => frozen.describe(black_box(&x), batch).expect("forward"),
+                _ => net.describe(black_box(&x), batch).expect("forward"),
+            })
         });
     }
     group.finish();

@@ -287,3 +287,46 @@ fn train_forward_updates_running_statistics() -> Result<()> {
     assert!(rel_err(&e.descriptor, &r["descriptor_eval"])? > 1e-4);
     Ok(())
 }
+
+/// The `small` preset (16 clusters, head width 32: every packed stage without padding) against
+/// PyTorch (`tests/data/make_small_preset_golden.py`, the model of `benches/torch_net.py` with
+/// random perturbed weights): the frozen model on every kernel level this CPU runs, and the
+/// candle composition.
+#[test]
+fn small_preset_matches_pytorch_on_every_isa() -> Result<()> {
+    let r =
+        candle_core::safetensors::load(data("small_preset_reference.safetensors"), &Device::Cpu)?;
+    let mut net = NdtTransformer::from_official(
+        data("small_preset_weights.safetensors"),
+        NetConfig::small(),
+        &Device::Cpu,
+    )?;
+    let x = &r["input_raw"];
+    let levels = ndt_cpu::runnable();
+    for &level in &levels {
+        let frozen = FrozenNet::with_level(&net, level)?;
+        eprintln!("level {level}");
+        let out = frozen.forward_detailed(x)?;
+        let t = out.tnet_transform.ok_or("no T-Net transform")?;
+        check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
+        let feats = out.features.transpose(1, 2)?.contiguous()?;
+        check("features", &feats, &r["features"], 1e-4)?;
+        check(
+            "descriptor_eval",
+            &out.descriptor,
+            &r["descriptor_eval"],
+            1e-4,
+        )?;
+    }
+    net.set_attention_impl(AttentionImpl::Reference);
+    let out = net.forward_detailed(x, ForwardMode::Eval)?;
+    check(
+        "composition descriptor",
+        &out.descriptor,
+        &r["descriptor_eval"],
+        1e-4,
+    )?;
+    eprintln!("small preset checked against PyTorch on: {levels:?}");
+    ndt_cpu::require_env()?;
+    Ok(())
+}

@@ -28,7 +28,7 @@ use anyhow::{Context, Result};
 use ndt_benches::urban_submap;
 use ndt_core::Cloud;
 use ndt_index::search_exact;
-use ndt_net::{NdtTransformer, NetConfig};
+use ndt_net::{FrozenNet, NdtTransformer, NetConfig};
 use ndt_sample::{SamplerConfig, sample_cells};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -72,6 +72,8 @@ struct Report {
 struct Machine {
     nproc: usize,
     cpu_model: Option<String>,
+    /// The kernel level every SIMD path ran (`ndt_cpu::describe`; `NDT_ISA` lowers it).
+    isa: String,
     load_average_start: Option<String>,
     load_average_end: Option<String>,
 }
@@ -191,8 +193,9 @@ pub fn run(args: Args) -> Result<()> {
     let load_start = load_average();
     let (reps, n_submaps) = if args.quick { (2, 2) } else { (7, 8) };
     eprintln!(
-        "cargo xtask bench: {nproc} threads, load average {}",
-        load_start.as_deref().unwrap_or("?")
+        "cargo xtask bench: {nproc} threads, load average {}; {}",
+        load_start.as_deref().unwrap_or("?"),
+        ndt_cpu::describe()
     );
     let mut b = Bench { rows: Vec::new() };
 
@@ -224,7 +227,8 @@ pub fn run(args: Args) -> Result<()> {
     let device = candle_core::Device::Cpu;
     let mut paper_net = None;
     for (name, cfg) in [("paper", NetConfig::paper()), ("small", NetConfig::small())] {
-        let net = NdtTransformer::new(cfg.clone(), &device)?;
+        // The inference model: weights packed once for this CPU's kernels.
+        let net = FrozenNet::new(&NdtTransformer::new(cfg.clone(), &device)?)?;
         let rows = cell_rows(&submaps[0], cfg.n_cells)?;
         let ms = time_ms(reps, || Ok(net.describe(&rows, 1)?))?;
         b.push(&format!("network/{name}/batch_1_per_cloud"), ms, "ms");
@@ -298,6 +302,7 @@ pub fn run(args: Args) -> Result<()> {
         machine: Machine {
             nproc,
             cpu_model: cpu_model(),
+            isa: ndt_cpu::describe(),
             load_average_start: load_start,
             load_average_end: load_average(),
         },

@@ -32,7 +32,7 @@ use ndt_eval::plot::{Curve, plot_recall_curves, plot_retrieval_map};
 use ndt_eval::report::table_i_markdown;
 use ndt_eval::{RecallResults, RunDescriptors, evaluate, table_ii_markdown};
 use ndt_index::Descriptors;
-use ndt_net::{NdtTransformer, describe_many, open_weights, parse_net_config};
+use ndt_net::{FrozenNet, describe_many, parse_net_config};
 
 /// Arguments of `cargo xtask eval`.
 #[derive(Debug, clap::Args)]
@@ -148,11 +148,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn load(weights: &Path, config: Option<ndt_net::NetConfig>) -> anyhow::Result<NdtTransformer> {
+fn load(weights: &Path, config: Option<ndt_net::NetConfig>) -> anyhow::Result<FrozenNet> {
     if !weights.is_file() {
         bail!("{}: no such weight file", weights.display());
     }
-    open_weights(weights, config, &candle_core::Device::Cpu)
+    FrozenNet::open(weights, config, &candle_core::Device::Cpu)
         .with_context(|| format!("loading weights {}", weights.display()))
 }
 
@@ -161,7 +161,7 @@ fn load(weights: &Path, config: Option<ndt_net::NetConfig>) -> anyhow::Result<Nd
 fn describe_and_score(
     prepared: &Prepared,
     sets: &EvalSets,
-    net: &NdtTransformer,
+    net: &FrozenNet,
     batch: usize,
     descriptors_dir: &Path,
 ) -> anyhow::Result<RecallResults> {
@@ -193,7 +193,7 @@ fn describe_and_score(
 pub fn describe_sets(
     prepared: &Prepared,
     sets: &EvalSets,
-    net: &NdtTransformer,
+    net: &FrozenNet,
     batch: usize,
 ) -> anyhow::Result<RunDescriptors> {
     let mut places: Vec<&Place> = Vec::new();

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use ndt_core::NdtCell;
 use ndt_data::cell_io::{read_cell_file, read_official_cells};
-use ndt_net::{NdtTransformer, open_weights, parse_net_config};
+use ndt_net::{FrozenNet, parse_net_config};
 
 /// `--weights FILE [--net-config paper|small|official-small|JSON]`.
 #[derive(Debug, Clone, clap::Args)]
@@ -21,8 +21,9 @@ pub struct NetArgs {
 }
 
 impl NetArgs {
-    /// Loads the network on the CPU.
-    pub fn load(&self) -> Result<NdtTransformer> {
+    /// Loads the network on the CPU, frozen for inference (weights packed once for this CPU's
+    /// kernels).
+    pub fn load(&self) -> Result<FrozenNet> {
         if !self.weights.is_file() {
             anyhow::bail!("{}: no such weight file", self.weights.display());
         }
@@ -32,7 +33,7 @@ impl NetArgs {
             .map(parse_net_config)
             .transpose()
             .context("--net-config")?;
-        open_weights(&self.weights, config, &candle_core::Device::Cpu)
+        FrozenNet::open(&self.weights, config, &candle_core::Device::Cpu)
             .map_err(|e| anyhow::anyhow!(ndt_app::one_line(&e.to_string())))
             .with_context(|| format!("loading weights {}", self.weights.display()))
     }

@@ -189,4 +189,45 @@ mod tests {
         assert!(lin.forward(&x[1..], rows).is_err());
         Ok(())
     }
+
+    /// The T-Net's eval conv3 + max pool against a naive f64 product and max, on every level
+    /// (clouds of more rows than one task, so parts are merged).
+    #[test]
+    fn linear_max_matches_naive_on_every_level() {
+        let (batch, n, k, out) = (2, MAX_ROWS + 37, 20, 48);
+        let lcg = |len: usize, seed: u64| -> Vec<f32> {
+            let mut s = seed;
+            (0..len)
+                .map(|_| {
+                    s = s
+                        .wrapping_mul(6_364_136_223_846_793_005)
+                        .wrapping_add(1_442_695_040_888_963_407);
+                    ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+                })
+                .collect()
+        };
+        let h = lcg(batch * n * k, 1);
+        let w = lcg(out * k, 2); // [out, k]
+        for level in ndt_cpu::runnable() {
+            let rhs = PackedRhs::from_out_in_for(level, &w, out, k, None);
+            let got = linear_max(&h, batch, n, &rhs);
+            for b in 0..batch {
+                for c in 0..out {
+                    let want = (0..n)
+                        .map(|r| {
+                            (0..k)
+                                .map(|i| h[(b * n + r) * k + i] as f64 * w[c * k + i] as f64)
+                                .sum::<f64>()
+                        })
+                        .fold(f64::NEG_INFINITY, f64::max);
+                    let g = got[b * out + c] as f64;
+                    assert!(
+                        (g - want).abs() < 1e-5,
+                        "{level}: cloud {b} col {c}: {g} vs {want}"
+                    );
+                }
+            }
+        }
+        eprintln!("linear_max checked on: {:?}", ndt_cpu::runnable());
+    }
 }

@@ -121,6 +121,16 @@ impl NdtTransformer {
         cfg.validate()?;
         let specs = param_specs(&cfg);
         let tensors = init_tensors(&specs, cfg.seed, device)?;
+        Self::from_tensors(cfg, device, specs, tensors)
+    }
+
+    /// The network with the given tensors, one per spec in order (shapes already checked).
+    fn from_tensors(
+        cfg: NetConfig,
+        device: &Device,
+        specs: Vec<ParamSpec>,
+        tensors: Vec<Tensor>,
+    ) -> Result<Self, NetError> {
         let params = VarMap::new();
         let buffers = VarMap::new();
         let mut vars = BTreeMap::new();
@@ -465,11 +475,13 @@ impl NdtTransformer {
     /// A copy of this network whose parameters share no storage with it (what a
     /// [`crate::FrozenNet`] owns).
     pub(crate) fn deep_copy(&self) -> Result<Self, NetError> {
-        let mut copy = NdtTransformer::new(self.cfg.clone(), &self.device)?;
-        for (name, var) in &self.vars {
-            // `Var::set` copies the values into the copy's own storage.
-            copy.vars[name].set(&var.as_detached_tensor())?;
-        }
+        let tensors = self
+            .specs
+            .iter()
+            .map(|s| self.vars[&s.name].as_detached_tensor().copy())
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let mut copy =
+            Self::from_tensors(self.cfg.clone(), &self.device, self.specs.clone(), tensors)?;
         copy.attention = self.attention;
         Ok(copy)
     }

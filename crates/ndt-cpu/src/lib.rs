@@ -172,20 +172,28 @@ pub fn requested() -> Result<Option<Isa>, UnknownIsa> {
 pub fn isa() -> Isa {
     static I: OnceLock<Isa> = OnceLock::new();
     *I.get_or_init(|| {
-        let det = detected();
-        match requested() {
-            Ok(None) => det,
-            Ok(Some(r)) if r <= det => r,
-            Ok(Some(r)) => {
-                eprintln!("warning: NDT_ISA={r}, but this CPU only runs up to {det}; using {det}");
-                det
-            }
-            Err(e) => {
-                eprintln!("warning: NDT_ISA: {e}; using {det}");
-                det
-            }
+        let (level, warning) = resolve(detected(), requested());
+        if let Some(w) = warning {
+            eprintln!("warning: {w}");
         }
+        level
     })
+}
+
+/// The level used for a detected level and an `NDT_ISA` request, and the warning to print
+/// when the request is ignored.
+fn resolve(det: Isa, req: Result<Option<Isa>, UnknownIsa>) -> (Isa, Option<String>) {
+    match req {
+        Ok(None) => (det, None),
+        Ok(Some(r)) if r <= det => (r, None),
+        Ok(Some(r)) => (
+            det,
+            Some(format!(
+                "NDT_ISA={r}, but this CPU only runs up to {det}; using {det}"
+            )),
+        ),
+        Err(e) => (det, Some(format!("NDT_ISA: {e}; using {det}"))),
+    }
 }
 
 /// [`isa`] capped at `max` (a kernel family that has no implementation above `max`).
@@ -260,6 +268,20 @@ mod tests {
         );
         assert_eq!(Features { fma: false, ..all }.level(), Isa::Portable);
         assert_eq!(Features::default().level(), Isa::Portable);
+    }
+
+    #[test]
+    fn a_request_lowers_the_level_and_never_raises_it() {
+        use Isa::*;
+        assert_eq!(resolve(Avx512, Ok(None)), (Avx512, None));
+        assert_eq!(resolve(Avx512, Ok(Some(Avx2))), (Avx2, None));
+        assert_eq!(resolve(Avx2, Ok(Some(Portable))), (Portable, None));
+        let (level, warning) = resolve(Avx2, Ok(Some(Avx512)));
+        assert_eq!(level, Avx2);
+        assert!(warning.is_some_and(|w| w.contains("only runs up to avx2")));
+        let (level, warning) = resolve(Portable, Err(UnknownIsa("sse9".into())));
+        assert_eq!(level, Portable);
+        assert!(warning.is_some_and(|w| w.contains("sse9")));
     }
 
     #[test]

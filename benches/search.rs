@@ -1,11 +1,14 @@
-//! Exact top-25 retrieval: 1,000 queries over 10k, 100k and 1M 256-d descriptors (unit-norm
-//! Gaussian rows, ChaCha8 seed 42), with `ndt_index::search_exact` (batched GEMM + selection);
-//! the KD-tree backend at 10k (100 queries) for comparison.
+//! Exact top-25 retrieval over 10k and 100k 256-d descriptors (unit-norm Gaussian rows, ChaCha8
+//! seed 42): a batch of 1,000 queries and single queries, through [`DescriptorDb::search`] (the
+//! database keeps its screening copy: norms and 8-bit codes) and the one-shot
+//! `ndt_index::search_exact` (which builds that copy per call); the KD-tree backend at 10k
+//! (100 queries) for comparison. Prints `ndt_cpu::describe()` first: run with `NDT_ISA=avx2` or
+//! `NDT_ISA=portable` to time the lower kernels.
 //!
 //! `cargo bench -p ndt-benches --bench search`
 //!
 //! The same data is written once to `$NDT_SEARCH_BENCH_DIR` (default `/tmp/ndt-search-bench`) as
-//! `database.npy` ([1000000, 256] f32) and `queries.npy` ([1000, 256] f32), so
+//! `database.npy` ([100000, 256] f32) and `queries.npy` ([1000, 256] f32), so
 //! `benches/faiss_search.py` times faiss `IndexFlatL2` on identical inputs.
 
 use std::path::PathBuf;
@@ -18,7 +21,7 @@ use rand_chacha::ChaCha8Rng;
 const DIM: usize = 256;
 const N_QUERIES: usize = 1000;
 const K: usize = 25;
-const SIZES: [usize; 3] = [10_000, 100_000, 1_000_000];
+const SIZES: [usize; 2] = [10_000, 100_000];
 
 /// `n` unit-norm rows of `DIM` Box-Muller normals.
 fn unit_rows(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
@@ -53,27 +56,8 @@ fn dump(db: &[f32], queries: &[f32]) {
     write(db, "database.npy");
 }
 
-fn bench(c: &mut Criterion) {
-    let mut rng = ChaCha8Rng::seed_from_u64(42);
-    let queries = unit_rows(&mut rng, N_QUERIES);
-    let db = unit_rows(&mut rng, SIZES[2]);
-    dump(&db, &queries);
-    let mut g = c.benchmark_group("search_top25_1000q_256d");
-    g.sample_size(10)
-        .warm_up_time(std::time::Duration::from_secs(1));
-    for n in SIZES {
-        g.measurement_time(std::time::Duration::from_secs(if n >= 1_000_000 {
-            40
-        } else {
-            10
-        }));
-        let sub = &db[..n * DIM];
-        g.bench_with_input(BenchmarkId::new("exact", n), &n, |b, _| {
-            b.iter(|| search_exact(sub, &queries, DIM, K))
-        });
-    }
-    let n = SIZES[0];
-    let places = (0..n)
+fn places(n: usize) -> Vec<PlaceMeta> {
+    (0..n)
         .map(|i| PlaceMeta {
             run: "r".into(),
             file: i.to_string(),
@@ -81,10 +65,49 @@ fn bench(c: &mut Criterion) {
             northing_m: 0.0,
             easting_m: 0.0,
         })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    eprintln!("search bench: {}", ndt_cpu::describe());
+    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let queries = unit_rows(&mut rng, N_QUERIES);
+    let db = unit_rows(&mut rng, SIZES[1]);
+    dump(&db, &queries);
+    let q_all = Descriptors::from_vec(queries.clone(), DIM, "q").expect("finite");
+    let singles: Vec<Descriptors> = queries
+        .chunks_exact(DIM)
+        .map(|q| Descriptors::from_vec(q.to_vec(), DIM, "q").expect("finite"))
         .collect();
+    let mut g = c.benchmark_group("search_top25_256d");
+    g.sample_size(10)
+        .warm_up_time(std::time::Duration::from_secs(1))
+        .measurement_time(std::time::Duration::from_secs(8));
+    for n in SIZES {
+        let sub = &db[..n * DIM];
+        let kept = DescriptorDb::from_parts(
+            Descriptors::from_vec(sub.to_vec(), DIM, "db").expect("finite"),
+            places(n),
+        )
+        .expect("rows match");
+        g.bench_with_input(BenchmarkId::new("batch_1000q_db", n), &n, |b, _| {
+            b.iter(|| kept.search(&q_all, K, Backend::Exact).expect("search"))
+        });
+        g.bench_with_input(BenchmarkId::new("batch_1000q_one_shot", n), &n, |b, _| {
+            b.iter(|| search_exact(sub, &queries, DIM, K))
+        });
+        let mut i = 0;
+        g.bench_with_input(BenchmarkId::new("single_query_db", n), &n, |b, _| {
+            b.iter(|| {
+                i = (i + 1) % singles.len();
+                kept.search(&singles[i], K, Backend::Exact).expect("search")
+            })
+        });
+    }
+    let n = SIZES[0];
     let kd = DescriptorDb::from_parts(
         Descriptors::from_vec(db[..n * DIM].to_vec(), DIM, "db").expect("finite"),
-        places,
+        places(n),
     )
     .expect("rows match");
     // 100 queries: at 256-d the KD-tree is ~100x slower than the scan (see checkpoint.md).

@@ -9,6 +9,10 @@
 //! Each file is written atomically (temp file + rename), the matrix first; loading checks that
 //! both agree on the row count and dimension, so an interrupted save is an error, never a
 //! silent mismatch.
+//!
+//! In memory a database also keeps the screening copy of its rows ([`QuantRows`]: 8-bit codes,
+//! row norms, error-bound terms), built when the database is made, loaded or added to, so a
+//! search never recomputes them. The copy is not saved: it is a pure function of the matrix.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -16,6 +20,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use crate::exact::{self, finish, squared_distance};
+use crate::quant::QuantRows;
 use crate::{Descriptors, IndexError, KdTreeIndex, Neighbour};
 
 /// Where a descriptor comes from.
@@ -59,6 +64,7 @@ const FORMAT: &str = "ndt-descriptor-db";
 pub struct DescriptorDb {
     descriptors: Descriptors,
     places: Vec<PlaceMeta>,
+    quant: QuantRows,
     kd_tree: OnceLock<Result<KdTreeIndex, String>>,
 }
 
@@ -79,6 +85,7 @@ impl DescriptorDb {
         DescriptorDb {
             descriptors: Descriptors::empty(dim),
             places: Vec::new(),
+            quant: QuantRows::build(&[], dim),
             kd_tree: OnceLock::new(),
         }
     }
@@ -89,9 +96,11 @@ impl DescriptorDb {
         places: Vec<PlaceMeta>,
     ) -> Result<Self, IndexError> {
         descriptors.expect_rows(places.len(), "descriptors vs places")?;
+        let quant = QuantRows::build(descriptors.as_slice(), descriptors.dim());
         Ok(DescriptorDb {
             descriptors,
             places,
+            quant,
             kd_tree: OnceLock::new(),
         })
     }
@@ -107,6 +116,7 @@ impl DescriptorDb {
             && self.places.is_empty()
         {
             self.descriptors = Descriptors::empty(rows.dim());
+            self.quant = QuantRows::build(&[], rows.dim());
         }
         if rows.dim() != self.dim() {
             return Err(IndexError::DimensionMismatch {
@@ -118,6 +128,7 @@ impl DescriptorDb {
         self.descriptors
             .extend(rows.as_slice(), "added descriptors")?;
         self.places.extend(places);
+        self.quant.extend(self.descriptors.as_slice());
         self.kd_tree = OnceLock::new();
         Ok(())
     }
@@ -140,6 +151,11 @@ impl DescriptorDb {
     /// The descriptors.
     pub fn descriptors(&self) -> &Descriptors {
         &self.descriptors
+    }
+
+    /// The screening copy of the rows (norms, 8-bit codes), kept up to date by every change.
+    pub fn quantised(&self) -> &QuantRows {
+        &self.quant
     }
 
     /// The places, one per row.
@@ -205,15 +221,18 @@ impl DescriptorDb {
         } else {
             descriptors
         };
+        let quant = QuantRows::build(descriptors.as_slice(), descriptors.dim());
         Ok(DescriptorDb {
             descriptors,
             places: file.places,
+            quant,
             kd_tree: OnceLock::new(),
         })
     }
 
     /// The `k` nearest rows of every query row (`queries`: `[m, dim]`), each list sorted by
-    /// (distance, index) and `min(k, len)` long.
+    /// (distance, index) and `min(k, len)` long. The exact backend screens with the kept copy;
+    /// a single query row is split across the cores.
     pub fn search(
         &self,
         queries: &Descriptors,
@@ -223,7 +242,7 @@ impl DescriptorDb {
         check_query(queries, self.dim())?;
         let db = self.descriptors.as_slice();
         match backend {
-            Backend::Exact => Ok(exact::search(db, queries.as_slice(), self.dim(), k)),
+            Backend::Exact => Ok(exact::search_with(&self.quant, db, queries.as_slice(), k)),
             Backend::KdTree => {
                 let tree = self
                     .kd_tree

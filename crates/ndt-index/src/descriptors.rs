@@ -28,9 +28,12 @@ fn check_finite(data: &[f32], dim: usize, source_name: &str) -> Result<(), Index
 }
 
 impl Descriptors {
-    /// Wraps `data` (`[rows, dim]`, C order); errors if its length is not a multiple of `dim`
-    /// or a value is not finite. `source_name` names the data in errors.
-    pub fn from_vec(data: Vec<f32>, dim: usize, source_name: &str) -> Result<Self, IndexError> {
+    /// Checks that `data` is whole rows of `dim` finite values; returns `dim`.
+    pub(crate) fn check_shape(
+        data: &[f32],
+        dim: usize,
+        source_name: &str,
+    ) -> Result<usize, IndexError> {
         if dim == 0 && !data.is_empty() {
             return Err(IndexError::InvalidSearch(format!(
                 "{source_name}: dimension 0"
@@ -46,7 +49,14 @@ impl Descriptors {
                 found: data.len() / dim,
             });
         }
-        check_finite(&data, dim, source_name)?;
+        check_finite(data, dim, source_name)?;
+        Ok(dim)
+    }
+
+    /// Wraps `data` (`[rows, dim]`, C order); errors if its length is not a multiple of `dim`
+    /// or a value is not finite. `source_name` names the data in errors.
+    pub fn from_vec(data: Vec<f32>, dim: usize, source_name: &str) -> Result<Self, IndexError> {
+        Self::check_shape(&data, dim, source_name)?;
         let rows = data.len().checked_div(dim).unwrap_or(0);
         Ok(Descriptors {
             rows,

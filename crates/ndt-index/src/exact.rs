@@ -1,35 +1,47 @@
-//! Exact k-nearest search by batched matrix products.
+//! The exact distance every backend ranks by ([`squared_distance`]), the reference scan
+//! ([`brute_force`]), and exact top-k search over a plain `&[f32]` matrix: [`ExactIndex`] keeps
+//! the screening copy of the rows ([`QuantRows`]: 8-bit codes, norms and error-bound terms) so
+//! that repeated searches do not recompute it, and [`search`] builds one for a single call.
 //!
-//! For a block of queries and a block of database rows, `G = Q X^T` (the `gemm` crate, AVX-512
-//! kernels where available) gives the approximate key `||x||^2 - 2 q.x` (the query's own
-//! `||q||^2` does not change its ranking). Keys are kept per query while they are at most the
-//! k-th best key seen so far plus a margin `2e`, where `e = 2 (d + 4) eps_f32 (||q|| + max ||x||)^2`
-//! bounds the rounding error of a key (the standard `gamma_n` bound of a dot product in any
-//! summation order). So every row whose true distance is within the true top k survives.
-//! The survivors' distances are then recomputed directly, `sum_i (q_i - x_i)^2` in f64 in
-//! index order ([`squared_distance`]), and sorted by (distance, index): the result is the exact
-//! top k of that distance with ties broken by the lower index, free of the cancellation error
-//! of the expanded form, and identical to a brute-force scan ([`brute_force`]).
-//!
-//! Parallel over query blocks (rayon); each block streams the database in blocks of
-//! [`DB_BLOCK`] rows.
+//! The search itself is [`crate::screen`]: a rigorous 8-bit screen, then the survivors'
+//! distances recomputed exactly and sorted by (distance, index), so every result is identical
+//! to [`brute_force`].
 
 use rayon::prelude::*;
 
-use crate::Neighbour;
+use crate::kernels::Kernel;
+use crate::quant::QuantRows;
+use crate::{IndexError, Neighbour, screen};
 
-/// Database rows per matrix product.
-pub const DB_BLOCK: usize = 1024;
-
-/// `sum_i (a_i - b_i)^2` in f64, in index order: the distance every backend reports and ranks by.
+/// `sum_i (a_i - b_i)^2` in f64: the distance every backend reports and ranks by. Summed in
+/// eight interleaved partial sums (`i mod 8`) combined in a fixed order, so it vectorises
+/// while giving the same bits on every CPU and instruction set (no fused multiply-add).
+#[inline]
 pub fn squared_distance(a: &[f32], b: &[f32]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(&x, &y)| {
-            let d = x as f64 - y as f64;
-            d * d
-        })
-        .sum()
+    distance_lanes(a, b)
+}
+
+/// [`squared_distance`]'s body, inlined into each level's rerank so it vectorises at that width.
+#[inline(always)]
+pub(crate) fn distance_lanes(a: &[f32], b: &[f32]) -> f64 {
+    const L: usize = 8;
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0f64; L];
+    let (ca, cb) = (a.chunks_exact(L), b.chunks_exact(L));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..L {
+            let d = x[l] as f64 - y[l] as f64;
+            acc[l] += d * d;
+        }
+    }
+    let mut tail = 0f64;
+    for (&x, &y) in ra.iter().zip(rb) {
+        let d = x as f64 - y as f64;
+        tail += d * d;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
 /// Sorts by (squared distance, index) and keeps `k`.
@@ -57,174 +69,122 @@ pub fn brute_force(db: &[f32], dim: usize, query: &[f32], k: usize) -> Vec<Neigh
     finish(all, k)
 }
 
-/// Squared norms of the rows, f32, `[n]`.
-fn row_norms(data: &[f32], dim: usize) -> Vec<f32> {
-    data.par_chunks_exact(dim)
-        .map(|r| r.iter().map(|x| x * x).sum())
-        .collect()
-}
-
-/// `out[i * n + j] = q_i . x_j` for `q`: `[m, dim]`, `x`: `[n, dim]`, `out`: `[m, n]`.
-fn gram(q: &[f32], x: &[f32], dim: usize, out: &mut [f32]) {
-    let m = q.len() / dim;
-    let n = x.len() / dim;
-    debug_assert_eq!(out.len(), m * n);
-    if m == 0 || n == 0 {
-        return;
-    }
-    // SAFETY: `q` is m x dim row-major (row stride dim, column stride 1), `x^T` is read as
-    // dim x n with row stride 1 and column stride dim, `out` is m x n row-major; all three
-    // buffers have exactly those lengths (checked by the callers' slicing) and `out` does not
-    // alias the inputs. `read_dst = false` so `out`'s old contents are ignored.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            dim,
-            out.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            q.as_ptr(),
-            1,
-            dim as isize,
-            x.as_ptr(),
-            dim as isize,
-            1,
-            0.0f32,
-            1.0f32,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
-/// Keeps the candidates with key <= the k-th smallest key + `margin`; returns the new threshold.
-fn prune(c: &mut Vec<(f32, u32)>, k: usize, margin: f32) -> f32 {
-    if c.len() <= k {
-        return f32::INFINITY;
-    }
-    let (_, kth, _) = c.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
-    let t = kth.0 + margin;
-    c.retain(|&(key, _)| key <= t);
-    t
-}
-
-/// Exact top-`k` of every query row. `db`: `[n, dim]`, `queries`: `[m, dim]`, both finite.
-/// Returns `m` lists of `min(k, n)` neighbours sorted by (distance, index).
+/// Exact top-`k` of every query row. `db`: `[n, dim]`, `queries`: `[m, dim]`. Returns `m` lists
+/// of `min(k, n)` neighbours sorted by (distance, index), identical to [`brute_force`] (rows or
+/// queries that cannot be screened, e.g. non-finite ones, are scanned by it). Builds the
+/// screening copy of `db` for this call; keep an [`ExactIndex`] to search the same rows again.
 pub fn search(db: &[f32], queries: &[f32], dim: usize, k: usize) -> Vec<Vec<Neighbour>> {
-    let n = db.len() / dim.max(1);
-    let m = queries.len() / dim.max(1);
-    if m == 0 {
-        return Vec::new();
+    if dim == 0 {
+        return zero_dim(db.len(), queries.len(), k);
     }
-    let k = k.min(n);
-    if k == 0 || dim == 0 {
-        return (0..m)
-            .map(|_| {
-                finish(
-                    (0..n)
-                        .map(|index| Neighbour {
-                            index,
-                            squared_distance: 0.0,
-                        })
-                        .collect(),
-                    k,
-                )
-            })
-            .collect();
+    let n = db.len() / dim;
+    let db = &db[..n * dim];
+    let queries = &queries[..queries.len() / dim * dim];
+    if Kernel::detect() == Kernel::Portable && finite(db) && finite(queries) {
+        return crate::gemm_search::search(db, queries, dim, k);
     }
-    let norms = row_norms(db, dim);
-    let max_norm = norms.iter().fold(0f32, |a, &b| a.max(b)).sqrt() as f64;
-    let threads = rayon::current_num_threads().max(1);
-    // Several blocks per thread so that work stealing evens out busy cores; 256 rows keep the
-    // products efficient while the database is streamed from memory only m / 256 times.
-    let q_block = m.div_ceil(4 * threads).clamp(8, 256);
-    let gamma = 2.0 * (dim as f64 + 4.0) * f32::EPSILON as f64;
-    queries
-        .par_chunks(q_block * dim)
-        .flat_map_iter(|qb| {
-            let mq = qb.len() / dim;
-            let margins: Vec<f32> = qb
-                .chunks_exact(dim)
-                .map(|q| {
-                    let qn = q.iter().map(|&x| x as f64 * x as f64).sum::<f64>().sqrt();
-                    (2.0 * gamma * (qn + max_norm).powi(2)) as f32 * 1.0001 + f32::MIN_POSITIVE
-                })
-                .collect();
-            let mut cands: Vec<Vec<(f32, u32)>> = (0..mq)
-                .map(|_| Vec::with_capacity(4 * k + DB_BLOCK))
-                .collect();
-            let mut thresh = vec![f32::INFINITY; mq];
-            let mut g = vec![0f32; mq * DB_BLOCK];
-            for (b, xb) in db.chunks(DB_BLOCK * dim).enumerate() {
-                let nb = xb.len() / dim;
-                let j0 = b * DB_BLOCK;
-                let g = &mut g[..mq * nb];
-                gram(qb, xb, dim, g);
-                let xn = &norms[j0..j0 + nb];
-                for i in 0..mq {
-                    let row = &g[i * nb..(i + 1) * nb];
-                    let t = thresh[i];
-                    let c = &mut cands[i];
-                    collect_below(row, xn, t, j0 as u32, c);
-                    if c.len() > 4 * k.max(16) {
-                        thresh[i] = prune(c, k, margins[i]);
-                    }
-                }
-            }
-            let db = &db;
-            cands
-                .into_iter()
-                .zip(qb.chunks_exact(dim))
-                .zip(margins)
-                .map(move |((mut c, q), margin)| {
-                    prune(&mut c, k, margin);
-                    let exact = c
-                        .into_iter()
-                        .map(|(_, j)| {
-                            let j = j as usize;
-                            Neighbour {
-                                index: j,
-                                squared_distance: squared_distance(q, &db[j * dim..(j + 1) * dim]),
-                            }
-                        })
-                        .collect();
-                    finish(exact, k)
-                })
-        })
-        .collect()
+    let quant = QuantRows::build(db, dim);
+    screen::search(&quant, db, queries, k, Kernel::detect())
 }
 
-/// Pushes `(xn_j - 2 g_j, j0 + j)` for every `j` whose key is <= `t`. Chunks of 16 are tested
-/// with a vectorisable minimum first, since after the first blocks almost nothing passes.
-#[inline]
-fn collect_below(g: &[f32], xn: &[f32], t: f32, j0: u32, out: &mut Vec<(f32, u32)>) {
-    const W: usize = 16;
-    let mut keys = [0f32; W];
-    let full = g.len() / W * W;
-    let mut j = 0;
-    while j < full {
-        let mut lo = f32::INFINITY;
-        for l in 0..W {
-            keys[l] = xn[j + l] - 2.0 * g[j + l];
-            lo = lo.min(keys[l]);
-        }
-        if lo <= t {
-            for (l, &key) in keys.iter().enumerate() {
-                if key <= t {
-                    out.push((key, j0 + (j + l) as u32));
-                }
-            }
-        }
-        j += W;
+/// Whether every value is finite (what the portable `gemm` path needs).
+fn finite(v: &[f32]) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// Zero-dimensional rows: every distance is 0, so the first `k` rows in index order. With no
+/// dimension the counts are ambiguous; `rows` and `queries` are taken as one value each.
+fn zero_dim(rows: usize, queries: usize, k: usize) -> Vec<Vec<Neighbour>> {
+    let hits: Vec<Neighbour> = (0..rows.min(k))
+        .map(|index| Neighbour {
+            index,
+            squared_distance: 0.0,
+        })
+        .collect();
+    vec![hits; queries]
+}
+
+/// Exact search over borrowed rows with their screening copy kept: build once, search often.
+///
+/// ```
+/// let rows = [0.0f32, 0.0, 1.0, 1.0, 3.0, 3.0];
+/// let index = ndt_index::ExactIndex::new(&rows, 2)?;
+/// let hits = index.search(&[0.9, 1.2], 2)?;
+/// assert_eq!((hits[0][0].index, hits[0][1].index), (1, 0));
+/// # Ok::<(), ndt_index::IndexError>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct ExactIndex<'a> {
+    rows: &'a [f32],
+    quant: QuantRows,
+}
+
+impl<'a> ExactIndex<'a> {
+    /// The index of `rows` (`[n, dim]`, C order, finite).
+    pub fn new(rows: &'a [f32], dim: usize) -> Result<Self, IndexError> {
+        let d = crate::Descriptors::check_shape(rows, dim, "rows")?;
+        let quant = QuantRows::build(rows, d);
+        Ok(ExactIndex { rows, quant })
     }
-    for jj in full..g.len() {
-        let key = xn[jj] - 2.0 * g[jj];
-        if key <= t {
-            out.push((key, j0 + jj as u32));
-        }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.quant.rows()
     }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.quant.rows() == 0
+    }
+
+    /// The screening copy (its norms, its codes).
+    pub fn quantised(&self) -> &QuantRows {
+        &self.quant
+    }
+
+    /// The `k` nearest rows of every query row (`queries`: `[m, dim]`, finite), each list sorted
+    /// by (distance, index) and `min(k, len)` long. One query row is split across the cores.
+    pub fn search(&self, queries: &[f32], k: usize) -> Result<Vec<Vec<Neighbour>>, IndexError> {
+        crate::Descriptors::check_shape(queries, self.quant.dim(), "query")?;
+        if Kernel::detect() == Kernel::Portable && self.quant.dim() > 0 {
+            return Ok(search(self.rows, queries, self.quant.dim(), k));
+        }
+        Ok(screen::search(
+            &self.quant,
+            self.rows,
+            queries,
+            k,
+            Kernel::detect(),
+        ))
+    }
+}
+
+/// [`search`] with the screening copy `quant` of `db` already built (what [`crate::DescriptorDb`]
+/// keeps).
+pub(crate) fn search_with(
+    quant: &QuantRows,
+    db: &[f32],
+    queries: &[f32],
+    k: usize,
+) -> Vec<Vec<Neighbour>> {
+    if quant.dim() == 0 {
+        return zero_dim(db.len(), queries.len(), k);
+    }
+    if Kernel::detect() == Kernel::Portable {
+        return search(db, queries, quant.dim(), k);
+    }
+    screen::search(quant, db, queries, k, Kernel::detect())
+}
+
+/// Brute force over every query in parallel (the fallback of unscreenable inputs).
+pub(crate) fn brute_force_all(
+    db: &[f32],
+    dim: usize,
+    queries: &[f32],
+    k: usize,
+) -> Vec<Vec<Neighbour>> {
+    queries
+        .par_chunks_exact(dim.max(1))
+        .map(|q| brute_force(db, dim, q, k))
+        .collect()
 }

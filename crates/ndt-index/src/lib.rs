@@ -4,10 +4,18 @@
 //! - [`Descriptors`]: a `[rows, dim]` matrix of finite f32 (npy on disk, memory-mapped).
 //! - [`DescriptorDb`]: descriptors plus [`PlaceMeta`] per row, saved as a directory that numpy
 //!   can read (`descriptors.npy` + `places.json`), with incremental [`DescriptorDb::add`].
-//! - Search ([`DescriptorDb::search`], [`search_exact`]): exact top-k Euclidean neighbours,
-//!   ties broken by the lower index; [`Backend::Exact`] (batched GEMM) or [`Backend::KdTree`]
-//!   (kiddo) give identical results. [`DescriptorDb::search_near`] restricts to places within
-//!   a radius in metres of a position.
+//! - Search ([`DescriptorDb::search`], [`ExactIndex`], [`search_exact`]): exact top-k Euclidean
+//!   neighbours, ties broken by the lower index; [`Backend::Exact`] (an 8-bit integer screen
+//!   with a rigorous error bound, then exact f64 distances of the survivors) or
+//!   [`Backend::KdTree`] (kiddo) give results identical to [`brute_force`].
+//!   [`DescriptorDb::search_near`] restricts to places within a radius in metres of a position.
+//! - SIMD: the screen's kernels (AVX-512, AVX2 + FMA, portable) are chosen by [`ndt_cpu::isa`]
+//!   (`NDT_ISA` lowers it); every level gives the same results.
+//!
+//! Modules: `descriptors` and `npy` (the matrix and its file), `db` (the database), `exact`
+//! (the distance, the reference scan, [`ExactIndex`]), `quant` (the 8-bit copy and its error
+//! bound), `kernels` (integer dot products per level), `screen` (the search driver),
+//! `kdtree` (the KD-tree backend).
 //!
 //! ```
 //! use ndt_index::{Backend, DescriptorDb, Descriptors, PlaceMeta};
@@ -26,14 +34,19 @@ mod db;
 mod descriptors;
 mod error;
 pub mod exact;
+mod gemm_search;
 mod kdtree;
+mod kernels;
 mod npy;
+mod quant;
+mod screen;
 
 pub use db::{Backend, DescriptorDb, PlaceMeta};
 pub use descriptors::Descriptors;
 pub use error::IndexError;
-pub use exact::{brute_force, search as search_exact, squared_distance};
+pub use exact::{ExactIndex, brute_force, search as search_exact, squared_distance};
 pub use kdtree::{KD_TREE_DIMS, KdTreeIndex};
+pub use quant::{MAX_DIM as MAX_SCREEN_DIM, MAX_NORM as MAX_SCREEN_NORM, QuantRows};
 
 /// One search result: a database row and its squared Euclidean distance to the query
 /// (computed by [`squared_distance`], f64).

@@ -100,7 +100,7 @@ proptest! {
 #[test]
 fn exact_search_over_several_blocks_matches_brute_force() -> Result<()> {
     let dim = 32;
-    let n = 3 * ndt_index::exact::DB_BLOCK + 77;
+    let n = 3 * 1024 + 77;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let mut data: Vec<f32> = (0..n * dim)
         .map(|_| 1000.0 + rng.random_range(-1.0f32..1.0))
@@ -321,5 +321,62 @@ fn truncated_or_missing_places_file_is_an_error_naming_it() -> Result<()> {
         err.as_deref().unwrap_or_default().contains("places.json"),
         "{err:?}"
     );
+    Ok(())
+}
+
+/// The kept screening copy follows every change: rows added one partial group at a time, then
+/// a save and a memory-mapped load, each searched against the brute force (one query and a
+/// batch).
+#[test]
+fn kept_norms_and_codes_follow_add_and_load() -> Result<()> {
+    let dim = 19;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+    let mut all: Vec<f32> = Vec::new();
+    let mut db = DescriptorDb::new(dim);
+    let qs: Vec<f32> = (0..5 * dim)
+        .map(|_| rng.random_range(-1.0f32..1.0))
+        .collect();
+    let q = Descriptors::from_vec(qs.clone(), dim, "q")?;
+    let q1 = Descriptors::from_vec(qs[..dim].to_vec(), dim, "q1")?;
+    for step in [1usize, 15, 16, 17, 300] {
+        let rows: Vec<f32> = (0..step * dim)
+            .map(|_| rng.random_range(-1.0f32..1.0))
+            .collect();
+        let start = all.len() / dim;
+        all.extend_from_slice(&rows);
+        db.add(
+            &Descriptors::from_vec(rows, dim, "rows")?,
+            (start..start + step).map(place).collect(),
+        )?;
+        assert_eq!(db.quantised().rows(), db.len());
+        assert_eq!(
+            db.search(&q, 7, Backend::Exact)?,
+            reference(&all, &qs, dim, 7)
+        );
+        assert_eq!(
+            db.search(&q1, 7, Backend::Exact)?,
+            reference(&all, &qs[..dim], dim, 7)
+        );
+    }
+    let norm0: f64 = all[..dim].iter().map(|&x| x as f64 * x as f64).sum();
+    let kept = db.quantised().norm2(0).map(f64::from).unwrap_or(f64::NAN);
+    assert!((kept - norm0).abs() <= 1e-6 * norm0, "{kept} vs {norm0}");
+    let dir = tempfile::tempdir().map_err(|source| IndexError::Io {
+        path: "tmp".into(),
+        source,
+    })?;
+    db.save(dir.path())?;
+    let back = DescriptorDb::load(dir.path())?;
+    assert!(back.descriptors().is_mapped());
+    assert_eq!(
+        back.search(&q, 30, Backend::Exact)?,
+        reference(&all, &qs, dim, 30)
+    );
+    // ExactIndex over the same rows, and its shape errors.
+    let index = ndt_index::ExactIndex::new(&all, dim)?;
+    assert_eq!(index.search(&qs, 3)?, reference(&all, &qs, dim, 3));
+    assert!(index.search(&qs[..dim - 1], 3).is_err());
+    assert!(ndt_index::ExactIndex::new(&all[..dim + 1], dim).is_err());
+    assert!(ndt_index::ExactIndex::new(&[f32::NAN; 4], 2).is_err());
     Ok(())
 }

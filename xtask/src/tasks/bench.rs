@@ -27,7 +27,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use ndt_benches::urban_submap;
 use ndt_core::Cloud;
-use ndt_index::search_exact;
+use ndt_index::ExactIndex;
 use ndt_net::{FrozenNet, NdtTransformer, NetConfig};
 use ndt_sample::{SamplerConfig, sample_cells};
 use rand::{Rng, SeedableRng};
@@ -249,7 +249,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut db_10k = Vec::new();
     for n in [10_000usize, 100_000] {
         let db = random_descriptors(n, dim, 2);
-        let ms = time_ms(reps.min(3), || Ok(search_exact(&db, &queries, dim, k)))?;
+        // The database keeps its screening copy (norms, 8-bit codes), as `DescriptorDb` does.
+        let index = ExactIndex::new(&db, dim)?;
+        let ms = time_ms(reps.min(3), || Ok(index.search(&queries, k)?))?;
         b.push(
             &format!("search/top{k}_{}k_batch_{n_queries}_per_query", n / 1000),
             ms / n_queries as f64,
@@ -258,7 +260,7 @@ pub fn run(args: Args) -> Result<()> {
         let mut i = 0;
         let ms = time_ms(reps * 3, || {
             i = (i + 1) % n_queries;
-            Ok(search_exact(&db, &queries[i * dim..(i + 1) * dim], dim, k))
+            Ok(index.search(&queries[i * dim..(i + 1) * dim], k)?)
         })?;
         b.push(
             &format!("search/top{k}_{}k_single_query", n / 1000),
@@ -272,6 +274,7 @@ pub fn run(args: Args) -> Result<()> {
 
     // Locate: cells + network + search, one submap against 10k places.
     let cfg = paper_net.config().clone();
+    let index_10k = ExactIndex::new(&db_10k, dim)?;
     let (mut c_ms, mut n_ms, mut s_ms, mut t_ms) = (vec![], vec![], vec![], vec![]);
     for r in 0..=reps {
         let cloud = &submaps[r % submaps.len()];
@@ -280,7 +283,7 @@ pub fn run(args: Args) -> Result<()> {
         let t1 = Instant::now();
         let d = paper_net.describe(&rows, 1)?;
         let t2 = Instant::now();
-        let hits = search_exact(&db_10k, &d, dim, k);
+        let hits = index_10k.search(&d, k)?;
         let t3 = Instant::now();
         std::hint::black_box(hits);
         if r > 0 {

@@ -1,6 +1,8 @@
 //! NDT cells from points: the sampling filter G (single-threaded, as the paper's 0.03 s is per
 //! submap) on a 50k-point urban submap in metres and on a PointNetVLAD-style 4096-point cloud,
-//! plus the classic voxel-grid NDT and the throughput across clouds on all cores.
+//! plus the classic voxel-grid NDT and the throughput across clouds on all cores. The reusable
+//! `Sampler` runs once per SIMD level this CPU has (`.../portable`, `.../avx2`, `.../avx512`;
+//! the same cells at every level), the other cases at the process's level (`NDT_ISA` lowers it).
 //!
 //! `cargo bench -p ndt-benches --bench cells`
 
@@ -10,7 +12,7 @@ use std::time::{Duration, Instant};
 use criterion::{Criterion, criterion_group, criterion_main};
 use ndt_benches::{pointnetvlad_cloud, urban_submap};
 use ndt_core::voxel_ndt;
-use ndt_sample::{RadiusSearch, Sampler, SamplerConfig, sample_cells, sample_many};
+use ndt_sample::{Isa, RadiusSearch, Sampler, SamplerConfig, sample_cells, sample_many};
 use rayon::ThreadPool;
 
 /// Times `iters` calls of `f` on the one-thread pool (timing inside the pool, so the hand-off to
@@ -44,7 +46,7 @@ fn cells(c: &mut Criterion) {
         b.iter_custom(|n| on_one_thread(&one, n, || sample_cells(&urban, &paper).expect("samples")))
     });
     // The same conversion with an explicit reusable `Sampler` (what `sample_cells` does with its
-    // per-thread scratch buffers).
+    // per-thread scratch buffers), at every SIMD level this CPU runs.
     let mut sampler = Sampler::new(paper.clone()).expect("valid config");
     g.bench_function("sampler/urban_50k/2000/1thread", |b| {
         b.iter_custom(|n| {
@@ -57,6 +59,23 @@ fn cells(c: &mut Criterion) {
             })
         })
     });
+    for isa in Isa::ALL {
+        let mut sampler = Sampler::with_isa(paper.clone(), isa).expect("valid config");
+        if sampler.isa() != isa {
+            continue; // a level this CPU lacks (the sampler capped it)
+        }
+        g.bench_function(format!("sampler/urban_50k/2000/1thread/{isa}"), |b| {
+            b.iter_custom(|n| {
+                one.install(|| {
+                    let t0 = Instant::now();
+                    for _ in 0..n {
+                        black_box(sampler.sample(&urban).expect("samples"));
+                    }
+                    t0.elapsed()
+                })
+            })
+        });
+    }
     g.bench_function("sample_cells/urban_50k/2000/1thread/kiddo", |b| {
         b.iter_custom(|n| on_one_thread(&one, n, || sample_cells(&urban, &tree).expect("samples")))
     });

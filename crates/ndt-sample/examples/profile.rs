@@ -11,18 +11,37 @@ use std::time::Instant;
 use ndt_core::Cloud;
 use ndt_sample::{SamplerConfig, StageTimes, sample_cells_timed};
 
+/// CPU time of the calling thread (excludes the time other processes hold the core, so the
+/// figure stays meaningful on a loaded machine).
+fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec to write.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
+}
+
 fn report(name: &str, cloud: &Cloud, config: &SamplerConfig, reps: usize) {
     let mut best: Option<StageTimes> = None;
     let mut last = None;
+    let (mut wall, mut cpu) = (Vec::with_capacity(reps), Vec::with_capacity(reps));
     for _ in 0..reps {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu_s());
         let (s, t) = sample_cells_timed(cloud, config).expect("fixture samples");
-        let _ = t0.elapsed();
+        cpu.push(thread_cpu_s() - c0);
+        wall.push(t0.elapsed().as_secs_f64());
         if best.is_none_or(|b| t.total() < b.total()) {
             best = Some(t);
         }
         last = Some(s);
     }
+    let summary = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        (1e3 * v[0], 1e3 * v[v.len() / 2])
+    };
+    let ((wall_min, wall_med), (cpu_min, cpu_med)) = (summary(&mut wall), summary(&mut cpu));
     let (s, t) = (last.expect("reps >= 1"), best.expect("reps >= 1"));
     let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
     println!(
@@ -43,6 +62,10 @@ fn report(name: &str, cloud: &Cloud, config: &SamplerConfig, reps: usize) {
         ms(t.estimate),
         ms(t.regularise),
         ms(t.prune)
+    );
+    println!(
+        "  per call: wall min {wall_min:.3} ms, median {wall_med:.3} ms; thread CPU min {cpu_min:.3} ms, median {cpu_med:.3} ms ({})",
+        ndt_cpu::describe()
     );
     let mut n: Vec<u32> = s.cells.iter().map(|c| c.n_points).collect();
     n.sort_unstable();

@@ -12,6 +12,7 @@
 //! twice that for free, so the search typically needs 1-3 passes.
 
 use nalgebra::Point3;
+use ndt_cpu::Isa;
 
 /// Bits per axis of a packed voxel key.
 const KEY_BITS: u32 = 21;
@@ -262,31 +263,31 @@ impl VoxelPass {
     }
 
     /// What [`Self::run`] returns (occupied voxels at `size`, or `cap + 1` if more than `cap`),
-    /// for the search: with AVX2 and a dense array, a count-only pass that keeps every point's
-    /// voxel id so that [`Self::finish`] can add the sums if this size is chosen; otherwise a
-    /// full pass.
-    fn count(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, cap: usize) -> usize {
+    /// for the search: at level AVX2 with a dense array, a count-only pass that keeps every
+    /// point's voxel id so that [`Self::finish`] can add the sums if this size is chosen;
+    /// otherwise a full pass. `isa` must be supported by the CPU (see [`downsample`]).
+    fn count(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, cap: usize, isa: Isa) -> usize {
         #[cfg(target_arch = "x86_64")]
         if let Some(dims) = Self::dense_dims(rel, extent, size, cap)
-            && std::arch::is_x86_feature_detected!("avx2")
+            && isa >= Isa::Avx2
         {
-            // SAFETY: the CPU reports AVX2.
+            // SAFETY: `isa` is supported, and level AVX2 means the CPU has AVX2.
             let n = unsafe { self.count_dense_avx2(rel, size, dims) };
             return n.min(cap + 1);
         }
-        self.run(rel, extent, size, cap)
+        self.run(rel, extent, size, cap, isa)
     }
 
     /// Makes the last pass at `size` complete (sums of every voxel): from the count-only pass's
     /// voxel ids if it was at `size`, else by a full pass.
-    fn finish(&mut self, rel: &Coords, extent: &[f64; 3], size: f64) {
+    fn finish(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, isa: Isa) {
         if self.complete == Some(size) {
             return;
         }
         match self.counted {
             Some((s, dims)) if s == size => self.sums_from_ids(rel, size, dims),
             _ => {
-                self.run(rel, extent, size, rel.len());
+                self.run(rel, extent, size, rel.len(), isa);
             }
         }
     }
@@ -394,8 +395,8 @@ impl VoxelPass {
     }
 
     /// Occupied voxels at `size`, or `cap + 1` as soon as more than `cap` are found; `extent` is
-    /// the bounding box of `rel` (from 0).
-    fn run(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, cap: usize) -> usize {
+    /// the bounding box of `rel` (from 0). `isa` must be supported by the CPU.
+    fn run(&mut self, rel: &Coords, extent: &[f64; 3], size: f64, cap: usize, isa: Isa) -> usize {
         let inv = 1.0 / size;
         let dims = extent.map(|e| (e * inv).floor() + 1.0);
         let volume = dims[0] * dims[1] * dims[2];
@@ -405,15 +406,15 @@ impl VoxelPass {
         {
             let dims = dims.map(|d| d as usize);
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU reports AVX2.
+            if isa >= Isa::Avx2 {
+                // SAFETY: `isa` is supported, and level AVX2 means the CPU has AVX2.
                 return unsafe { self.run_dense_avx2(rel, size, cap, dims) };
             }
             return self.run_dense(rel, size, cap, dims);
         }
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU reports AVX2.
+        if isa >= Isa::Avx2 {
+            // SAFETY: as above.
             return unsafe { self.run_avx2(rel, size, cap) };
         }
         self.run_portable(rel, size, cap)
@@ -618,14 +619,15 @@ impl VoxelPass {
         }
     }
 
-    /// The hash-table pass: AVX2 keys where the CPU has them.
+    /// The hash-table pass at level `isa` (supported by the CPU): AVX2 keys from level AVX2 up.
     #[cfg(test)]
-    fn run_avx2_or_portable(&mut self, rel: &Coords, size: f64, cap: usize) -> usize {
+    fn run_hashed(&mut self, rel: &Coords, size: f64, cap: usize, isa: Isa) -> usize {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU reports AVX2.
+        if isa >= Isa::Avx2 {
+            // SAFETY: `isa` is supported, and level AVX2 means the CPU has AVX2.
             return unsafe { self.run_avx2(rel, size, cap) };
         }
+        let _ = isa;
         self.run_portable(rel, size, cap)
     }
 
@@ -816,7 +818,9 @@ pub(crate) struct NotEnoughVoxels {
 /// voxels), the evaluated size whose count is closest to `target` among counts `>= at_least` is
 /// taken; if no count reaches `at_least`, [`NotEnoughVoxels`]. `known` are the first sizes to
 /// evaluate, each with its exact count when the caller already has it (the bucket grid's occupied
-/// cells at its cell size and at twice that, same anchor), which then costs no pass.
+/// cells at its cell size and at twice that, same anchor), which then costs no pass. The passes
+/// run the kernels of level `isa` (capped at what the CPU runs); every level gives the same
+/// seeds, bit for bit.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn downsample(
     pass: &mut VoxelPass,
@@ -827,7 +831,9 @@ pub(crate) fn downsample(
     at_least: usize,
     max_iterations: usize,
     known: &[(f64, Option<usize>)],
+    isa: Isa,
 ) -> Result<Seeds, NotEnoughVoxels> {
+    let isa = isa.min(ndt_cpu::detected());
     // The pass may hold the sums or ids of an earlier cloud: never reuse them.
     pass.complete = None;
     pass.counted = None;
@@ -866,11 +872,11 @@ pub(crate) fn downsample(
             Some((ks, None)) => {
                 s = ks;
                 iterations += 1;
-                pass.count(rel, &frame.extent, s, cap)
+                pass.count(rel, &frame.extent, s, cap, isa)
             }
             None => {
                 iterations += 1;
-                pass.count(rel, &frame.extent, s, cap)
+                pass.count(rel, &frame.extent, s, cap, isa)
             }
         };
         // Local exponent of count ~ size^-slope from the previous evaluation (uncapped only).
@@ -957,7 +963,7 @@ pub(crate) fn downsample(
             }
         }
     };
-    pass.finish(rel, &frame.extent, voxel_size);
+    pass.finish(rel, &frame.extent, voxel_size, isa);
     let (centroids, keys) = pass.centroids(frame);
     Ok(Seeds {
         centroids,
@@ -975,8 +981,16 @@ mod tests {
 
     use super::*;
 
+    /// Every level this CPU runs (a cross-level test compares them all), printed once per test.
+    fn levels(test: &str) -> Vec<Isa> {
+        let levels = ndt_cpu::runnable();
+        let names: Vec<&str> = levels.iter().map(|i| i.name()).collect();
+        eprintln!("{test}: levels {names:?} ({})", ndt_cpu::describe());
+        levels
+    }
+
     #[test]
-    fn avx2_voxel_pass_equals_portable() {
+    fn voxel_pass_is_the_same_at_every_level() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         // Mostly a spatially coherent walk (repeated keys), some wild values (negative, beyond
         // KEY_MAX voxels) that exercise the clamps; lengths not a multiple of four.
@@ -1000,28 +1014,30 @@ mod tests {
             extent: [1.0; 3],
         };
         let (mut a, mut b) = (VoxelPass::default(), VoxelPass::default());
-        for size in [0.01, 0.05, 0.2, 1.0] {
-            for cap in [50, 100_000] {
-                let n = rel.len() - (cap % 3);
-                let part = Coords {
-                    x: rel.x[..n].to_vec(),
-                    y: rel.y[..n].to_vec(),
-                    z: rel.z[..n].to_vec(),
-                };
-                let count = a.run_avx2_or_portable(&part, size, cap);
-                assert_eq!(
-                    count,
-                    b.run_portable(&part, size, cap),
-                    "size {size} cap {cap}"
-                );
-                assert_eq!(a.complete, b.complete);
-                if a.complete.is_some() {
-                    let bits = |(c, k): (Vec<Point3<f64>>, Vec<u64>)| {
-                        let mut v = k;
-                        v.extend(c.iter().flat_map(|p| p.iter().map(|x| x.to_bits())));
-                        v
+        for isa in levels("voxel_pass_is_the_same_at_every_level") {
+            for size in [0.01, 0.05, 0.2, 1.0] {
+                for cap in [50, 100_000] {
+                    let n = rel.len() - (cap % 3);
+                    let part = Coords {
+                        x: rel.x[..n].to_vec(),
+                        y: rel.y[..n].to_vec(),
+                        z: rel.z[..n].to_vec(),
                     };
-                    assert_eq!(bits(a.centroids(&frame)), bits(b.centroids(&frame)));
+                    let count = a.run_hashed(&part, size, cap, isa);
+                    assert_eq!(
+                        count,
+                        b.run_portable(&part, size, cap),
+                        "{isa}: size {size} cap {cap}"
+                    );
+                    assert_eq!(a.complete, b.complete);
+                    if a.complete.is_some() {
+                        let bits = |(c, k): (Vec<Point3<f64>>, Vec<u64>)| {
+                            let mut v = k;
+                            v.extend(c.iter().flat_map(|p| p.iter().map(|x| x.to_bits())));
+                            v
+                        };
+                        assert_eq!(bits(a.centroids(&frame)), bits(b.centroids(&frame)));
+                    }
                 }
             }
         }
@@ -1049,8 +1065,19 @@ mod tests {
             extent: [150.0, 0.3, 0.2],
         };
         let mut pass = VoxelPass::default();
-        let sa = downsample(&mut pass, &a, &frame, 150.0, 0.05, 100, 10, &[(0.4, None)])
-            .expect("enough voxels");
+        let isa = ndt_cpu::isa();
+        let sa = downsample(
+            &mut pass,
+            &a,
+            &frame,
+            150.0,
+            0.05,
+            100,
+            10,
+            &[(0.4, None)],
+            isa,
+        )
+        .expect("enough voxels");
         let sb = downsample(
             &mut pass,
             &b,
@@ -1060,6 +1087,7 @@ mod tests {
             100,
             10,
             &[(0.4, Some(150))],
+            isa,
         )
         .expect("enough voxels");
         let fresh = downsample(
@@ -1071,6 +1099,7 @@ mod tests {
             100,
             10,
             &[(0.4, Some(150))],
+            isa,
         )
         .expect("enough voxels");
         assert_eq!((sa.voxel_size, sb.voxel_size), (0.4, 0.4));
@@ -1106,26 +1135,37 @@ mod tests {
             extent,
         };
         let (mut dense, mut hashed) = (VoxelPass::default(), VoxelPass::default());
+        let levels = levels("dense_pass_equals_hashed_pass");
         for size in [0.013, 0.05, 0.2, 0.7] {
             for cap in [100, 1_000_000] {
                 let dims = extent.map(|e| ((e / size).floor() + 1.0) as usize);
                 let count = dense.run_dense(&rel, size, cap, dims);
-                #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx2") {
+                for &isa in &levels {
+                    // The dense pass of this level (whatever the volume).
                     let mut simd = VoxelPass::default();
-                    // SAFETY: the CPU reports AVX2.
-                    assert_eq!(count, unsafe { simd.run_dense_avx2(&rel, size, cap, dims) });
+                    #[cfg(target_arch = "x86_64")]
+                    let simd_count = if isa >= Isa::Avx2 {
+                        // SAFETY: `isa` is runnable, and level AVX2 means the CPU has AVX2.
+                        unsafe { simd.run_dense_avx2(&rel, size, cap, dims) }
+                    } else {
+                        simd.run_dense(&rel, size, cap, dims)
+                    };
+                    #[cfg(not(target_arch = "x86_64"))]
+                    let simd_count = simd.run_dense(&rel, size, cap, dims);
+                    assert_eq!(count, simd_count, "{isa}");
                     assert_eq!((&simd.keys, simd.complete), (&dense.keys, dense.complete));
                     let bits = |v: &[[f64; 4]]| {
                         v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()
                     };
-                    assert_eq!(bits(&simd.sums), bits(&dense.sums));
+                    assert_eq!(bits(&simd.sums), bits(&dense.sums), "{isa}");
                 }
-                assert_eq!(
-                    count,
-                    hashed.run_avx2_or_portable(&rel, size, cap),
-                    "size {size}"
-                );
+                for &isa in &levels {
+                    assert_eq!(
+                        count,
+                        hashed.run_hashed(&rel, size, cap, isa),
+                        "{isa}: size {size}"
+                    );
+                }
                 assert_eq!(dense.complete, hashed.complete);
                 if dense.complete.is_some() {
                     let (ca, ka) = dense.centroids(&frame);
@@ -1174,28 +1214,35 @@ mod tests {
             v.extend(c.iter().flat_map(|p| p.iter().map(|x| x.to_bits())));
             v
         };
-        let mut dense_counts = 0;
-        for size in [0.011, 0.05, 0.2, 0.7, 5.0] {
-            for cap in [100, 1_000_000] {
-                let (mut a, mut b) = (VoxelPass::default(), VoxelPass::default());
-                let count = a.count(&rel, &extent, size, cap);
-                assert_eq!(
-                    count,
-                    b.run(&rel, &extent, size, cap),
-                    "size {size} cap {cap}"
-                );
-                dense_counts += usize::from(a.counted.is_some());
-                a.finish(&rel, &extent, size);
-                b.finish(&rel, &extent, size);
-                assert_eq!(a.complete, Some(size));
-                assert_eq!(bits(a.centroids(&frame)), bits(b.centroids(&frame)));
+        for isa in levels("count_then_finish_equals_a_full_pass") {
+            let mut dense_counts = 0;
+            for size in [0.011, 0.05, 0.2, 0.7, 5.0] {
+                for cap in [100, 1_000_000] {
+                    let (mut a, mut b) = (VoxelPass::default(), VoxelPass::default());
+                    let count = a.count(&rel, &extent, size, cap, isa);
+                    assert_eq!(
+                        count,
+                        b.run(&rel, &extent, size, cap, Isa::Portable),
+                        "{isa}: size {size} cap {cap}"
+                    );
+                    dense_counts += usize::from(a.counted.is_some());
+                    a.finish(&rel, &extent, size, isa);
+                    b.finish(&rel, &extent, size, Isa::Portable);
+                    assert_eq!(a.complete, Some(size));
+                    assert_eq!(
+                        bits(a.centroids(&frame)),
+                        bits(b.centroids(&frame)),
+                        "{isa}"
+                    );
+                }
+            }
+            // The count-only passes are the AVX2 kernel's; the portable level runs full passes.
+            if isa >= Isa::Avx2 {
+                assert!(dense_counts >= 6, "{isa}: {dense_counts} count-only passes");
+            } else {
+                assert_eq!(dense_counts, 0, "{isa}: count-only passes");
             }
         }
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            assert!(dense_counts >= 6, "{dense_counts} count-only passes");
-        }
-        let _ = dense_counts;
     }
 
     #[test]
@@ -1213,7 +1260,7 @@ mod tests {
             extent: [10.0, 10.0, 1.0],
         };
         let mut pass = VoxelPass::default();
-        let n = pass.run(&rel, &frame.extent, 0.3, rel.len());
+        let n = pass.run(&rel, &frame.extent, 0.3, rel.len(), ndt_cpu::isa());
         let (centroids, keys) = pass.centroids(&frame);
         let mut groups = std::collections::BTreeMap::<u64, (f64, f64, f64, f64)>::new();
         for i in 0..rel.len() {

@@ -14,6 +14,7 @@
 use std::mem::MaybeUninit;
 
 use nalgebra::Point3;
+use ndt_cpu::Isa;
 
 use crate::downsample::{Coords, GridFrame};
 
@@ -33,25 +34,25 @@ pub(crate) struct PointGrid {
     ids: Vec<u32>,
     /// Number of non-empty cells.
     pub occupied: usize,
-    /// Whether the CPU has AVX2 (the radius query then runs a 256-bit compilation of the same
-    /// arithmetic; results are bit-identical either way).
-    avx2: bool,
-    /// Whether the CPU also has AVX-512F and AVX-512VL (the radius query then uses the
-    /// compilation with 32 vector registers; same bits).
-    #[cfg_attr(not(all(target_arch = "x86_64", ndt_avx512)), allow(dead_code))]
-    avx512: bool,
+    /// The level of the kernels (cell ids, radius query) that this grid runs, at most what the
+    /// CPU runs (`ndt_cpu`): AVX2 runs a 256-bit compilation of the same arithmetic, AVX-512
+    /// the compilation with mask registers and 32 vector registers; the same bits at every
+    /// level.
+    isa: Isa,
 }
 
 /// Lanes of the masked sums. Fixed at four on every machine, so the summation order (lane `l`
 /// takes every fourth point of a slice, lanes reduced in a fixed order) and hence every result bit
-/// is the same with or without AVX2: one 256-bit register per accumulator with AVX2 (ten
-/// accumulators plus temporaries fit the sixteen ymm registers), two SSE2 registers otherwise.
+/// is the same with or without AVX2: one 256-bit register per accumulator with AVX2 (the nine
+/// moment accumulators plus temporaries fit the sixteen ymm registers; the count is an integer),
+/// two SSE2 registers otherwise.
 const LANES: usize = 4;
 
-/// Sums of one radius query: count, first and second moments of `d = p - q`, per lane.
+/// Sums of one radius query: count, and first and second moments of `d = p - q` per lane.
 #[derive(Default, Clone, Copy)]
 pub(crate) struct LaneSums {
-    n: [f64; LANES],
+    /// Points counted (an integer at every level: a sum of per-lane counts is the same number).
+    n: u64,
     s: [[f64; LANES]; 3],
     /// xx, xy, xz, yy, yz, zz.
     ss: [[f64; LANES]; 6],
@@ -62,7 +63,7 @@ impl LaneSums {
     pub(crate) fn reduce(&self) -> (u64, [f64; 3], [f64; 6]) {
         let r = |v: &[f64; LANES]| (v[0] + v[1]) + (v[2] + v[3]);
         (
-            r(&self.n) as u64,
+            self.n,
             [r(&self.s[0]), r(&self.s[1]), r(&self.s[2])],
             [
                 r(&self.ss[0]),
@@ -82,12 +83,12 @@ const LIST_CHUNKS: usize = 256;
 /// Chunk entries written unconditionally per row (rows of more chunks take a slower loop).
 const ROW_CHUNKS: usize = 16;
 
-/// The chunks of `LANES` points that one radius query scans: chunk `i` covers points
-/// `start[i]..min(start[i] + LANES, end[i])` (`end` is the end of its row's slice). Entries
+/// The chunks of `LANES` points that one radius query scans: chunk `i` covers the `live[i]`
+/// points (1 to `LANES`) from `start[i]` (a row's slice in full chunks, then its tail). Entries
 /// `0..len` are initialised.
 pub(crate) struct ChunkList {
     start: [MaybeUninit<u32>; LIST_CHUNKS + ROW_CHUNKS],
-    end: [MaybeUninit<u32>; LIST_CHUNKS + ROW_CHUNKS],
+    live: [MaybeUninit<u32>; LIST_CHUNKS + ROW_CHUNKS],
     len: usize,
 }
 
@@ -96,124 +97,47 @@ impl ChunkList {
     fn new() -> Self {
         Self {
             start: [const { MaybeUninit::uninit() }; LIST_CHUNKS + ROW_CHUNKS],
-            end: [const { MaybeUninit::uninit() }; LIST_CHUNKS + ROW_CHUNKS],
+            live: [const { MaybeUninit::uninit() }; LIST_CHUNKS + ROW_CHUNKS],
             len: 0,
         }
     }
 
-    /// `(start, end)` of chunk `i < len`.
+    /// `(start, live points)` of every chunk, in list order.
     #[inline(always)]
-    fn get(&self, i: usize) -> (usize, usize) {
-        assert!(i < self.len);
-        // SAFETY: entries `0..len` were written (`ball_chunks` writes every entry it counts).
-        unsafe {
-            (
-                self.start[i].assume_init() as usize,
-                self.end[i].assume_init() as usize,
-            )
-        }
+    fn chunks(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let len = self.len.min(self.start.len());
+        self.start[..len]
+            .iter()
+            .zip(&self.live[..len])
+            // SAFETY: entries `0..len` were written (`ball_chunks` writes every entry it counts).
+            .map(|(s, l)| unsafe { (s.assume_init() as usize, l.assume_init() as usize) })
     }
 }
 
-/// The body of the AVX2 radius query (see [`PointGrid::sum_within_avx2`]), expanded inside a
-/// function that enables AVX2.
+/// Lane masks of a chunk with `live` live points (1 to `LANES`), at index `live & 7`: lane `l`
+/// is all ones iff `l < live` (one load per chunk in the AVX2 query instead of a compare
+/// against a lane-index register; rows 5 to 7 are never used, the mask only spares a bound
+/// check).
 #[cfg(target_arch = "x86_64")]
-macro_rules! simd_query {
-    ($grid:ident, $q:ident, $radius:ident, $out:ident) => {{
-        use std::arch::x86_64::*;
-        let (this, q, radius, out): (&PointGrid, [f64; 3], f64, &mut LaneSums) =
-            ($grid, $q, $radius, $out);
-        let r2 = radius * radius;
-        let (xs, ys, zs) = (&this.rel.x, &this.rel.y, &this.rel.z);
-        assert!(ys.len() == xs.len() && zs.len() == xs.len());
-        let ld = |v: &[f64; LANES]| unsafe { _mm256_loadu_pd(v.as_ptr()) };
-        let mut n = ld(&out.n);
-        let mut s1 = [ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2])];
-        let mut s2 = [
-            ld(&out.ss[0]),
-            ld(&out.ss[1]),
-            ld(&out.ss[2]),
-            ld(&out.ss[3]),
-            ld(&out.ss[4]),
-            ld(&out.ss[5]),
-        ];
-        let (qx, qy, qz) = (
-            _mm256_set1_pd(q[0]),
-            _mm256_set1_pd(q[1]),
-            _mm256_set1_pd(q[2]),
-        );
-        let (rr, one) = (_mm256_set1_pd(r2), _mm256_set1_pd(1.0));
-        let lane_ids = _mm256_set_epi64x(3, 2, 1, 0);
-        let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
-        let mut step = |x: __m256d, y: __m256d, z: __m256d, keep: __m256d| {
-            let dx = _mm256_sub_pd(x, qx);
-            let dy = _mm256_sub_pd(y, qy);
-            let dz = _mm256_sub_pd(z, qz);
-            let d2 = _mm256_add_pd(
-                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
-                _mm256_mul_pd(dz, dz),
-            );
-            let m = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LE_OQ>(d2, rr), keep);
-            let (mx, my, mz) = (
-                _mm256_and_pd(m, dx),
-                _mm256_and_pd(m, dy),
-                _mm256_and_pd(m, dz),
-            );
-            n = _mm256_add_pd(n, _mm256_and_pd(m, one));
-            s1[0] = _mm256_add_pd(s1[0], mx);
-            s1[1] = _mm256_add_pd(s1[1], my);
-            s1[2] = _mm256_add_pd(s1[2], mz);
-            s2[0] = _mm256_add_pd(s2[0], _mm256_mul_pd(mx, dx));
-            s2[1] = _mm256_add_pd(s2[1], _mm256_mul_pd(mx, dy));
-            s2[2] = _mm256_add_pd(s2[2], _mm256_mul_pd(mx, dz));
-            s2[3] = _mm256_add_pd(s2[3], _mm256_mul_pd(my, dy));
-            s2[4] = _mm256_add_pd(s2[4], _mm256_mul_pd(my, dz));
-            s2[5] = _mm256_add_pd(s2[5], _mm256_mul_pd(mz, dz));
-        };
-        let n_points = xs.len();
-        // One step per listed chunk: lane `l` takes point `start + l` if `start + l < end` (the
-        // chunk's row end), so a row's chunks are exactly the full chunks and the masked tail of
-        // the per-row scan. One flat loop over all rows' chunks: no loop exit or tail branch per
-        // row.
-        let mut list = ChunkList::new();
-        if !this.ball_chunks(q, radius, &mut list) {
-            // A query of more chunks than a list holds: the portable scan (same bits).
-            this.rows(q, radius, |s, e| this.scan(s, e, q, r2, out));
-            return;
-        }
-        for i in 0..list.len {
-            let (s, e) = list.get(i);
-            let live = _mm256_cmpgt_epi64(_mm256_set1_epi64x((e - s) as i64), lane_ids);
-            // SAFETY: `s < e <= n_points` (`starts` is a prefix sum of the array lengths);
-            // full loads read `s + 3 < n_points`; near the end of the arrays the masked load
-            // touches only live lanes, i.e. indices `< e`.
-            let (x, y, z) = unsafe {
-                if s + LANES <= n_points {
-                    (
-                        _mm256_loadu_pd(px.add(s)),
-                        _mm256_loadu_pd(py.add(s)),
-                        _mm256_loadu_pd(pz.add(s)),
-                    )
-                } else {
-                    (
-                        _mm256_maskload_pd(px.add(s), live),
-                        _mm256_maskload_pd(py.add(s), live),
-                        _mm256_maskload_pd(pz.add(s), live),
-                    )
-                }
-            };
-            step(x, y, z, _mm256_castsi256_pd(live));
-        }
-        let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
-        st(&mut out.n, n);
-        for (v, r) in out.s.iter_mut().zip(s1) {
-            st(v, r);
-        }
-        for (v, r) in out.ss.iter_mut().zip(s2) {
-            st(v, r);
-        }
-    }};
-}
+static LIVE_LANES: [[i64; LANES]; 8] = [
+    [0, 0, 0, 0],
+    [-1, 0, 0, 0],
+    [-1, -1, 0, 0],
+    [-1, -1, -1, 0],
+    [-1, -1, -1, -1],
+    [0; LANES],
+    [0; LANES],
+    [0; LANES],
+];
+
+/// Slots past the end of each coordinate array of a [`PointGrid`] that are allocated and
+/// initialised (to 0), so that the SIMD queries load whole chunks of `LANES` points from any
+/// start inside the array; the lanes past a chunk's live points are masked out.
+const PAD: usize = LANES;
+
+/// Set bits of a `LANES`-bit lane mask (the SIMD queries count hits in a general register).
+#[cfg(target_arch = "x86_64")]
+static POPCOUNT: [u8; 1 << LANES] = [0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4];
 
 impl PointGrid {
     /// An empty grid whose buffers [`Self::rebuild`] fills (and reuses on later calls).
@@ -226,22 +150,34 @@ impl PointGrid {
             rel: Coords::default(),
             ids: Vec::new(),
             occupied: 0,
-            avx2: has_avx2(),
-            avx512: has_avx512(),
+            isa: Isa::Portable,
         }
     }
 
     /// Buckets `points` (made relative to `frame.min`) in cells of edge `cell`; `None` if the
     /// dense index would be too large or the cloud has `u32::MAX` points or more.
     #[cfg(test)]
-    pub(crate) fn build(points: &[Point3<f64>], frame: &GridFrame, cell: f64) -> Option<Self> {
+    pub(crate) fn build(
+        points: &[Point3<f64>],
+        frame: &GridFrame,
+        cell: f64,
+        isa: Isa,
+    ) -> Option<Self> {
         let mut grid = Self::empty();
-        grid.rebuild(points, frame, cell).then_some(grid)
+        grid.rebuild(points, frame, cell, isa).then_some(grid)
     }
 
     /// Buckets `points` into this grid's buffers (no allocation once they are large enough);
-    /// `false` (and the grid unusable) if the dense index would be too large.
-    pub(crate) fn rebuild(&mut self, points: &[Point3<f64>], frame: &GridFrame, cell: f64) -> bool {
+    /// `false` (and the grid unusable) if the dense index would be too large. The grid runs
+    /// the kernels of level `isa`, capped at what the CPU runs.
+    pub(crate) fn rebuild(
+        &mut self,
+        points: &[Point3<f64>],
+        frame: &GridFrame,
+        cell: f64,
+        isa: Isa,
+    ) -> bool {
+        self.isa = isa.min(ndt_cpu::detected());
         let inv = 1.0 / cell;
         let mut dims = [0usize; 3];
         for (dim, extent) in dims.iter_mut().zip(frame.extent) {
@@ -264,8 +200,8 @@ impl PointGrid {
         let m = frame.min;
         self.ids.clear();
         #[cfg(target_arch = "x86_64")]
-        if self.avx2 && n_cells < i32::MAX as usize {
-            // SAFETY: `avx2` is only set when the running CPU reports AVX2.
+        if self.isa >= Isa::Avx2 && n_cells < i32::MAX as usize {
+            // SAFETY: `isa` is capped at the CPU's level, and level AVX2 means AVX2.
             unsafe { cell_ids_avx2(points, &m, inv, dims, &mut self.ids) };
         }
         let index = |v: f64, a: usize| floor_index(v * inv).min(dims[a] - 1);
@@ -295,7 +231,7 @@ impl PointGrid {
         let rel = &mut self.rel;
         for v in [&mut rel.x, &mut rel.y, &mut rel.z] {
             v.clear();
-            v.reserve(n);
+            v.reserve(n + PAD);
         }
         // The scatter writes straight into the spare capacity (no zeroing first).
         let (xs, ys, zs) = (
@@ -318,6 +254,12 @@ impl PointGrid {
             rel.x.set_len(n);
             rel.y.set_len(n);
             rel.z.set_len(n);
+        }
+        // The padding the SIMD queries may load past the last point (never counted).
+        for v in [&mut rel.x, &mut rel.y, &mut rel.z] {
+            for slot in &mut v.spare_capacity_mut()[..PAD] {
+                slot.write(0.0);
+            }
         }
         starts.truncate(n_cells + 1);
         self.cell = cell;
@@ -364,18 +306,28 @@ impl PointGrid {
     /// to the frame minimum like the points.
     #[inline]
     pub(crate) fn sum_within(&self, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
+        self.sum_within_at(self.isa, q, radius, sums);
+    }
+
+    /// [`Self::sum_within`] with the kernel of level `isa` (at most the grid's level, which is
+    /// at most the CPU's; the tests compare every level).
+    #[inline(always)]
+    fn sum_within_at(&self, isa: Isa, q: [f64; 3], radius: f64, sums: &mut LaneSums) {
+        let isa = isa.min(self.isa);
         #[cfg(all(target_arch = "x86_64", ndt_avx512))]
-        if self.avx512 {
-            // SAFETY: `avx512` is only set when the running CPU reports AVX2, AVX-512F and VL.
+        if isa >= Isa::Avx512 {
+            // SAFETY: `isa` is capped at the CPU's level; level AVX-512 means AVX2, AVX-512F
+            // and AVX-512VL.
             unsafe { self.sum_within_avx512(q, radius, sums) };
             return;
         }
         #[cfg(target_arch = "x86_64")]
-        if self.avx2 {
-            // SAFETY: `avx2` is only set when the running CPU reports AVX2.
+        if isa >= Isa::Avx2 {
+            // SAFETY: `isa` is capped at the CPU's level; level AVX2 means AVX2.
             unsafe { self.sum_within_avx2(q, radius, sums) };
             return;
         }
+        let _ = isa;
         let r2 = radius * radius;
         self.rows(q, radius, |s, e| self.scan(s, e, q, r2, sums));
     }
@@ -458,9 +410,9 @@ impl PointGrid {
 
     /// The chunks of the row slices of [`Self::rows`], in the same order and split the same way
     /// (full chunks from the slice start, then the tail), into `list`; `false` if they do not
-    /// fit in it. Rows are not tested for emptiness after the two-load check: a missed row lists
-    /// no chunk, and a row's entries are written `ROW_CHUNKS` at a time without a loop of
-    /// data-dependent length.
+    /// fit in it. Rows outside the ball or empty (two loads) are skipped; after that a row whose
+    /// chord misses the grid is not branched on: it lists no chunk, and a row's entries are
+    /// written `ROW_CHUNKS` at a time without a loop of data-dependent length.
     #[inline(always)]
     fn ball_chunks(&self, q: [f64; 3], radius: f64, list: &mut ChunkList) -> bool {
         list.len = 0;
@@ -483,6 +435,8 @@ impl PointGrid {
             (lo - q[a]).max(q[a] - hi).max(0.0)
         };
         let (nx, ny) = (self.dims[0], self.dims[1]);
+        // `dims < 1e12` (`rebuild`), so `nx - 1` and `nx` are exact in f64.
+        let (top_x, nx_f) = ((nx - 1) as f64, nx as f64);
         let starts = &self.starts[..];
         let mut gy2 = [0.0f64; 8];
         let short = y1 - y0 < gy2.len();
@@ -501,10 +455,8 @@ impl PointGrid {
             let plane = ny * iz;
             for iy in y0..=y1 {
                 let base = nx * (iy + plane);
-                // An empty row (most of them in 3-D) costs two loads.
-                if starts[base] == starts[base + nx] {
-                    continue;
-                }
+                // The row's cell starts and its end (`base + nx <= cells` as `iy < ny`, `iz < nz`).
+                let row = &starts[base..=base + nx];
                 let g2 = if short {
                     gy2[iy - y0]
                 } else {
@@ -512,37 +464,43 @@ impl PointGrid {
                     gy * gy
                 };
                 let rem = rz - g2;
-                let h = rem.max(0.0).sqrt();
+                // A row outside the ball (the corners of the block) or empty (most of them in
+                // 3-D) lists no chunk: skipped before its slice is computed.
+                if rem < 0.0 || row[0] == row[nx] {
+                    continue;
+                }
+                // `rem >= 0` here (`-0` gives `h = -0`, the same bounds as `+0`).
+                let h = rem.sqrt();
                 let lo = (q[0] - h) * self.inv;
                 let hi = (q[0] + h) * self.inv;
                 // The rows that `rows` skips give an empty slice.
-                let hit = rem >= 0.0 && !(hi < 0.0 || lo >= nx as f64);
-                let (x0, x1) = (floor_index(lo).min(nx - 1), floor_index(hi).min(nx - 1));
-                let s = starts[base + x0] as usize;
-                let e = if hit {
-                    starts[base + x1 + 1] as usize
-                } else {
-                    s
-                };
+                let hit = !(hi < 0.0 || lo >= nx_f);
+                let (x0, x1) = (clamped_index(lo, top_x), clamped_index(hi, top_x));
+                let s = row[x0] as usize;
+                let e = if hit { row[x1 + 1] as usize } else { s };
                 let n_chunks = (e - s).div_ceil(LANES);
                 let at = list.len;
                 if at + n_chunks.max(ROW_CHUNKS) > LIST_CHUNKS + ROW_CHUNKS {
                     return false;
                 }
+                // Chunk `j` of the row starts at `s + LANES j` and holds `min(e - that, LANES)`
+                // points (`>= 1` for `j < n_chunks`).
+                let len = (e - s) as u32;
                 if n_chunks <= ROW_CHUNKS {
-                    let (st, en) = (
+                    let (st, lv) = (
                         &mut list.start[at..at + ROW_CHUNKS],
-                        &mut list.end[at..at + ROW_CHUNKS],
+                        &mut list.live[at..at + ROW_CHUNKS],
                     );
-                    for (j, (a, b)) in st.iter_mut().zip(en.iter_mut()).enumerate() {
+                    for (j, (a, b)) in st.iter_mut().zip(lv.iter_mut()).enumerate() {
                         // Entries past `n_chunks` are overwritten or never read.
-                        a.write((s as u32).wrapping_add((LANES * j) as u32));
-                        b.write(e as u32);
+                        let off = (LANES * j) as u32;
+                        a.write((s as u32).wrapping_add(off));
+                        b.write(len.saturating_sub(off).min(LANES as u32));
                     }
                 } else {
                     for (j, c) in (s..e).step_by(LANES).enumerate() {
                         list.start[at + j].write(c as u32);
-                        list.end[at + j].write(e as u32);
+                        list.live[at + j].write((e - c).min(LANES) as u32);
                     }
                 }
                 list.len = at + n_chunks;
@@ -566,7 +524,7 @@ impl PointGrid {
                 0.0
             };
             let (mx, my, mz) = (m * dx, m * dy, m * dz);
-            acc.n[l] += m;
+            acc.n += m as u64;
             acc.s[0][l] += mx;
             acc.s[1][l] += my;
             acc.s[2][l] += mz;
@@ -595,13 +553,95 @@ impl PointGrid {
     /// code multiplies by `0.0` and may give `-0`; the accumulators start at `+0`, and an IEEE sum
     /// is `-0` only if both terms are, so adding either zero leaves them unchanged. The tail of a
     /// row, fewer than `LANES` points, is one masked step: lane `l` takes tail point `l`, as in
-    /// the portable code.) The accumulators live in registers for the whole query.
+    /// the portable code.)
     ///
     /// The rows' chunks are listed first ([`Self::ball_chunks`]) and scanned in one flat loop.
+    /// Blocked for the sixteen ymm registers: the nine moment accumulators, `d` and the mask stay
+    /// in registers (the query point and radius are memory operands), so no accumulator is
+    /// spilled to the stack (a spilled one turns every step into a store-to-load round trip).
+    /// For that the count is kept in a general register (a popcount of the mask, exact) and the
+    /// live-lane mask of a chunk is one table load; the squares of the distance test are not
+    /// kept for the moments (recomputing them is cheaper than the registers they would hold).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn sum_within_avx2(&self, q: [f64; 3], radius: f64, out: &mut LaneSums) {
-        simd_query!(self, q, radius, out)
+        use std::arch::x86_64::*;
+        let r2 = radius * radius;
+        let mut list = ChunkList::new();
+        if !self.ball_chunks(q, radius, &mut list) {
+            // A query of more chunks than a list holds: the portable scan (same bits).
+            self.rows(q, radius, |s, e| self.scan(s, e, q, r2, out));
+            return;
+        }
+        let (xs, ys, zs) = (&self.rel.x, &self.rel.y, &self.rel.z);
+        let n_points = xs.len();
+        assert!(ys.len() == n_points && zs.len() == n_points);
+        let ld = |v: &[f64; LANES]| unsafe { _mm256_loadu_pd(v.as_ptr()) };
+        let mut count = out.n;
+        let mut s1 = [ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2])];
+        let mut s2 = [
+            ld(&out.ss[0]),
+            ld(&out.ss[1]),
+            ld(&out.ss[2]),
+            ld(&out.ss[3]),
+            ld(&out.ss[4]),
+            ld(&out.ss[5]),
+        ];
+        let (qx, qy, qz) = (
+            _mm256_set1_pd(q[0]),
+            _mm256_set1_pd(q[1]),
+            _mm256_set1_pd(q[2]),
+        );
+        let rr = _mm256_set1_pd(r2);
+        let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
+        for (s, live) in list.chunks() {
+            // SAFETY: the table row holds `LANES` i64.
+            let live = unsafe { _mm256_loadu_si256(LIVE_LANES[live & 7].as_ptr().cast()) };
+            assert!(s < n_points);
+            // SAFETY: `s < n_points` and each array has `PAD >= LANES - 1` initialised slots
+            // past its end (`rebuild`), so `s..s + LANES` is allocated and initialised.
+            let (x, y, z) = unsafe {
+                (
+                    _mm256_loadu_pd(px.add(s)),
+                    _mm256_loadu_pd(py.add(s)),
+                    _mm256_loadu_pd(pz.add(s)),
+                )
+            };
+            let dx = _mm256_sub_pd(x, qx);
+            let dy = _mm256_sub_pd(y, qy);
+            let dz = _mm256_sub_pd(z, qz);
+            let d2 = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let m = _mm256_and_pd(
+                _mm256_cmp_pd::<_CMP_LE_OQ>(d2, rr),
+                _mm256_castsi256_pd(live),
+            );
+            count += u64::from(POPCOUNT[_mm256_movemask_pd(m) as usize & ((1 << LANES) - 1)]);
+            let (mx, my, mz) = (
+                _mm256_and_pd(m, dx),
+                _mm256_and_pd(m, dy),
+                _mm256_and_pd(m, dz),
+            );
+            s1[0] = _mm256_add_pd(s1[0], mx);
+            s1[1] = _mm256_add_pd(s1[1], my);
+            s1[2] = _mm256_add_pd(s1[2], mz);
+            s2[0] = _mm256_add_pd(s2[0], _mm256_mul_pd(mx, dx));
+            s2[1] = _mm256_add_pd(s2[1], _mm256_mul_pd(mx, dy));
+            s2[2] = _mm256_add_pd(s2[2], _mm256_mul_pd(mx, dz));
+            s2[3] = _mm256_add_pd(s2[3], _mm256_mul_pd(my, dy));
+            s2[4] = _mm256_add_pd(s2[4], _mm256_mul_pd(my, dz));
+            s2[5] = _mm256_add_pd(s2[5], _mm256_mul_pd(mz, dz));
+        }
+        let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
+        out.n = count;
+        for (v, r) in out.s.iter_mut().zip(s1) {
+            st(v, r);
+        }
+        for (v, r) in out.ss.iter_mut().zip(s2) {
+            st(v, r);
+        }
     }
 
     /// [`Self::sum_within_avx2`] with AVX-512VL: the mask of each step is a mask register and
@@ -621,7 +661,7 @@ impl PointGrid {
         let n_points = xs.len();
         assert!(ys.len() == n_points && zs.len() == n_points);
         let ld = |v: &[f64; LANES]| unsafe { _mm256_loadu_pd(v.as_ptr()) };
-        let mut n = ld(&out.n);
+        let mut count = out.n;
         let mut s1 = [ld(&out.s[0]), ld(&out.s[1]), ld(&out.s[2])];
         let mut s2 = [
             ld(&out.ss[0]),
@@ -636,8 +676,7 @@ impl PointGrid {
             _mm256_set1_pd(q[1]),
             _mm256_set1_pd(q[2]),
         );
-        let (rr, one) = (_mm256_set1_pd(r2), _mm256_set1_pd(1.0));
-        let lane_ids = _mm256_set_epi64x(3, 2, 1, 0);
+        let rr = _mm256_set1_pd(r2);
         let (px, py, pz) = (xs.as_ptr(), ys.as_ptr(), zs.as_ptr());
         let mut list = ChunkList::new();
         if !self.ball_chunks(q, radius, &mut list) {
@@ -645,11 +684,12 @@ impl PointGrid {
             self.rows(q, radius, |s, e| self.scan(s, e, q, r2, out));
             return;
         }
-        for i in 0..list.len {
-            let (s, e) = list.get(i);
-            let live = _mm256_cmpgt_epi64_mask(_mm256_set1_epi64x((e - s) as i64), lane_ids);
-            // SAFETY: as in `simd_query!`: `s < e <= n_points`; the masked loads touch only
-            // live lanes.
+        for (s, live) in list.chunks() {
+            // Lanes `0..live` (1 to `LANES` live points).
+            let live: __mmask8 = (1u8 << (live & 7)).wrapping_sub(1);
+            assert!(s < n_points);
+            // SAFETY: `s < n_points`; full loads stay inside the arrays' padding (`PAD`), the
+            // masked loads touch only live lanes, i.e. points of the row's slice.
             let (x, y, z) = unsafe {
                 if s + LANES <= n_points {
                     (
@@ -673,7 +713,7 @@ impl PointGrid {
                 _mm256_mul_pd(dz, dz),
             );
             let k = _mm256_mask_cmp_pd_mask::<_CMP_LE_OQ>(live, d2, rr);
-            n = _mm256_mask_add_pd(n, k, n, one);
+            count += u64::from(POPCOUNT[usize::from(k) & ((1 << LANES) - 1)]);
             s1[0] = _mm256_mask_add_pd(s1[0], k, s1[0], dx);
             s1[1] = _mm256_mask_add_pd(s1[1], k, s1[1], dy);
             s1[2] = _mm256_mask_add_pd(s1[2], k, s1[2], dz);
@@ -685,7 +725,7 @@ impl PointGrid {
             s2[5] = _mm256_mask_add_pd(s2[5], k, s2[5], _mm256_mul_pd(dz, dz));
         }
         let st = |v: &mut [f64; LANES], r: __m256d| unsafe { _mm256_storeu_pd(v.as_mut_ptr(), r) };
-        st(&mut out.n, n);
+        out.n = count;
         for (v, r) in out.s.iter_mut().zip(s1) {
             st(v, r);
         }
@@ -698,7 +738,9 @@ impl PointGrid {
 /// The cell ids of the points in whole groups of four (the caller does the rest), appended to
 /// `ids`: the scalar arithmetic of [`PointGrid::rebuild`] four lanes at a time (same subtraction
 /// and product; truncating `min(v, dims - 1)` then `max(0)` equals `floor_index(v).min(dims - 1)`
-/// for every finite `v`; the linear id fits `i32` because the cell count does).
+/// for every finite `v`; the linear id fits `i32` because the cell count does). The coordinates
+/// of four points come from three loads and a 3 x 4 transpose in registers (permutes, a blend
+/// and two shuffles), not from gathers, which are slow on AMD cores.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn cell_ids_avx2(
@@ -714,25 +756,37 @@ unsafe fn cell_ids_avx2(
     let base: *const f64 = points.as_ptr().cast();
     // Point3<f64> is three contiguous f64 (nalgebra's repr(C) storage).
     const _: () = assert!(std::mem::size_of::<Point3<f64>>() == 24);
-    let lanes = _mm256_set_epi64x(9, 6, 3, 0);
     let vinv = _mm256_set1_pd(inv);
     let zero = _mm_setzero_si128();
     let (nx, ny) = (
         _mm_set1_epi32(dims[0] as i32),
         _mm_set1_epi32(dims[1] as i32),
     );
-    let axis = |p: *const f64, a: usize| {
-        // SAFETY: the caller passes a chunk start with four whole points behind it.
-        let v = unsafe { _mm256_i64gather_pd::<8>(p.add(a), lanes) };
+    let axis = |v: __m256d, a: usize| {
         let v = _mm256_sub_pd(v, _mm256_set1_pd(min[a]));
         let t = _mm256_min_pd(_mm256_mul_pd(v, vinv), _mm256_set1_pd((dims[a] - 1) as f64));
         _mm_max_epi32(_mm256_cvttpd_epi32(t), zero)
     };
     let mut out = [0u32; 4];
     for c in 0..chunks {
-        // SAFETY: chunk `c` covers points `4c..4c + 4`, all inside the slice.
-        let p = unsafe { base.add(12 * c) };
-        let (ix, iy, iz) = (axis(p, 0), axis(p, 1), axis(p, 2));
+        // SAFETY: chunk `c` covers points `4c..4c + 4` (12 f64), all inside the slice.
+        let (a, b, d) = unsafe {
+            let p = base.add(12 * c);
+            (
+                _mm256_loadu_pd(p),        // x0 y0 | z0 x1
+                _mm256_loadu_pd(p.add(4)), // y1 z1 | x2 y2
+                _mm256_loadu_pd(p.add(8)), // z2 x3 | y3 z3
+            )
+        };
+        let p = _mm256_permute2f128_pd::<0x21>(a, b); // z0 x1 | y1 z1
+        let q = _mm256_permute2f128_pd::<0x21>(b, d); // x2 y2 | z2 x3
+        let l = _mm256_permute2f128_pd::<0x20>(a, q); // x0 y0 | x2 y2
+        let m = _mm256_permute2f128_pd::<0x20>(p, d); // z0 x1 | z2 x3
+        let n = _mm256_permute2f128_pd::<0x31>(p, d); // y1 z1 | y3 z3
+        let x = _mm256_blend_pd::<0b1010>(l, m); // x0 x1 | x2 x3
+        let y = _mm256_shuffle_pd::<0b0101>(l, n); // y0 y1 | y2 y3
+        let z = _mm256_shuffle_pd::<0b1010>(m, n); // z0 z1 | z2 z3
+        let (ix, iy, iz) = (axis(x, 0), axis(y, 1), axis(z, 2));
         let id = _mm_add_epi32(
             ix,
             _mm_mullo_epi32(nx, _mm_add_epi32(iy, _mm_mullo_epi32(ny, iz))),
@@ -743,39 +797,23 @@ unsafe fn cell_ids_avx2(
     }
 }
 
+/// `floor_index(v).min(top)` for every `v` (negatives and NaN to 0), given `top_f = top as f64`
+/// exactly: `v` is clamped to `[0, top]` first (plain compares, which send NaN to 0), so the
+/// conversion needs none of the saturating cast's range and NaN checks.
+#[inline(always)]
+fn clamped_index(v: f64, top_f: f64) -> usize {
+    let t = if v > 0.0 { v } else { 0.0 };
+    let t = if t < top_f { t } else { top_f };
+    // SAFETY: `0 <= t <= top_f < 2^63` and finite, so the truncation fits an i64.
+    unsafe { t.to_int_unchecked::<i64>() as usize }
+}
+
 /// `v as usize` (truncation, negatives and NaN to 0) by way of one signed conversion
 /// instruction: x86-64 has no f64 -> u64 conversion before AVX-512, so `as usize` is a branchy
 /// sequence. Equal to `v as usize` wherever the result is later clamped below `2^63`.
 #[inline(always)]
 fn floor_index(v: f64) -> usize {
     (v as i64).max(0) as usize
-}
-
-/// Whether the running CPU has AVX2, AVX-512F and AVX-512VL and this build has the AVX-512VL
-/// compilation of the query (always false off x86-64).
-fn has_avx512() -> bool {
-    #[cfg(all(target_arch = "x86_64", ndt_avx512))]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-    }
-    #[cfg(not(all(target_arch = "x86_64", ndt_avx512)))]
-    {
-        false
-    }
-}
-
-/// Whether the running CPU has AVX2 (always false off x86-64).
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
 }
 
 #[cfg(test)]
@@ -815,12 +853,27 @@ mod tests {
         v
     }
 
+    /// Every level this CPU runs (a cross-level test compares them all), printed per test.
+    fn levels(test: &str) -> Vec<Isa> {
+        let levels = ndt_cpu::runnable();
+        let names: Vec<&str> = levels.iter().map(|i| i.name()).collect();
+        eprintln!("{test}: levels {names:?} ({})", ndt_cpu::describe());
+        levels
+    }
+
     #[test]
-    fn avx2_cell_ids_equal_scalar_ids() {
+    fn cell_ids_are_the_scalar_ids_at_every_level() {
         let mut points = cloud(10_003);
         points.push(Point3::new(-0.3, 9.0, 7.0)); // beyond the frame: clamped like the scalar
         let frame = GridFrame::of(&points[..10_003]);
-        let grid = PointGrid::build(&points, &frame, 0.4).expect("small grid");
+        for isa in levels("cell_ids_are_the_scalar_ids_at_every_level") {
+            let grid = PointGrid::build(&points, &frame, 0.4, isa).expect("small grid");
+            assert_eq!(grid.isa, isa);
+            check_ids(&grid, &points, &frame);
+        }
+    }
+
+    fn check_ids(grid: &PointGrid, points: &[Point3<f64>], frame: &GridFrame) {
         let m = frame.min;
         let index = |v: f64, a: usize| floor_index(v * grid.inv).min(grid.dims[a] - 1);
         let scalar: Vec<u32> = points
@@ -834,8 +887,9 @@ mod tests {
         assert_eq!(grid.ids, scalar);
     }
 
-    /// Portable, dispatched and AVX2 sums of one query, checked equal bit for bit; the count.
-    fn check_query(grid: &PointGrid, q: [f64; 3], radius: f64) -> u64 {
+    /// The portable scan's sums of one query, checked equal bit for bit to the dispatched query
+    /// and to the query of every level in `levels`; the count.
+    fn check_query(grid: &PointGrid, levels: &[Isa], q: [f64; 3], radius: f64) -> u64 {
         let mut portable = LaneSums::default();
         grid.rows(q, radius, |s, e| {
             grid.scan(s, e, q, radius * radius, &mut portable)
@@ -843,14 +897,47 @@ mod tests {
         let mut dispatched = LaneSums::default();
         grid.sum_within(q, radius, &mut dispatched);
         assert_eq!(bits(&portable), bits(&dispatched), "query {q:?}");
-        #[cfg(target_arch = "x86_64")]
-        if grid.avx2 {
-            let mut avx2 = LaneSums::default();
-            // SAFETY: `avx2` is only set when the running CPU reports AVX2.
-            unsafe { grid.sum_within_avx2(q, radius, &mut avx2) };
-            assert_eq!(bits(&portable), bits(&avx2), "query {q:?}");
+        for &isa in levels {
+            let mut at = LaneSums::default();
+            grid.sum_within_at(isa, q, radius, &mut at);
+            assert_eq!(bits(&portable), bits(&at), "{isa}: query {q:?}");
         }
         portable.reduce().0
+    }
+
+    #[test]
+    fn clamped_index_is_the_saturating_index() {
+        let specials = [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            -0.0,
+            0.0,
+            -0.5,
+            0.5,
+            1e300,
+            -1e300,
+            9.3e18,
+        ];
+        for top in [0usize, 1, 7, 49, 1 << 40] {
+            let values = specials
+                .iter()
+                .copied()
+                .chain((0..200).map(|i| i as f64 * 0.37 - 3.0))
+                .chain([
+                    top as f64 - 1e-9,
+                    top as f64,
+                    top as f64 + 0.5,
+                    top as f64 + 1.0,
+                ]);
+            for v in values {
+                assert_eq!(
+                    clamped_index(v, top as f64),
+                    floor_index(v).min(top),
+                    "v {v} top {top}"
+                );
+            }
+        }
     }
 
     #[test]
@@ -878,7 +965,8 @@ mod tests {
             )
         }));
         let frame = GridFrame::of(&points);
-        let grid = PointGrid::build(&points, &frame, 0.4).expect("small grid");
+        let levels = levels("crowded_rows_and_long_chunk_lists_give_the_same_bits");
+        let grid = PointGrid::build(&points, &frame, 0.4, ndt_cpu::detected()).expect("small grid");
         let mut total = 0;
         for i in 0..60 {
             let q = if i % 3 == 0 {
@@ -894,7 +982,7 @@ mod tests {
                     rng.random_range(0.5..3.5),
                 ]
             };
-            let n = check_query(&grid, q, 0.8);
+            let n = check_query(&grid, &levels, q, 0.8);
             let brute = grid
                 .rel
                 .x
@@ -912,7 +1000,7 @@ mod tests {
         // The last point of the arrays (the end of the sorted order) and queries reaching it.
         for r in [0.01, 0.3, 0.8, 2.0] {
             let last = grid.rel.get(grid.rel.len() - 1);
-            assert!(check_query(&grid, last, r) >= 1);
+            assert!(check_query(&grid, &levels, last, r) >= 1);
         }
         assert!(
             total > 50_000,
@@ -921,10 +1009,11 @@ mod tests {
     }
 
     #[test]
-    fn avx2_and_portable_queries_agree_bit_for_bit() {
+    fn queries_agree_bit_for_bit_at_every_level() {
         let points = cloud(20_000);
         let frame = GridFrame::of(&points);
-        let grid = PointGrid::build(&points, &frame, 0.4).expect("small grid");
+        let levels = levels("queries_agree_bit_for_bit_at_every_level");
+        let grid = PointGrid::build(&points, &frame, 0.4, ndt_cpu::detected()).expect("small grid");
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let mut hits = 0;
         for _ in 0..300 {
@@ -933,19 +1022,8 @@ mod tests {
                 rng.random_range(-0.5..8.5),
                 rng.random_range(-0.5..6.5),
             ];
-            let mut portable = LaneSums::default();
-            grid.rows(q, 0.8, |s, e| grid.scan(s, e, q, 0.8 * 0.8, &mut portable));
-            let mut dispatched = LaneSums::default();
-            grid.sum_within(q, 0.8, &mut dispatched);
-            assert_eq!(bits(&portable), bits(&dispatched), "query {q:?}");
-            #[cfg(target_arch = "x86_64")]
-            if grid.avx2 {
-                let mut avx2 = LaneSums::default();
-                // SAFETY: `avx2` is only set when the running CPU reports AVX2.
-                unsafe { grid.sum_within_avx2(q, 0.8, &mut avx2) };
-                assert_eq!(bits(&portable), bits(&avx2), "query {q:?}");
-            }
-            // And both equal the brute-force count (also near the far faces of the box, where a
+            let count = check_query(&grid, &levels, q, 0.8);
+            // And all equal the brute-force count (also near the far faces of the box, where a
             // chord starting inside the last cell must still be scanned).
             let n = grid
                 .rel
@@ -958,7 +1036,7 @@ mod tests {
                     d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= 0.64
                 })
                 .count();
-            assert_eq!(portable.reduce().0, n as u64);
+            assert_eq!(count, n as u64);
             hits += n;
         }
         assert!(hits > 10_000, "{hits} hits: queries must mostly hit points");

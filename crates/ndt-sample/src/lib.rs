@@ -11,6 +11,10 @@
 //! keeps the scratch buffers of one run for the next (as [`sample_cells`] does per thread), so a
 //! stream of submaps allocates little.
 //!
+//! The SIMD kernels (AVX2, AVX-512VL) run at the level `ndt_cpu::isa()` gives: the CPU's,
+//! lowered by `NDT_ISA=avx2|portable`; [`Sampler::with_isa`] picks a level for one sampler.
+//! Every level gives the same cells, bit for bit.
+//!
 //! ```
 //! use ndt_core::Cloud;
 //! use ndt_sample::{SamplerConfig, sample_cells};
@@ -37,4 +41,6 @@ mod sampler;
 
 pub use config::{RadiusSearch, SamplerConfig};
 pub use error::SampleError;
+/// The SIMD level type of [`Sampler::with_isa`] (re-exported from `ndt-cpu`).
+pub use ndt_cpu::Isa;
 pub use sampler::{Sampled, Sampler, StageTimes, sample_cells, sample_cells_timed, sample_many};

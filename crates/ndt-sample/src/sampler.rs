@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Point3;
 use ndt_core::{Cloud, GaussianCell, NdtCell};
+use ndt_cpu::Isa;
 use rayon::prelude::*;
 
 use crate::downsample::{Coords, GridFrame, VoxelPass, downsample};
@@ -40,6 +41,9 @@ pub struct Sampled {
 /// Deterministic: the same cloud and config give the same cells, bit for bit, on any number of
 /// threads (rayon only parallelises independent per-seed work, collected in seed order).
 ///
+/// Runs the SIMD kernels of [`ndt_cpu::isa`] (the CPU's level, lowered by `NDT_ISA`); every
+/// level gives the same cells, bit for bit.
+///
 /// Reuses the calling thread's scratch buffers between calls (like a [`Sampler`] per thread;
 /// clouds above `KEEP_SCRATCH_POINTS` = 2^18 points do not keep theirs), so a stream of submaps
 /// allocates little after the first.
@@ -61,21 +65,35 @@ thread_local! {
 pub struct Sampler {
     config: SamplerConfig,
     scratch: Scratch,
+    isa: Isa,
 }
 
 impl Sampler {
-    /// A sampler with `config` (checked).
+    /// A sampler with `config` (checked), running the kernels of [`ndt_cpu::isa`].
     pub fn new(config: SamplerConfig) -> Result<Self, SampleError> {
+        Self::with_isa(config, ndt_cpu::isa())
+    }
+
+    /// A sampler that runs the SIMD kernels of level `isa`, capped at what this CPU runs
+    /// ([`ndt_cpu::detected`]), whatever `NDT_ISA` says: for benchmarks and tests that compare
+    /// the levels in one process. Every level gives the same cells, bit for bit.
+    pub fn with_isa(config: SamplerConfig, isa: Isa) -> Result<Self, SampleError> {
         config.validate()?;
         Ok(Self {
             config,
             scratch: Scratch::default(),
+            isa: isa.min(ndt_cpu::detected()),
         })
     }
 
     /// The configuration.
     pub fn config(&self) -> &SamplerConfig {
         &self.config
+    }
+
+    /// The level of the SIMD kernels this sampler runs.
+    pub fn isa(&self) -> Isa {
+        self.isa
     }
 
     /// [`sample_cells`] with this sampler's buffers.
@@ -85,7 +103,7 @@ impl Sampler {
 
     /// [`sample_cells_timed`] with this sampler's buffers.
     pub fn sample_timed(&mut self, cloud: &Cloud) -> Result<(Sampled, StageTimes), SampleError> {
-        run(cloud, &self.config, &mut self.scratch)
+        run(cloud, &self.config, &mut self.scratch, self.isa)
     }
 }
 
@@ -133,22 +151,24 @@ pub fn sample_cells_timed(
 ) -> Result<(Sampled, StageTimes), SampleError> {
     SCRATCH.with(|cached| match cached.try_borrow_mut() {
         Ok(mut scratch) => {
-            let out = run(cloud, config, &mut scratch);
+            let out = run(cloud, config, &mut scratch, ndt_cpu::isa());
             if cloud.len() > KEEP_SCRATCH_POINTS {
                 *scratch = Scratch::default();
             }
             out
         }
         // Re-entered on this thread (rayon ran another cloud while this one waited): own buffers.
-        Err(_) => run(cloud, config, &mut Scratch::default()),
+        Err(_) => run(cloud, config, &mut Scratch::default(), ndt_cpu::isa()),
     })
 }
 
-/// The filter G with the given buffers.
+/// The filter G with the given buffers, running the kernels of level `isa` (capped at the
+/// CPU's by each kernel family).
 fn run(
     cloud: &Cloud,
     config: &SamplerConfig,
     scratch: &mut Scratch,
+    isa: Isa,
 ) -> Result<(Sampled, StageTimes), SampleError> {
     let Scratch {
         grid: grid_buf,
@@ -186,7 +206,8 @@ fn run(
     let grid = match config.radius_search {
         RadiusSearch::Auto => {
             let grid = grid_buf.get_or_insert_with(PointGrid::empty);
-            grid.rebuild(points, &frame, grid_cell).then_some(&*grid)
+            grid.rebuild(points, &frame, grid_cell, isa)
+                .then_some(&*grid)
         }
         RadiusSearch::KdTree => None,
     };
@@ -231,6 +252,7 @@ fn run(
             k,
             config.max_voxel_iterations,
             &known,
+            isa,
         )
         .map_err(|e| SampleError::TooFewSeeds {
             seeds: e.max_seeds,

@@ -6,7 +6,9 @@ mod fixtures;
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use ndt_core::{Cloud, symmetric_eigenvalues};
-use ndt_sample::{RadiusSearch, SampleError, Sampler, SamplerConfig, sample_cells, sample_many};
+use ndt_sample::{
+    Isa, RadiusSearch, SampleError, Sampler, SamplerConfig, sample_cells, sample_many,
+};
 
 type Result<T = ()> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -78,6 +80,45 @@ fn kd_tree_and_grid_backends_agree() -> Result {
         assert!((a.mean - b.mean).norm() < 1e-12);
         assert!((a.cov - b.cov).abs().max() < 1e-12);
     }
+    Ok(())
+}
+
+#[test]
+fn every_instruction_set_level_gives_the_same_cells() -> Result {
+    // Every SIMD level this CPU runs (portable, AVX2, AVX-512), on the grid and KD-tree
+    // backends, on dense submaps and a benchmark-style cloud: identical results, bit for bit.
+    let levels = ndt_cpu::runnable();
+    let names: Vec<&str> = levels.iter().map(|i| i.name()).collect();
+    eprintln!("levels run: {names:?} ({})", ndt_cpu::describe());
+    assert!(levels.contains(&Isa::Portable));
+    let kd = SamplerConfig {
+        radius_search: RadiusSearch::KdTree,
+        ..SamplerConfig::paper()
+    };
+    let runs = [
+        (fixtures::urban_submap(1), SamplerConfig::paper()),
+        (fixtures::urban_submap(5), kd),
+        (
+            fixtures::pointnetvlad_cloud(2),
+            SamplerConfig::pointnetvlad(),
+        ),
+    ];
+    for (cloud, config) in &runs {
+        let reference = Sampler::with_isa(config.clone(), Isa::Portable)?;
+        assert_eq!(reference.isa(), Isa::Portable);
+        let mut reference = reference;
+        let want = reference.sample(cloud)?;
+        for &isa in &levels {
+            let mut sampler = Sampler::with_isa(config.clone(), isa)?;
+            assert_eq!(sampler.isa(), isa);
+            assert_eq!(sampler.sample(cloud)?, want, "level {isa}");
+        }
+        // The default level (`ndt_cpu::isa`, what `sample_cells` runs) gives the same.
+        assert_eq!(sample_cells(cloud, config)?, want);
+    }
+    // A level above the CPU's is capped, never run.
+    let top = Sampler::with_isa(SamplerConfig::paper(), Isa::Avx512)?;
+    assert_eq!(top.isa(), ndt_cpu::detected());
     Ok(())
 }
 

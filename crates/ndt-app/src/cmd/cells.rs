@@ -20,18 +20,22 @@
 //!   `--cells` and `--radius-m` override it.
 //! - `.bin` is PointNetVLAD float64 x,y,z unless `--input-format kitti-bin`.
 //! - Clouds are processed in parallel (rayon, `--threads` or all cores) with a progress bar on
-//!   stderr (drawn only on a terminal). Every output is written atomically. A cloud that fails
-//!   (unreadable, too few points) is reported on stderr and counted; the run then exits non-zero.
-//!   One summary line goes to stdout: clouds, cells, failures, wall time, ms per cloud and
-//!   clouds/s, and the mean read / sample / write time per converted cloud (writes include the
-//!   `fsync` of the atomic write).
+//!   stderr (drawn only on a terminal). Every output is written atomically: complete under a
+//!   temporary name, then renamed, so a killed run never leaves a half-written file under a final
+//!   name; the files (and their directory) are synced once after the last cloud, not one `fsync`
+//!   per file ([`SyncBatch`]), and the run reports success only after that sync. A cloud that
+//!   fails (unreadable, too few points) is reported on stderr and counted; the run then exits
+//!   non-zero. One summary line goes to stdout: clouds, cells, failures, wall time (the final
+//!   sync included), ms per cloud and clouds/s, the mean read / sample / write time per
+//!   converted cloud (writes without sync) and the time of the final sync.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use ndt_data::cell_io::{CellFile, write_cell_file, write_official_cells};
+use ndt_data::atomic::SyncBatch;
+use ndt_data::cell_io::{CellFile, write_cell_file_in, write_official_cells_in};
 use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
 use ndt_sample::{SamplerConfig, sample_cells};
 use rayon::prelude::*;
@@ -152,12 +156,13 @@ pub fn run(args: Args) -> Result<()> {
         progress.set_style(style);
     }
     let single = jobs.len() == 1;
+    let batch = SyncBatch::new();
     let start = Instant::now();
     let results: Vec<Result<Done>> = pool.install(|| {
         jobs.par_iter()
             .map(|job| {
                 // Read and write errors name their file; sampling errors get the input's.
-                let result = convert(job, &config, args.input_format, args.format);
+                let result = convert(job, &config, args.input_format, args.format, &batch);
                 if let Err(err) = &result
                     && !single
                 {
@@ -169,7 +174,12 @@ pub fn run(args: Args) -> Result<()> {
             .collect()
     });
     progress.finish_and_clear();
+    // One sync of every file written (also those of a run with failures), before any success.
+    let sync_start = Instant::now();
+    let synced = batch.finish().context("cannot sync the written cell files");
+    let sync_ms = 1e3 * sync_start.elapsed().as_secs_f64();
     let wall_s = start.elapsed().as_secs_f64();
+    synced?;
 
     let mut failures = Vec::new();
     let (mut n_ok, mut n_cells, mut stages_s) = (0usize, 0usize, [0.0f64; 3]);
@@ -190,7 +200,7 @@ pub fn run(args: Args) -> Result<()> {
     println!(
         "ndt cells: {n} clouds, {n_cells} cells, {} failed in {:.3} s on {threads} threads: \
          {:.2} ms per cloud, {:.1} clouds/s (per converted cloud and thread: read {:.2} ms, \
-         sample {:.2} ms, write {:.2} ms)",
+         sample {:.2} ms, write {:.2} ms; final sync {sync_ms:.1} ms)",
         failures.len(),
         wall_s,
         1e3 * wall_s / n as f64,
@@ -206,12 +216,13 @@ pub fn run(args: Args) -> Result<()> {
     }
 }
 
-/// Reads, samples and writes one cloud.
+/// Reads, samples and writes one cloud (synced later, with the whole `batch`).
 fn convert(
     job: &Job,
     config: &SamplerConfig,
     input_format: InputFormat,
     format: OutputFormat,
+    batch: &SyncBatch,
 ) -> Result<Done> {
     let t0 = Instant::now();
     let cloud = match input_format.cloud_format() {
@@ -223,10 +234,11 @@ fn convert(
     let cells = sampled.cells.len();
     let t2 = Instant::now();
     match format {
-        OutputFormat::Official => write_official_cells(&job.output, &sampled.cells)?,
+        OutputFormat::Official => write_official_cells_in(batch, &job.output, &sampled.cells)?,
         OutputFormat::Ndt => {
             let source = Some(job.input.display().to_string());
-            write_cell_file(
+            write_cell_file_in(
+                batch,
                 &job.output,
                 &CellFile::from_sampled(sampled, config, source),
             )?;

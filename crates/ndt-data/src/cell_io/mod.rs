@@ -27,8 +27,12 @@
 mod ndt_format;
 mod official;
 
-pub use ndt_format::{CELL_FILE_MAGIC, CELL_FILE_VERSION, read_cell_file, write_cell_file};
-pub use official::{OFFICIAL_ROW_BYTES, read_official_cells, write_official_cells};
+pub use ndt_format::{
+    CELL_FILE_MAGIC, CELL_FILE_VERSION, read_cell_file, write_cell_file, write_cell_file_in,
+};
+pub use official::{
+    OFFICIAL_ROW_BYTES, read_official_cells, write_official_cells, write_official_cells_in,
+};
 
 use ndt_core::NdtCell;
 use ndt_sample::{Sampled, SamplerConfig};

@@ -9,7 +9,7 @@ use ndt_sample::SamplerConfig;
 use super::official::{OFFICIAL_ROW_BYTES, push_row, row_from_le};
 use super::{CellFile, first_non_finite};
 use crate::DataError;
-use crate::atomic::write_atomic;
+use crate::atomic::{SyncBatch, write_atomic};
 
 /// The first 8 bytes of an own-format cell file.
 pub const CELL_FILE_MAGIC: [u8; 8] = *b"NDTCELLS";
@@ -39,6 +39,20 @@ fn fnv1a64(bytes: &[u8]) -> u64 {
 
 /// Writes an own-format cell file atomically. Refuses a cell with a non-finite value.
 pub fn write_cell_file(path: &Path, file: &CellFile) -> Result<(), DataError> {
+    write_atomic(path, &cell_file_bytes(path, file)?)
+}
+
+/// [`write_cell_file`] as part of a batch: atomic, synced by [`SyncBatch::finish`].
+pub fn write_cell_file_in(
+    batch: &SyncBatch,
+    path: &Path,
+    file: &CellFile,
+) -> Result<(), DataError> {
+    batch.write(path, &cell_file_bytes(path, file)?)
+}
+
+/// The bytes of an own-format cell file (`path` names the file in errors).
+fn cell_file_bytes(path: &Path, file: &CellFile) -> Result<Vec<u8>, DataError> {
     let format_err = |message: String| DataError::Format {
         path: path.to_path_buf(),
         message,
@@ -77,7 +91,7 @@ pub fn write_cell_file(path: &Path, file: &CellFile) -> Result<(), DataError> {
     }
     let checksum = fnv1a64(&bytes);
     bytes.extend_from_slice(&checksum.to_le_bytes());
-    write_atomic(path, &bytes)
+    Ok(bytes)
 }
 
 fn u32_at(bytes: &[u8], offset: usize) -> u32 {

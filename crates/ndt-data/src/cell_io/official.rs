@@ -6,7 +6,7 @@ use ndt_core::NdtCell;
 
 use super::first_non_finite;
 use crate::DataError;
-use crate::atomic::write_atomic;
+use crate::atomic::{SyncBatch, write_atomic};
 
 /// Bytes per row of the official format (12 x f64).
 pub const OFFICIAL_ROW_BYTES: usize = 96;
@@ -49,6 +49,20 @@ pub fn read_official_cells(path: &Path) -> Result<Vec<NdtCell>, DataError> {
 /// Writes cells in the official format, atomically (point counts are dropped). Refuses a cell
 /// with a non-finite value.
 pub fn write_official_cells(path: &Path, cells: &[NdtCell]) -> Result<(), DataError> {
+    write_atomic(path, &official_bytes(path, cells)?)
+}
+
+/// [`write_official_cells`] as part of a batch: atomic, synced by [`SyncBatch::finish`].
+pub fn write_official_cells_in(
+    batch: &SyncBatch,
+    path: &Path,
+    cells: &[NdtCell],
+) -> Result<(), DataError> {
+    batch.write(path, &official_bytes(path, cells)?)
+}
+
+/// The bytes of an official cell file (`path` names the file in errors).
+fn official_bytes(path: &Path, cells: &[NdtCell]) -> Result<Vec<u8>, DataError> {
     if let Some(index) = first_non_finite(cells) {
         return Err(DataError::NonFiniteCell {
             path: path.to_path_buf(),
@@ -59,7 +73,7 @@ pub fn write_official_cells(path: &Path, cells: &[NdtCell]) -> Result<(), DataEr
     for cell in cells {
         push_row(&mut bytes, cell);
     }
-    write_atomic(path, &bytes)
+    Ok(bytes)
 }
 
 /// Appends the 12 little-endian f64 of a cell's row.

@@ -179,28 +179,25 @@ fn eval_case(dev: &Device) -> Result<()> {
     Ok(())
 }
 
-/// The frozen inference model on every kernel level this CPU runs (AVX-512, AVX2 + FMA,
-/// portable: packed matmuls, fused encoder, NetVLAD on slices with the 8 clusters padded to
-/// 16) against the official PyTorch outputs.
-#[test]
-fn frozen_net_matches_official_on_every_isa() -> Result<()> {
-    let r = reference()?;
-    let net = official_net()?;
+/// `net` frozen on every kernel level this CPU runs against the PyTorch tensors `r` (T-Net
+/// transform, the features named `features` as `[batch, emb, n_cells]`, descriptors); returns
+/// the levels it ran.
+fn check_frozen_levels(
+    net: &NdtTransformer,
+    r: &HashMap<String, Tensor>,
+    features: &str,
+) -> Result<Vec<ndt_cpu::Isa>> {
     let levels = ndt_cpu::runnable();
     for &level in &levels {
-        let frozen = FrozenNet::with_level(&net, level)?;
+        let frozen = FrozenNet::with_level(net, level)?;
         assert_eq!(frozen.level(), Some(level));
         eprintln!("level {level}");
         let out = frozen.forward_detailed(&r["input_raw"])?;
         let t = out.tnet_transform.ok_or("no T-Net transform")?;
         check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
+        // PyTorch features are [batch, emb, n_cells]; ours are channel-last.
         let feats = out.features.transpose(1, 2)?.contiguous()?;
-        check(
-            "transformer_features",
-            &feats,
-            &r["transformer_features"],
-            1e-4,
-        )?;
+        check(features, &feats, &r[features], 1e-4)?;
         check(
             "descriptor_eval",
             &out.descriptor,
@@ -208,6 +205,17 @@ fn frozen_net_matches_official_on_every_isa() -> Result<()> {
             1e-4,
         )?;
     }
+    Ok(levels)
+}
+
+/// The frozen inference model on every kernel level this CPU runs (AVX-512, AVX2 + FMA,
+/// portable: packed matmuls, fused encoder, NetVLAD on slices with the 8 clusters padded to
+/// 16) against the official PyTorch outputs.
+#[test]
+fn frozen_net_matches_official_on_every_isa() -> Result<()> {
+    let r = reference()?;
+    let net = official_net()?;
+    let levels = check_frozen_levels(&net, &r, "transformer_features")?;
     eprintln!("frozen net checked against PyTorch on: {levels:?}");
     ndt_cpu::require_env()?;
     Ok(())
@@ -302,22 +310,7 @@ fn small_preset_matches_pytorch_on_every_isa() -> Result<()> {
         &Device::Cpu,
     )?;
     let x = &r["input_raw"];
-    let levels = ndt_cpu::runnable();
-    for &level in &levels {
-        let frozen = FrozenNet::with_level(&net, level)?;
-        eprintln!("level {level}");
-        let out = frozen.forward_detailed(x)?;
-        let t = out.tnet_transform.ok_or("no T-Net transform")?;
-        check("tnet_transform", &t, &r["tnet_transform"], 1e-4)?;
-        let feats = out.features.transpose(1, 2)?.contiguous()?;
-        check("features", &feats, &r["features"], 1e-4)?;
-        check(
-            "descriptor_eval",
-            &out.descriptor,
-            &r["descriptor_eval"],
-            1e-4,
-        )?;
-    }
+    let levels = check_frozen_levels(&net, &r, "features")?;
     net.set_attention_impl(AttentionImpl::Reference);
     let out = net.forward_detailed(x, ForwardMode::Eval)?;
     check(

@@ -594,10 +594,11 @@ unsafe fn tiles<const ROWS: usize, const NV: usize, const FMA: bool>(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn lcg(n: usize, seed: u64) -> Vec<f32> {
+    /// `n` deterministic values in `[-0.5, 0.5)` (an LCG).
+    pub(crate) fn lcg(n: usize, seed: u64) -> Vec<f32> {
         let mut s = seed;
         (0..n)
             .map(|_| {

@@ -195,17 +195,7 @@ mod tests {
     #[test]
     fn linear_max_matches_naive_on_every_level() {
         let (batch, n, k, out) = (2, MAX_ROWS + 37, 20, 48);
-        let lcg = |len: usize, seed: u64| -> Vec<f32> {
-            let mut s = seed;
-            (0..len)
-                .map(|_| {
-                    s = s
-                        .wrapping_mul(6_364_136_223_846_793_005)
-                        .wrapping_add(1_442_695_040_888_963_407);
-                    ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
-                })
-                .collect()
-        };
+        let lcg = gemm::tests::lcg;
         let h = lcg(batch * n * k, 1);
         let w = lcg(out * k, 2); // [out, k]
         for level in ndt_cpu::runnable() {

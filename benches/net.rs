@@ -51,7 +51,10 @@ fn bench_matmul(c: &mut Criterion) {
         let ws = w.flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("w");
         let lin = ndt_net::PackedLinear::new(&ws, n, k, None, false).expect("packed");
         group.bench_with_input(
-            BenchmarkId::new(format!("packed_{}_x_wT", lin.level()), format!("{m}x{k}x{n}")),
+            BenchmarkId::new(
+                format!("packed_{}_x_wT", lin.level()),
+                format!("{m}x{k}x{n}"),
+            ),
             &(),
             |b, _| b.iter(|| lin.forward(black_box(&xs), m).expect("packed matmul")),
         );

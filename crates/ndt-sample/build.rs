@@ -1,6 +1,7 @@
 //! Build script of ndt-sample: enables the AVX-512VL compilation of the radius query
 //! (`cfg(ndt_avx512)`) only on compilers where the AVX-512 target features are stable (Rust
-//! 1.89), so the crate still builds on its minimum supported Rust version (1.88).
+//! 1.89, now also the workspace's minimum; the check stays so the crate alone still builds on an
+//! older compiler, without that path).
 
 use std::process::Command;
 

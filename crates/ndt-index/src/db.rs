@@ -11,8 +11,9 @@
 //! silent mismatch.
 //!
 //! In memory a database also keeps the screening copy of its rows ([`QuantRows`]: 8-bit codes,
-//! row norms, error-bound terms), built when the database is made, loaded or added to, so a
-//! search never recomputes them. The copy is not saved: it is a pure function of the matrix.
+//! row norms, error-bound terms), built on the first exact search (so loading a memory-mapped
+//! matrix reads nothing until it is searched) and extended by every later `add`, so no search
+//! after the first recomputes them. The copy is not saved: it is a pure function of the matrix.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -64,7 +65,8 @@ const FORMAT: &str = "ndt-descriptor-db";
 pub struct DescriptorDb {
     descriptors: Descriptors,
     places: Vec<PlaceMeta>,
-    quant: QuantRows,
+    /// The screening copy, built on first use.
+    quant: OnceLock<QuantRows>,
     kd_tree: OnceLock<Result<KdTreeIndex, String>>,
 }
 
@@ -85,7 +87,7 @@ impl DescriptorDb {
         DescriptorDb {
             descriptors: Descriptors::empty(dim),
             places: Vec::new(),
-            quant: QuantRows::build(&[], dim),
+            quant: OnceLock::new(),
             kd_tree: OnceLock::new(),
         }
     }
@@ -96,11 +98,10 @@ impl DescriptorDb {
         places: Vec<PlaceMeta>,
     ) -> Result<Self, IndexError> {
         descriptors.expect_rows(places.len(), "descriptors vs places")?;
-        let quant = QuantRows::build(descriptors.as_slice(), descriptors.dim());
         Ok(DescriptorDb {
             descriptors,
             places,
-            quant,
+            quant: OnceLock::new(),
             kd_tree: OnceLock::new(),
         })
     }
@@ -116,7 +117,7 @@ impl DescriptorDb {
             && self.places.is_empty()
         {
             self.descriptors = Descriptors::empty(rows.dim());
-            self.quant = QuantRows::build(&[], rows.dim());
+            self.quant = OnceLock::new();
         }
         if rows.dim() != self.dim() {
             return Err(IndexError::DimensionMismatch {
@@ -128,7 +129,9 @@ impl DescriptorDb {
         self.descriptors
             .extend(rows.as_slice(), "added descriptors")?;
         self.places.extend(places);
-        self.quant.extend(self.descriptors.as_slice());
+        if let Some(q) = self.quant.get_mut() {
+            q.extend(self.descriptors.as_slice());
+        }
         self.kd_tree = OnceLock::new();
         Ok(())
     }
@@ -153,9 +156,11 @@ impl DescriptorDb {
         &self.descriptors
     }
 
-    /// The screening copy of the rows (norms, 8-bit codes), kept up to date by every change.
+    /// The screening copy of the rows (norms, 8-bit codes), built on first use and kept up to
+    /// date by every change.
     pub fn quantised(&self) -> &QuantRows {
-        &self.quant
+        self.quant
+            .get_or_init(|| QuantRows::build(self.descriptors.as_slice(), self.dim()))
     }
 
     /// The places, one per row.
@@ -221,11 +226,10 @@ impl DescriptorDb {
         } else {
             descriptors
         };
-        let quant = QuantRows::build(descriptors.as_slice(), descriptors.dim());
         Ok(DescriptorDb {
             descriptors,
             places: file.places,
-            quant,
+            quant: OnceLock::new(),
             kd_tree: OnceLock::new(),
         })
     }
@@ -242,7 +246,13 @@ impl DescriptorDb {
         check_query(queries, self.dim())?;
         let db = self.descriptors.as_slice();
         match backend {
-            Backend::Exact => Ok(exact::search_with(&self.quant, db, queries.as_slice(), k)),
+            Backend::Exact => Ok(exact::search_with(
+                || self.quantised(),
+                db,
+                self.dim(),
+                queries.as_slice(),
+                k,
+            )),
             Backend::KdTree => {
                 let tree = self
                     .kd_tree

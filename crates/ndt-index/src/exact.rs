@@ -159,21 +159,22 @@ impl<'a> ExactIndex<'a> {
     }
 }
 
-/// [`search`] with the screening copy `quant` of `db` already built (what [`crate::DescriptorDb`]
-/// keeps).
-pub(crate) fn search_with(
-    quant: &QuantRows,
+/// [`search`] with the screening copy of `db` (`[n, dim]`) from `quant` (what
+/// [`crate::DescriptorDb`] keeps, built on its first call; the portable level does not ask).
+pub(crate) fn search_with<'q>(
+    quant: impl FnOnce() -> &'q QuantRows,
     db: &[f32],
+    dim: usize,
     queries: &[f32],
     k: usize,
 ) -> Vec<Vec<Neighbour>> {
-    if quant.dim() == 0 {
+    if dim == 0 {
         return zero_dim(db.len(), queries.len(), k);
     }
     if Kernel::detect() == Kernel::Portable {
-        return search(db, queries, quant.dim(), k);
+        return search(db, queries, dim, k);
     }
-    screen::search(quant, db, queries, k, Kernel::detect())
+    screen::search(quant(), db, queries, k, Kernel::detect())
 }
 
 /// Brute force over every query in parallel (the fallback of unscreenable inputs).

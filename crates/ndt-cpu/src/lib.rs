@@ -87,6 +87,11 @@ impl FromStr for Isa {
     }
 }
 
+/// Whether the portable level's code may use fused multiply-add (`f32::mul_add`): only where
+/// the baseline target has it (aarch64, or an x86-64 build with `-C target-feature=+fma`);
+/// elsewhere `mul_add` is a slow libm call and the portable kernels multiply, then add.
+pub const PORTABLE_FMA: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
+
 /// The CPU features the kernels care about, as detected at run time.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Features {

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 
 use crate::cpu_eval::gemm::Isa;
 use crate::cpu_eval::packed::PackedWeights;
@@ -112,11 +112,7 @@ impl FrozenNet {
     /// Descriptors of `batch` clouds of raw cells `[batch, n_cells, 12]` row-major (as
     /// [`NdtTransformer::describe`]): `[batch, output_dim]` row-major.
     pub fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
-        let cfg = self.config();
-        crate::model::check_cells(cells, batch, cfg.n_cells)?;
-        let x = Tensor::from_slice(cells, (batch, cfg.n_cells, 12), self.device())?;
-        let y = self.forward(&x)?;
-        Ok(y.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
+        self.net.describe_with(cells, batch, self.packed.as_ref())
     }
 }
 

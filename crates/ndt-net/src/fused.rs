@@ -7,7 +7,6 @@ use candle_core::{Device, Storage, Tensor};
 use rayon::prelude::*;
 
 use crate::cpu_eval::gemm::{Isa, PackedRhs};
-use crate::cpu_eval::packed::PackedBn;
 
 /// What the destination holds before the product is accumulated into it.
 pub(crate) enum Init<'a> {
@@ -124,7 +123,7 @@ pub(crate) fn gemm_fused(
 
 /// `act(x . (W^T s) + t)` in eval: a bias-free layer `w: [n, k]` followed by a BatchNorm
 /// folded as per-output `scale`/`shift` (`[n]`), `act` = ReLU when `relu`: the folded weight
-/// goes through [`gemm_fused`] (the packed path is [`packed_bn_relu`]).
+/// goes through [`gemm_fused`] (the packed path is [`packed_linear`] of a `PackedBn`).
 pub(crate) fn linear_scaled(
     x: &Tensor,
     w: &Tensor,
@@ -165,30 +164,15 @@ pub(crate) fn pack_in_out(
 }
 
 /// `act(x . B + bias)` for `x: [m, k]` (any CPU tensor) through the packed kernels: a folded
-/// BatchNorm layer ([`PackedBn`]) or a biased 1x1 convolution.
+/// BatchNorm layer (`PackedBn`: its shift is the bias) or a biased 1x1 convolution.
 pub(crate) fn packed_linear(
-    x: &Tensor,
-    rhs: &PackedRhs,
-    bias: &[f32],
-    relu: bool,
-) -> candle_core::Result<Tensor> {
-    packed_run(&x.contiguous()?, rhs, bias, None, relu)
-}
-
-/// [`packed_linear`] of a folded BatchNorm layer.
-pub(crate) fn packed_bn_relu(x: &Tensor, p: &PackedBn, relu: bool) -> candle_core::Result<Tensor> {
-    packed_linear(x, &p.rhs, &p.shift, relu)
-}
-
-/// `act(x . B + bias (+ residual))` for contiguous `x: [m, k]` through the packed kernels.
-fn packed_run(
     x: &Tensor,
     packed: &PackedRhs,
     bias: &[f32],
-    residual: Option<&Tensor>,
     relu: bool,
 ) -> candle_core::Result<Tensor> {
     use crate::cpu_eval::gemm::{Epilogue, OutMap, Threads, matmul};
+    let x = x.contiguous()?;
     let (m, k) = x.dims2()?;
     let n = packed.n();
     if packed.k() != k || bias.len() != n {
@@ -200,28 +184,22 @@ fn packed_run(
         );
     }
     let mut dst = vec![0.0f32; m * n];
-    let run = |res: Option<&[f32]>, dst: &mut [f32]| {
-        with_cpu_slice(x, |xs| {
-            let epi = Epilogue {
-                bias: Some(bias),
-                residual: res.map(|r| &r[..m * n]),
-                relu,
-            };
-            let map = OutMap::rows(m, n);
-            matmul(
-                (&xs[..m * k], m, k),
-                packed,
-                epi,
-                dst,
-                &map,
-                Threads::Parallel,
-            )
-        })
-    };
-    match residual {
-        Some(r) => with_cpu_slice(r, |rs| run(Some(rs), &mut dst))??,
-        None => run(None, &mut dst)?,
-    }
+    with_cpu_slice(&x, |xs| {
+        let epi = Epilogue {
+            bias: Some(bias),
+            residual: None,
+            relu,
+        };
+        let map = OutMap::rows(m, n);
+        matmul(
+            (&xs[..m * k], m, k),
+            packed,
+            epi,
+            &mut dst,
+            &map,
+            Threads::Parallel,
+        )
+    })?;
     Tensor::from_vec(dst, (m, n), &Device::Cpu)
 }
 

@@ -13,9 +13,7 @@ use candle_nn::VarMap;
 use crate::cpu_eval::encoder::EncoderWeights;
 use crate::cpu_eval::gemm::Isa;
 use crate::cpu_eval::packed::{PackedBn, PackedWeights, TNetPacked, VladPacked};
-use crate::fused::{
-    Init, gemm_fused, pack_in_out, pack_out_in, packed_bn_relu, packed_linear, with_cpu_slice,
-};
+use crate::fused::{Init, gemm_fused, pack_in_out, pack_out_in, packed_linear, with_cpu_slice};
 use crate::layers::{self, BatchNorm, Mode, param};
 use crate::mha::AttentionImpl;
 use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
@@ -280,9 +278,19 @@ impl NdtTransformer {
     /// covariance unscaled (the model applies `cov_scale`). Returns `[batch, output_dim]`
     /// row-major. Eval mode.
     pub fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
+        self.describe_with(cells, batch, None)
+    }
+
+    /// [`Self::describe`] with the packed eval weights `frozen` (see [`Self::forward_with`]).
+    pub(crate) fn describe_with(
+        &self,
+        cells: &[f32],
+        batch: usize,
+        frozen: Option<&PackedWeights>,
+    ) -> Result<Vec<f32>, NetError> {
         check_cells(cells, batch, self.cfg.n_cells)?;
         let x = Tensor::from_slice(cells, (batch, self.cfg.n_cells, 12), &self.device)?;
-        let y = self.forward_t(&x, false)?;
+        let y = self.forward_with(&x, ForwardMode::Eval, frozen)?.descriptor;
         Ok(y.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
     }
 
@@ -594,13 +602,13 @@ impl NdtTransformer {
         m: Mode,
         packed: Option<&PackedBn>,
     ) -> candle_core::Result<Tensor> {
-        match m {
-            Mode::Eval if packed.is_some() => packed_bn_relu(x, packed.expect("checked"), true),
-            Mode::Eval => {
+        match (m, packed) {
+            (Mode::Eval, Some(p)) => packed_linear(x, &p.rhs, &p.shift, true),
+            (Mode::Eval, None) => {
                 let (s, t) = bn.eval_scale_shift()?;
                 crate::fused::linear_scaled(x, &flat2(&w.as_detached_tensor())?, &s, &t, true)
             }
-            Mode::Train => bn.forward_act(&layers::linear(x, &param(w, m), None)?, m, true),
+            (Mode::Train, _) => bn.forward_act(&layers::linear(x, &param(w, m), None)?, m, true),
         }
     }
 
@@ -766,7 +774,7 @@ fn flat2(w: &Tensor) -> candle_core::Result<Tensor> {
 
 /// Checks `batch` clouds of raw cells `[batch, n_cells, 12]`: the length and finite values
 /// (an error names the cloud, cell and channel).
-pub(crate) fn check_cells(cells: &[f32], batch: usize, n_cells: usize) -> Result<(), NetError> {
+fn check_cells(cells: &[f32], batch: usize, n_cells: usize) -> Result<(), NetError> {
     let per = n_cells * 12;
     if batch == 0 || cells.len() != batch * per {
         return Err(NetError::InvalidInput(format!(

@@ -40,10 +40,8 @@ impl Isa {
     }
 }
 
-/// Whether the portable kernels fuse multiply-adds (only where the baseline target has FMA:
-/// aarch64, or an x86-64 build with `-C target-feature=+fma`; elsewhere `mul_add` is a libm
-/// call).
-pub(crate) const PORTABLE_FMA: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
+/// Whether the portable kernels fuse multiply-adds ([`ndt_cpu::PORTABLE_FMA`]).
+pub(crate) use ndt_cpu::PORTABLE_FMA;
 
 /// Shape and strides of one micro-GEMM `out[m x n] (+)= lhs[m x k] * rhs[k x n]`.
 ///

@@ -45,7 +45,7 @@ use std::sync::Arc;
 use candle_core::{Result, Tensor};
 
 use kernels::Isa;
-pub(crate) use kernels::{PORTABLE_FMA, exp2};
+pub(crate) use kernels::exp2;
 use mask::DropoutPlan;
 use op::{FusedAttention, check_inputs};
 

@@ -388,9 +388,7 @@ unsafe fn panel_pass(isa: Isa, p: &Pass, rows: usize, r0: usize, groups: &[usize
 mod level {
     use super::{Pass, tiles};
 
-    /// Whether the portable build has fused multiply-add in its baseline (aarch64 NEON, or an
-    /// x86-64 build with `-C target-feature=+fma`); elsewhere `mul_add` is a libm call.
-    const PORTABLE_FMA: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
+    use ndt_cpu::PORTABLE_FMA;
 
     /// AVX-512: panels of up to 4 vectors, tiles of 6 rows (24 zmm accumulators).
     ///

@@ -185,7 +185,7 @@ fn hidden_chunk(
         Isa::Avx512 => unsafe { hidden_chunk_avx512(args) },
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { hidden_chunk_avx2(args) },
-        _ => hidden_chunk_body::<{ crate::attention::PORTABLE_FMA }>(args),
+        _ => hidden_chunk_body::<{ ndt_cpu::PORTABLE_FMA }>(args),
     }
 }
 
@@ -233,7 +233,7 @@ fn softmax_rows(level: Isa, rows: &mut [f32], k: usize) {
         Isa::Avx512 => unsafe { softmax_rows_avx512(rows, k) },
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { softmax_rows_avx2(rows, k) },
-        _ => softmax_rows_body::<{ crate::attention::PORTABLE_FMA }>(rows, k),
+        _ => softmax_rows_body::<{ ndt_cpu::PORTABLE_FMA }>(rows, k),
     }
 }
 

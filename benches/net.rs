@@ -82,15 +82,16 @@ fn bench_forward(c: &mut Criterion) {
         net.set_attention_impl(kernel);
         // Fused: the frozen inference model (packed once); Reference: the candle composition.
         let frozen = ndt_net::FrozenNet::new(&net).expect("frozen");
-        let x = cells(batch, cfg.n_cells, 1);
+        let x = ndt_net::CellBatch::from_rows(cells(batch, cfg.n_cells, 1), cfg.n_cells)
+            .expect("cells");
         group.throughput(Throughput::Elements(
             (cfg.forward_flops() * batch as f64) as u64,
         ));
         let id = BenchmarkId::new(format!("{name}_{kernel:?}").to_lowercase(), batch);
         group.bench_with_input(id, &(), |b, _| {
             b.iter(|| match kernel {
-                AttentionImpl::Fused => frozen.describe(black_box(&x), batch).expect("forward"),
-                _ => net.describe(black_box(&x), batch).expect("forward"),
+                AttentionImpl::Fused => frozen.describe(black_box(&x)).expect("forward"),
+                _ => net.describe(black_box(&x)).expect("forward"),
             })
         });
     }

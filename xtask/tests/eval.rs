@@ -169,11 +169,7 @@ fn eval_writes_tables_results_and_rescorable_descriptors() -> Result<()> {
     assert_eq!(evaluate(&sets, &descriptors)?, results);
     // Row 0 of run 1's database is the network's descriptor of those cells.
     let net = NdtTransformer::load(&weights, &candle_core::Device::Cpu)?;
-    let rows: Vec<f32> = cells(0, 1)
-        .iter()
-        .flat_map(|c| c.to_row12().map(|v| v as f32))
-        .collect();
-    let expected = net.describe(&rows, 1)?;
+    let expected = net.describe(&ndt_net::CellBatch::one(&cells(0, 1)))?;
     for (a, b) in descriptors.database[1].row(0).iter().zip(&expected) {
         assert!((a - b).abs() <= 1e-5, "{a} vs {b}");
     }

@@ -1,6 +1,10 @@
 //! The library part of `ndt-app`: the run glue shared by the `ndt` binary and `cargo xtask`, so
 //! both tools have one implementation of each command they share.
 //!
+//! - [`prepare_oxford`]: `ndt prepare-oxford` / `cargo xtask prepare-oxford`: a benchmark layout
+//!   (or raw RobotCar runs) to a prepared directory, `ndt_data::oxford::prepare`.
+//! - [`eval`]: `ndt eval` / `cargo xtask eval`: Table I (and II) of a network on a prepared
+//!   benchmark, `ndt_pipeline::benchmark`.
 //! - [`run_train`]: `ndt train` / `cargo xtask train`: a training run of `ndt_net::train` on a
 //!   prepared benchmark (`ndt_data::oxford::Prepared`), validated with `ndt_eval`.
 //! - [`synth`]: `ndt synth` / `cargo xtask prepare-synthetic`: the synthetic city benchmark of
@@ -25,7 +29,10 @@
 //! }
 //! ```
 
+pub mod eval;
 mod one_line;
+pub mod prepare_oxford;
+pub mod progress;
 pub mod run_train;
 pub mod synth;
 

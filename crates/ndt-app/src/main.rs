@@ -27,6 +27,10 @@ enum Command {
     Locate(cmd::locate::Args),
     /// Loop-closure candidates over a KITTI-odometry sequence, with precision/recall and max-F1.
     LoopClosure(cmd::loop_closure::Args),
+    /// Prepare a benchmark (Oxford RobotCar layout, raw runs, the synthetic city): sets and cells.
+    PrepareOxford(ndt_app::prepare_oxford::Args),
+    /// Evaluate weights on a prepared benchmark: Table I (and Table II), plots, descriptors.
+    Eval(ndt_app::eval::Args),
     /// Train a network on a prepared benchmark (config TOML, checkpoints, final weights).
     Train(cmd::train::Args),
     /// Generate the synthetic city benchmark (and KITTI-style lidar sequences).
@@ -44,6 +48,8 @@ fn main() -> std::process::ExitCode {
         Command::Index(args) => cmd::index::run(args),
         Command::Locate(args) => cmd::locate::run(args),
         Command::LoopClosure(args) => cmd::loop_closure::run(args),
+        Command::PrepareOxford(args) => ndt_app::prepare_oxford::run(args),
+        Command::Eval(args) => ndt_app::eval::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Synth(args) => cmd::synth::run(args),
     };

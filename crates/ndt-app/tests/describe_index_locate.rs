@@ -105,8 +105,8 @@ fn cell_files(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(paths)
 }
 
-fn rows_of(cells: &[NdtCell]) -> Vec<f32> {
-    ndt_core::NdtCell::rows_f32(cells)
+fn rows_of(cells: &[NdtCell]) -> ndt_net::CellBatch {
+    ndt_net::CellBatch::one(cells)
 }
 
 #[test]
@@ -123,7 +123,7 @@ fn describe_matches_the_network_row_by_row() -> Result<()> {
     assert_eq!((d.rows(), d.dim()), (3, DIM));
     for (i, f) in files.iter().enumerate() {
         let cells = random_cells(N_CELLS, 100 + i as u64);
-        let expected = net.describe(&rows_of(&cells), 1)?;
+        let expected = net.describe(&rows_of(&cells))?;
         for (a, b) in d.row(i).iter().zip(&expected) {
             assert!((a - b).abs() <= 1e-5, "{}: {a} vs {b}", f.display());
         }

@@ -28,7 +28,48 @@ pub fn query_file_name(run: usize) -> String {
     format!("query_descriptors_{run}.npy")
 }
 
+/// Every place of `sets` in the order the evaluation describes them: every run's database, in
+/// run order, then every run's queries. [`RunDescriptors::from_flat`] splits descriptors made
+/// in this order back into per-run matrices.
+pub fn places_in_eval_order(sets: &EvalSets) -> Vec<&ndt_data::sets::Place> {
+    let mut places = Vec::new();
+    for db in &sets.databases {
+        places.extend(db.iter());
+    }
+    for q in &sets.queries {
+        places.extend(q.iter().map(|q| &q.place));
+    }
+    places
+}
+
 impl RunDescriptors {
+    /// Splits `all` (`[places, dim]`, rows in [`places_in_eval_order`]) into per-run matrices.
+    pub fn from_flat(sets: &EvalSets, all: &Descriptors) -> Result<Self, EvalError> {
+        let (n_db, n_q): (usize, usize) = (
+            sets.databases.iter().map(Vec::len).sum(),
+            sets.queries.iter().map(Vec::len).sum(),
+        );
+        all.expect_rows(n_db + n_q, "descriptors of every database and query place")?;
+        let dim = all.dim();
+        let mut offset = 0;
+        let mut take = |len: usize, what: &str| -> Result<Descriptors, EvalError> {
+            let rows = all.as_slice()[offset * dim..(offset + len) * dim].to_vec();
+            offset += len;
+            Ok(Descriptors::from_vec(rows, dim, what)?)
+        };
+        let database = sets
+            .databases
+            .iter()
+            .map(|db| take(db.len(), "database descriptors"))
+            .collect::<Result<Vec<_>, _>>()?;
+        let queries = sets
+            .queries
+            .iter()
+            .map(|q| take(q.len(), "query descriptors"))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { database, queries })
+    }
+
     /// Loads `dir/database_descriptors_<run>.npy` and `dir/query_descriptors_<run>.npy` for every
     /// run of `sets` and checks them against the sets ([`RunDescriptors::check`]).
     pub fn load_dir(dir: &Path, sets: &EvalSets) -> Result<Self, EvalError> {

@@ -44,6 +44,7 @@ fn main() -> Result<(), ndt_net::NetError> {
         (batch, cfg.n_cells, 12),
         &candle_core::Device::Cpu,
     )?;
+    let batch_cells = ndt_net::CellBatch::from_rows(cells.clone(), cfg.n_cells)?;
     let step = || -> Result<(), ndt_net::NetError> {
         if train {
             let t0 = Instant::now();
@@ -60,9 +61,9 @@ fn main() -> Result<(), ndt_net::NetError> {
                 );
             }
         } else if composition {
-            net.describe(&cells, batch)?;
+            net.describe(&batch_cells)?;
         } else {
-            frozen.describe(&cells, batch)?;
+            frozen.describe(&batch_cells)?;
         }
         Ok(())
     };

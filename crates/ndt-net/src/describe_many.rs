@@ -8,14 +8,16 @@ use std::path::Path;
 use candle_core::Device;
 use rayon::prelude::*;
 
-use crate::{Describe, NdtTransformer, NetConfig, NetError, read_config};
+use ndt_core::NdtCell;
+
+use crate::{CellBatch, Describe, NdtTransformer, NetConfig, NetError, read_config};
 
 /// Descriptors `[count, output_dim]` (row-major) of clouds `0..count`.
 ///
-/// `load(i)` returns the raw cells of cloud `i`, `[n_cells, 12]` row-major f32 (see
-/// [`Describe::describe`]; a [`crate::FrozenNet`] or an [`NdtTransformer`]); its errors are returned as they are, and a cloud of the wrong
-/// length is an [`NetError::InvalidInput`] naming the cloud. `batch` clouds go through one
-/// forward (parallelism comes from the matrix products, so loading is the only nested work).
+/// `load(i)` returns the cells of cloud `i` (a [`crate::FrozenNet`] or an [`NdtTransformer`]
+/// describes them); its errors are returned as they are, and a cloud with a cell count other
+/// than the network's is a [`NetError::CellCount`] naming the cloud. `batch` clouds go through
+/// one forward (parallelism comes from the matrix products, so loading is the only nested work).
 /// `progress(done)` is called after every batch with the number of clouds described so far.
 /// Stops at the first error.
 pub fn describe_many<E, L, P>(
@@ -27,34 +29,36 @@ pub fn describe_many<E, L, P>(
 ) -> Result<Vec<f32>, E>
 where
     E: From<NetError> + Send,
-    L: Fn(usize) -> Result<Vec<f32>, E> + Sync,
+    L: Fn(usize) -> Result<Vec<NdtCell>, E> + Sync,
     P: FnMut(usize),
 {
-    let per = net.config().n_cells * 12;
+    let n_cells = net.config().n_cells;
     let batch = batch.max(1);
     let mut rows = Vec::with_capacity(count * net.config().output_dim);
     let load = &load;
     std::thread::scope(|s| -> Result<(), E> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<(usize, Vec<f32>), E>>(1);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<CellBatch, E>>(1);
         s.spawn(move || {
             for start in (0..count).step_by(batch) {
                 let end = (start + batch).min(count);
-                let loaded: Result<Vec<Vec<f32>>, E> = (start..end)
-                    .into_par_iter()
-                    .map(|i| {
-                        let cells = load(i)?;
-                        if cells.len() != per {
-                            return Err(E::from(NetError::InvalidInput(format!(
-                                "cloud {i}: {} values ({} cells), the network expects {} cells",
-                                cells.len(),
-                                cells.len() as f64 / 12.0,
-                                per / 12
-                            ))));
-                        }
-                        Ok(cells)
-                    })
-                    .collect();
-                let msg = loaded.map(|c| (end - start, c.concat()));
+                let loaded: Result<Vec<Vec<NdtCell>>, E> =
+                    (start..end).into_par_iter().map(load).collect();
+                let msg = loaded.and_then(|clouds| {
+                    let mut cells = CellBatch::with_capacity(n_cells, clouds.len());
+                    for (i, cloud) in clouds.iter().enumerate() {
+                        cells.push(cloud).map_err(|e| match e {
+                            NetError::CellCount {
+                                found, expected, ..
+                            } => E::from(NetError::CellCount {
+                                cloud: start + i,
+                                found,
+                                expected,
+                            }),
+                            other => E::from(other),
+                        })?;
+                    }
+                    Ok(cells)
+                });
                 let failed = msg.is_err();
                 if tx.send(msg).is_err() || failed {
                     break;
@@ -63,9 +67,9 @@ where
         });
         let mut done = 0;
         for msg in rx {
-            let (n, cells) = msg?;
-            rows.extend(net.describe(&cells, n)?);
-            done += n;
+            let cells = msg?;
+            rows.extend(net.describe(&cells)?);
+            done += cells.clouds();
             progress(done);
         }
         Ok(())
@@ -179,9 +183,15 @@ mod tests {
         }
     }
 
-    fn cloud(i: usize) -> Vec<f32> {
-        (0..8 * 12)
-            .map(|j| ((i * 31 + j * 7) % 13) as f32 * 0.1 + if j % 12 >= 3 { 0.01 } else { 0.0 })
+    fn cloud(i: usize) -> Vec<NdtCell> {
+        (0..8)
+            .map(|c| {
+                let row: [f64; 12] = std::array::from_fn(|k| {
+                    let j = c * 12 + k;
+                    ((i * 31 + j * 7) % 13) as f64 * 0.1 + if k >= 3 { 0.01 } else { 0.0 }
+                });
+                NdtCell::from_row12(&row, 4)
+            })
             .collect()
     }
 
@@ -193,7 +203,7 @@ mod tests {
         assert_eq!(seen, vec![2, 4, 5]);
         assert_eq!(rows.len(), 5 * 4);
         for i in 0..5 {
-            let one = net.describe(&cloud(i), 1)?;
+            let one = net.describe(&CellBatch::one(&cloud(i)))?;
             for (a, b) in rows[i * 4..(i + 1) * 4].iter().zip(&one) {
                 assert!((a - b).abs() <= 1e-5, "cloud {i}: {a} vs {b}");
             }
@@ -208,11 +218,27 @@ mod tests {
             &net,
             3,
             4,
-            |i| Ok(if i == 2 { vec![0.0; 12] } else { cloud(i) }),
+            |i| {
+                Ok(if i == 2 {
+                    cloud(i)[..1].to_vec()
+                } else {
+                    cloud(i)
+                })
+            },
             |_| {},
         )
         .expect_err("wrong length");
-        assert!(err.to_string().contains("cloud 2"), "{err}");
+        assert!(
+            matches!(
+                err,
+                NetError::CellCount {
+                    cloud: 2,
+                    found: 1,
+                    expected: 8
+                }
+            ),
+            "{err}"
+        );
         Ok(())
     }
 

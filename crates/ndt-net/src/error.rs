@@ -22,6 +22,19 @@ pub enum NetError {
     /// Input of the wrong length or shape.
     #[error("invalid network input: {0}")]
     InvalidInput(String),
+    /// A cloud whose cell count is not the network's (or the batch's) `n_cells`.
+    #[error(
+        "cloud {cloud}: {found} cells, but the network expects {expected} (cells sampled for \
+         another network, or weights of another cell count?)"
+    )]
+    CellCount {
+        /// Index of the cloud in its batch.
+        cloud: usize,
+        /// Cells the cloud holds.
+        found: usize,
+        /// Cells the network (or batch) takes.
+        expected: usize,
+    },
     /// A weight file does not match the model: lists every missing, unexpected and mis-shaped
     /// tensor by name.
     #[error("{}", fmt_mismatch(path, missing, unexpected, mis_shaped))]

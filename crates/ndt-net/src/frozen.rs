@@ -13,7 +13,9 @@ use candle_core::{Device, Tensor};
 
 use crate::cpu_eval::gemm::Isa;
 use crate::cpu_eval::packed::PackedWeights;
-use crate::{AttentionImpl, ForwardMode, ForwardOutput, NdtTransformer, NetConfig, NetError};
+use crate::{
+    AttentionImpl, CellBatch, ForwardMode, ForwardOutput, NdtTransformer, NetConfig, NetError,
+};
 
 /// A network frozen for inference (eval mode, fixed weights).
 pub struct FrozenNet {
@@ -109,10 +111,10 @@ impl FrozenNet {
         Ok(self.forward_detailed(cells)?.descriptor)
     }
 
-    /// Descriptors of `batch` clouds of raw cells `[batch, n_cells, 12]` row-major (as
-    /// [`NdtTransformer::describe`]): `[batch, output_dim]` row-major.
-    pub fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
-        self.net.describe_with(cells, batch, self.packed.as_ref())
+    /// Descriptors of a batch of clouds (as [`NdtTransformer::describe`]):
+    /// `[cells.clouds(), output_dim]` row-major.
+    pub fn describe(&self, cells: &CellBatch) -> Result<Vec<f32>, NetError> {
+        self.net.describe_with(cells, self.packed.as_ref())
     }
 }
 
@@ -121,16 +123,16 @@ impl FrozenNet {
 pub trait Describe: Sync {
     /// The network's configuration.
     fn config(&self) -> &NetConfig;
-    /// Descriptors `[batch, output_dim]` of `batch` clouds of raw cells `[batch, n_cells, 12]`.
-    fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError>;
+    /// Descriptors `[cells.clouds(), output_dim]` (row-major) of a batch of clouds.
+    fn describe(&self, cells: &CellBatch) -> Result<Vec<f32>, NetError>;
 }
 
 impl Describe for NdtTransformer {
     fn config(&self) -> &NetConfig {
         NdtTransformer::config(self)
     }
-    fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
-        NdtTransformer::describe(self, cells, batch)
+    fn describe(&self, cells: &CellBatch) -> Result<Vec<f32>, NetError> {
+        NdtTransformer::describe(self, cells)
     }
 }
 
@@ -138,7 +140,7 @@ impl Describe for FrozenNet {
     fn config(&self) -> &NetConfig {
         FrozenNet::config(self)
     }
-    fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
-        FrozenNet::describe(self, cells, batch)
+    fn describe(&self, cells: &CellBatch) -> Result<Vec<f32>, NetError> {
+        FrozenNet::describe(self, cells)
     }
 }

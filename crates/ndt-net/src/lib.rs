@@ -5,13 +5,16 @@
 //! use ndt_net::{NdtTransformer, NetConfig};
 //! let device = candle_core::Device::Cpu;
 //! let net = NdtTransformer::from_official("model.pth.tar", NetConfig::paper(), &device)?;
-//! let cells = vec![0.0f32; 2000 * 12]; // one cloud: [n_cells, 12] = [mu | C], C unscaled
-//! let descriptor = net.describe(&cells, 1)?; // [1, 256]
+//! use ndt_core::{NdtCell, nalgebra::{Matrix3, Vector3}};
+//! let cell = NdtCell { mean: Vector3::zeros(), cov: Matrix3::identity(), n_points: 3 };
+//! let cells = vec![cell; 2000]; // one cloud of the paper's 2000 cells
+//! let descriptor = net.describe(&ndt_net::CellBatch::one(&cells))?; // [1, 256]
 //! # Ok::<(), ndt_net::NetError>(())
 //! ```
 
 mod alloc;
 pub mod attention;
+mod cell_batch;
 mod config;
 pub(crate) mod cpu_eval;
 mod describe_many;
@@ -27,6 +30,7 @@ mod train_ops;
 mod weights;
 
 pub use alloc::tune_allocator_for_tensors;
+pub use cell_batch::CellBatch;
 pub use config::{InputMode, NetConfig};
 pub use cpu_eval::PackedLinear;
 pub use describe_many::{describe_many, open_weights, parse_net_config, preset};

@@ -18,7 +18,7 @@ use crate::layers::{self, BatchNorm, Mode, param};
 use crate::mha::AttentionImpl;
 use crate::params::{ENCODER, Kind, ParamSpec, TNET, init_tensors, param_specs};
 use crate::train_ops;
-use crate::{InputMode, NetConfig, NetError};
+use crate::{CellBatch, InputMode, NetConfig, NetError};
 
 /// How to run a forward pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -272,24 +272,31 @@ impl NdtTransformer {
         self.train_steps.store(steps, Ordering::Relaxed);
     }
 
-    /// Descriptors of a batch of raw cell sets, without any candle type at the boundary.
+    /// Descriptors of a batch of clouds, without any candle type at the boundary.
     ///
-    /// `cells`: `[batch, n_cells, 12]` row-major, each cell `[mu (3) | C row-major (9)]` with the
-    /// covariance unscaled (the model applies `cov_scale`). Returns `[batch, output_dim]`
-    /// row-major. Eval mode.
-    pub fn describe(&self, cells: &[f32], batch: usize) -> Result<Vec<f32>, NetError> {
-        self.describe_with(cells, batch, None)
+    /// `cells`: clouds of this network's `n_cells` cells (the rows `[mu (3) | C row-major (9)]`
+    /// with the covariance unscaled: the model applies `cov_scale`). Returns
+    /// `[cells.clouds(), output_dim]` row-major. Eval mode.
+    pub fn describe(&self, cells: &CellBatch) -> Result<Vec<f32>, NetError> {
+        self.describe_with(cells, None)
     }
 
     /// [`Self::describe`] with the packed eval weights `frozen` (see [`Self::forward_with`]).
     pub(crate) fn describe_with(
         &self,
-        cells: &[f32],
-        batch: usize,
+        cells: &CellBatch,
         frozen: Option<&PackedWeights>,
     ) -> Result<Vec<f32>, NetError> {
-        check_cells(cells, batch, self.cfg.n_cells)?;
-        let x = Tensor::from_slice(cells, (batch, self.cfg.n_cells, 12), &self.device)?;
+        if cells.n_cells() != self.cfg.n_cells {
+            return Err(NetError::CellCount {
+                cloud: 0,
+                found: cells.n_cells(),
+                expected: self.cfg.n_cells,
+            });
+        }
+        let batch = cells.clouds();
+        check_cells(cells.rows(), batch, self.cfg.n_cells)?;
+        let x = Tensor::from_slice(cells.rows(), (batch, self.cfg.n_cells, 12), &self.device)?;
         let y = self.forward_with(&x, ForwardMode::Eval, frozen)?.descriptor;
         Ok(y.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
     }

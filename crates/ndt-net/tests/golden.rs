@@ -172,7 +172,8 @@ fn eval_case(dev: &Device) -> Result<()> {
 
         // The plain-slice API gives the same descriptors.
         let cells = r["input_raw"].flatten_all()?.to_vec1::<f32>()?;
-        let desc = net.describe(&cells, 3)?;
+        let cells = ndt_net::CellBatch::from_rows(cells, r["input_raw"].dim(1)?)?;
+        let desc = net.describe(&cells)?;
         let desc = Tensor::from_vec(desc, (3, 32), &Device::Cpu)?;
         check("describe", &desc, &r["descriptor_eval"], 1e-4)?;
     }

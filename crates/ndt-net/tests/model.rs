@@ -2,7 +2,7 @@
 //! dropout determinism, gradients for every config, input validation.
 
 use candle_core::{Device, Tensor};
-use ndt_net::{ForwardMode, InputMode, NdtTransformer, NetConfig, NetError};
+use ndt_net::{CellBatch, ForwardMode, InputMode, NdtTransformer, NetConfig, NetError};
 use proptest::prelude::*;
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -188,16 +188,24 @@ fn describe_rejects_bad_input() -> Result<()> {
     let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
     let c = cells(2, 12, 1);
     assert!(matches!(
-        net.describe(&c[..c.len() - 1], 2),
+        CellBatch::from_rows(c[..c.len() - 1].to_vec(), 12),
         Err(NetError::InvalidInput(_))
     ));
     assert!(matches!(
-        net.describe(&c, 0),
+        net.describe(&CellBatch::new(12)),
         Err(NetError::InvalidInput(_))
+    ));
+    assert!(matches!(
+        net.describe(&CellBatch::from_rows(c.clone(), 6)?),
+        Err(NetError::CellCount {
+            found: 6,
+            expected: 12,
+            ..
+        })
     ));
     let mut nan = c.clone();
     nan[12 * 13 + 4] = f32::NAN;
-    let e = net.describe(&nan, 2).err().ok_or("NaN accepted")?;
+    let e = CellBatch::from_rows(nan, 12).err().ok_or("NaN accepted")?;
     assert!(e.to_string().contains("cloud 1, cell 1, channel 4"), "{e}");
     let wrong = Tensor::zeros((2, 11, 12), candle_core::DType::F32, &Device::Cpu)?;
     assert!(matches!(
@@ -216,9 +224,9 @@ proptest! {
     fn eval_is_per_cloud(seed in 0u64..1000) {
         let net = NdtTransformer::new(NetConfig { seed, ..tiny() }, &Device::Cpu).unwrap();
         let c = cells(3, 12, seed);
-        let all = net.describe(&c, 3).unwrap();
+        let all = net.describe(&CellBatch::from_rows(c.clone(), 12).unwrap()).unwrap();
         for b in 0..3 {
-            let one = net.describe(&c[b * 144..(b + 1) * 144], 1).unwrap();
+            let one = net.describe(&CellBatch::from_rows(c[b * 144..(b + 1) * 144].to_vec(), 12).unwrap()).unwrap();
             for (x, y) in one.iter().zip(&all[b * 8..(b + 1) * 8]) {
                 prop_assert!((x - y).abs() <= 1e-5 * (1.0 + y.abs()));
             }
@@ -356,7 +364,7 @@ fn every_isa_matches_the_candle_composition() -> Result<()> {
                 e_desc < 1e-5,
                 "{what}, {level}: descriptors differ: {e_desc:e}"
             );
-            let d = frozen.describe(&c, batch)?;
+            let d = frozen.describe(&CellBatch::from_rows(c.clone(), cfg.n_cells)?)?;
             assert_eq!(d, out.descriptor.flatten_all()?.to_vec1::<f32>()?);
         }
         // The per-forward packing of the Var-backed model (the process's level).
@@ -400,11 +408,12 @@ fn a_frozen_net_cannot_go_stale() -> Result<()> {
     let net = perturbed(&cfg, ndt_net::AttentionImpl::Fused)?;
     let frozen = ndt_net::FrozenNet::new(&net)?;
     let c = cells(2, cfg.n_cells, 4);
-    let before = frozen.describe(&c, 2)?;
-    assert_eq!(before, net.describe(&c, 2)?);
+    let c = CellBatch::from_rows(c, cfg.n_cells)?;
+    let before = frozen.describe(&c)?;
+    assert_eq!(before, net.describe(&c)?);
     perturb_vectors(&net)?; // in place, through the shared Vars
-    let changed = net.describe(&c, 2)?;
+    let changed = net.describe(&c)?;
     assert_ne!(changed, before);
-    assert_eq!(frozen.describe(&c, 2)?, before);
+    assert_eq!(frozen.describe(&c)?, before);
     Ok(())
 }

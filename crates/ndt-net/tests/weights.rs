@@ -124,16 +124,16 @@ fn full_size_official_checkpoint_loads() -> Result<()> {
     }
     // And it runs: one descriptor of the right length, finite, and the paper-size packed
     // path (frozen, every level this CPU runs) equals the candle composition.
-    let cells = random_cells(1, 2000, 1);
-    let d = net.describe(&cells, 1)?;
+    let cells = ndt_net::CellBatch::from_rows(random_cells(1, 2000, 1), 2000)?;
+    let d = net.describe(&cells)?;
     assert_eq!(d.len(), 256);
     assert!(d.iter().all(|v| v.is_finite()));
     let mut reference = NdtTransformer::from_official(&path, NetConfig::paper(), &dev)?;
     reference.set_attention_impl(ndt_net::AttentionImpl::Reference);
-    let want = reference.describe(&cells, 1)?;
+    let want = reference.describe(&cells)?;
     let scale = want.iter().fold(0f32, |a, b| a.max(b.abs()));
     for level in ndt_cpu::runnable() {
-        let got = ndt_net::FrozenNet::with_level(&net, level)?.describe(&cells, 1)?;
+        let got = ndt_net::FrozenNet::with_level(&net, level)?.describe(&cells)?;
         let err = got
             .iter()
             .zip(&want)
@@ -171,7 +171,8 @@ fn safetensors_round_trip() -> Result<()> {
             .to_scalar::<f32>()?;
         assert_eq!(diff, 0.0, "{name}");
     }
-    assert_eq!(net.describe(&cells, 3)?, back.describe(&cells, 3)?);
+    let cells = ndt_net::CellBatch::from_rows(cells, 16)?;
+    assert_eq!(net.describe(&cells)?, back.describe(&cells)?);
     Ok(())
 }
 

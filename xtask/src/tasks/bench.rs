@@ -27,8 +27,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use ndt_benches::urban_submap;
 use ndt_core::Cloud;
-use ndt_index::ExactIndex;
-use ndt_net::{FrozenNet, NdtTransformer, NetConfig};
+use ndt_index::{DescriptorDb, Descriptors, ExactIndex, PlaceMeta};
+use ndt_net::{CellBatch, FrozenNet, NdtTransformer, NetConfig};
+use ndt_pipeline::Localiser;
 use ndt_sample::{SamplerConfig, sample_cells};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -153,11 +154,15 @@ fn format_utc(secs: i64) -> String {
 }
 
 /// The network's `[n_cells, 12]` f32 rows of a cloud.
-fn cell_rows(cloud: &Cloud, n_cells: usize) -> Result<Vec<f32>> {
+fn cell_batch(cloud: &Cloud, n_cells: usize, clouds: usize) -> Result<CellBatch> {
     let mut cfg = SamplerConfig::paper();
     cfg.n_cells = n_cells;
     let sampled = sample_cells(cloud, &cfg)?;
-    Ok(ndt_core::NdtCell::rows_f32(&sampled.cells))
+    let mut batch = CellBatch::with_capacity(n_cells, clouds);
+    for _ in 0..clouds {
+        batch.push(&sampled.cells)?;
+    }
+    Ok(batch)
 }
 
 /// `n` unit-length `dim`-d random rows (NetVLAD descriptors are L2-normalised).
@@ -229,17 +234,17 @@ pub fn run(args: Args) -> Result<()> {
     for (name, cfg) in [("paper", NetConfig::paper()), ("small", NetConfig::small())] {
         // The inference model: weights packed once for this CPU's kernels.
         let net = FrozenNet::new(&NdtTransformer::new(cfg.clone(), &device)?)?;
-        let rows = cell_rows(&submaps[0], cfg.n_cells)?;
-        let ms = time_ms(reps, || Ok(net.describe(&rows, 1)?))?;
+        let one = cell_batch(&submaps[0], cfg.n_cells, 1)?;
+        let ms = time_ms(reps, || Ok(net.describe(&one)?))?;
         b.push(&format!("network/{name}/batch_1_per_cloud"), ms, "ms");
-        let batch: Vec<f32> = rows.repeat(8);
-        let ms = time_ms(reps.min(3), || Ok(net.describe(&batch, 8)?))?;
+        let batch = cell_batch(&submaps[0], cfg.n_cells, 8)?;
+        let ms = time_ms(reps.min(3), || Ok(net.describe(&batch)?))?;
         b.push(&format!("network/{name}/batch_8_per_cloud"), ms / 8.0, "ms");
         if name == "paper" {
-            paper_net = Some((net, rows));
+            paper_net = Some(net);
         }
     }
-    let (paper_net, _) = paper_net.context("paper network")?;
+    let paper_net = paper_net.context("paper network")?;
 
     // Search.
     let dim = 256;
@@ -272,18 +277,28 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
 
-    // Locate: cells + network + search, one submap against 10k places.
-    let cfg = paper_net.config().clone();
-    let index_10k = ExactIndex::new(&db_10k, dim)?;
+    // Locate: cells + network + search, one submap against 10k places (what `ndt locate`
+    // does after reading the file: the pipeline's `Localiser`).
+    let localiser = Localiser::with_base_sampler(paper_net, SamplerConfig::paper())?;
+    let places = (0..10_000)
+        .map(|i| PlaceMeta {
+            run: "bench".into(),
+            file: format!("{i}.bin"),
+            timestamp: i,
+            northing_m: i as f64,
+            easting_m: 0.0,
+        })
+        .collect();
+    let db = DescriptorDb::from_parts(Descriptors::from_vec(db_10k, dim, "bench")?, places)?;
     let (mut c_ms, mut n_ms, mut s_ms, mut t_ms) = (vec![], vec![], vec![], vec![]);
     for r in 0..=reps {
         let cloud = &submaps[r % submaps.len()];
         let t0 = Instant::now();
-        let rows = cell_rows(cloud, cfg.n_cells)?;
+        let cells = localiser.cells(cloud)?;
         let t1 = Instant::now();
-        let d = paper_net.describe(&rows, 1)?;
+        let d = localiser.describe_one(&cells)?;
         let t2 = Instant::now();
-        let hits = index_10k.search(&d, k)?;
+        let hits = localiser.search(&db, &d, k, None)?;
         let t3 = Instant::now();
         std::hint::black_box(hits);
         if r > 0 {

@@ -355,16 +355,15 @@ fn stage_eval(prepared: &Path, weights: &Path, dir: &Path) -> anyhow::Result<()>
         weights.display(),
         prepared.display()
     );
-    let eval_args: eval::Args = sub_args(&[
-        "--data",
-        path_str(prepared)?,
-        "--weights",
-        path_str(weights)?,
-        "--out",
-        path_str(dir)?,
-        "--name",
-        MODEL_NAME,
-    ])?;
+    let eval_args = eval::Args {
+        data: prepared.to_path_buf(),
+        weights: Some(weights.to_path_buf()),
+        net_config: None,
+        ablations: None,
+        out: Some(dir.to_path_buf()),
+        batch: 16,
+        name: MODEL_NAME.to_string(),
+    };
     eval::run(eval_args)?;
     let results = RecallResults::read_json(&results_path)?;
     plot_recall_curves(
@@ -407,10 +406,8 @@ mod tests {
             "--out",
             "x",
         ])?;
-        let _: eval::Args =
-            sub_args(&["--data", "p", "--weights", "w", "--out", "e", "--name", "n"])?;
         let _: train::Args = sub_args(&["--data", "p", "--config", "c", "--out", "r", "--resume"])?;
-        assert!(sub_args::<eval::Args>(&["--no-such-flag"]).is_err());
+        assert!(sub_args::<train::Args>(&["--no-such-flag"]).is_err());
         Ok(())
     }
 

@@ -19,7 +19,7 @@ use anyhow::{Context, Result, bail};
 use ndt_index::Descriptors;
 use ndt_net::describe_many;
 
-use super::net_args::{NetArgs, cells_to_rows, read_cells};
+use super::net_args::{NetArgs, read_cells_for};
 
 /// Arguments of `ndt describe`.
 #[derive(Debug, clap::Args)]
@@ -93,18 +93,13 @@ pub fn run(args: Args) -> Result<()> {
     let files = expand_inputs(&args.inputs)?;
     let net = args.net.load()?;
     let cfg = net.config().clone();
-    let progress = indicatif::ProgressBar::new(files.len() as u64);
-    if let Ok(style) =
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} clouds, {per_sec}, eta {eta}")
-    {
-        progress.set_style(style);
-    }
+    let progress = ndt_app::progress::bar(files.len() as u64, "clouds");
     let start = Instant::now();
     let rows = describe_many::<anyhow::Error, _, _>(
         &net,
         files.len(),
         args.batch,
-        |i| cells_to_rows(&read_cells(&files[i])?, cfg.n_cells, &files[i]),
+        |i| read_cells_for(&files[i], cfg.n_cells),
         |done| progress.set_position(done as u64),
     );
     progress.finish_and_clear();

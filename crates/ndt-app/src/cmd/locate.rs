@@ -6,9 +6,9 @@
 //!            [--net-config PRESET|JSON] [--timings]
 //! ```
 //!
-//! Per cloud: read (any format of `ndt_data::cloud_io`), sample the network's `n_cells` NDT
-//! cells (`--preset` sampler, `--cell-radius-m` overriding its radius), one eval forward, exact
-//! top-k search (all places, or only those within `--radius-m` metres of `--near
+//! Per cloud (an `ndt_pipeline::Localiser`): read (any format of `ndt_data::cloud_io`), sample
+//! the network's `n_cells` NDT cells (`--preset` sampler, `--cell-radius-m` overriding its
+//! radius), one eval forward, exact top-k search (all places, or only those within `--radius-m` metres of `--near
 //! NORTHING,EASTING`). One JSON line per cloud on stdout:
 //!
 //! ```text
@@ -26,11 +26,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndt_data::cloud_io::{read_cloud, read_cloud_as};
-use ndt_index::{Backend, DescriptorDb, Descriptors, Neighbour};
-use ndt_sample::{SamplerConfig, sample_cells};
+use ndt_index::DescriptorDb;
+use ndt_pipeline::{Localiser, Prior};
+use ndt_sample::SamplerConfig;
 use serde_json::json;
 
-use super::net_args::{NetArgs, cells_to_rows};
+use super::net_args::NetArgs;
 
 /// Arguments of `ndt locate`.
 #[derive(Debug, clap::Args)]
@@ -101,7 +102,11 @@ pub fn run(args: Args) -> Result<()> {
             if !(r.is_finite() && r >= 0.0) {
                 bail!("--radius-m {r}: must be finite and >= 0");
             }
-            Some((n, e, r))
+            Some(Prior {
+                northing_m: n,
+                easting_m: e,
+                radius_m: r,
+            })
         }
         _ => None,
     };
@@ -120,25 +125,25 @@ pub fn run(args: Args) -> Result<()> {
     let t = Instant::now();
     let net = args.net.load()?;
     let weights_ms = ms(t);
-    let cfg = net.config().clone();
-    if cfg.output_dim != db.dim() {
-        bail!(
-            "weights {} give {}-d descriptors but the index {} holds {}-d ones",
-            args.net.weights.display(),
-            cfg.output_dim,
-            args.index.display(),
-            db.dim()
-        );
-    }
-    let mut sampler = match args.preset {
+    let base = match args.preset {
         Preset::Paper => SamplerConfig::paper(),
         Preset::Pointnetvlad => SamplerConfig::pointnetvlad(),
     };
-    sampler.n_cells = cfg.n_cells;
-    if let Some(r) = args.cell_radius_m {
-        sampler.radius_m = r;
-    }
-    sampler.validate().context("invalid --cell-radius-m")?;
+    let base = match args.cell_radius_m {
+        Some(r) => SamplerConfig {
+            radius_m: r,
+            ..base
+        },
+        None => base,
+    };
+    let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius-m")?;
+    localiser.check_database(&db).with_context(|| {
+        format!(
+            "weights {} and index {}",
+            args.net.weights.display(),
+            args.index.display()
+        )
+    })?;
     if args.timings {
         eprintln!(
             "ndt locate: index {} places loaded in {index_ms:.1} ms, weights in {weights_ms:.1} ms",
@@ -154,41 +159,32 @@ pub fn run(args: Args) -> Result<()> {
         };
         let read_ms = ms(t);
         let t = Instant::now();
-        let sampled =
-            sample_cells(&cloud, &sampler).with_context(|| format!("{}", path.display()))?;
-        let rows = cells_to_rows(&sampled.cells, cfg.n_cells, path)?;
+        let cells = localiser
+            .cells(&cloud)
+            .with_context(|| format!("{}", path.display()))?;
         let cells_ms = ms(t);
         let t = Instant::now();
-        let descriptor = net
-            .describe(&rows, 1)
+        let descriptor = localiser
+            .describe_one(&cells)
             .with_context(|| format!("{}: network", path.display()))?;
         let network_ms = ms(t);
         let t = Instant::now();
-        let hits: Vec<Neighbour> = match near {
-            Some((n, e, r)) => db.search_near(&descriptor, args.top_k, n, e, r)?,
-            None => {
-                let q = Descriptors::from_vec(descriptor, cfg.output_dim, "query")?;
-                db.search(&q, args.top_k, Backend::Exact)?
-                    .pop()
-                    .unwrap_or_default()
-            }
-        };
+        let hits = localiser.search(&db, &descriptor, args.top_k, near)?;
         let search_ms = ms(t);
         let total_ms = ms(t_total);
         let matches: Vec<_> = hits
             .iter()
-            .enumerate()
-            .map(|(rank, h)| {
-                let p = &db.places()[h.index];
+            .map(|h| {
+                let p = &h.place;
                 json!({
-                    "rank": rank + 1,
+                    "rank": h.rank,
                     "index": h.index,
                     "run": p.run,
                     "file": p.file,
                     "timestamp": p.timestamp,
                     "northing_m": p.northing_m,
                     "easting_m": p.easting_m,
-                    "distance": h.distance(),
+                    "distance": h.distance,
                 })
             })
             .collect();

@@ -29,16 +29,17 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use ndt_core::Cloud;
+use ndt_core::{Cloud, NdtCell};
 use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor};
 use ndt_data::synth::{normalise, remove_ground};
 use ndt_eval::loop_closure::{loop_candidates, loop_metrics};
-use ndt_sample::{SamplerConfig, sample_cells};
+use ndt_pipeline::Localiser;
+use ndt_sample::SamplerConfig;
 use rand::SeedableRng;
 use rayon::prelude::*;
 use serde_json::json;
 
-use super::net_args::{NetArgs, cells_to_rows};
+use super::net_args::NetArgs;
 
 /// Arguments of `ndt loop-closure`.
 #[derive(Debug, clap::Args)]
@@ -107,7 +108,6 @@ pub fn run(args: Args) -> Result<()> {
     let t0 = Instant::now();
     let seq = KittiSequence::open(&args.sequence)?;
     let net = args.net.load()?;
-    let cfg = net.config().clone();
     let sub_cfg = SequenceSubmapConfig {
         scans_per_submap: args.scans_per_submap,
         stride: args.stride,
@@ -142,19 +142,19 @@ pub fn run(args: Args) -> Result<()> {
             (keys, s)
         }
     };
-    let mut sampler = if args.normalise {
+    let mut base = if args.normalise {
         SamplerConfig::pointnetvlad()
     } else {
         SamplerConfig::paper()
     };
-    sampler.n_cells = cfg.n_cells;
-    let benchmark = ndt_data::synth::SynthConfig::small(0).submaps;
     if let Some(r) = args.cell_radius_m {
-        sampler.radius_m = r;
+        base.radius_m = r;
     }
-    sampler.validate().context("invalid --cell-radius-m")?;
+    let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius-m")?;
+    let dim = localiser.dim();
+    let benchmark = ndt_data::synth::SynthConfig::small(0).submaps;
     // Submaps -> cells in parallel (each reads its own scans), then batched forwards.
-    let rows: Vec<Vec<f32>> = plans
+    let cells: Vec<Vec<NdtCell>> = plans
         .par_iter()
         .enumerate()
         .map(|(i, plan)| {
@@ -170,20 +170,16 @@ pub fn run(args: Args) -> Result<()> {
                 cloud = Cloud::new(normalise(&ground_free, &benchmark, &mut rng))
                     .with_context(|| format!("submap at {}", anchor.display()))?;
             }
-            let sampled = sample_cells(&cloud, &sampler)
-                .with_context(|| format!("submap at {}", anchor.display()))?;
-            cells_to_rows(&sampled.cells, cfg.n_cells, anchor)
+            localiser
+                .cells(&cloud)
+                .with_context(|| format!("submap at {}", anchor.display()))
         })
         .collect::<Result<_>>()?;
     let cells_s = t0.elapsed().as_secs_f64();
     let t = Instant::now();
-    let mut descriptors = Vec::with_capacity(rows.len() * cfg.output_dim);
-    for chunk in rows.chunks(8) {
-        let flat: Vec<f32> = chunk.concat();
-        descriptors.extend(net.describe(&flat, chunk.len()).context("network")?);
-    }
+    let descriptors = localiser.describe_cells(&cells).context("network")?;
     let network_s = t.elapsed().as_secs_f64();
-    let candidates = loop_candidates(&descriptors, cfg.output_dim, &keys, window, args.top_k)?;
+    let candidates = loop_candidates(descriptors.as_slice(), dim, &keys, window, args.top_k)?;
     let positions: Vec<[f64; 3]> = plans.iter().map(|p| p.position_m()).collect();
     let gt = |a: usize, b: usize| {
         let (p, q) = (positions[a], positions[b]);

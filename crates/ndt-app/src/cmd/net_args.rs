@@ -48,9 +48,10 @@ pub fn read_cells(path: &Path) -> Result<Vec<NdtCell>> {
     }
 }
 
-/// Cells as the network's `[n_cells, 12]` f32 rows; an error naming `path` if their number is
-/// not the network's `n_cells`.
-pub fn cells_to_rows(cells: &[NdtCell], n_cells: usize, path: &Path) -> Result<Vec<f32>> {
+/// Reads a cell file ([`read_cells`]) for a network of `n_cells` cells: an error naming `path`
+/// if it holds another number.
+pub fn read_cells_for(path: &Path, n_cells: usize) -> Result<Vec<NdtCell>> {
+    let cells = read_cells(path)?;
     if cells.len() != n_cells {
         anyhow::bail!(
             "{}: {} cells, but the network expects {n_cells} (weights of another cell count?)",
@@ -58,5 +59,5 @@ pub fn cells_to_rows(cells: &[NdtCell], n_cells: usize, path: &Path) -> Result<V
             cells.len()
         );
     }
-    Ok(ndt_core::NdtCell::rows_f32(cells))
+    Ok(cells)
 }

@@ -59,6 +59,7 @@ pub mod raw;
 mod regions;
 mod report;
 pub mod runs;
+mod spellings;
 mod tuples;
 
 pub use cells::{CellJob, CellsReport, generate_cells};

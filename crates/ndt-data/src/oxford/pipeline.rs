@@ -151,6 +151,13 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
             let runs = options
                 .raw_runs
                 .select(raw_root, &list_raw_runs(raw_root)?)?;
+            // The dense layout will hold exactly these runs: check the training and evaluation
+            // selections against them before spending minutes on the submaps.
+            let mut dense_runs = runs.clone();
+            dense_runs.sort();
+            dense_runs.dedup();
+            options.training.runs.select(raw_root, &dense_runs)?;
+            options.eval.runs.select(raw_root, &dense_runs)?;
             let layout = BenchmarkLayout::new(out.join(DENSE_DIR));
             let written = write_dense_layout(
                 raw_root,

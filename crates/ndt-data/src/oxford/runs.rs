@@ -163,8 +163,10 @@ impl RunSelection {
                 Err(DataError::Dataset {
                     path: root.to_path_buf(),
                     message: format!(
-                        "the official run index lists refer to the 45 official run folders, but \
-                         this dataset has {} other ones: select the runs by name or by index",
+                        "the official run index lists (the default evaluation runs) refer to the \
+                         45 official run folders, but this dataset has {} other ones: select the \
+                         runs by name or by index (`--runs all`, `--runs idx:0,1` or `--runs \
+                         NAME,NAME` on the command line)",
                         all_runs.len()
                     ),
                 })

@@ -103,45 +103,40 @@ impl TrainingSource for PreparedTraining<'_> {
     }
 }
 
-/// Every evaluation cloud, databases of all runs first, then the queries of all runs.
+/// Every evaluation cloud in the evaluation's order (`ndt_eval::places_in_eval_order`: every
+/// run's database, then every run's queries).
 pub(crate) struct EvalClouds<'a> {
     prepared: &'a Prepared,
     sets: EvalSets,
     n_cells: usize,
-    /// `(run, index)` of cloud `i` and whether it is a query.
+    /// Index of cloud `i` in `places_in_eval_order(&sets)`: `(run, index, is_query)`.
     items: Vec<(usize, usize, bool)>,
-    /// First cloud index of each run's database.
-    db_offset: Vec<usize>,
-    /// First cloud index of each run's queries.
-    query_offset: Vec<usize>,
 }
 
 impl<'a> EvalClouds<'a> {
     pub(crate) fn new(prepared: &'a Prepared, sets: EvalSets, n_cells: usize) -> Self {
-        let mut items = Vec::new();
-        let mut db_offset = Vec::new();
-        let mut query_offset = Vec::new();
-        for (run, db) in sets.databases.iter().enumerate() {
-            db_offset.push(items.len());
-            items.extend((0..db.len()).map(|i| (run, i, false)));
-        }
-        for (run, q) in sets.queries.iter().enumerate() {
-            query_offset.push(items.len());
-            items.extend((0..q.len()).map(|i| (run, i, true)));
-        }
+        let databases = sets
+            .databases
+            .iter()
+            .enumerate()
+            .flat_map(|(run, db)| (0..db.len()).map(move |i| (run, i, false)));
+        let queries = sets
+            .queries
+            .iter()
+            .enumerate()
+            .flat_map(|(run, q)| (0..q.len()).map(move |i| (run, i, true)));
+        let items = databases.chain(queries).collect();
         Self {
             prepared,
             sets,
             n_cells,
             items,
-            db_offset,
-            query_offset,
         }
     }
 
     /// Average Recall@1 and Recall@1% of descriptors of every cloud in this source's order.
     pub(crate) fn score(&self, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {
-        recall(&self.sets, d, &self.db_offset, &self.query_offset)
+        recall(&self.sets, d)
     }
 }
 
@@ -165,30 +160,15 @@ impl CloudSource for EvalClouds<'_> {
     }
 }
 
-/// Average Recall@1 and Recall@1% (%) of descriptors laid out as [`EvalClouds`] does (every
-/// run's database, then every run's queries), with the official protocol of `ndt_eval`.
-fn recall(
-    sets: &EvalSets,
-    d: &Descriptors,
-    db_offset: &[usize],
-    query_offset: &[usize],
-) -> ndt_net::train::Result<ValidationScore> {
+/// Average Recall@1 and Recall@1% (%) of descriptors in the evaluation's order
+/// (`ndt_eval::places_in_eval_order`), with the official protocol of `ndt_eval`.
+fn recall(sets: &EvalSets, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {
     let err = |e: String| ndt_net::train::TrainError::Validation(e);
-    let matrix = |start: usize, len: usize, name: &str| {
-        if len == 0 {
-            return Ok(ndt_index::Descriptors::empty(d.dim));
-        }
-        let rows = d.rows[start * d.dim..(start + len) * d.dim].to_vec();
-        ndt_index::Descriptors::from_vec(rows, d.dim, name).map_err(|e| err(format!("{e:#}")))
-    };
-    let database = (0..sets.databases.len())
-        .map(|r| matrix(db_offset[r], sets.databases[r].len(), "database"))
-        .collect::<ndt_net::train::Result<Vec<_>>>()?;
-    let queries = (0..sets.queries.len())
-        .map(|r| matrix(query_offset[r], sets.queries[r].len(), "queries"))
-        .collect::<ndt_net::train::Result<Vec<_>>>()?;
-    let results = ndt_eval::evaluate(sets, &ndt_eval::RunDescriptors { database, queries })
+    let all = ndt_index::Descriptors::from_vec(d.rows.clone(), d.dim, "validation descriptors")
         .map_err(|e| err(format!("{e:#}")))?;
+    let runs =
+        ndt_eval::RunDescriptors::from_flat(sets, &all).map_err(|e| err(format!("{e:#}")))?;
+    let results = ndt_eval::evaluate(sets, &runs).map_err(|e| err(format!("{e:#}")))?;
     Ok(ValidationScore {
         recall_at_1: results
             .average_recall_at_n
@@ -246,7 +226,7 @@ mod tests {
         // databases: run 0 at 0, 10, 20; run 1 at 0, 10, 20; queries: run 0: [0.1]; run 1: [0.2, 9.0, 5.0]
         let rows = vec![0.0, 10.0, 20.0, 0.0, 10.0, 20.0, 0.1, 0.2, 9.0, 5.0];
         let d = Descriptors { dim: 1, rows };
-        let s = recall(&sets, &d, &[0, 3], &[6, 7]).expect("recall");
+        let s = recall(&sets, &d).expect("recall");
         // pair (db 0, queries 1): 1 of 2 -> 50 %; pair (db 1, queries 0): 1 of 1 -> 100 %.
         assert!((s.recall_at_1 - 75.0).abs() < 1e-12, "{s:?}");
         // k = max(round(3 / 100), 1) = 1: the same.

@@ -48,3 +48,43 @@ fn main() -> std::process::ExitCode {
         }
     }
 }
+
+/// The READMEs' `cargo xtask` commands, checked against this parser so that they cannot drift.
+#[cfg(test)]
+mod readme_commands {
+    use clap::Parser;
+
+    use super::Cli;
+
+    /// The documents a newcomer follows, by path from the repository root.
+    const DOCS: [(&str, &str); 2] = [
+        ("README.md", include_str!("../../README.md")),
+        (
+            "data/models/README.md",
+            include_str!("../../data/models/README.md"),
+        ),
+    ];
+
+    #[test]
+    fn every_xtask_command_of_the_readmes_parses() -> Result<(), String> {
+        let mut checked = 0;
+        for (path, text) in DOCS {
+            for cmd in ndt_app::doc_commands::commands(text, &["cargo", "xtask"])
+                .map_err(|e| format!("{path}: {e}"))?
+            {
+                // `cargo xtask demo` runs the binary as `xtask demo`.
+                let argv = &cmd.argv[1..];
+                if let Err(err) = Cli::try_parse_from(argv) {
+                    return Err(format!(
+                        "{path}:{}: `{}` does not parse:\n{err}",
+                        cmd.line,
+                        cmd.argv.join(" ")
+                    ));
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked >= 5, "only {checked} cargo xtask commands found");
+        Ok(())
+    }
+}

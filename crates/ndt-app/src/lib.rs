@@ -5,6 +5,9 @@
 //!   prepared benchmark (`ndt_data::oxford::Prepared`), validated with `ndt_eval`.
 //! - [`synth`]: `ndt synth` / `cargo xtask prepare-synthetic`: the synthetic city benchmark of
 //!   `ndt_data::synth`, optionally with its figure and the non-learned baselines.
+//! - [`doc_commands`]: the shell commands of a Markdown document (the tests that run the
+//!   READMEs' commands).
+//! - [`parse_sampler_config`]: a `--sampler` value (preset, inline JSON or JSON file).
 //! - [`one_line`], [`error_line`]: errors as the one line the tools print (a weight mismatch
 //!   lists every tensor; an IO cause is printed once).
 //!
@@ -25,8 +28,11 @@
 //! }
 //! ```
 
+pub mod doc_commands;
 mod one_line;
 pub mod run_train;
+mod sampler_spec;
 pub mod synth;
 
 pub use one_line::{error_line, one_line};
+pub use sampler_spec::parse_sampler_config;

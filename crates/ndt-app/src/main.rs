@@ -55,3 +55,64 @@ fn main() -> std::process::ExitCode {
         }
     }
 }
+
+/// The READMEs' `ndt` commands, checked against this binary's parser so that they cannot drift
+/// (`tests/readme.rs` also runs the "Your own lidar" chain end to end).
+#[cfg(test)]
+mod readme_commands {
+    use clap::Parser;
+
+    use super::Cli;
+
+    /// The documents a newcomer follows, by path from the repository root.
+    const DOCS: [(&str, &str); 2] = [
+        ("README.md", include_str!("../../../README.md")),
+        (
+            "data/models/README.md",
+            include_str!("../../../data/models/README.md"),
+        ),
+    ];
+
+    #[test]
+    fn every_ndt_command_of_the_readmes_parses() -> Result<(), String> {
+        let mut checked = 0;
+        for (path, text) in DOCS {
+            for cmd in ndt_app::doc_commands::commands(text, &["ndt"])
+                .map_err(|e| format!("{path}: {e}"))?
+            {
+                if let Err(err) = Cli::try_parse_from(&cmd.argv) {
+                    return Err(format!(
+                        "{path}:{}: `{}` does not parse:\n{err}",
+                        cmd.line,
+                        cmd.argv.join(" ")
+                    ));
+                }
+                checked += 1;
+            }
+        }
+        // Not vacuous: the README shows every subcommand.
+        assert!(checked >= 10, "only {checked} ndt commands found");
+        Ok(())
+    }
+
+    #[test]
+    fn the_readmes_places_csv_example_is_read_as_described()
+    -> Result<(), Box<dyn std::error::Error>> {
+        let readme = DOCS[0].1;
+        let start = readme
+            .find("```text\nfile,run,timestamp,northing,easting\n")
+            .ok_or("README.md: no places.csv example")?;
+        let block = &readme[start + "```text\n".len()..];
+        let block = &block[..block.find("```").ok_or("unclosed block")?];
+        let dir = tempfile::tempdir()?;
+        let path = dir.path().join("places.csv");
+        std::fs::write(&path, block)?;
+        let places = crate::cmd::index::read_places_csv(&path)?;
+        assert_eq!(places.len(), 2);
+        let p = &places[0];
+        assert_eq!((p.file.as_str(), p.run.as_str()), ("scan_000.pcd", "day1"));
+        assert_eq!(p.timestamp, 1_415_984_726_474_530);
+        assert_eq!((p.northing_m, p.easting_m), (5_735_678.25, 620_139.5));
+        Ok(())
+    }
+}

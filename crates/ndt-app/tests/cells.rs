@@ -284,3 +284,72 @@ fn invalid_parameters_are_refused() -> Result<()> {
     assert!(lines[0].contains("radius_m"), "{lines:?}");
     Ok(())
 }
+
+#[test]
+fn weights_set_the_cell_count_to_the_networks() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let input = dir.path().join("scan.ply");
+    write_ply(&input, &scene(3000, 5), Encoding::Binary)?;
+    let config = ndt_net::NetConfig {
+        n_cells: 24,
+        d_model: 8,
+        heads: 2,
+        feed_forward: 16,
+        layers: 1,
+        emb_dims: 16,
+        clusters: 4,
+        output_dim: 8,
+        ..ndt_net::NetConfig::paper()
+    };
+    let weights = dir.path().join("tiny.safetensors");
+    ndt_net::NdtTransformer::new(config, &candle_core::Device::Cpu)?.save(&weights)?;
+    let output = dir.path().join("scan_ndt.bin");
+    let out = ndt(&[
+        s(&input),
+        "--weights",
+        s(&weights),
+        "--radius-m",
+        "1.0",
+        "-o",
+        s(&output),
+    ])?;
+    assert!(out.status.success(), "{:?}", stderr_lines(&out));
+    assert_eq!(read_official_cells(&output)?.len(), 24);
+    // An explicit network config wins over the stored one, as for `ndt describe`.
+    let out = ndt(&[
+        s(&input),
+        "--weights",
+        s(&weights),
+        "--net-config",
+        r#"{"n_cells": 30, "d_model": 8, "heads": 2, "feed_forward": 16, "layers": 1,
+            "emb_dims": 16, "clusters": 4, "output_dim": 8}"#,
+        "--radius-m",
+        "1.0",
+        "-o",
+        s(&output),
+    ])?;
+    assert!(out.status.success(), "{:?}", stderr_lines(&out));
+    assert_eq!(read_official_cells(&output)?.len(), 30);
+    // --cells and --weights together are refused by the parser, before anything runs.
+    let other = dir.path().join("other_ndt.bin");
+    let out = ndt(&[
+        s(&input),
+        "--weights",
+        s(&weights),
+        "--cells",
+        "24",
+        "-o",
+        s(&other),
+    ])?;
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--cells"));
+    assert!(!other.exists());
+    // Missing weights: one error line naming the file.
+    let missing = dir.path().join("missing.safetensors");
+    let out = ndt(&[s(&input), "--weights", s(&missing), "-o", s(&other)])?;
+    let lines = stderr_lines(&out);
+    assert!(!out.status.success());
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(lines[0].contains("missing.safetensors"), "{lines:?}");
+    Ok(())
+}

@@ -3,36 +3,43 @@
 //! first correct match). PNG or SVG by the output's extension; written to a temporary file in
 //! the same folder, then renamed.
 //!
-//! Text needs a TrueType font: the first of [`FONT_CANDIDATES`] that exists is registered
-//! (DejaVu Sans on Debian/Ubuntu); without one the plots are drawn without text.
+//! Text needs a TrueType font ([`ndt_plot::font`], DejaVu Sans on Debian/Ubuntu); without one
+//! the plots are drawn without text. Titles and legends are drawn with [`ndt_plot`]'s text
+//! (correct glyph spacing on PNGs); each legend sits in its own strip right of the chart, so it
+//! covers no curve or point.
 
 use std::path::Path;
-use std::sync::OnceLock;
 
 use ndt_data::sets::EvalSets;
+use ndt_plot::{LegendEntry, Marker, TextLayout, draw_legend, draw_text, legend_size, text_width};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::{EvalError, PairResult, QueryOutcome};
 
-/// Fonts tried, in order, for the plots' text.
-pub const FONT_CANDIDATES: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-];
+/// Legend text size, pixels.
+const LEGEND_PX: f64 = 16.0;
+/// Space left above a chart for its title, pixels.
+const TITLE_AREA_PX: u32 = 44;
 
-fn font_available() -> bool {
-    static FONT: OnceLock<bool> = OnceLock::new();
-    *FONT.get_or_init(|| {
-        FONT_CANDIDATES.iter().any(|path| {
-            std::fs::read(path).is_ok_and(|bytes| {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
-            })
-        })
-    })
+/// Width of the strip right of a chart that holds the legend of `entries`.
+fn legend_strip_width(entries: &[LegendEntry<'_>]) -> u32 {
+    if !ndt_plot::has_font() {
+        return 0;
+    }
+    (legend_size(entries, LEGEND_PX).0 + 20).max(0) as u32
+}
+
+/// The title centred at the top of `area`.
+fn draw_title<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    size: f64,
+    layout: TextLayout,
+) -> Result<(), ndt_plot::DrawError<DB>> {
+    let (w, _) = area.dim_in_pixel();
+    let x = (w as i32 - text_width(title, size)) / 2;
+    draw_text(area, title, (x.max(0), 12), size, &BLACK, layout)
 }
 
 type DrawResult = Result<(), Box<dyn std::error::Error>>;
@@ -59,12 +66,37 @@ struct CurvesPlot<'a> {
     curves: &'a [Curve<'a>],
 }
 
+/// Chart width of the recall curves, pixels (the legend strip comes on top).
+const CURVES_CHART: (u32, u32) = (900, 600);
+
 impl CurvesPlot<'_> {
-    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>, text: bool) -> DrawResult
+    fn legend(&self) -> Vec<LegendEntry<'_>> {
+        self.curves
+            .iter()
+            .enumerate()
+            .map(|(i, c)| LegendEntry {
+                label: c.name,
+                color: PALETTE[i % PALETTE.len()],
+                marker: Marker::Line,
+            })
+            .collect()
+    }
+
+    fn size(&self) -> (u32, u32) {
+        let strip = legend_strip_width(&self.legend());
+        (CURVES_CHART.0 + strip, CURVES_CHART.1)
+    }
+
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: DrawingArea<DB, Shift>,
+        text: Option<TextLayout>,
+    ) -> DrawResult
     where
         DB::ErrorType: 'static,
     {
         root.fill(&WHITE)?;
+        let (chart_area, legend_area) = root.split_horizontally(CURVES_CHART.0);
         let n_max = self
             .curves
             .iter()
@@ -79,15 +111,16 @@ impl CurvesPlot<'_> {
             .filter(|v| v.is_finite())
             .fold(100.0f64, f64::min);
         let y_lo = ((y_min / 10.0).floor() * 10.0).clamp(0.0, 90.0);
-        let mut b = ChartBuilder::on(&root);
+        let mut b = ChartBuilder::on(&chart_area);
         b.margin(15);
-        if text {
-            b.caption("Average recall @N (%)", ("sans-serif", 22))
+        if let Some(layout) = text {
+            draw_title(&chart_area, "Average recall @N (%)", 22.0, layout)?;
+            b.margin_top(TITLE_AREA_PX)
                 .x_label_area_size(40)
                 .y_label_area_size(50);
         }
         let mut chart = b.build_cartesian_2d(1f64..n_max as f64, y_lo..100.0)?;
-        if text {
+        if text.is_some() {
             chart
                 .configure_mesh()
                 .x_desc("N (number of top database candidates)")
@@ -109,22 +142,19 @@ impl CurvesPlot<'_> {
                 .map(|(j, &v)| ((j + 1) as f64, v))
                 .collect();
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
-            let s = chart.draw_series(LineSeries::new(
+            chart.draw_series(LineSeries::new(
                 pts,
                 ShapeStyle::from(&color).stroke_width(2),
             ))?;
-            if text {
-                s.label(c.name)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-            }
         }
-        if text {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .border_style(BLACK)
-                .background_style(WHITE)
-                .draw()?;
+        if let Some(layout) = text {
+            draw_legend(
+                &legend_area,
+                &self.legend(),
+                (4, TITLE_AREA_PX as i32),
+                LEGEND_PX,
+                layout,
+            )?;
         }
         root.present()?;
         Ok(())
@@ -136,7 +166,7 @@ pub fn plot_recall_curves(curves: &[Curve<'_>], path: &Path) -> Result<(), EvalE
     let plot = CurvesPlot { curves };
     render_with(
         path,
-        (900, 600),
+        plot.size(),
         |a| plot.draw(a.0, a.1),
         |a| plot.draw(a.0, a.1),
     )
@@ -146,8 +176,8 @@ pub fn plot_recall_curves(curves: &[Curve<'_>], path: &Path) -> Result<(), EvalE
 fn render_with(
     path: &Path,
     size: (u32, u32),
-    png: impl Fn((DrawingArea<BitMapBackend<'_>, Shift>, bool)) -> DrawResult,
-    svg: impl Fn((DrawingArea<SVGBackend<'_>, Shift>, bool)) -> DrawResult,
+    png: impl Fn((DrawingArea<BitMapBackend<'_>, Shift>, Option<TextLayout>)) -> DrawResult,
+    svg: impl Fn((DrawingArea<SVGBackend<'_>, Shift>, Option<TextLayout>)) -> DrawResult,
 ) -> Result<(), EvalError> {
     let err = |message: String| EvalError::Plot {
         path: path.to_path_buf(),
@@ -165,11 +195,13 @@ fn render_with(
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
     }
-    let text = font_available();
+    let text = ndt_plot::has_font();
     let result = if is_svg {
-        svg((SVGBackend::new(&tmp, size).into_drawing_area(), text))
+        let layout = text.then_some(TextLayout::Whole);
+        svg((SVGBackend::new(&tmp, size).into_drawing_area(), layout))
     } else {
-        png((BitMapBackend::new(&tmp, size).into_drawing_area(), text))
+        let layout = text.then_some(TextLayout::PerGlyph);
+        png((BitMapBackend::new(&tmp, size).into_drawing_area(), layout))
     };
     if let Err(e) = result {
         let _ = std::fs::remove_file(&tmp);
@@ -197,12 +229,52 @@ struct MapPlot<'a> {
     title: &'a str,
 }
 
+/// The outcomes in the order they are drawn (the ones that matter last, on top).
+const MAP_OUTCOMES: [QueryOutcome; 5] = [
+    QueryOutcome::Skipped,
+    QueryOutcome::Miss,
+    QueryOutcome::Hit(6),
+    QueryOutcome::Hit(2),
+    QueryOutcome::Hit(1),
+];
+
+/// Chart size of the retrieval map, pixels (the legend strip comes on top).
+const MAP_CHART: (u32, u32) = (800, 800);
+
 impl MapPlot<'_> {
-    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>, text: bool) -> DrawResult
+    /// Legend entries, best outcome first.
+    fn legend() -> Vec<LegendEntry<'static>> {
+        MAP_OUTCOMES
+            .iter()
+            .rev()
+            .map(|&o| {
+                let (color, label) = outcome_colour(o);
+                LegendEntry {
+                    label,
+                    color,
+                    marker: Marker::Dot,
+                }
+            })
+            .collect()
+    }
+
+    fn size() -> (u32, u32) {
+        (
+            MAP_CHART.0 + legend_strip_width(&Self::legend()),
+            MAP_CHART.1,
+        )
+    }
+
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: DrawingArea<DB, Shift>,
+        text: Option<TextLayout>,
+    ) -> DrawResult
     where
         DB::ErrorType: 'static,
     {
         root.fill(&WHITE)?;
+        let (chart_area, legend_area) = root.split_horizontally(MAP_CHART.0);
         let (mut x0, mut x1, mut y0, mut y1) = (
             f64::INFINITY,
             f64::NEG_INFINITY,
@@ -221,10 +293,11 @@ impl MapPlot<'_> {
         // Same scale on both axes, 5% margin.
         let span = (x1 - x0).max(y1 - y0).max(1.0) * 1.1;
         let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-        let mut b = ChartBuilder::on(&root);
+        let mut b = ChartBuilder::on(&chart_area);
         b.margin(15);
-        if text {
-            b.caption(self.title, ("sans-serif", 20))
+        if let Some(layout) = text {
+            draw_title(&chart_area, self.title, 20.0, layout)?;
+            b.margin_top(TITLE_AREA_PX)
                 .x_label_area_size(40)
                 .y_label_area_size(70);
         }
@@ -232,7 +305,7 @@ impl MapPlot<'_> {
             cx - span / 2.0..cx + span / 2.0,
             cy - span / 2.0..cy + span / 2.0,
         )?;
-        if text {
+        if text.is_some() {
             chart
                 .configure_mesh()
                 .x_desc("easting (m)")
@@ -248,33 +321,23 @@ impl MapPlot<'_> {
         };
         let mut pts = self.points.clone();
         pts.sort_by_key(|p| order(&p.2));
-        for o in [
-            QueryOutcome::Skipped,
-            QueryOutcome::Miss,
-            QueryOutcome::Hit(6),
-            QueryOutcome::Hit(2),
-            QueryOutcome::Hit(1),
-        ] {
+        for o in MAP_OUTCOMES {
             let (color, label) = outcome_colour(o);
             let group: Vec<(f64, f64)> = pts
                 .iter()
                 .filter(|p| outcome_colour(p.2).1 == label)
                 .map(|p| (p.0, p.1))
                 .collect();
-            let s =
-                chart.draw_series(group.into_iter().map(|p| Circle::new(p, 4, color.filled())))?;
-            if text {
-                s.label(label)
-                    .legend(move |(x, y)| Circle::new((x + 8, y), 4, color.filled()));
-            }
+            chart.draw_series(group.into_iter().map(|p| Circle::new(p, 4, color.filled())))?;
         }
-        if text {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .border_style(BLACK)
-                .background_style(WHITE)
-                .draw()?;
+        if let Some(layout) = text {
+            draw_legend(
+                &legend_area,
+                &Self::legend(),
+                (4, TITLE_AREA_PX as i32),
+                LEGEND_PX,
+                layout,
+            )?;
         }
         root.present()?;
         Ok(())
@@ -323,7 +386,7 @@ pub fn plot_retrieval_map(
     };
     render_with(
         path,
-        (800, 800),
+        MapPlot::size(),
         |a| plot.draw(a.0, a.1),
         |a| plot.draw(a.0, a.1),
     )

@@ -149,8 +149,8 @@ pub fn open_weights(
     device: &Device,
 ) -> Result<NdtTransformer, NetError> {
     let path = path.as_ref();
-    let stored = if is_safetensors(path)? {
-        read_config(path).ok()
+    let stored = if config.is_none() {
+        stored_config(path)?
     } else {
         None
     };
@@ -159,6 +159,29 @@ pub fn open_weights(
         (None, Some(_)) => NdtTransformer::load(path, device),
         (None, None) => NdtTransformer::from_official(path, NetConfig::paper(), device),
     }
+}
+
+/// The [`NetConfig`] that [`open_weights`] builds for `path` and `config`, read without loading
+/// any tensor: `config` when given, else the config in the file's metadata, else
+/// [`NetConfig::paper`]. Lets a cell sampler take its `n_cells` from the model it feeds.
+pub fn weights_config(
+    path: impl AsRef<Path>,
+    config: Option<NetConfig>,
+) -> Result<NetConfig, NetError> {
+    match config {
+        Some(cfg) => Ok(cfg),
+        None => Ok(stored_config(path.as_ref())?.unwrap_or_else(NetConfig::paper)),
+    }
+}
+
+/// The config in the metadata of a safetensors file written by [`NdtTransformer::save`], if it
+/// is one.
+fn stored_config(path: &Path) -> Result<Option<NetConfig>, NetError> {
+    Ok(if is_safetensors(path)? {
+        read_config(path).ok()
+    } else {
+        None
+    })
 }
 
 #[cfg(test)]
@@ -227,6 +250,24 @@ mod tests {
         assert_eq!((cfg.n_cells, cfg.tnet, cfg.d_model), (500, false, 256));
         assert!(parse_net_config("no-such-preset").is_err());
         assert!(parse_net_config(r#"{"heads": 3}"#).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn weights_config_is_the_config_open_weights_builds() -> Result<(), Box<dyn std::error::Error>>
+    {
+        let dir = tempfile::tempdir()?;
+        let own = dir.path().join("tiny.safetensors");
+        NdtTransformer::new(tiny(), &Device::Cpu)?.save(&own)?;
+        assert_eq!(weights_config(&own, None)?, tiny());
+        assert_eq!(open_weights(&own, None, &Device::Cpu)?.config(), &tiny());
+        let given = NetConfig::small();
+        assert_eq!(weights_config(&own, Some(given.clone()))?, given);
+        // No config in the file (an official checkpoint): the paper's network, 2000 cells.
+        let official = dir.path().join("model.pth.tar");
+        std::fs::write(&official, b"PK not a safetensors file")?;
+        assert_eq!(weights_config(&official, None)?.n_cells, 2000);
+        assert!(weights_config(dir.path().join("missing"), None).is_err());
         Ok(())
     }
 }

@@ -600,3 +600,83 @@ fn checkpoint_round_trips_model_optimizer_and_cache() -> TestResult {
     assert!(err.contains("ck.safetensors"), "{err}");
     Ok(())
 }
+
+/// Sleeps in every step, so that a session's training time is known to be long.
+struct SlowSteps(std::time::Duration);
+
+impl TrainObserver for SlowSteps {
+    fn step(&mut self, _record: &ndt_net::train::StepRecord) {
+        std::thread::sleep(self.0);
+    }
+}
+
+#[test]
+fn the_time_limit_counts_every_session_of_a_resumed_run() -> TestResult {
+    let source = places(8, 3, 6, 0.05)?;
+    let mut config = small_config();
+    config.max_wall_time_s = Some(0.5);
+    let dir = tempfile::tempdir()?;
+    let latest = dir.path().join("checkpoints/latest.safetensors");
+    let run = |config: &TrainConfig, resume: bool, observer: &mut dyn TrainObserver| {
+        let opts = RunOptions {
+            resume,
+            ..RunOptions::new(dir.path())
+        };
+        train(
+            &Tiny::new(6, 8, 4, 1)?,
+            &source,
+            None,
+            config,
+            &opts,
+            observer,
+        )
+    };
+
+    // 0.3 s per step: the 0.5 s budget is spent after the second step.
+    let first = run(
+        &config,
+        false,
+        &mut SlowSteps(std::time::Duration::from_millis(300)),
+    )?;
+    assert!(!first.finished);
+    assert!(
+        first
+            .stopped
+            .as_deref()
+            .is_some_and(|s| s.contains("time limit"))
+    );
+    let st1 = read_state(&latest)?;
+    assert_eq!(st1.global_step, 2);
+    assert!(st1.elapsed_s >= 0.6, "{}", st1.elapsed_s);
+
+    // Resumed with the same budget: it is spent, no step is made and the checkpoint stays.
+    let again = run(&config, true, &mut ndt_net::train::NoObserver)?;
+    assert!(!again.finished);
+    assert_eq!(again.global_step, 2, "{again:?}");
+    assert!(
+        again
+            .stopped
+            .as_deref()
+            .is_some_and(|s| s.contains("already reached")),
+        "{:?}",
+        again.stopped
+    );
+    assert_eq!(read_state(&latest)?, st1);
+
+    // A larger budget continues it; the time trained adds up over the sessions.
+    config.max_wall_time_s = Some(st1.elapsed_s + 600.0);
+    let start = std::time::Instant::now();
+    let last = run(&config, true, &mut ndt_net::train::NoObserver)?;
+    let session_s = start.elapsed().as_secs_f64();
+    assert!(last.finished);
+    assert_eq!(last.global_step, 12);
+    let st = read_state(&latest)?;
+    assert!(
+        st.elapsed_s >= st1.elapsed_s && st.elapsed_s <= st1.elapsed_s + session_s,
+        "{} s after {} s and a session of {session_s} s",
+        st.elapsed_s,
+        st1.elapsed_s
+    );
+    assert!((last.elapsed_s - st.elapsed_s).abs() <= session_s);
+    Ok(())
+}

@@ -14,7 +14,7 @@
 //! |---|---|---|
 //! | synthetic benchmark (`prepare-synthetic`, benchmark layout only) | `synthetic/` | `synthetic/demo_done.json` names the same preset and seed |
 //! | cells (`ndt_data::oxford::prepare`, benchmark cells, PointNetVLAD sampler preset with the network's `n_cells`) | `prepared/` | its manifest exists with the same sampler |
-//! | training (`--train` only; `cargo xtask train`, small network) | `train/` | `train/weights.safetensors` exists (an interrupted run is resumed) |
+//! | training (`--train` only; `cargo xtask train`, small network; about 30 minutes on 2 cores) | `train/` | `train/weights.safetensors` exists (an interrupted run is resumed) |
 //! | evaluation (`cargo xtask eval`) + SVG recall curve | `eval/` | `eval/demo_done.json` names the same weights (path, size, time) |
 //!
 //! This matches how the small model is trained: `small` synthetic preset, seed 0, cells sampled
@@ -53,7 +53,9 @@ pub struct Args {
         value_name = "FILE"
     )]
     weights: PathBuf,
-    /// Train the small network on the benchmark first (resumable) and evaluate that.
+    /// Train the small network on the benchmark first and evaluate that: about 30 minutes on a
+    /// 2-core CPU (the 1750 s training budget of data/models/small_synth.toml, then the final
+    /// validation); an interrupted run resumes where it stopped, within the same budget.
     #[arg(long)]
     train: bool,
     /// Synthetic preset: tiny, small (default) or oxford.
@@ -285,8 +287,20 @@ fn stage_train(out: &Path, prepared: &Path) -> anyhow::Result<PathBuf> {
         .join("checkpoints")
         .join("latest.safetensors")
         .is_file();
+    let (train_config, _) = ndt_app::run_train::parse_run_config(TRAIN_CONFIG, &config)?;
+    let budget = train_config
+        .max_wall_time_s
+        .map(|s| {
+            // The final validation of the small benchmark adds about a minute.
+            let minutes = ((s + 60.0) / 60.0).round();
+            format!(
+                "; it stops after {s:.0} s of training over all sessions, about {minutes:.0} \
+                 minutes with the final validation"
+            )
+        })
+        .unwrap_or_default();
     println!(
-        "[3/4] training: {} the small network in {} (config {})",
+        "[3/4] training: {} the small network in {} (config {}{budget})",
         if resume { "resuming" } else { "training" },
         run_dir.display(),
         config.display()

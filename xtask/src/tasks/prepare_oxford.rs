@@ -50,10 +50,11 @@ pub struct Args {
     /// Cells expected per official file.
     #[arg(long, default_value_t = 2000)]
     expected_cells: usize,
-    /// Sampler config (JSON, fields of `ndt_sample::SamplerConfig`; missing fields take the
-    /// paper defaults). Default: the paper config for dense, the PointNetVLAD preset for benchmark.
-    #[arg(long)]
-    sampler: Option<PathBuf>,
+    /// Sampler config: `paper`, `pointnetvlad`, inline JSON or a JSON file (fields of
+    /// `ndt_sample::SamplerConfig`; missing fields take the paper defaults). Default: the paper
+    /// config for dense, the PointNetVLAD preset for benchmark.
+    #[arg(long, value_name = "PRESET|JSON")]
+    sampler: Option<String>,
     /// Dense-submap config (JSON, fields of `ndt_data::oxford::raw::DenseSubmapConfig`).
     #[arg(long)]
     dense_config: Option<PathBuf>,
@@ -142,7 +143,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         runs: args.runs,
         ..EvalOptions::default()
     };
-    options.sampler = args.sampler.as_ref().map(read_json).transpose()?;
+    options.sampler = args
+        .sampler
+        .as_deref()
+        .map(ndt_app::parse_sampler_config)
+        .transpose()?;
     if let Some(path) = &args.dense_config {
         options.dense = read_json(path)?;
     }

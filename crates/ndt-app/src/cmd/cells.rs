@@ -1,9 +1,9 @@
 //! `ndt cells`: point clouds to NDT cell files with the spatially distributed sampling filter.
 //!
 //! ```text
-//! ndt cells INPUT... --output DIR|FILE [--cells 2000] [--radius-m 0.8] [--preset paper|pointnetvlad]
-//!           [--format official|ndt] [--input-format auto|pointnetvlad-bin|kitti-bin|pcd|ply|las|npy]
-//!           [--threads N]
+//! ndt cells INPUT... --output DIR|FILE [--cells 2000 | --weights W [--net-config PRESET|JSON]]
+//!           [--radius-m 0.8] [--preset paper|pointnetvlad] [--format official|ndt]
+//!           [--input-format auto|pointnetvlad-bin|kitti-bin|pcd|ply|las|npy] [--threads N]
 //! ```
 //!
 //! - INPUT: cloud files and/or directories; a directory contributes the cloud files directly in
@@ -17,7 +17,10 @@
 //!   output name are refused before anything runs.
 //! - `--preset` picks the base [`SamplerConfig`] (`paper`: k = 2000, r = 0.8 m for dense
 //!   submaps in metres; `pointnetvlad`: the normalised 4096-point benchmark clouds), then
-//!   `--cells` and `--radius-m` override it.
+//!   `--cells` and `--radius-m` override it. `--weights W` sets the cell count to the one the
+//!   network W expects (the config stored in W, or `--net-config`, else the paper's 2000, as
+//!   `ndt describe` reads W), so the cells fit the model that describes them; only the config is
+//!   read, not the tensors.
 //! - `.bin` is PointNetVLAD float64 x,y,z unless `--input-format kitti-bin`.
 //! - Clouds are processed in parallel (rayon, `--threads` or all cores) with a progress bar on
 //!   stderr (drawn only on a terminal). Every output is written atomically: complete under a
@@ -49,9 +52,17 @@ pub struct Args {
     /// Output file (one cloud) or directory (many clouds, or a directory input).
     #[arg(short, long, value_name = "DIR|FILE")]
     output: PathBuf,
-    /// Cells per cloud, k (default: the preset's, 2000).
-    #[arg(long, value_name = "K")]
+    /// Cells per cloud, k (default: the preset's, 2000, or the count of --weights).
+    #[arg(long, value_name = "K", conflicts_with = "weights")]
     cells: Option<usize>,
+    /// Make as many cells as these network weights expect (the config in the file, or
+    /// --net-config; an official `.pth.tar` without it: the paper's 2000).
+    #[arg(long, value_name = "FILE")]
+    weights: Option<PathBuf>,
+    /// With --weights: network sizes, a preset (paper, small, official-small), inline JSON or a
+    /// JSON file (as for `ndt describe`).
+    #[arg(long, value_name = "PRESET|JSON", requires = "weights")]
+    net_config: Option<String>,
     /// Radius of the cell neighbourhood in cloud units (default: the preset's, 0.8 m for paper).
     #[arg(long, value_name = "R")]
     radius_m: Option<f64>,
@@ -257,6 +268,20 @@ fn sampler_config(args: &Args) -> Result<SamplerConfig> {
     };
     if let Some(k) = args.cells {
         config.n_cells = k;
+    }
+    if let Some(weights) = &args.weights {
+        if !weights.is_file() {
+            bail!("{}: no such weight file", weights.display());
+        }
+        let given = args
+            .net_config
+            .as_deref()
+            .map(ndt_net::parse_net_config)
+            .transpose()
+            .context("--net-config")?;
+        config.n_cells = ndt_net::weights_config(weights, given)
+            .with_context(|| format!("reading the network config of {}", weights.display()))?
+            .n_cells;
     }
     if let Some(r) = args.radius_m {
         config.radius_m = r;

@@ -47,7 +47,12 @@ pub struct BuildArgs {
     /// Descriptor matrix, `[n, dim]` npy (float32 or float64).
     #[arg(long, value_name = "FILE.npy")]
     pub descriptors: PathBuf,
-    /// One place per row: CSV with a header, or a JSON array.
+    /// One place per descriptor row, in row order. CSV: a header naming the columns (any order),
+    /// `northing,easting` required (metres; also `northing_m`, `easting_m`), `file`, `run` and
+    /// `timestamp` (integer microseconds) optional, e.g. `file,run,timestamp,northing,easting`
+    /// then `a.pcd,day1,1415984726474530,5735678.25,620139.5`; the Oxford
+    /// `timestamp,northing,easting` files work as they are. `.json`: an array of objects with
+    /// the same keys.
     #[arg(long, value_name = "FILE.csv|FILE.json")]
     pub places: PathBuf,
     /// The database directory to create.

@@ -19,21 +19,6 @@ fn draw_err<E: std::fmt::Debug>(path: &Path) -> impl FnOnce(E) -> DataError + '_
     }
 }
 
-fn register_font() -> bool {
-    for f in [
-        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-        "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    ] {
-        if let Ok(bytes) = std::fs::read(f) {
-            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                return true;
-            }
-        }
-    }
-    false
-}
-
 /// Renders the figure of `cfg` (runs 0 and 1, a test-set submap of run 0) to the PNG `path`
 /// (through a temporary file in the same directory, then a rename).
 pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
@@ -66,7 +51,7 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
         .get(order.len() / 2)
         .copied()
         .ok_or_else(|| DataError::Synth("run 0 has no submap to draw".into()))?;
-    let fonts = register_font();
+    let fonts = ndt_plot::has_font();
     let dir = path
         .parent()
         .filter(|d| !d.as_os_str().is_empty())

@@ -26,8 +26,10 @@ pub struct TrainConfig {
     pub epochs: usize,
     /// Stop an epoch after this many steps (quick runs, tests). Default: none (the full epoch).
     pub max_steps_per_epoch: Option<usize>,
-    /// Stop the run (after a checkpoint) once this much wall time has passed, seconds. A later
-    /// `--resume` continues it. Default: none.
+    /// Stop the run (after a checkpoint) once this much training wall time has passed, seconds,
+    /// counted over all sessions of the run (the checkpoint stores the time trained so far). A
+    /// `--resume` with a larger value continues it; with the same value it stops before any
+    /// step. Default: none.
     pub max_wall_time_s: Option<f64>,
     /// Batch composition.
     pub batch: BatchConfig,

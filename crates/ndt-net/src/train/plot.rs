@@ -2,41 +2,18 @@
 //! AR@1% per epoch (right), drawn with plotters from the metrics records.
 //!
 //! Text needs a TrueType font: the first of [`FONT_CANDIDATES`] that exists is registered
-//! (DejaVu Sans on Debian/Ubuntu); without one the plot is drawn without labels.
+//! ([`ndt_plot::font`]; DejaVu Sans on Debian/Ubuntu); without one the plot is drawn without
+//! labels.
 
 use std::path::Path;
-use std::sync::OnceLock;
 
 use plotters::prelude::*;
 
 use super::error::{Result, TrainError};
 use super::metrics::Record;
 
-/// Fonts tried, in order, for the plot's text.
-pub const FONT_CANDIDATES: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-    "/System/Library/Fonts/Supplemental/Arial.ttf",
-    "C:\\Windows\\Fonts\\arial.ttf",
-];
-
-/// Registers a font for plotters once; whether one is available.
-fn font_available() -> bool {
-    static FONT: OnceLock<bool> = OnceLock::new();
-    *FONT.get_or_init(|| {
-        for path in FONT_CANDIDATES {
-            if let Ok(bytes) = std::fs::read(path) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                    return true;
-                }
-            }
-        }
-        false
-    })
-}
+/// Fonts tried for the plot's text (the one font loader of [`ndt_plot`]).
+pub use ndt_plot::FONT_CANDIDATES;
 
 /// Draws the loss / recall plot of `records` to the PNG `path` (atomic).
 pub fn plot_metrics(records: &[Record], path: &Path) -> Result<()> {
@@ -45,7 +22,7 @@ pub fn plot_metrics(records: &[Record], path: &Path) -> Result<()> {
         message: e,
     };
     let tmp = path.with_extension("tmp.png");
-    draw(records, &tmp, font_available()).map_err(|e| err(e.to_string()))?;
+    draw(records, &tmp, ndt_plot::has_font()).map_err(|e| err(e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
 }
 

@@ -527,6 +527,20 @@ pub fn train<M: TrainableModel + ?Sized>(
         warned_grads: false,
     };
 
+    // The time limit is over all sessions (the elapsed time is in the checkpoint): a resumed
+    // run whose budget is spent makes no step; a larger `max_wall_time_s` continues it.
+    if let Some(t) = config.max_wall_time_s
+        && !run.state.finished
+        && run.base_elapsed_s >= t
+    {
+        let reason = format!(
+            "training time limit of {t} s already reached ({:.1} s trained over all sessions); \
+             raise max_wall_time_s to continue",
+            run.base_elapsed_s
+        );
+        observer.message(&reason);
+        return run.finish(Some(reason));
+    }
     while run.state.epoch < config.epochs {
         let epoch = run.state.epoch;
         let lr = config.schedule.lr_at(config.optimizer.lr, epoch);

@@ -67,23 +67,13 @@ mod readme_commands {
 
     #[test]
     fn every_xtask_command_of_the_readmes_parses() -> Result<(), String> {
-        let mut checked = 0;
-        for (path, text) in DOCS {
-            for cmd in ndt_app::doc_commands::commands(text, &["cargo", "xtask"])
-                .map_err(|e| format!("{path}: {e}"))?
-            {
-                // `cargo xtask demo` runs the binary as `xtask demo`.
-                let argv = &cmd.argv[1..];
-                if let Err(err) = Cli::try_parse_from(argv) {
-                    return Err(format!(
-                        "{path}:{}: `{}` does not parse:\n{err}",
-                        cmd.line,
-                        cmd.argv.join(" ")
-                    ));
-                }
-                checked += 1;
-            }
-        }
+        // `cargo xtask demo` runs this binary as `xtask demo`.
+        let checked = ndt_app::doc_commands::check_commands(&DOCS, &["cargo", "xtask"], |args| {
+            let argv = std::iter::once("xtask").chain(args.iter().map(String::as_str));
+            Cli::try_parse_from(argv)
+                .map(drop)
+                .map_err(|e| e.to_string())
+        })?;
         assert!(checked >= 5, "only {checked} cargo xtask commands found");
         Ok(())
     }

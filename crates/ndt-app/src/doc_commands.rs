@@ -65,6 +65,32 @@ pub fn commands(markdown: &str, program: &[&str]) -> Result<Vec<DocCommand>, Str
     Ok(out)
 }
 
+/// Runs `parse` on every command of `program` in `docs` (`(path, markdown)` pairs) and returns
+/// how many it checked, or the first failure as `path:line: \`command\` does not parse: why`.
+/// `parse` gets the words after `program` (`["demo"]` for `cargo xtask demo`), a binary's
+/// `argv[1..]`.
+pub fn check_commands(
+    docs: &[(&str, &str)],
+    program: &[&str],
+    mut parse: impl FnMut(&[String]) -> Result<(), String>,
+) -> Result<usize, String> {
+    let mut checked = 0;
+    for (path, text) in docs {
+        for cmd in commands(text, program).map_err(|e| format!("{path}: {e}"))? {
+            let args = &cmd.argv[program.len()..];
+            parse(args).map_err(|err| {
+                format!(
+                    "{path}:{}: `{}` does not parse: {err}",
+                    cmd.line,
+                    cmd.argv.join(" ")
+                )
+            })?;
+            checked += 1;
+        }
+    }
+    Ok(checked)
+}
+
 /// Splits a command line into words (see the module doc); a comment ends it.
 fn split_words(text: &str) -> Result<Vec<String>, String> {
     let mut words = Vec::new();

@@ -75,21 +75,12 @@ mod readme_commands {
 
     #[test]
     fn every_ndt_command_of_the_readmes_parses() -> Result<(), String> {
-        let mut checked = 0;
-        for (path, text) in DOCS {
-            for cmd in ndt_app::doc_commands::commands(text, &["ndt"])
-                .map_err(|e| format!("{path}: {e}"))?
-            {
-                if let Err(err) = Cli::try_parse_from(&cmd.argv) {
-                    return Err(format!(
-                        "{path}:{}: `{}` does not parse:\n{err}",
-                        cmd.line,
-                        cmd.argv.join(" ")
-                    ));
-                }
-                checked += 1;
-            }
-        }
+        let checked = ndt_app::doc_commands::check_commands(&DOCS, &["ndt"], |args| {
+            let argv = std::iter::once("ndt").chain(args.iter().map(String::as_str));
+            Cli::try_parse_from(argv)
+                .map(drop)
+                .map_err(|e| e.to_string())
+        })?;
         // Not vacuous: the README shows every subcommand.
         assert!(checked >= 10, "only {checked} ndt commands found");
         Ok(())

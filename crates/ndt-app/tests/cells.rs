@@ -1,5 +1,7 @@
 //! `ndt cells` end to end: the binary on tiny generated clouds.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -290,46 +292,21 @@ fn weights_set_the_cell_count_to_the_networks() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let input = dir.path().join("scan.ply");
     write_ply(&input, &scene(3000, 5), Encoding::Binary)?;
-    let config = ndt_net::NetConfig {
-        n_cells: 24,
-        d_model: 8,
-        heads: 2,
-        feed_forward: 16,
-        layers: 1,
-        emb_dims: 16,
-        clusters: 4,
-        output_dim: 8,
-        ..ndt_net::NetConfig::paper()
-    };
+    let config = common::tiny_net(24, 8, 0);
     let weights = dir.path().join("tiny.safetensors");
     ndt_net::NdtTransformer::new(config, &candle_core::Device::Cpu)?.save(&weights)?;
     let output = dir.path().join("scan_ndt.bin");
-    let out = ndt(&[
-        s(&input),
-        "--weights",
-        s(&weights),
-        "--radius-m",
-        "1.0",
-        "-o",
-        s(&output),
-    ])?;
-    assert!(out.status.success(), "{:?}", stderr_lines(&out));
-    assert_eq!(read_official_cells(&output)?.len(), 24);
+    let cells_with = |extra: &[&str]| -> Result<usize> {
+        let base = [s(&input), "--weights", s(&weights), "--radius-m", "1.0"];
+        let out = ndt(&[&base[..], extra, &["-o", s(&output)]].concat())?;
+        assert!(out.status.success(), "{:?}", stderr_lines(&out));
+        Ok(read_official_cells(&output)?.len())
+    };
+    assert_eq!(cells_with(&[])?, 24);
     // An explicit network config wins over the stored one, as for `ndt describe`.
-    let out = ndt(&[
-        s(&input),
-        "--weights",
-        s(&weights),
-        "--net-config",
-        r#"{"n_cells": 30, "d_model": 8, "heads": 2, "feed_forward": 16, "layers": 1,
-            "emb_dims": 16, "clusters": 4, "output_dim": 8}"#,
-        "--radius-m",
-        "1.0",
-        "-o",
-        s(&output),
-    ])?;
-    assert!(out.status.success(), "{:?}", stderr_lines(&out));
-    assert_eq!(read_official_cells(&output)?.len(), 30);
+    let json = r#"{"n_cells": 30, "d_model": 8, "heads": 2, "feed_forward": 16, "layers": 1,
+        "emb_dims": 16, "clusters": 4, "output_dim": 8}"#;
+    assert_eq!(cells_with(&["--net-config", json])?, 30);
     // --cells and --weights together are refused by the parser, before anything runs.
     let other = dir.path().join("other_ndt.bin");
     let out = ndt(&[

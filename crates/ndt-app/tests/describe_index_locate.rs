@@ -6,7 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use common::{Result, assert_ok, assert_one_error, ndt};
+use common::{Result, assert_ok, assert_one_error, lcg, ndt};
 
 use ndt_core::{Cloud, NdtCell};
 use ndt_data::cell_io::{CellFile, write_cell_file, write_official_cells};
@@ -27,17 +27,6 @@ fn tiny_weights(dir: &Path) -> Result<(PathBuf, NdtTransformer)> {
     let path = dir.join("tiny.safetensors");
     net.save(&path)?;
     Ok((path, net))
-}
-
-/// A deterministic LCG in [0, 1).
-fn lcg(seed: u64) -> impl FnMut() -> f64 {
-    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-    move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    }
 }
 
 /// `n` random cells with symmetric positive covariances.

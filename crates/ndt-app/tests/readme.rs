@@ -3,13 +3,15 @@
 //! `data/models/small.safetensors`, on four generated scans in a temporary directory. The other
 //! commands of the READMEs are checked against the parser (`src/main.rs`, `readme_commands`).
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
 use ndt_core::Cloud;
 use ndt_data::cloud_io::{Encoding, write_pcd};
 
-type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+use common::Result;
 
 const README: &str = include_str!("../../../README.md");
 const MODEL: &str = concat!(
@@ -20,15 +22,7 @@ const MODEL: &str = concat!(
 /// A 60 m street scene in metres, different for each `seed`: ground, two building fronts with
 /// seed-dependent recesses, and poles at seed-dependent places; `n` points from an LCG.
 fn street(n: usize, seed: u64) -> Result<Cloud> {
-    let mut state = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    let mut next = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut next = common::lcg(seed);
     let recess = 2.0 + 3.0 * (seed % 4) as f64;
     let poles: Vec<f64> = (0..6)
         .map(|i| -27.0 + 9.0 * i as f64 + seed as f64)

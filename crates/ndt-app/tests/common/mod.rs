@@ -33,6 +33,17 @@ pub fn tiny_net(n_cells: usize, output_dim: usize, seed: u64) -> NetConfig {
     }
 }
 
+/// A deterministic LCG in [0, 1).
+pub fn lcg(seed: u64) -> impl FnMut() -> f64 {
+    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+    move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 /// Asserts a successful run (stderr in the message otherwise).
 pub fn assert_ok(out: &Output) {
     assert!(

@@ -48,3 +48,33 @@ fn main() -> std::process::ExitCode {
         }
     }
 }
+
+/// The READMEs' `cargo xtask` commands, checked against this parser so that they cannot drift.
+#[cfg(test)]
+mod readme_commands {
+    use clap::Parser;
+
+    use super::Cli;
+
+    /// The documents a newcomer follows, by path from the repository root.
+    const DOCS: [(&str, &str); 2] = [
+        ("README.md", include_str!("../../README.md")),
+        (
+            "data/models/README.md",
+            include_str!("../../data/models/README.md"),
+        ),
+    ];
+
+    #[test]
+    fn every_xtask_command_of_the_readmes_parses() -> Result<(), String> {
+        // `cargo xtask demo` runs this binary as `xtask demo`.
+        let checked = ndt_app::doc_commands::check_commands(&DOCS, &["cargo", "xtask"], |args| {
+            let argv = std::iter::once("xtask").chain(args.iter().map(String::as_str));
+            Cli::try_parse_from(argv)
+                .map(drop)
+                .map_err(|e| e.to_string())
+        })?;
+        assert!(checked >= 5, "only {checked} cargo xtask commands found");
+        Ok(())
+    }
+}

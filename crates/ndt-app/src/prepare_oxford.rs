@@ -60,10 +60,11 @@ pub struct Args {
     /// Cells expected per official file.
     #[arg(long, default_value_t = 2000)]
     pub expected_cells: usize,
-    /// Sampler config: inline JSON or a JSON file (fields of `ndt_sample::SamplerConfig`;
-    /// missing fields take the paper defaults), e.g. `'{"n_cells":1000,"radius_m":0.1}'`.
-    /// Default: the paper config for dense, the PointNetVLAD preset for benchmark.
-    #[arg(long, value_name = "JSON|FILE")]
+    /// Sampler config: `paper`, `pointnetvlad`, inline JSON or a JSON file (fields of
+    /// `ndt_sample::SamplerConfig`; missing fields take the paper defaults), e.g.
+    /// `'{"n_cells":1000,"radius_m":0.1}'`. Default: the paper config for dense, the
+    /// PointNetVLAD preset for benchmark.
+    #[arg(long, value_name = "PRESET|JSON|FILE")]
     pub sampler: Option<String>,
     /// Dense-submap config: inline JSON or a JSON file (fields of
     /// `ndt_data::oxford::raw::DenseSubmapConfig`).
@@ -117,7 +118,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     options.sampler = args
         .sampler
         .as_deref()
-        .map(|v| read_json("--sampler", v))
+        .map(crate::parse_sampler_config)
         .transpose()?;
     if let Some(v) = &args.dense_config {
         options.dense = read_json("--dense-config", v)?;
@@ -250,9 +251,8 @@ mod tests {
         assert_eq!(a.runs, RunSelection::Indices(vec![1, 2]));
         assert_eq!(a.training_runs, RunSelection::AllButLast);
         assert_eq!(a.cell_count, CellCountPolicy::Keep);
-        let sampler: ndt_sample::SamplerConfig =
-            read_json("--sampler", a.sampler.as_deref().unwrap_or_default())
-                .map_err(|e| e.to_string())?;
+        let sampler = crate::parse_sampler_config(a.sampler.as_deref().unwrap_or_default())
+            .map_err(|e| e.to_string())?;
         assert_eq!((sampler.n_cells, sampler.radius_m), (1000, 0.1));
         Ok(())
     }
@@ -270,9 +270,10 @@ mod tests {
         let err = parse(&["--root", "b", "--raw", "r", "--out", "p"]).unwrap_err();
         assert!(err.contains("cannot be used with"), "{err}");
         assert!(parse(&["--out", "p"]).is_err());
-        let err = read_json::<ndt_sample::SamplerConfig>("--sampler", "{\"n_cells\": }")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("--sampler: invalid inline JSON"), "{err}");
+        let err =
+            read_json::<ndt_data::oxford::raw::DenseSubmapConfig>("--dense-config", "{\"x\": }")
+                .unwrap_err()
+                .to_string();
+        assert!(err.contains("--dense-config: invalid inline JSON"), "{err}");
     }
 }

@@ -1,5 +1,7 @@
 //! `ndt cells` end to end: the binary on tiny generated clouds.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -282,5 +284,49 @@ fn invalid_parameters_are_refused() -> Result<()> {
     let lines = stderr_lines(&out);
     assert_eq!(lines.len(), 1, "{lines:?}");
     assert!(lines[0].contains("radius_m"), "{lines:?}");
+    Ok(())
+}
+
+#[test]
+fn weights_set_the_cell_count_to_the_networks() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let input = dir.path().join("scan.ply");
+    write_ply(&input, &scene(3000, 5), Encoding::Binary)?;
+    let config = common::tiny_net(24, 8, 0);
+    let weights = dir.path().join("tiny.safetensors");
+    ndt_net::NdtTransformer::new(config, &candle_core::Device::Cpu)?.save(&weights)?;
+    let output = dir.path().join("scan_ndt.bin");
+    let cells_with = |extra: &[&str]| -> Result<usize> {
+        let base = [s(&input), "--weights", s(&weights), "--radius-m", "1.0"];
+        let out = ndt(&[&base[..], extra, &["-o", s(&output)]].concat())?;
+        assert!(out.status.success(), "{:?}", stderr_lines(&out));
+        Ok(read_official_cells(&output)?.len())
+    };
+    assert_eq!(cells_with(&[])?, 24);
+    // An explicit network config wins over the stored one, as for `ndt describe`.
+    let json = r#"{"n_cells": 30, "d_model": 8, "heads": 2, "feed_forward": 16, "layers": 1,
+        "emb_dims": 16, "clusters": 4, "output_dim": 8}"#;
+    assert_eq!(cells_with(&["--net-config", json])?, 30);
+    // --cells and --weights together are refused by the parser, before anything runs.
+    let other = dir.path().join("other_ndt.bin");
+    let out = ndt(&[
+        s(&input),
+        "--weights",
+        s(&weights),
+        "--cells",
+        "24",
+        "-o",
+        s(&other),
+    ])?;
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--cells"));
+    assert!(!other.exists());
+    // Missing weights: one error line naming the file.
+    let missing = dir.path().join("missing.safetensors");
+    let out = ndt(&[s(&input), "--weights", s(&missing), "-o", s(&other)])?;
+    let lines = stderr_lines(&out);
+    assert!(!out.status.success());
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(lines[0].contains("missing.safetensors"), "{lines:?}");
     Ok(())
 }

@@ -4,7 +4,7 @@
 Same architecture as `crates/ndt-net` (and the official code): T-Net (STN3d without BN),
 conv1+BN+ReLU, 3 post-norm TransformerEncoderLayers, skip concat, conv2+BN+ReLU, NetVLADLoupe
 with context gating, written with the official module and tensor names. Before timing it loads
-`crates/ndt-net/tests/data/official_small.pth.tar` and checks its eval descriptors against the
+`crates/ndt-testkit/data/official_small.pth.tar` and checks its eval descriptors against the
 golden `official_small_reference.safetensors`, so the timed model is the right one.
 
 Usage (creates a venv with torch from PyPI the first time; large download):
@@ -19,7 +19,7 @@ import sys
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DATA = os.path.join(ROOT, "crates", "ndt-net", "tests", "data")
+DATA = os.path.join(ROOT, "crates", "ndt-testkit", "data")
 
 
 def ensure_venv(venv):

@@ -19,16 +19,8 @@ const RUNS: usize = 2;
 
 fn tiny(tnet: bool) -> NetConfig {
     NetConfig {
-        n_cells: N_CELLS,
-        d_model: 8,
-        heads: 2,
-        feed_forward: 16,
-        layers: 1,
-        emb_dims: 16,
-        clusters: 4,
-        output_dim: 8,
         tnet,
-        ..NetConfig::paper()
+        ..ndt_testkit::nets::tiny_net(N_CELLS, 8, NetConfig::paper().seed)
     }
 }
 
@@ -48,14 +40,10 @@ const MANIFEST: &str = r#"{"format": "ndt-data/oxford-prepared", "version": 1,
    "cells_official": 0, "cells_wrong_count": [], "skipped": 0},
  "skipped": []}"#;
 
+/// The tests' LCG ([`ndt_testkit::Lcg`]) as a closure, uniform in [0, 1).
 fn lcg(seed: u64) -> impl FnMut() -> f64 {
-    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-    move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    }
+    let mut r = ndt_testkit::Lcg::new(seed);
+    move || r.unit_f64()
 }
 
 /// The cells of place `i` seen in run `run`: the place's own cells plus a little run noise.

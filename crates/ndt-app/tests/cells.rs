@@ -10,17 +10,10 @@ use ndt_data::cloud_io::{CloudFormat, Encoding, write_cloud_as, write_ply};
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
 /// A small deterministic scene: a ground plane, two walls and a pole in a 10 m box, with a
-/// little noise from an LCG (no RNG crate needed).
+/// little noise from the tests' LCG.
 fn scene(n: usize, seed: u64) -> Cloud {
-    let mut state = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    let mut next = move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut r = ndt_testkit::Lcg::new(seed);
+    let mut next = move || r.unit_f64();
     let mut xyz = Vec::with_capacity(3 * n);
     for i in 0..n {
         let (a, b, noise) = (next() * 10.0, next() * 4.0, (next() - 0.5) * 0.02);

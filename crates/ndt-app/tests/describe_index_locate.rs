@@ -29,15 +29,10 @@ fn tiny_weights(dir: &Path) -> Result<(PathBuf, NdtTransformer)> {
     Ok((path, net))
 }
 
-/// A deterministic LCG in [0, 1).
+/// The tests' LCG ([`ndt_testkit::Lcg`]) as a closure, uniform in [0, 1).
 fn lcg(seed: u64) -> impl FnMut() -> f64 {
-    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-    move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    }
+    let mut r = ndt_testkit::Lcg::new(seed);
+    move || r.unit_f64()
 }
 
 /// `n` random cells with symmetric positive covariances.

@@ -1,20 +1,14 @@
 //! `ndt describe` with the official checkpoint: the golden `official_small.pth.tar` and its
 //! three cell files give the PyTorch eval descriptors (`descriptor_eval` of
-//! `official_small_reference.safetensors`). Reads ndt-net's committed copies of the golden files
-//! (10 MB; not duplicated here).
+//! `official_small_reference.safetensors`), read from the shared copies in `ndt_testkit::golden`.
 
-use std::path::PathBuf;
 use std::process::Command;
 
 use ndt_index::Descriptors;
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
-fn golden(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../ndt-net/tests/data")
-        .join(name)
-}
+use ndt_testkit::golden::golden;
 
 #[test]
 fn official_checkpoint_reproduces_the_pytorch_descriptors() -> Result<()> {

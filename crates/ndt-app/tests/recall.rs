@@ -1,11 +1,11 @@
-//! `ndt recall` end to end on the golden folder (`crates/ndt-data/tests/data/recall/`) and on
+//! `ndt recall` end to end on the golden folder (`ndt_testkit::golden::recall_dir()`) and on
 //! bad input (one error line, non-zero exit).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn golden() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../ndt-data/tests/data/recall")
+    ndt_testkit::golden::recall_dir()
 }
 
 fn ndt(args: &[&std::ffi::OsStr]) -> Output {

@@ -17,7 +17,7 @@ use proptest::prelude::*;
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
 fn golden() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/cells_0_ndt.bin")
+    ndt_testkit::golden::official_cells(0)
 }
 
 /// A deterministic cell with a symmetric positive definite covariance.

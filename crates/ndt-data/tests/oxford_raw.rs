@@ -262,3 +262,239 @@ fn malformed_ins_row_and_truncated_scan() -> Result<()> {
     assert!(msg.contains("ins.csv:6:"), "{msg}");
     Ok(())
 }
+
+// A swerving, pitching drive past a wall at a known UTM position. The attitude changes at every
+// INS sample, so a scan between two samples lands on the wall only if the pose is interpolated
+// (SLERP) and the extrinsics are composed right; the expected positions come from the geometry
+// built here with its own rotation matrices, never from the code under test.
+
+/// Yaw of INS sample `k`: a triangle wave of 0.15 rad amplitude over 10 samples (0.06 rad per
+/// sample, linear between samples).
+fn swerve_yaw(k: usize) -> f64 {
+    triangle(k, 10, 0.15)
+}
+
+/// Pitch of INS sample `k`: 0.12 rad amplitude over 12 samples (0.04 rad per sample).
+fn swerve_pitch(k: usize) -> f64 {
+    triangle(k + 3, 12, 0.12)
+}
+
+/// `-a` at phase 0, `a` at half the period, linear in between.
+fn triangle(k: usize, period: usize, a: f64) -> f64 {
+    let phase = (k % period) as f64 / period as f64;
+    a * if phase < 0.5 {
+        4.0 * phase - 1.0
+    } else {
+        3.0 - 4.0 * phase
+    }
+}
+
+/// INS sample `k` (10 Hz from `T0`): `[northing, easting, down, roll, pitch, yaw]`.
+fn swerve_ins(k: usize) -> [f64; 6] {
+    let n = START_N + SPEED_M_S * k as f64 * 0.1;
+    [n, PE, -110.0, 0.002, swerve_pitch(k), swerve_yaw(k)]
+}
+
+/// The true INS components at `t` (UNIX us): each component linear between the samples.
+fn swerve_ins_at(t: i64) -> [f64; 6] {
+    let x = (t - T0) as f64 / 100_000.0;
+    let k = x.floor() as usize;
+    let f = x - k as f64;
+    let (a, b) = (swerve_ins(k), swerve_ins(k + 1));
+    std::array::from_fn(|i| a[i] + (b[i] - a[i]) * f)
+}
+
+/// `Rz(yaw) Ry(pitch) Rx(roll)` written out (the RobotCar SDK's `euler_to_so3`).
+fn rotation(roll: f64, pitch: f64, yaw: f64) -> nalgebra::Matrix3<f64> {
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    let (sy, cy) = yaw.sin_cos();
+    nalgebra::Matrix3::new(
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    )
+}
+
+/// `(R, t)` of components `[x, y, z, roll, pitch, yaw]`.
+fn rigid(c: &[f64; 6]) -> (nalgebra::Matrix3<f64>, nalgebra::Vector3<f64>) {
+    (
+        rotation(c[3], c[4], c[5]),
+        nalgebra::Vector3::new(c[0], c[1], c[2]),
+    )
+}
+
+/// The wall's base (NED down) 1.5 m below the INS; it stands 8 m high. There is no ground: the
+/// RANSAC ground removal then takes off the best plane of the wall (at least one segment), and
+/// whatever it leaves is wall, so every point left must lie on it.
+const WALL_BASE_DOWN: f64 = -108.5;
+const WALL_HEIGHT: f64 = 8.0;
+
+/// The wall: a zig-zag of vertical 45-degree segments 6 to 9 m east of the road (so an error
+/// in northing shows as much as one in easting), along the whole drive.
+fn wall_vertices() -> Vec<[f64; 2]> {
+    (0..45)
+        .map(|j| {
+            let n = START_N - 20.0 + 3.0 * j as f64;
+            [n, PE + if j % 2 == 0 { 6.0 } else { 9.0 }]
+        })
+        .collect()
+}
+
+/// Horizontal distance from `(n, e)` to the wall.
+fn distance_to_wall(p: [f64; 2]) -> f64 {
+    wall_vertices()
+        .windows(2)
+        .map(|w| {
+            let (a, b) = (w[0], w[1]);
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let s =
+                (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (dx * dx + dy * dy)).clamp(0.0, 1.0);
+            (p[0] - a[0] - s * dx).hypot(p[1] - a[1] - s * dy)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Range along the world ray `o + t d` to its first hit of the wall (40 m at most).
+fn cast(o: nalgebra::Vector3<f64>, d: nalgebra::Vector3<f64>) -> Option<f64> {
+    let mut best: Option<f64> = None;
+    let mut hit = |t: f64| {
+        if t > 1e-6 && t <= 40.0 && best.is_none_or(|b| t < b) {
+            best = Some(t);
+        }
+    };
+    for w in wall_vertices().windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let e = [b[0] - a[0], b[1] - a[1]];
+        // o + t d = a + s e in the horizontal plane.
+        let det = d.x * -e[1] + e[0] * d.y;
+        if det.abs() < 1e-12 {
+            continue;
+        }
+        let (rx, ry) = (a[0] - o.x, a[1] - o.y);
+        let t = (rx * -e[1] + e[0] * ry) / det;
+        let s = (d.x * ry - d.y * rx) / det;
+        let z = o.z + t * d.z;
+        if (0.0..=1.0).contains(&s) && (WALL_BASE_DOWN - WALL_HEIGHT..=WALL_BASE_DOWN).contains(&z)
+        {
+            hit(t);
+        }
+    }
+    best
+}
+
+/// Writes the swerving run under `raw_root/RUN`: the INS of [`swerve_ins`] at 10 Hz over 8 s and
+/// at every scan time (half-way between INS samples) a 271-ray scan over 270 degrees of what
+/// the front LMS (SDK extrinsics) sees of the wall.
+fn write_swerving_raw(raw_root: &Path) -> Result<PathBuf> {
+    let dir = raw_root.join(RUN);
+    let scans = dir.join("lms_front");
+    std::fs::create_dir_all(&scans).map_err(io(&scans))?;
+    std::fs::create_dir_all(dir.join("gps")).map_err(io(&dir))?;
+    let mut ins = String::from(
+        "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,\
+         velocity_north,velocity_east,velocity_down,roll,pitch,yaw\n",
+    );
+    for k in 0..=80 {
+        let t = T0 + k as i64 * 100_000;
+        let [n, e, d, roll, pitch, yaw] = swerve_ins(k);
+        ins.push_str(&format!(
+            "{t},INS_SOLUTION_GOOD,51.76,-1.26,110.0,{n:.6},{e:.6},{d:.6},30U,{SPEED_M_S},0,0,\
+             {roll:.9},{pitch:.9},{yaw:.9}\n"
+        ));
+    }
+    let p = dir.join("gps").join("ins.csv");
+    std::fs::write(&p, ins).map_err(io(&p))?;
+    // The lidar in the INS frame: G = SE3(ins)^-1 SE3(lms_front).
+    let ext = Extrinsics::default();
+    let (r_ins, t_ins) = rigid(&ext.ins);
+    let (r_lms, t_lms) = rigid(&ext.lms_front);
+    let (r_g, t_g) = (
+        r_ins.transpose() * r_lms,
+        r_ins.transpose() * (t_lms - t_ins),
+    );
+    let mut stamps = String::new();
+    for k in 0..N_SCANS {
+        let t = scan_time(k);
+        stamps.push_str(&format!("{t} 1\n"));
+        let (r_p, t_p) = rigid(&swerve_ins_at(t));
+        let (r_w, o) = (r_p * r_g, r_p * t_g + t_p);
+        let mut bytes = Vec::new();
+        for i in 0..271 {
+            let theta = (-45.0 + i as f64).to_radians();
+            let (s, c) = theta.sin_cos();
+            if let Some(range) = cast(o, r_w * nalgebra::Vector3::new(c, s, 0.0)) {
+                for v in [range * c, range * s, 1.0] {
+                    bytes.extend_from_slice(&f64::to_le_bytes(v));
+                }
+            }
+        }
+        let p = scans.join(format!("{t}.bin"));
+        std::fs::write(&p, bytes).map_err(io(&p))?;
+    }
+    let p = dir.join("lms_front.timestamps");
+    std::fs::write(&p, stamps).map_err(io(&p))?;
+    Ok(dir)
+}
+
+#[test]
+fn the_wall_lands_at_its_utm_position_while_yaw_and_pitch_vary() -> Result<()> {
+    let tmp = tempfile::tempdir().map_err(io(Path::new("tempdir")))?;
+    let run = RawRun::new(write_swerving_raw(&tmp.path().join("raw"))?);
+    // The attitude really changes between every pair of INS samples.
+    for k in 0..80 {
+        let (a, b) = (swerve_ins(k), swerve_ins(k + 1));
+        assert!(
+            (a[4] - b[4]).abs() > 0.03 && (a[5] - b[5]).abs() > 0.05,
+            "sample {k}"
+        );
+    }
+    let mut checked = 0;
+    for set in [SubmapSet::Training, SubmapSet::Test] {
+        let mut skipped = Vec::new();
+        let submaps = run.dense_submaps(
+            set,
+            &Extrinsics::default(),
+            &config(),
+            BadInput::Error,
+            &mut skipped,
+        )?;
+        assert!(skipped.is_empty(), "{skipped:?}");
+        assert!(submaps.len() >= 3, "{set:?}: {} submaps", submaps.len());
+        for m in &submaps {
+            // The submap's axes are those of its first scan's INS frame; its origin is the
+            // centroid at (northing, easting).
+            let (r0, _) = rigid(&swerve_ins_at(m.timestamp));
+            let mut worst: f64 = 0.0;
+            for q in m.points.points() {
+                let w = r0 * q.coords;
+                worst = worst.max(distance_to_wall([w.x + m.northing, w.y + m.easting]));
+            }
+            assert!(
+                m.points.len() >= 500,
+                "submap {}: {} points",
+                m.timestamp,
+                m.points.len()
+            );
+            eprintln!(
+                "{set:?} submap {}: {} points, farthest {worst:.4} m from the wall",
+                m.timestamp,
+                m.points.len()
+            );
+            assert!(
+                worst <= 0.05,
+                "{set:?} submap {}: a point lies {worst:.3} m from the wall",
+                m.timestamp
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 9, "{checked} submaps checked");
+    Ok(())
+}

@@ -177,7 +177,7 @@ fn own_files_and_pickles_round_trip() -> Result<()> {
 }
 
 fn golden() -> Result<EvalSets> {
-    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/recall");
+    let data = ndt_testkit::golden::recall_dir();
     EvalSets::read_official(
         &data.join("evaluation_database.pickle"),
         &data.join("evaluation_query.pickle"),

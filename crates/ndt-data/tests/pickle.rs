@@ -1,8 +1,9 @@
 //! The pickle reader/writer and the official benchmark pickles: Python-written fixtures
-//! (`data/pickle/make_pickles.py`), the golden evaluation pickles (`data/recall/`), round trips
-//! and malformed input.
+//! (`data/pickle/make_pickles.py`), our writer's fixtures checked by Python's `pickle.load`
+//! (`data/pickle/ours_*.pickle`, `check_our_pickles.py`), the golden evaluation pickles
+//! (`ndt_testkit::golden::recall_dir()`), round trips and malformed input.
 //!
-//! Manual check that Python reads what we write: `NDT_PICKLE_OUT=/tmp/pk cargo test -p ndt-data
+//! To look at more of our output in Python: `NDT_PICKLE_OUT=/tmp/pk cargo test -p ndt-data
 //! --test pickle`, then load `/tmp/pk/{db,q,fixture}.pickle` with `pickle.load`.
 
 use std::collections::BTreeMap;
@@ -122,8 +123,8 @@ fn assert_pickle_error(bytes: &[u8], offset: usize, needle: &str) {
 
 #[test]
 fn truncated_and_unknown_input_errors_name_the_offset() -> Result<(), DataError> {
-    let good =
-        std::fs::read(data("recall/evaluation_query.pickle")).map_err(|source| DataError::Io {
+    let good = std::fs::read(ndt_testkit::golden::recall_dir().join("evaluation_query.pickle"))
+        .map_err(|source| DataError::Io {
             path: "evaluation_query.pickle".into(),
             source,
         })?;
@@ -156,8 +157,8 @@ fn truncated_and_unknown_input_errors_name_the_offset() -> Result<(), DataError>
 
 fn golden() -> Result<EvalSets, DataError> {
     EvalSets::read_official(
-        &data("recall/evaluation_database.pickle"),
-        &data("recall/evaluation_query.pickle"),
+        &ndt_testkit::golden::recall_dir().join("evaluation_database.pickle"),
+        &ndt_testkit::golden::recall_dir().join("evaluation_query.pickle"),
     )
 }
 
@@ -358,6 +359,118 @@ fn eval_query_neighbours_survive_as_sorted_runs() -> Result<(), DataError> {
     assert_eq!(
         EvalSets::from_official_values(Path::new("db"), &db, Path::new("q"), &q)?,
         sets
+    );
+    Ok(())
+}
+
+/// The evaluation sets behind `data/pickle/ours_evaluation_{database,query}.pickle`: two runs,
+/// UTM-sized positions with fractions, a query with neighbours in two orders, one with an
+/// empty neighbour list. `check_our_pickles.py` holds the same values as Python literals.
+fn ours_eval_sets() -> EvalSets {
+    let p = |run: &str, stamp: u64, northing: f64, easting: f64| Place {
+        file: format!("oxford/{run}/pointcloud_20m/{stamp}.bin"),
+        northing,
+        easting,
+    };
+    let a0 = p("run_a", 1400000000000001, 5735712.0625, 620084.5);
+    let a1 = p("run_a", 1400000000000002, 5735720.1, 620090.25);
+    let b0 = p("run_b", 1400000000000003, 5735712.5, 620084.75);
+    let b1 = p("run_b", 1400000000000004, 5735800.0, 620184.125);
+    EvalSets {
+        run_names: vec!["run_a".into(), "run_b".into()],
+        databases: vec![vec![a0.clone(), a1.clone()], vec![b0.clone(), b1]],
+        queries: vec![
+            vec![
+                EvalQuery {
+                    place: a0,
+                    true_neighbours: BTreeMap::from([(1, vec![0])]),
+                },
+                EvalQuery {
+                    place: a1,
+                    true_neighbours: BTreeMap::from([(1, vec![])]),
+                },
+            ],
+            vec![EvalQuery {
+                place: b0,
+                true_neighbours: BTreeMap::from([(0, vec![1, 0])]),
+            }],
+        ],
+    }
+}
+
+/// The training queries behind `data/pickle/ours_training_queries.pickle` (the official
+/// training pickle holds no positions, so they are 0).
+fn ours_training_queries() -> TrainingQueries {
+    let tuple = |i: usize| TrainingTuple {
+        place: Place {
+            file: format!("oxford/run_a/pointcloud_20m/{}.bin", 1400000000000001 + i),
+            northing: 0.0,
+            easting: 0.0,
+        },
+        positives: vec![(i + 1) % 3],
+        negatives: (0..3).filter(|&j| j != i).collect(),
+    };
+    TrainingQueries {
+        tuples: (0..3).map(tuple).collect(),
+    }
+}
+
+/// Our writer's output for each committed fixture: (file name, bytes).
+fn ours_pickles() -> Vec<(&'static str, Vec<u8>)> {
+    let sets = ours_eval_sets();
+    vec![
+        ("ours_value.pickle", pickle::to_bytes(&python_fixture())),
+        (
+            "ours_evaluation_database.pickle",
+            sets.official_database_bytes(),
+        ),
+        ("ours_evaluation_query.pickle", sets.official_query_bytes()),
+        (
+            "ours_training_queries.pickle",
+            ours_training_queries().official_bytes(),
+        ),
+    ]
+}
+
+/// `data/pickle/ours_*.pickle` were written by our writer and checked by Python's
+/// `pickle.load` (`check_our_pickles.py`, against values written there by hand). The writer
+/// must still produce exactly those bytes, and our reader must read them back.
+/// `NDT_PICKLE_BLESS=1` rewrites them (then run the Python check again).
+#[test]
+fn our_writer_gives_the_python_checked_fixtures() -> Result<(), DataError> {
+    let bless = std::env::var_os("NDT_PICKLE_BLESS").is_some();
+    for (name, bytes) in ours_pickles() {
+        let path = data(&format!("pickle/{name}"));
+        if bless {
+            std::fs::write(&path, &bytes).map_err(|source| DataError::Io {
+                path: path.clone(),
+                source,
+            })?;
+        }
+        let committed = std::fs::read(&path).map_err(|source| DataError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        assert!(
+            committed == bytes,
+            "{}: our writer no longer gives the Python-checked bytes",
+            path.display()
+        );
+    }
+    assert_eq!(
+        pickle::read(&data("pickle/ours_value.pickle"))?,
+        python_fixture()
+    );
+    assert_eq!(
+        EvalSets::read_official(
+            &data("pickle/ours_evaluation_database.pickle"),
+            &data("pickle/ours_evaluation_query.pickle"),
+        )?,
+        ours_eval_sets()
+    );
+    assert_eq!(
+        TrainingQueries::read_official(&data("pickle/ours_training_queries.pickle"))?,
+        ours_training_queries()
     );
     Ok(())
 }

@@ -1,14 +1,14 @@
-//! The golden test: `crates/ndt-data/tests/data/recall/` (a copy of `shared/golden/recall/`:
+//! The golden test: `ndt_testkit::golden::recall_dir()` (a copy of `shared/golden/recall/`:
 //! official-shape pickles, per-run descriptors and the official function's output) must be
 //! reproduced for every pair and the averages to 1e-9.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use ndt_data::sets::EvalSets;
 use ndt_eval::{EvalError, RunDescriptors, evaluate};
 
 fn golden_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../ndt-data/tests/data/recall")
+    ndt_testkit::golden::recall_dir()
 }
 
 fn close(a: f64, b: f64, what: &str) {

@@ -207,11 +207,8 @@ mod tests {
     fn every_level_gives_the_exact_sums() {
         let chunks = 129;
         let b = (i32::MAX / (127 * 2 * chunks as i32)).min(i16::MAX as i32) as i16;
-        let mut state = 9u64;
-        let mut next = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
-            (state >> 33) as u32
-        };
+        let mut r = ndt_testkit::Lcg::from_state(9);
+        let mut next = || (r.next_u64() >> 33) as u32;
         let mut cases: Vec<(Vec<Block>, Vec<Vec<i16>>)> = vec![
             (
                 vec![Block([127; 32]); chunks],

@@ -348,13 +348,8 @@ mod tests {
     #[test]
     fn dot_error_is_within_the_bound() {
         let dim = 37;
-        let mut state = 1u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 4.0
-        };
+        let mut r = ndt_testkit::Lcg::from_state(1);
+        let mut next = || (r.unit_f32() - 0.5) * 4.0;
         let rows: Vec<f32> = (0..40 * dim)
             .map(|i| next() * if i % 7 == 0 { 1e3 } else { 1.0 })
             .collect();

@@ -393,16 +393,12 @@ mod tests {
     use super::*;
     use crate::brute_force;
 
-    /// A small deterministic generator (no dev-dependency needed inside the crate).
-    struct Lcg(u64);
+    /// The tests' LCG, uniform in `[-1, 1)` from 24 bits.
+    struct Lcg(ndt_testkit::Lcg);
 
     impl Lcg {
         fn unit(&mut self) -> f32 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+            self.0.unit_f32() * 2.0 - 1.0
         }
     }
 
@@ -446,7 +442,7 @@ mod tests {
 
     #[test]
     fn every_level_matches_brute_force_on_random_ties_duplicates_and_large_norms() {
-        let mut rng = Lcg(3);
+        let mut rng = Lcg(ndt_testkit::Lcg::from_state(3));
         let mut ran = Vec::new();
         for &dim in &[1usize, 3, 5, 16, 17, 31, 33, 100, 256] {
             for &n in &[0usize, 1, 15, 16, 17, 300, 9000] {
@@ -501,7 +497,7 @@ mod tests {
     #[test]
     fn near_ties_below_the_quantisation_step_are_resolved_exactly() {
         let dim = 48;
-        let mut rng = Lcg(11);
+        let mut rng = Lcg(ndt_testkit::Lcg::from_state(11));
         let q: Vec<f32> = (0..dim).map(|_| rng.unit()).collect();
         let mut data = Vec::new();
         for j in 0..4000usize {
@@ -530,7 +526,7 @@ mod tests {
     #[test]
     fn key_bounds_contain_the_exact_key_on_every_level() {
         let dim = 37;
-        let mut rng = Lcg(5);
+        let mut rng = Lcg(ndt_testkit::Lcg::from_state(5));
         let mut data = Vec::new();
         for r in 0..64usize {
             let scale = [1e-30f32, 1e-3, 1.0, 1e4, 1e-41][r % 5];

@@ -1,15 +1,18 @@
-//! Golden tests against the official PyTorch model: `tests/data/official_small.pth.tar` and the
-//! tensors it produced (`official_small_reference.safetensors`, see
-//! `/work/shared/docs/checkpoint.md`; copies of `shared/golden`).
+//! Golden tests against the official PyTorch model: `official_small.pth.tar` and the tensors it
+//! produced (`official_small_reference.safetensors`, see `/work/shared/docs/checkpoint.md`;
+//! the shared copies of `shared/golden` in `ndt_testkit::golden`), and the `small` preset
+//! against PyTorch (`tests/data/`).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
 
 use candle_core::{Device, Tensor};
 use ndt_net::{AttentionImpl, ForwardMode, FrozenNet, NdtTransformer, NetConfig};
+use ndt_testkit::golden;
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
+/// A file of this crate's own `tests/data` (the `small` preset golden).
 fn data(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("tests/data")
@@ -18,14 +21,14 @@ fn data(name: &str) -> PathBuf {
 
 fn reference() -> Result<HashMap<String, Tensor>> {
     Ok(candle_core::safetensors::load(
-        data("official_small_reference.safetensors"),
+        golden::official_small_reference(),
         &Device::Cpu,
     )?)
 }
 
 /// The config of `official_small_config.json`, mapped onto [`NetConfig`].
 fn official_small_config() -> Result<NetConfig> {
-    let text = std::fs::read_to_string(data("official_small_config.json"))?;
+    let text = std::fs::read_to_string(golden::official_small_config())?;
     let j: serde_json::Value = serde_json::from_str(&text)?;
     let u =
         |k: &str| -> Result<usize> { Ok(j[k].as_u64().ok_or(format!("missing {k}"))? as usize) };
@@ -52,7 +55,7 @@ fn official_net() -> Result<NdtTransformer> {
 
 fn official_net_on(dev: &Device) -> Result<NdtTransformer> {
     Ok(NdtTransformer::from_official(
-        data("official_small.pth.tar"),
+        golden::official_small_checkpoint(),
         official_small_config()?,
         dev,
     )?)
@@ -102,11 +105,7 @@ fn cell_files_are_the_reference_input() -> Result<()> {
     let r = reference()?;
     let raw = r["input_raw"].to_vec3::<f32>()?;
     for (i, cloud) in raw.iter().enumerate() {
-        let bytes = std::fs::read(data(&format!("cells_{i}_ndt.bin")))?;
-        let vals: Vec<f64> = bytes
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-            .collect();
+        let vals = golden::read_official_cells(&golden::official_cells(i))?;
         assert_eq!(vals.len(), 64 * 12);
         for (j, cell) in cloud.iter().enumerate() {
             for (c, &v) in cell.iter().enumerate() {

@@ -3,6 +3,7 @@
 
 use candle_core::{Device, Tensor};
 use ndt_net::{ForwardMode, InputMode, NdtTransformer, NetConfig, NetError};
+use ndt_testkit::Lcg;
 use proptest::prelude::*;
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -23,15 +24,15 @@ fn tiny() -> NetConfig {
 }
 
 fn cells(batch: usize, n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_add(0x9e3779b97f4a7c15);
-    let mut next = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((s >> 33) as f32 / (1u64 << 31) as f32) * 2.0 - 1.0
-    };
+    let mut r = Lcg::from_state(seed.wrapping_add(0x9e3779b97f4a7c15));
     (0..batch * n * 12)
-        .map(|i| if i % 12 < 3 { next() } else { 1e-3 * next() })
+        .map(|i| {
+            if i % 12 < 3 {
+                r.signed_f32()
+            } else {
+                1e-3 * r.signed_f32()
+            }
+        })
         .collect()
 }
 
@@ -245,15 +246,8 @@ fn the_network_can_be_shared_between_threads() {
 
 /// Deterministic values in `[lo, hi)` (an LCG).
 fn uniform(n: usize, seed: u64, lo: f32, hi: f32) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(1);
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            lo + ((s >> 40) as f32 / (1u64 << 24) as f32) * (hi - lo)
-        })
-        .collect()
+    let mut r = Lcg::from_state(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(1));
+    (0..n).map(|_| lo + r.unit_f32() * (hi - lo)).collect()
 }
 
 /// Perturbs every vector (biases, norm parameters, BatchNorm running statistics) so that

@@ -15,14 +15,12 @@ use rand_chacha::ChaCha8Rng;
 
 type TestResult = Result<(), Box<dyn std::error::Error>>;
 
-const GOLDEN: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/tests/data/official_small_reference.safetensors"
-);
-
 fn golden_tuples()
 -> Result<(TupleDescriptors, std::collections::HashMap<String, Tensor>), candle_core::Error> {
-    let t = candle_core::safetensors::load(GOLDEN, &Device::Cpu)?;
+    let t = candle_core::safetensors::load(
+        ndt_testkit::golden::official_small_reference(),
+        &Device::Cpu,
+    )?;
     let tuples = TupleDescriptors {
         query: t["loss.q"].clone(),
         positives: t["loss.pos"].clone(),

@@ -1,18 +1,12 @@
 //! Weight files: full-size official layout, safetensors round trip, mismatch and format errors.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
 use ndt_net::{MisShaped, NdtTransformer, NetConfig, NetError};
+use ndt_testkit::{Lcg, golden};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
-
-fn data(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(name)
-}
 
 /// A tiny config (fast tests) that still has every kind of tensor.
 fn tiny() -> NetConfig {
@@ -31,22 +25,22 @@ fn tiny() -> NetConfig {
 }
 
 fn random_cells(batch: usize, n: usize, seed: u64) -> Vec<f32> {
-    // Deterministic LCG: means in [-1, 1], covariances ~1e-3 (unscaled, as the data gives them).
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-    let mut next = || {
-        s = s
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((s >> 33) as f32 / (1u64 << 31) as f32) * 2.0 - 1.0
-    };
+    // Means in [-1, 1], covariances ~1e-3 (unscaled, as the data gives them).
+    let mut r = Lcg::new(seed);
     (0..batch * n * 12)
-        .map(|i| if i % 12 < 3 { next() } else { 1e-3 * next() })
+        .map(|i| {
+            if i % 12 < 3 {
+                r.signed_f32()
+            } else {
+                1e-3 * r.signed_f32()
+            }
+        })
         .collect()
 }
 
 /// The official full-size names and shapes (`official_full_state_dict_shapes.txt`).
 fn official_full_shapes() -> Result<Vec<(String, Vec<usize>, String)>> {
-    let text = std::fs::read_to_string(data("official_full_state_dict_shapes.txt"))?;
+    let text = std::fs::read_to_string(golden::official_full_state_dict_shapes())?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let cols: Vec<&str> = line.split('\t').collect();
@@ -234,7 +228,11 @@ fn mismatched_weights_are_listed_by_name() -> Result<()> {
         .to_vec2::<f32>()?;
     assert_eq!(before, after);
     // The official small checkpoint does not fit the paper sizes: mis-shaped tensors.
-    match NdtTransformer::from_official(data("official_small.pth.tar"), NetConfig::paper(), &dev) {
+    match NdtTransformer::from_official(
+        golden::official_small_checkpoint(),
+        NetConfig::paper(),
+        &dev,
+    ) {
         Err(NetError::WeightMismatch { mis_shaped, .. }) => assert!(!mis_shaped.is_empty()),
         other => return Err(format!("expected WeightMismatch, got {other:?}").into()),
     }

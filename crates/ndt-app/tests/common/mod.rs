@@ -5,7 +5,7 @@
 
 use std::process::{Command, Output};
 
-use ndt_net::NetConfig;
+pub use ndt_testkit::nets::tiny_net;
 
 /// The tests' result type.
 pub type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -15,22 +15,6 @@ pub fn ndt(args: &[&str]) -> Result<Output> {
     Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
         .args(args)
         .output()?)
-}
-
-/// A tiny network (one layer, `d_model` 8) of `n_cells` cells and `output_dim` descriptors.
-pub fn tiny_net(n_cells: usize, output_dim: usize, seed: u64) -> NetConfig {
-    NetConfig {
-        n_cells,
-        d_model: 8,
-        heads: 2,
-        feed_forward: 16,
-        layers: 1,
-        emb_dims: 16,
-        clusters: 4,
-        output_dim,
-        seed,
-        ..NetConfig::paper()
-    }
 }
 
 /// Asserts a successful run (stderr in the message otherwise).

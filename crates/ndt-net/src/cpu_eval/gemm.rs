@@ -597,15 +597,8 @@ pub(crate) mod tests {
 
     /// `n` deterministic values in `[-0.5, 0.5)` (an LCG).
     pub(crate) fn lcg(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6_364_136_223_846_793_005)
-                    .wrapping_add(1_442_695_040_888_963_407);
-                ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
-            })
-            .collect()
+        let mut r = ndt_testkit::Lcg::from_state(seed);
+        (0..n).map(|_| r.unit_f32() - 0.5).collect()
     }
 
     /// f64 reference of `epilogue(x . w^T)` for `w: [n, k]`.

@@ -1,6 +1,7 @@
 //! NDT cells from points: the sampling filter G (single-threaded, as the paper's 0.03 s is per
 //! submap) on a 50k-point urban submap in metres and on a PointNetVLAD-style 4096-point cloud,
-//! plus the classic voxel-grid NDT and the throughput across clouds on all cores. The reusable
+//! plus the classic voxel-grid NDT, the throughput across clouds on all cores and one
+//! million-point cloud. The reusable
 //! `Sampler` runs once per SIMD level this CPU has (`.../portable`, `.../avx2`, `.../avx512`;
 //! the same cells at every level), the other cases at the process's level (`NDT_ISA` lowers it).
 //!
@@ -10,7 +11,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use ndt_benches::{pointnetvlad_cloud, urban_submap};
+use ndt_benches::{pointnetvlad_cloud, tiled_urban, urban_submap};
 use ndt_core::voxel_ndt;
 use ndt_sample::{Isa, RadiusSearch, Sampler, SamplerConfig, sample_cells, sample_many};
 use rayon::ThreadPool;
@@ -94,6 +95,12 @@ fn cells(c: &mut Criterion) {
     g.sample_size(10);
     g.bench_function("sample_many/16_urban_50k/all_threads", |b| {
         b.iter(|| sample_many(&many, &paper))
+    });
+    // One million points (20 tiled submaps over 400 m) on all cores: the wall-clock side of
+    // `million_point_cloud_is_linear_and_exact` (`cargo xtask bench` holds it to 20 s).
+    let million = tiled_urban(20, 1_000_000);
+    g.bench_function("sample_cells/tiled_urban_1M/2000/all_threads", |b| {
+        b.iter(|| sample_cells(&million, &paper).expect("samples"))
     });
     g.finish();
 }

@@ -173,6 +173,23 @@ pub fn urban_submap(seed: u64) -> Cloud {
     Cloud::new(pts).expect("generated points are finite")
 }
 
+/// `tiles` urban submaps ([`urban_submap`] seeds 100, 101, ...) side by side along x, 20 m apart
+/// (a street of `20 * tiles` m), cut to `max_points`: the million-point cloud of the sampler's
+/// scaling test and benchmarks is `tiled_urban(20, 1_000_000)`.
+pub fn tiled_urban(tiles: u64, max_points: usize) -> Cloud {
+    let mut pts = Vec::with_capacity(max_points.min(50_000 * tiles as usize));
+    for tile in 0..tiles {
+        let c = urban_submap(100 + tile);
+        pts.extend(
+            c.points()
+                .iter()
+                .map(|p| Point3::new(p.x + 20.0 * tile as f64, p.y, p.z)),
+        );
+    }
+    pts.truncate(max_points);
+    Cloud::new(pts).expect("generated points are finite")
+}
+
 /// A PointNetVLAD-style benchmark cloud: 4096 points of a ground-removed street scene, centroid 0,
 /// mean distance to the centroid 0.5, negated, inside `[-1, 1]^3` (oxford.md section 1).
 /// Deterministic in `seed`.

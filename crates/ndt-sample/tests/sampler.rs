@@ -339,24 +339,59 @@ fn config_serde_round_trip_and_defaults() -> Result {
     Ok(())
 }
 
+/// Mean points per cell ball: the points one radius search returns.
+fn mean_ball(s: &ndt_sample::Sampled) -> f64 {
+    s.cells.iter().map(|c| c.n_points as f64).sum::<f64>() / s.cells.len() as f64
+}
+
+/// 20 tiled urban submaps (1M points over 400 m) against 5 of them (250k points over 100 m).
+/// Linear, from the counts the sampler reports (not time): each voxel-size count pass reads
+/// every point at most once and there are at most `max_voxel_iterations` of them at any size;
+/// the seed count stays in the window around `oversample * n_cells` whatever the cloud size;
+/// each radius search returns as many points at 1M as at 250k (the balls do not grow with the
+/// cloud); pruning touches only the seeds. So the work is a bounded number of passes over the
+/// points plus a size-independent amount per seed. Exact: the cells are the brute-force cells of
+/// their seeds over all million points. The
+/// wall-clock budget of this cloud lives in `cargo xtask bench` (`cells/million_points_*`,
+/// 20 s) and the criterion bench `cells`.
 #[test]
 fn million_point_cloud_is_linear_and_exact() -> Result {
-    // 20 tiled urban submaps (1M points over 400 m): no quadratic step, bounded memory.
-    let mut pts = Vec::with_capacity(1_000_000);
-    for tile in 0..20u64 {
-        let c = fixtures::urban_submap(100 + tile);
-        pts.extend(
-            c.points()
-                .iter()
-                .map(|p| Point3::new(p.x + 20.0 * tile as f64, p.y, p.z)),
+    let config = SamplerConfig::paper();
+    let quarter = fixtures::tiled_urban(5, 250_000);
+    let million = fixtures::tiled_urban(20, 1_000_000);
+    assert_eq!((quarter.len(), million.len()), (250_000, 1_000_000));
+    let small = sample_cells(&quarter, &config)?;
+    let big = sample_cells(&million, &config)?;
+    let target = config.seed_target();
+    for (name, s, points) in [("250k", &small, quarter.len()), ("1M", &big, million.len())] {
+        assert_eq!(s.cells.len(), 2000, "{name}");
+        assert!(s.seeds_in_window, "{name}: {} seeds", s.n_seeds);
+        let seeds = s.n_seeds as f64;
+        assert!(
+            (target * (1.0 - config.tolerance)..=target * (1.0 + config.tolerance))
+                .contains(&seeds),
+            "{name}: {seeds} seeds, target {target}"
+        );
+        assert!(s.voxel_iterations <= config.max_voxel_iterations, "{name}");
+        eprintln!(
+            "{name}: {points} points, {} count passes, {} seeds, {:.0} points per ball",
+            s.voxel_iterations,
+            s.n_seeds,
+            mean_ball(s)
         );
     }
-    pts.truncate(1_000_000);
-    let cloud = Cloud::new(pts)?;
-    let t0 = std::time::Instant::now();
-    let s = sample_cells(&cloud, &SamplerConfig::paper())?;
-    assert_eq!(s.cells.len(), 2000);
-    assert!(t0.elapsed().as_secs_f64() < 20.0, "took {:?}", t0.elapsed());
+    let balls = mean_ball(&big) / mean_ball(&small);
+    assert!(
+        (0.5..=2.0).contains(&balls),
+        "the radius searches grow with the cloud: {balls:.2}x the points per ball"
+    );
+
+    for (cell, seed) in big.cells.iter().zip(&big.seeds).step_by(41) {
+        let (n, mean, cov) = brute_force(million.points(), seed, config.radius_m);
+        assert_eq!(cell.n_points as usize, n);
+        assert!((cell.mean - mean).norm() <= 1e-12 * (1.0 + mean.norm()));
+        assert!((cell.cov - cov).abs().max() <= 1e-12 * (1.0 + cov.abs().max()));
+    }
     Ok(())
 }
 

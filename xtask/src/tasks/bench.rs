@@ -8,7 +8,9 @@
 //! Stages (all on the CPU, random network weights, synthetic inputs):
 //! - `cells`: a 50k-point urban submap (`ndt_benches::urban_submap`) to the paper's 2000 cells
 //!   (`SamplerConfig::paper`): median latency on one thread, median latency with all threads,
-//!   and throughput over N different submaps with all threads (one submap per task).
+//!   and throughput over N different submaps with all threads (one submap per task); one
+//!   million-point cloud (`ndt_benches::tiled_urban(20, 1_000_000)`) with all threads, held to
+//!   [`MILLION_POINT_BUDGET_S`] (the run fails after writing its report if it takes longer).
 //! - `network`: one eval forward per cloud (batch 1, and batch 8 divided by 8) for the `paper`
 //!   and `small` configs, cells from the sampler.
 //! - `search`: exact top-25 over 10k and 100k unit-length 256-d random descriptors, 1000 queries
@@ -25,7 +27,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use ndt_benches::urban_submap;
+use ndt_benches::{tiled_urban, urban_submap};
 use ndt_core::Cloud;
 use ndt_index::ExactIndex;
 use ndt_net::{FrozenNet, NdtTransformer, NetConfig};
@@ -49,6 +51,11 @@ pub struct Args {
     #[arg(long)]
     pub quick: bool,
 }
+
+/// Wall-clock budget of the million-point cloud to 2000 cells with all threads, seconds: a step
+/// that is not linear in the points shows here (the test of the same cloud checks the work
+/// counts and exactness, not time).
+pub const MILLION_POINT_BUDGET_S: f64 = 20.0;
 
 /// One measurement.
 #[derive(Debug, Clone, Serialize)]
@@ -222,6 +229,16 @@ pub fn run(args: Args) -> Result<()> {
         ms / n_submaps as f64,
         "ms",
     );
+    let million = tiled_urban(20, 1_000_000);
+    let ms = all.install(|| time_ms(reps.min(2), || Ok(sample_cells(&million, &paper)?)))?;
+    b.push(&format!("cells/million_points_{nproc}_threads"), ms, "ms");
+    let mut over_budget = Vec::new();
+    if ms > MILLION_POINT_BUDGET_S * 1e3 {
+        over_budget.push(format!(
+            "one million points to 2000 cells took {:.1} s, over the {MILLION_POINT_BUDGET_S} s budget",
+            ms / 1e3
+        ));
+    }
 
     // Network.
     let device = candle_core::Device::Cpu;
@@ -334,6 +351,7 @@ pub fn run(args: Args) -> Result<()> {
         csv_path.display(),
         report.machine.load_average_end.as_deref().unwrap_or("?")
     );
+    anyhow::ensure!(over_budget.is_empty(), "{}", over_budget.join("; "));
     Ok(())
 }
 

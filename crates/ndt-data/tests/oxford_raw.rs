@@ -23,9 +23,10 @@ fn scan_time(k: usize) -> i64 {
     T0 + 50_000 + k as i64 * 100_000
 }
 
-/// Writes the raw run under `raw_root/RUN`: INS at 10 Hz over 8 s, a 60-point scan at 10 Hz
-/// half-way between INS samples.
-fn write_raw(raw_root: &Path) -> Result<PathBuf> {
+/// Makes the run folder `raw_root/RUN` with its `lms_front/` and writes `gps/ins.csv`: 81 INS
+/// samples at 10 Hz from `T0`, sample `k` at `pose(k)` = `[northing, easting, down, roll,
+/// pitch, yaw]`. Returns the run folder and its `lms_front/`.
+fn write_ins(raw_root: &Path, pose: impl Fn(usize) -> [f64; 6]) -> Result<(PathBuf, PathBuf)> {
     let dir = raw_root.join(RUN);
     let scans = dir.join("lms_front");
     std::fs::create_dir_all(&scans).map_err(io(&scans))?;
@@ -35,24 +36,52 @@ fn write_raw(raw_root: &Path) -> Result<PathBuf> {
          velocity_north,velocity_east,velocity_down,roll,pitch,yaw\n",
     );
     for k in 0..=80 {
-        let t = T0 + k * 100_000;
-        let n = START_N + SPEED_M_S * (k as f64) * 0.1;
+        let t = T0 + k as i64 * 100_000;
+        let [n, e, d, roll, pitch, yaw] = pose(k);
         ins.push_str(&format!(
-            "{t},INS_SOLUTION_GOOD,51.76,-1.26,110.0,{n:.6},{PE:.6},-110.0,30U,{SPEED_M_S},0,0,0.001,-0.002,0.01\n"
+            "{t},INS_SOLUTION_GOOD,51.76,-1.26,110.0,{n:.6},{e:.6},{d:.6},30U,{SPEED_M_S},0,0,\
+             {roll:.9},{pitch:.9},{yaw:.9}\n"
         ));
     }
     let p = dir.join("gps").join("ins.csv");
     std::fs::write(&p, ins).map_err(io(&p))?;
+    Ok((dir, scans))
+}
+
+/// Writes the raw run under `raw_root/RUN`: INS at 10 Hz over 8 s, a 60-point scan at 10 Hz
+/// half-way between INS samples.
+fn write_raw(raw_root: &Path) -> Result<PathBuf> {
+    let (dir, scans) = write_ins(raw_root, |k| {
+        let n = START_N + SPEED_M_S * (k as f64) * 0.1;
+        [n, PE, -110.0, 0.001, -0.002, 0.01]
+    })?;
+    write_scans(&dir, &scans, |k, _| {
+        (0..60)
+            .map(|i| {
+                let theta =
+                    -std::f64::consts::FRAC_PI_4 + i as f64 * (1.5 * std::f64::consts::PI / 59.0);
+                let r = 6.0 + ((i + k) % 7) as f64 * 0.5;
+                [r * theta.cos(), r * theta.sin()]
+            })
+            .collect()
+    })?;
+    Ok(dir)
+}
+
+/// Writes scan `k` (at [`scan_time`]`(k)`) of `N_SCANS` into `scans` as `points(k, t)` (x, y in
+/// the scan plane; reflectance 100) and lists them in `dir/lms_front.timestamps`.
+fn write_scans(
+    dir: &Path,
+    scans: &Path,
+    points: impl Fn(usize, i64) -> Vec<[f64; 2]>,
+) -> Result<()> {
     let mut stamps = String::new();
     for k in 0..N_SCANS {
         let t = scan_time(k);
         stamps.push_str(&format!("{t} 1\n"));
         let mut bytes = Vec::new();
-        for i in 0..60 {
-            let theta =
-                -std::f64::consts::FRAC_PI_4 + i as f64 * (1.5 * std::f64::consts::PI / 59.0);
-            let r = 6.0 + ((i + k) % 7) as f64 * 0.5;
-            for v in [r * theta.cos(), r * theta.sin(), 100.0] {
+        for [x, y] in points(k, t) {
+            for v in [x, y, 100.0] {
                 bytes.extend_from_slice(&f64::to_le_bytes(v));
             }
         }
@@ -60,8 +89,7 @@ fn write_raw(raw_root: &Path) -> Result<PathBuf> {
         std::fs::write(&p, bytes).map_err(io(&p))?;
     }
     let p = dir.join("lms_front.timestamps");
-    std::fs::write(&p, stamps).map_err(io(&p))?;
-    Ok(dir)
+    std::fs::write(&p, stamps).map_err(io(&p))
 }
 
 fn config() -> DenseSubmapConfig {
@@ -393,24 +421,7 @@ fn cast(o: nalgebra::Vector3<f64>, d: nalgebra::Vector3<f64>) -> Option<f64> {
 /// at every scan time (half-way between INS samples) a 271-ray scan over 270 degrees of what
 /// the front LMS (SDK extrinsics) sees of the wall.
 fn write_swerving_raw(raw_root: &Path) -> Result<PathBuf> {
-    let dir = raw_root.join(RUN);
-    let scans = dir.join("lms_front");
-    std::fs::create_dir_all(&scans).map_err(io(&scans))?;
-    std::fs::create_dir_all(dir.join("gps")).map_err(io(&dir))?;
-    let mut ins = String::from(
-        "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,\
-         velocity_north,velocity_east,velocity_down,roll,pitch,yaw\n",
-    );
-    for k in 0..=80 {
-        let t = T0 + k as i64 * 100_000;
-        let [n, e, d, roll, pitch, yaw] = swerve_ins(k);
-        ins.push_str(&format!(
-            "{t},INS_SOLUTION_GOOD,51.76,-1.26,110.0,{n:.6},{e:.6},{d:.6},30U,{SPEED_M_S},0,0,\
-             {roll:.9},{pitch:.9},{yaw:.9}\n"
-        ));
-    }
-    let p = dir.join("gps").join("ins.csv");
-    std::fs::write(&p, ins).map_err(io(&p))?;
+    let (dir, scans) = write_ins(raw_root, swerve_ins)?;
     // The lidar in the INS frame: G = SE3(ins)^-1 SE3(lms_front).
     let ext = Extrinsics::default();
     let (r_ins, t_ins) = rigid(&ext.ins);
@@ -419,27 +430,16 @@ fn write_swerving_raw(raw_root: &Path) -> Result<PathBuf> {
         r_ins.transpose() * r_lms,
         r_ins.transpose() * (t_lms - t_ins),
     );
-    let mut stamps = String::new();
-    for k in 0..N_SCANS {
-        let t = scan_time(k);
-        stamps.push_str(&format!("{t} 1\n"));
+    write_scans(&dir, &scans, |_, t| {
         let (r_p, t_p) = rigid(&swerve_ins_at(t));
         let (r_w, o) = (r_p * r_g, r_p * t_g + t_p);
-        let mut bytes = Vec::new();
-        for i in 0..271 {
-            let theta = (-45.0 + i as f64).to_radians();
-            let (s, c) = theta.sin_cos();
-            if let Some(range) = cast(o, r_w * nalgebra::Vector3::new(c, s, 0.0)) {
-                for v in [range * c, range * s, 1.0] {
-                    bytes.extend_from_slice(&f64::to_le_bytes(v));
-                }
-            }
-        }
-        let p = scans.join(format!("{t}.bin"));
-        std::fs::write(&p, bytes).map_err(io(&p))?;
-    }
-    let p = dir.join("lms_front.timestamps");
-    std::fs::write(&p, stamps).map_err(io(&p))?;
+        (0..271)
+            .filter_map(|i| {
+                let (s, c) = (-45.0 + i as f64).to_radians().sin_cos();
+                cast(o, r_w * nalgebra::Vector3::new(c, s, 0.0)).map(|range| [range * c, range * s])
+            })
+            .collect()
+    })?;
     Ok(dir)
 }
 

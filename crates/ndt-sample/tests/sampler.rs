@@ -351,7 +351,7 @@ fn mean_ball(s: &ndt_sample::Sampled) -> f64 {
 /// each radius search returns as many points at 1M as at 250k (the balls do not grow with the
 /// cloud); pruning touches only the seeds. So the work is a bounded number of passes over the
 /// points plus a size-independent amount per seed. Exact: the cells are the brute-force cells of
-/// their seeds over all million points. The
+/// their seeds over all million points, and the KD-tree backend finds the same cells. The
 /// wall-clock budget of this cloud lives in `cargo xtask bench` (`cells/million_points_*`,
 /// 20 s) and the criterion bench `cells`.
 #[test]
@@ -391,6 +391,25 @@ fn million_point_cloud_is_linear_and_exact() -> Result {
         assert_eq!(cell.n_points as usize, n);
         assert!((cell.mean - mean).norm() <= 1e-12 * (1.0 + mean.norm()));
         assert!((cell.cov - cov).abs().max() <= 1e-12 * (1.0 + cov.abs().max()));
+    }
+    // The KD-tree backend: the same seeds (step 1 sums them in another order, so to rounding)
+    // and the same point sets.
+    let tree = SamplerConfig {
+        radius_search: RadiusSearch::KdTree,
+        ..config
+    };
+    let tree = sample_cells(&million, &tree)?;
+    assert_eq!((tree.n_seeds, tree.n_usable), (big.n_seeds, big.n_usable));
+    for ((a, b), (sa, sb)) in tree
+        .cells
+        .iter()
+        .zip(&big.cells)
+        .zip(tree.seeds.iter().zip(&big.seeds))
+    {
+        assert!((sa - sb).norm() < 1e-9, "seed {sa} vs {sb}");
+        assert_eq!(a.n_points, b.n_points);
+        assert!((a.mean - b.mean).norm() < 1e-12);
+        assert!((a.cov - b.cov).abs().max() < 1e-12);
     }
     Ok(())
 }

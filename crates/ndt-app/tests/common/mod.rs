@@ -5,7 +5,8 @@
 
 use std::process::{Command, Output};
 
-use ndt_net::NetConfig;
+#[allow(unused_imports)] // not every test binary uses it
+pub use ndt_testkit::nets::tiny_net;
 
 /// The tests' result type.
 pub type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -17,31 +18,10 @@ pub fn ndt(args: &[&str]) -> Result<Output> {
         .output()?)
 }
 
-/// A tiny network (one layer, `d_model` 8) of `n_cells` cells and `output_dim` descriptors.
-pub fn tiny_net(n_cells: usize, output_dim: usize, seed: u64) -> NetConfig {
-    NetConfig {
-        n_cells,
-        d_model: 8,
-        heads: 2,
-        feed_forward: 16,
-        layers: 1,
-        emb_dims: 16,
-        clusters: 4,
-        output_dim,
-        seed,
-        ..NetConfig::paper()
-    }
-}
-
-/// A deterministic LCG in [0, 1).
+/// The tests' LCG ([`ndt_testkit::Lcg`]) as a closure, uniform in [0, 1).
 pub fn lcg(seed: u64) -> impl FnMut() -> f64 {
-    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-    move || {
-        state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    }
+    let mut r = ndt_testkit::Lcg::new(seed);
+    move || r.unit_f64()
 }
 
 /// Asserts a successful run (stderr in the message otherwise).

@@ -21,6 +21,7 @@ use std::sync::OnceLock;
 use rayon::prelude::*;
 
 use crate::exact::{self, finish, squared_distance};
+use crate::gemm_search::RowNorms;
 use crate::quant::QuantRows;
 use crate::{Descriptors, IndexError, KdTreeIndex, Neighbour};
 
@@ -67,6 +68,8 @@ pub struct DescriptorDb {
     places: Vec<PlaceMeta>,
     /// The screening copy, built on first use.
     quant: OnceLock<QuantRows>,
+    /// The rows' norms of the portable level's search, built on first use.
+    norms: OnceLock<RowNorms>,
     kd_tree: OnceLock<Result<KdTreeIndex, String>>,
 }
 
@@ -88,6 +91,7 @@ impl DescriptorDb {
             descriptors: Descriptors::empty(dim),
             places: Vec::new(),
             quant: OnceLock::new(),
+            norms: OnceLock::new(),
             kd_tree: OnceLock::new(),
         }
     }
@@ -102,6 +106,7 @@ impl DescriptorDb {
             descriptors,
             places,
             quant: OnceLock::new(),
+            norms: OnceLock::new(),
             kd_tree: OnceLock::new(),
         })
     }
@@ -118,6 +123,7 @@ impl DescriptorDb {
         {
             self.descriptors = Descriptors::empty(rows.dim());
             self.quant = OnceLock::new();
+            self.norms = OnceLock::new();
         }
         if rows.dim() != self.dim() {
             return Err(IndexError::DimensionMismatch {
@@ -131,6 +137,10 @@ impl DescriptorDb {
         self.places.extend(places);
         if let Some(q) = self.quant.get_mut() {
             q.extend(self.descriptors.as_slice());
+        }
+        let dim = self.dim();
+        if let Some(n) = self.norms.get_mut() {
+            n.extend(self.descriptors.as_slice(), dim);
         }
         self.kd_tree = OnceLock::new();
         Ok(())
@@ -230,6 +240,7 @@ impl DescriptorDb {
             descriptors,
             places: file.places,
             quant: OnceLock::new(),
+            norms: OnceLock::new(),
             kd_tree: OnceLock::new(),
         })
     }
@@ -248,6 +259,10 @@ impl DescriptorDb {
         match backend {
             Backend::Exact => Ok(exact::search_with(
                 || self.quantised(),
+                || {
+                    self.norms
+                        .get_or_init(|| RowNorms::build(db, self.dim().max(1)))
+                },
                 db,
                 self.dim(),
                 queries.as_slice(),

@@ -9,6 +9,9 @@
 
 use rayon::prelude::*;
 
+use std::sync::OnceLock;
+
+use crate::gemm_search::RowNorms;
 use crate::kernels::Kernel;
 use crate::quant::QuantRows;
 use crate::{IndexError, Neighbour, screen};
@@ -81,7 +84,7 @@ pub fn search(db: &[f32], queries: &[f32], dim: usize, k: usize) -> Vec<Vec<Neig
     let db = &db[..n * dim];
     let queries = &queries[..queries.len() / dim * dim];
     if Kernel::detect() == Kernel::Portable && finite(db) && finite(queries) {
-        return crate::gemm_search::search(db, queries, dim, k);
+        return crate::gemm_search::search_with(db, &RowNorms::build(db, dim), queries, dim, k);
     }
     let quant = QuantRows::build(db, dim);
     screen::search(&quant, db, queries, k, Kernel::detect())
@@ -117,6 +120,8 @@ fn zero_dim(rows: usize, queries: usize, k: usize) -> Vec<Vec<Neighbour>> {
 pub struct ExactIndex<'a> {
     rows: &'a [f32],
     quant: QuantRows,
+    /// The rows' norms for the portable level's search, built on its first search.
+    norms: OnceLock<RowNorms>,
 }
 
 impl<'a> ExactIndex<'a> {
@@ -124,7 +129,11 @@ impl<'a> ExactIndex<'a> {
     pub fn new(rows: &'a [f32], dim: usize) -> Result<Self, IndexError> {
         let d = crate::Descriptors::check_shape(rows, dim, "rows")?;
         let quant = QuantRows::build(rows, d);
-        Ok(ExactIndex { rows, quant })
+        Ok(ExactIndex {
+            rows,
+            quant,
+            norms: OnceLock::new(),
+        })
     }
 
     /// Number of rows.
@@ -146,8 +155,13 @@ impl<'a> ExactIndex<'a> {
     /// by (distance, index) and `min(k, len)` long. One query row is split across the cores.
     pub fn search(&self, queries: &[f32], k: usize) -> Result<Vec<Vec<Neighbour>>, IndexError> {
         crate::Descriptors::check_shape(queries, self.quant.dim(), "query")?;
-        if Kernel::detect() == Kernel::Portable && self.quant.dim() > 0 {
-            return Ok(search(self.rows, queries, self.quant.dim(), k));
+        let dim = self.quant.dim();
+        if Kernel::detect() == Kernel::Portable && dim > 0 {
+            // Rows and queries are finite (checked at construction and above).
+            let norms = self.norms.get_or_init(|| RowNorms::build(self.rows, dim));
+            return Ok(crate::gemm_search::search_with(
+                self.rows, norms, queries, dim, k,
+            ));
         }
         Ok(screen::search(
             &self.quant,
@@ -159,10 +173,12 @@ impl<'a> ExactIndex<'a> {
     }
 }
 
-/// [`search`] with the screening copy of `db` (`[n, dim]`) from `quant` (what
-/// [`crate::DescriptorDb`] keeps, built on its first call; the portable level does not ask).
+/// [`search`] over finite `db` (`[n, dim]`) and `queries` with the screening copy from `quant`
+/// or, on the portable level, the row norms from `norms` (what [`crate::DescriptorDb`] keeps,
+/// each built on its first call).
 pub(crate) fn search_with<'q>(
     quant: impl FnOnce() -> &'q QuantRows,
+    norms: impl FnOnce() -> &'q RowNorms,
     db: &[f32],
     dim: usize,
     queries: &[f32],
@@ -172,7 +188,7 @@ pub(crate) fn search_with<'q>(
         return zero_dim(db.len(), queries.len(), k);
     }
     if Kernel::detect() == Kernel::Portable {
-        return search(db, queries, dim, k);
+        return crate::gemm_search::search_with(db, norms(), queries, dim, k);
     }
     screen::search(quant(), db, queries, k, Kernel::detect())
 }

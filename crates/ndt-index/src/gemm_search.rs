@@ -18,11 +18,35 @@ use crate::exact::{finish, squared_distance};
 /// Database rows per matrix product.
 const DB_BLOCK: usize = 1024;
 
-/// Squared norms of the rows, f32, `[n]`.
-fn row_norms(data: &[f32], dim: usize) -> Vec<f32> {
-    data.par_chunks_exact(dim)
-        .map(|r| r.iter().map(|x| x * x).sum())
-        .collect()
+/// The squared f32 norms of a matrix's rows, `[n]`, and the largest norm: what the keys and
+/// the margin need besides the rows. Kept by [`crate::ExactIndex`] and [`crate::DescriptorDb`]
+/// so that repeated portable searches do not recompute them; extended when rows are appended.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct RowNorms {
+    squared: Vec<f32>,
+    /// `sqrt(max squared)`.
+    max_norm: f64,
+}
+
+impl RowNorms {
+    /// The norms of `data` (`[n, dim]`, finite, `dim > 0`).
+    pub(crate) fn build(data: &[f32], dim: usize) -> Self {
+        let mut n = RowNorms::default();
+        n.extend(data, dim);
+        n
+    }
+
+    /// Brings the norms up to date with `data`, the whole matrix, whose first `self.len()`
+    /// rows are the ones already done (rows were appended).
+    pub(crate) fn extend(&mut self, data: &[f32], dim: usize) {
+        let done = self.squared.len();
+        let new: Vec<f32> = data[(done * dim).min(data.len())..]
+            .par_chunks_exact(dim)
+            .map(|r| r.iter().map(|x| x * x).sum())
+            .collect();
+        self.squared.extend(new);
+        self.max_norm = self.squared.iter().fold(0f32, |a, &b| a.max(b)).sqrt() as f64;
+    }
 }
 
 /// `out[i * n + j] = q_i . x_j` for `q`: `[m, dim]`, `x`: `[n, dim]`, `out`: `[m, n]`.
@@ -75,7 +99,19 @@ fn prune(c: &mut Vec<(f32, u32)>, k: usize, margin: f32) -> f32 {
 
 /// Exact top-`k` of every query row. `db`: `[n, dim]`, `queries`: `[m, dim]`, both finite.
 /// Returns `m` lists of `min(k, n)` neighbours sorted by (distance, index).
+#[cfg(test)]
 pub(crate) fn search(db: &[f32], queries: &[f32], dim: usize, k: usize) -> Vec<Vec<Neighbour>> {
+    search_with(db, &RowNorms::build(db, dim.max(1)), queries, dim, k)
+}
+
+/// [`search`] with the rows' norms kept by the caller (`norms` of exactly `db`).
+pub(crate) fn search_with(
+    db: &[f32],
+    norms: &RowNorms,
+    queries: &[f32],
+    dim: usize,
+    k: usize,
+) -> Vec<Vec<Neighbour>> {
     let n = db.len() / dim.max(1);
     let m = queries.len() / dim.max(1);
     if m == 0 {
@@ -97,8 +133,9 @@ pub(crate) fn search(db: &[f32], queries: &[f32], dim: usize, k: usize) -> Vec<V
             })
             .collect();
     }
-    let norms = row_norms(db, dim);
-    let max_norm = norms.iter().fold(0f32, |a, &b| a.max(b)).sqrt() as f64;
+    debug_assert_eq!(norms.squared.len(), n);
+    let max_norm = norms.max_norm;
+    let norms = &norms.squared;
     let threads = rayon::current_num_threads().max(1);
     // Several blocks per thread so that work stealing evens out busy cores; 256 rows keep the
     // products efficient while the database is streamed from memory only m / 256 times.
@@ -222,6 +259,24 @@ mod tests {
                 let want = brute_force(&db, dim, &q[i * dim..(i + 1) * dim], k);
                 assert_eq!(hits, &want, "n {n} dim {dim} query {i}");
             }
+        }
+    }
+
+    #[test]
+    fn extended_norms_equal_fresh_ones_and_search_the_same() {
+        let dim = 19;
+        let data: Vec<f32> = (0..700 * dim)
+            .map(|i| ((i * 7919 % 1013) as f32 / 1013.0) - 0.5)
+            .collect();
+        let mut kept = RowNorms::build(&data[..300 * dim], dim);
+        kept.extend(&data, dim);
+        let fresh = RowNorms::build(&data, dim);
+        assert_eq!(kept.squared, fresh.squared);
+        assert_eq!(kept.max_norm, fresh.max_norm);
+        let q = &data[5 * dim..8 * dim];
+        let got = search_with(&data, &kept, q, dim, 10);
+        for (i, hits) in got.iter().enumerate() {
+            assert_eq!(hits, &brute_force(&data, dim, &q[i * dim..(i + 1) * dim], 10));
         }
     }
 }

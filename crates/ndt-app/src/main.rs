@@ -21,6 +21,8 @@ enum Command {
     Recall(cmd::recall::Args),
     /// Describe NDT cell files with the network: a `[n, output_dim]` descriptor npy.
     Describe(cmd::describe::Args),
+    /// Export weights: an official-style PyTorch `.pth.tar` (strict load) or own safetensors.
+    Export(cmd::export::Args),
     /// Build or inspect a descriptor database (descriptors + positions).
     Index(cmd::index::Args),
     /// Locate point clouds: top-k places of a database with positions and distances.
@@ -41,6 +43,7 @@ fn main() -> std::process::ExitCode {
         Command::Cells(args) => cmd::cells::run(args),
         Command::Recall(args) => cmd::recall::run(args),
         Command::Describe(args) => cmd::describe::run(args),
+        Command::Export(args) => cmd::export::run(args),
         Command::Index(args) => cmd::index::run(args),
         Command::Locate(args) => cmd::locate::run(args),
         Command::LoopClosure(args) => cmd::loop_closure::run(args),

@@ -10,6 +10,11 @@
 //! # Ok::<(), ndt_net::NetError>(())
 //! ```
 
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
+
 mod alloc;
 pub mod attention;
 mod config;
@@ -22,6 +27,7 @@ mod layers;
 mod mha;
 mod model;
 mod params;
+mod pth;
 pub mod train;
 mod train_ops;
 mod weights;

@@ -5,7 +5,7 @@
 //! each 1x1 convolution / linear layer is one large matmul over the whole batch.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
@@ -100,7 +100,14 @@ pub struct NdtTransformer {
     attention: AttentionImpl,
     /// Train-mode forwards so far: keys the dropout masks (seeded from `cfg.seed`).
     train_steps: AtomicU64,
+    /// PyTorch's `<bn>.num_batches_tracked` of every BatchNorm, by full official name: train-mode
+    /// forwards that updated its running statistics (informational with momentum 0.1; kept so a
+    /// file round-trips to PyTorch's `load_state_dict(strict=True)`).
+    batches_tracked: BTreeMap<String, AtomicI64>,
 }
+
+/// Suffix of PyTorch's BatchNorm counter.
+pub(crate) const BATCHES_TRACKED: &str = "num_batches_tracked";
 
 impl std::fmt::Debug for NdtTransformer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -144,6 +151,7 @@ impl NdtTransformer {
                 .insert(spec.name.clone(), var.clone());
             vars.insert(spec.name.clone(), var);
         }
+        let self_specs = specs.clone();
         let get = |name: &str| -> Var { vars[name].clone() };
         let pair = |p: &str| (get(&format!("{p}.weight")), get(&format!("{p}.bias")));
         let bn = |p: &str| BatchNorm {
@@ -204,6 +212,9 @@ impl NdtTransformer {
             vars,
             attention: AttentionImpl::default(),
             train_steps: AtomicU64::new(0),
+            batches_tracked: batch_norm_prefixes(&self_specs)
+                .map(|p| (format!("{p}.{BATCHES_TRACKED}"), AtomicI64::new(0)))
+                .collect(),
         })
     }
 
@@ -246,6 +257,38 @@ impl NdtTransformer {
     /// Number of trainable scalars.
     pub fn num_trainable(&self) -> usize {
         self.trainable().iter().map(|(_, v)| v.elem_count()).sum()
+    }
+
+    /// PyTorch's `num_batches_tracked` of every BatchNorm, by official name (e.g.
+    /// `Transformer.bn1.num_batches_tracked`): the train-mode forwards since creation, or the
+    /// value of the imported file (0 for files written before the counters were saved).
+    pub fn num_batches_tracked(&self) -> BTreeMap<String, i64> {
+        self.batches_tracked
+            .iter()
+            .map(|(k, v)| (k.clone(), v.load(Ordering::Relaxed)))
+            .collect()
+    }
+
+    /// Every tensor in PyTorch's `state_dict()` order and form (what the official model's
+    /// `load_state_dict(strict=True)` expects): parameters and running statistics as f32 CPU
+    /// tensors, each BatchNorm's `num_batches_tracked` as an i64 scalar after its running
+    /// variance.
+    pub fn state_dict(&self) -> Result<Vec<(String, Tensor)>, NetError> {
+        let mut out = Vec::with_capacity(self.specs.len() + self.batches_tracked.len());
+        for spec in &self.specs {
+            let t = self.vars[&spec.name]
+                .as_detached_tensor()
+                .to_device(&Device::Cpu)?;
+            out.push((spec.name.clone(), t));
+            if let Some(prefix) = spec.name.strip_suffix(".running_var") {
+                let name = format!("{prefix}.{BATCHES_TRACKED}");
+                if let Some(n) = self.batches_tracked.get(&name) {
+                    let t = Tensor::new(n.load(Ordering::Relaxed), &Device::Cpu)?;
+                    out.push((name, t));
+                }
+            }
+        }
+        Ok(out)
     }
 
     /// Expected name -> shape of every tensor of a weight file for this config.
@@ -349,7 +392,13 @@ impl NdtTransformer {
             ForwardMode::Train { dropout } => (Mode::Train, dropout),
         };
         let step = match m {
-            Mode::Train => self.train_steps.fetch_add(1, Ordering::Relaxed),
+            Mode::Train => {
+                // Every BatchNorm runs once per forward and updates its running statistics.
+                for n in self.batches_tracked.values() {
+                    n.fetch_add(1, Ordering::Relaxed);
+                }
+                self.train_steps.fetch_add(1, Ordering::Relaxed)
+            }
             Mode::Eval => 0,
         };
         // Each dropout site of this forward gets its own mask stream.
@@ -728,6 +777,28 @@ impl NdtTransformer {
         tensors: BTreeMap<String, Tensor>,
         path: &std::path::Path,
     ) -> Result<(), NetError> {
+        // BatchNorm counters: i64 scalars (shape [] or [1]); absent in files written before they
+        // were saved, which import as 0.
+        let (found, tensors): (BTreeMap<String, Tensor>, BTreeMap<String, Tensor>) = tensors
+            .into_iter()
+            .partition(|(k, _)| self.batches_tracked.contains_key(k));
+        let mut counters = BTreeMap::new();
+        let mut bad_counters = Vec::new();
+        for (name, t) in found {
+            let v = (t.elem_count() == 1)
+                .then(|| t.flatten_all()?.to_dtype(DType::I64)?.to_vec1::<i64>())
+                .transpose()?;
+            match v {
+                Some(v) => {
+                    counters.insert(name, v[0]);
+                }
+                _ => bad_counters.push(crate::MisShaped {
+                    name,
+                    expected: vec![],
+                    found: t.dims().to_vec(),
+                }),
+            }
+        }
         let expected = self.expected_shapes();
         let missing: Vec<String> = expected
             .keys()
@@ -749,6 +820,7 @@ impl NdtTransformer {
                     found: t.dims().to_vec(),
                 })
             })
+            .chain(bad_counters)
             .collect();
         if !(missing.is_empty() && unexpected.is_empty() && mis_shaped.is_empty()) {
             return Err(NetError::WeightMismatch {
@@ -762,8 +834,18 @@ impl NdtTransformer {
             let t = t.to_dtype(DType::F32)?.to_device(&self.device)?;
             self.vars[&name].set(&t)?;
         }
+        for (name, n) in &self.batches_tracked {
+            n.store(counters.get(name).copied().unwrap_or(0), Ordering::Relaxed);
+        }
         Ok(())
     }
+}
+
+/// The BatchNorm prefixes of `specs` (those with a running mean), in spec order.
+fn batch_norm_prefixes(specs: &[ParamSpec]) -> impl Iterator<Item = &str> {
+    specs
+        .iter()
+        .filter_map(|s| s.name.strip_suffix(".running_mean"))
 }
 
 /// A `[out, in, 1, 1]` (or `[out, 1, 1, in]`) convolution weight as the matrix `[out, in]`.

@@ -1,6 +1,8 @@
 //! Weight files: import of the official PyTorch checkpoint (`.pth.tar` zip archive with a
-//! `state_dict`, or a safetensors file with the official names), and our own safetensors files
-//! with the [`NetConfig`] JSON in the metadata (written atomically).
+//! `state_dict`, or a safetensors file with the official names), our own safetensors files
+//! with the [`NetConfig`] JSON in the metadata, and the export back to an official-style
+//! `.pth.tar` (`pth.rs`); both written atomically. Every file holds the BatchNorm
+//! `num_batches_tracked` counters, so PyTorch loads it with `strict=True`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::{Read, Write};
@@ -53,11 +55,10 @@ fn sniff(path: &Path) -> Result<Format, NetError> {
     }
 }
 
-/// Official names: strips a DataParallel `module.` prefix and drops `num_batches_tracked`.
+/// Official names: strips a DataParallel `module.` prefix.
 fn official_names(tensors: Vec<(String, Tensor)>) -> BTreeMap<String, Tensor> {
     tensors
         .into_iter()
-        .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
         .map(|(k, t)| (k.strip_prefix("module.").unwrap_or(&k).to_string(), t))
         .collect()
 }
@@ -121,9 +122,10 @@ impl NdtTransformer {
         self.assign(tensors, path)
     }
 
-    /// Saves every tensor (parameters and BatchNorm running statistics, official names) as
-    /// safetensors with the config JSON under [`CONFIG_METADATA_KEY`]. Atomic: written to a
-    /// temporary file in the same directory, then renamed.
+    /// Saves every tensor of [`Self::state_dict`] (parameters, BatchNorm running statistics
+    /// and `num_batches_tracked` counters, official names) as safetensors with the config JSON
+    /// under [`CONFIG_METADATA_KEY`]. Atomic: written to a temporary file in the same
+    /// directory, then renamed.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
         let path = path.as_ref();
         let cfg_json =
@@ -131,11 +133,7 @@ impl NdtTransformer {
                 path: path.to_path_buf(),
                 reason: format!("cannot serialise config: {e}"),
             })?;
-        let tensors: Vec<(String, Tensor)> = self
-            .named_tensors()
-            .iter()
-            .map(|(k, v)| Ok((k.clone(), v.as_detached_tensor().to_device(&Device::Cpu)?)))
-            .collect::<Result<_, candle_core::Error>>()?;
+        let tensors = self.state_dict()?;
         let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), cfg_json)]);
         let bytes =
             safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))
@@ -143,6 +141,16 @@ impl NdtTransformer {
                     path: path.to_path_buf(),
                     reason: format!("cannot serialise tensors: {e}"),
                 })?;
+        write_atomic(path, &bytes)
+    }
+
+    /// Writes an official-style PyTorch checkpoint (`torch.save` zip format, `{'epoch': 0,
+    /// 'iter': 0, 'state_dict': ...}`, PyTorch 1.6+ layout) of [`Self::state_dict`]: the
+    /// official model loads it with `load_state_dict(checkpoint['state_dict'], strict=True)`,
+    /// and [`Self::import_weights`] reads it back bit for bit. Atomic, like [`Self::save`].
+    pub fn export_pth(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        let path = path.as_ref();
+        let bytes = crate::pth::checkpoint_bytes(&self.state_dict()?, path)?;
         write_atomic(path, &bytes)
     }
 

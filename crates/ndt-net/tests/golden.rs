@@ -5,7 +5,7 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use ndt_net::{AttentionImpl, ForwardMode, FrozenNet, NdtTransformer, NetConfig};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -321,5 +321,43 @@ fn small_preset_matches_pytorch_on_every_isa() -> Result<()> {
     )?;
     eprintln!("small preset checked against PyTorch on: {levels:?}");
     ndt_cpu::require_env()?;
+    Ok(())
+}
+
+#[test]
+fn official_checkpoint_round_trips_through_the_pth_export() -> Result<()> {
+    // `torch.load(...)['state_dict']` of the golden checkpoint holds num_batches_tracked = 5 in
+    // each of its five BatchNorms (read with PyTorch 2 when the export was written).
+    let net = official_net()?;
+    let counters = net.num_batches_tracked();
+    assert_eq!(counters.len(), 5);
+    assert!(counters.values().all(|&n| n == 5), "{counters:?}");
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("again.pth.tar");
+    net.export_pth(&path)?;
+    // Every tensor of the export equals the official file's, bit for bit, counters included.
+    let official: HashMap<String, Tensor> =
+        candle_core::pickle::read_all_with_key(data("official_small.pth.tar"), Some("state_dict"))?
+            .into_iter()
+            .collect();
+    let ours = candle_core::pickle::read_all_with_key(&path, Some("state_dict"))?;
+    assert_eq!(ours.len(), official.len());
+    for (name, t) in ours {
+        let want = &official[&name];
+        assert_eq!(t.dims(), want.dims(), "{name}");
+        assert_eq!(t.dtype(), want.dtype(), "{name}");
+        let bytes = |t: &Tensor| -> Result<Vec<u64>> {
+            Ok(match t.dtype() {
+                DType::I64 => vec![t.to_vec0::<i64>()? as u64],
+                _ => t
+                    .flatten_all()?
+                    .to_vec1::<f32>()?
+                    .iter()
+                    .map(|v| v.to_bits() as u64)
+                    .collect(),
+            })
+        };
+        assert_eq!(bytes(&t)?, bytes(want)?, "{name}");
+    }
     Ok(())
 }

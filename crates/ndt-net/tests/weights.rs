@@ -282,3 +282,130 @@ fn legacy_and_unknown_files_give_clear_errors() -> Result<()> {
     assert!(e.to_string().contains("ndt_net_config"), "{e}");
     Ok(())
 }
+
+/// `(name, shape, dtype)` of every tensor of a `.pth.tar` state dict, in the file's order.
+fn pth_layout(path: &std::path::Path) -> Result<Vec<(String, Vec<usize>, String)>> {
+    let infos = candle_core::pickle::read_pth_tensor_info(path, false, Some("state_dict"))?;
+    Ok(infos
+        .into_iter()
+        .map(|i| {
+            let dtype = match i.dtype {
+                DType::F32 => "float32",
+                DType::I64 => "int64",
+                _ => "other",
+            };
+            (i.name, i.layout.dims().to_vec(), dtype.to_string())
+        })
+        .collect())
+}
+
+#[test]
+fn pth_export_has_the_official_full_state_dict() -> Result<()> {
+    // The paper preset exported: exactly the keys, shapes and dtypes PyTorch's `state_dict()`
+    // of the official model lists (the golden file made by the official code).
+    let net = NdtTransformer::new(NetConfig::paper(), &Device::Cpu)?;
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("paper.pth.tar");
+    net.export_pth(&path)?;
+    // Compared sorted: candle's reader lists a dict's items in reverse (`SETITEMS` popped from
+    // the end); the order in the file is PyTorch's, checked with torch by
+    // `benches/pth_export_check.py`.
+    let mut got = pth_layout(&path)?;
+    let mut want = official_full_shapes()?;
+    got.sort();
+    want.sort();
+    assert_eq!(got, want);
+    // Only the file itself is left (atomic write).
+    assert_eq!(std::fs::read_dir(dir.path())?.count(), 1);
+    Ok(())
+}
+
+#[test]
+fn pth_export_reads_back_bit_identical() -> Result<()> {
+    let dev = Device::Cpu;
+    let net = NdtTransformer::new(tiny(), &dev)?;
+    // Non-trivial running statistics and counters: two train-mode forwards.
+    let cells = random_cells(3, 16, 5);
+    let x = Tensor::from_slice(&cells, (3, 16, 12), &dev)?;
+    net.forward_t(&x, true)?;
+    net.forward_t(&x, true)?;
+    assert!(net.num_batches_tracked().values().all(|&n| n == 2));
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("tiny.pth.tar");
+    net.export_pth(&path)?;
+    // Read with candle's reader directly: every tensor, bit for bit, counters included.
+    let back: HashMap<String, Tensor> =
+        candle_core::pickle::read_all_with_key(&path, Some("state_dict"))?
+            .into_iter()
+            .collect();
+    let want = net.state_dict()?;
+    assert_eq!(back.len(), want.len());
+    for (name, t) in &want {
+        let got = &back[name];
+        assert_eq!(got.dims(), t.dims(), "{name}");
+        assert_eq!(got.dtype(), t.dtype(), "{name}");
+        if t.dtype() == DType::I64 {
+            assert_eq!(got.to_vec0::<i64>()?, 2, "{name}");
+        } else {
+            let (a, b) = (
+                got.flatten_all()?.to_vec1::<f32>()?,
+                t.flatten_all()?.to_vec1::<f32>()?,
+            );
+            assert!(
+                a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{name}"
+            );
+        }
+    }
+    // And through the model's own import: the same descriptors and counters.
+    let imported = NdtTransformer::new(tiny(), &dev)?;
+    imported.import_weights(&path)?;
+    assert_eq!(imported.num_batches_tracked(), net.num_batches_tracked());
+    assert_eq!(imported.describe(&cells, 3)?, net.describe(&cells, 3)?);
+    Ok(())
+}
+
+#[test]
+fn batch_norm_counters_round_trip_through_safetensors() -> Result<()> {
+    let dev = Device::Cpu;
+    let net = NdtTransformer::new(tiny(), &dev)?;
+    let names: Vec<String> = net.num_batches_tracked().into_keys().collect();
+    // One per BatchNorm of the official model (bn1, bn2, the two NetVLAD ones, the gating one).
+    assert_eq!(
+        names,
+        [
+            "Transformer.bn1.num_batches_tracked",
+            "Transformer.bn2.num_batches_tracked",
+            "net_vlad.bn1.num_batches_tracked",
+            "net_vlad.bn2.num_batches_tracked",
+            "net_vlad.context_gating.bn1.num_batches_tracked",
+        ]
+    );
+    assert!(net.num_batches_tracked().values().all(|&n| n == 0));
+    let x = Tensor::from_slice(&random_cells(2, 16, 3), (2, 16, 12), &dev)?;
+    net.forward_t(&x, true)?;
+    net.forward_t(&x, false)?; // eval forwards do not count
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("net.safetensors");
+    net.save(&path)?;
+    let raw = candle_core::safetensors::load(&path, &dev)?;
+    for name in &names {
+        assert_eq!(raw[name].dtype(), DType::I64);
+        assert_eq!(raw[name].dims(), &[] as &[usize]);
+        assert_eq!(raw[name].to_vec0::<i64>()?, 1, "{name}");
+    }
+    assert_eq!(
+        NdtTransformer::load(&path, &dev)?.num_batches_tracked(),
+        net.num_batches_tracked()
+    );
+    // A file without counters (written before they were saved) imports them as 0.
+    let old: HashMap<String, Tensor> = raw
+        .into_iter()
+        .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
+        .collect();
+    let old_path = dir.path().join("old.safetensors");
+    candle_core::safetensors::save(&old, &old_path)?;
+    net.import_weights(&old_path)?;
+    assert!(net.num_batches_tracked().values().all(|&n| n == 0));
+    Ok(())
+}

@@ -2,6 +2,7 @@
 
 pub mod cells;
 pub mod describe;
+pub mod export;
 pub mod index;
 pub mod locate;
 pub mod loop_closure;

@@ -4,6 +4,11 @@
 //! the benchmark sets ([`sets`]), the Oxford RobotCar benchmark ([`oxford`]), KITTI-odometry
 //! sequences and their submaps ([`kitti_odometry`]) and the synthetic city ([`synth`]).
 
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
+
 pub mod atomic;
 pub mod cell_io;
 pub mod cloud_io;

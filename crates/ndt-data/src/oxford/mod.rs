@@ -33,6 +33,8 @@
 //!   pickles/training_queries_baseline.pickle     (only with --training-pickle)
 //!   cells/oxford/<run>/<pointcloud_20m[_10overlap]>/<ts>.ndt   sampled cells (own .ndt format)
 //!   dense/oxford/<run>/...                       dense layout built from raw runs (--raw)
+//!   cache/training.bincode, cache/evaluation.bincode   bincode copies of the two JSON files,
+//!                       written on the first load, used only while they match the JSON bytes
 //! ```
 //! With official cells nothing is copied: the manifest's [`CellsLocation::InPlace`] points at the
 //! benchmark root and the places are named `oxford/<run>/output_files_2k/cloud_<row>_ndt.bin`.
@@ -46,6 +48,7 @@
 //! [`BadInput::Skip`] a bad item is left out of the sets and listed in `manifest.skipped`.
 //! Outputs are deterministic (sorted runs and lists, seeded RANSAC, no hash-map order).
 
+mod cache;
 mod cellfiles;
 mod cells;
 mod eval_sets;
@@ -61,6 +64,7 @@ mod report;
 pub mod runs;
 mod tuples;
 
+pub use cache::{CACHE_DIR, CacheOutcome, cache_path, load as load_cached};
 pub use cells::{CellJob, CellsReport, generate_cells};
 pub use eval_sets::{EvalOptions, assign_true_neighbours, eval_sets};
 pub use layout::{

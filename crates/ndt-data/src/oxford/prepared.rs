@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use ndt_core::NdtCell;
 
+use super::cache::{self, CacheOutcome};
 use super::cellfiles::read_cells;
 use crate::DataError;
 use crate::oxford::manifest::{CellsLocation, Manifest};
@@ -49,14 +50,28 @@ impl Prepared {
         &self.manifest
     }
 
-    /// The training set (compact; [`TrainingSet::to_queries`] expands it).
+    /// The training set (compact; [`TrainingSet::to_queries`] expands it), through the bincode
+    /// cache of `training.json` (`cache/training.bincode`, checked against the JSON's bytes).
     pub fn training_set(&self) -> Result<TrainingSet, DataError> {
-        TrainingSet::read_json(&self.dir.join(TRAINING_FILE))
+        Ok(self.training_set_cached()?.0)
     }
 
-    /// The evaluation sets.
+    /// [`Self::training_set`] and whether the cache answered.
+    pub fn training_set_cached(&self) -> Result<(TrainingSet, CacheOutcome), DataError> {
+        let path = self.dir.join(TRAINING_FILE);
+        cache::load(&path, |_| TrainingSet::read_json(&path))
+    }
+
+    /// The evaluation sets, through the bincode cache of `evaluation.json` (as
+    /// [`Self::training_set`]).
     pub fn eval_sets(&self) -> Result<EvalSets, DataError> {
-        EvalSets::read_json(&self.dir.join(EVALUATION_FILE))
+        Ok(self.eval_sets_cached()?.0)
+    }
+
+    /// [`Self::eval_sets`] and whether the cache answered.
+    pub fn eval_sets_cached(&self) -> Result<(EvalSets, CacheOutcome), DataError> {
+        let path = self.dir.join(EVALUATION_FILE);
+        cache::load(&path, |_| EvalSets::read_json(&path))
     }
 
     /// The cell file of a place of the sets.

@@ -16,6 +16,11 @@
 //! assert!(symmetric_kl(&g, &g).abs() < 1e-12);
 //! ```
 
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
+
 /// The linear algebra crate of the public API (`Point3`, `Vector3`, `Matrix3`), re-exported so
 /// that users need not pin the same version.
 pub use nalgebra;

@@ -18,6 +18,11 @@
 //! assert!(ndt_cpu::runnable().contains(&ndt_cpu::Isa::Portable));
 //! ```
 
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
+
 use std::fmt;
 use std::str::FromStr;
 use std::sync::OnceLock;

@@ -1,24 +1,5 @@
 //! The Oxford evaluation protocol (`oxford.md` section 4, PointNetVLAD's `evaluate.py`),
-//! reproduced operation by operation:
-//!
-//! - every ordered pair (database run `m`, query run `n`), `m != n`, in the order
-//!   `for m: for n:`;
-//! - queries of run `n` with no true neighbour in `m` are skipped and not counted (a missing key
-//!   counts as none);
-//! - the 25 nearest database descriptors (exact Euclidean, ties by lower index); `recall[j] += 1`
-//!   for the first rank `j` holding a true neighbour, and when `j == 0` the float32 dot product
-//!   of the two descriptors is kept as a top-1 similarity;
-//! - `Recall@N = (cumsum(recall) / evaluated) * 100` in f64, in that order;
-//! - `Recall@1%`: `threshold = max(round(len(db_m) / 100), 1)` with round half to even; a hit if
-//!   any of the top `threshold` (at most 25) results is a true neighbour;
-//! - averages: `Recall@N` = (sum of the pair curves in pair order) / pairs; `Recall@1%` =
-//!   `np.mean` of the pair values; top-1 similarity = `np.mean` (float32) of all pairs' pooled
-//!   similarities; both means in numpy's pairwise summation order ([`crate::numpy_sum`]).
-//!
-//! Two cases make `evaluate.py` fail and are defined here instead: a pair with no evaluated
-//! query (Python divides by zero) is reported with `evaluated = 0` and empty curves and left
-//! out of the averages; a database with fewer than 25 rows (scikit-learn refuses `k > n`)
-//! returns all its rows.
+//! reproduced operation by operation; [`evaluate`]'s doc lists the operations.
 
 use ndt_data::sets::EvalSets;
 use ndt_index::search_exact;
@@ -163,7 +144,27 @@ pub fn evaluate_pair(
     }
 }
 
-/// Evaluates every ordered pair of runs and averages them (see the module doc).
+/// Evaluates every ordered pair of runs and averages them, operation by operation as
+/// PointNetVLAD's `evaluate.py`:
+///
+/// - every ordered pair (database run `m`, query run `n`), `m != n`, in the order
+///   `for m: for n:`;
+/// - queries of run `n` with no true neighbour in `m` are skipped and not counted (a missing key
+///   counts as none);
+/// - the 25 nearest database descriptors (exact Euclidean, ties by lower index); `recall[j] += 1`
+///   for the first rank `j` holding a true neighbour, and when `j == 0` the float32 dot product
+///   of the two descriptors is kept as a top-1 similarity;
+/// - `Recall@N = (cumsum(recall) / evaluated) * 100` in f64, in that order;
+/// - `Recall@1%`: `threshold = max(round(len(db_m) / 100), 1)` with round half to even; a hit if
+///   any of the top `threshold` (at most 25) results is a true neighbour;
+/// - averages: `Recall@N` = (sum of the pair curves in pair order) / pairs; `Recall@1%` =
+///   `np.mean` of the pair values; top-1 similarity = `np.mean` (float32) of all pairs' pooled
+///   similarities; both means in numpy's pairwise summation order (`numpy_sum.rs`).
+///
+/// Two cases make `evaluate.py` fail and are defined here instead: a pair with no evaluated
+/// query (Python divides by zero) is reported with `evaluated = 0` and empty curves and left
+/// out of the averages; a database with fewer than 25 rows (scikit-learn refuses `k > n`)
+/// returns all its rows.
 pub fn evaluate(sets: &EvalSets, descriptors: &RunDescriptors) -> Result<RecallResults, EvalError> {
     descriptors.check(sets, "descriptors")?;
     let runs = sets.databases.len();

@@ -276,7 +276,10 @@ mod tests {
         let q = &data[5 * dim..8 * dim];
         let got = search_with(&data, &kept, q, dim, 10);
         for (i, hits) in got.iter().enumerate() {
-            assert_eq!(hits, &brute_force(&data, dim, &q[i * dim..(i + 1) * dim], 10));
+            assert_eq!(
+                hits,
+                &brute_force(&data, dim, &q[i * dim..(i + 1) * dim], 10)
+            );
         }
     }
 }

@@ -30,10 +30,15 @@
 //! # Ok::<(), ndt_index::IndexError>(())
 //! ```
 
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
+
 mod db;
 mod descriptors;
 mod error;
-pub mod exact;
+mod exact;
 mod gemm_search;
 mod kdtree;
 mod kernels;

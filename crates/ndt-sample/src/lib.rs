@@ -31,6 +31,11 @@
 //! assert_eq!(sampled.cells.len(), 100);
 //! ```
 
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
+
 mod config;
 mod downsample;
 mod error;

@@ -26,6 +26,8 @@ enum Command {
     Bench(tasks::bench::Args),
     /// The README's main command: synthetic benchmark, cells, evaluation of the committed model.
     Demo(tasks::demo::Args),
+    /// Check that every publishable crate packages and builds alone (`cargo package`).
+    PublishCheck(tasks::publish_check::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -39,6 +41,7 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => tasks::eval::run(a),
         Command::Bench(a) => tasks::bench::run(a),
         Command::Demo(a) => tasks::demo::run(a),
+        Command::PublishCheck(a) => tasks::publish_check::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

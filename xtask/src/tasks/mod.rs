@@ -5,4 +5,5 @@ pub mod demo;
 pub mod eval;
 pub mod prepare_oxford;
 pub mod prepare_synthetic;
+pub mod publish_check;
 pub mod train;

@@ -34,7 +34,7 @@ pub struct Args {
     /// Evaluation query sets: official pickle or our EvalSets JSON.
     #[arg(long, value_name = "FILE")]
     pub query_sets: PathBuf,
-    /// Folder of database_descriptors_<run>.npy and query_descriptors_<run>.npy.
+    /// Folder of `database_descriptors_<run>.npy` and `query_descriptors_<run>.npy`.
     #[arg(long, value_name = "DIR")]
     pub descriptors: PathBuf,
     /// Write the results (every pair and the averages) as JSON.

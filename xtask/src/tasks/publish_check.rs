@@ -6,10 +6,11 @@
 //! ```
 //!
 //! Runs `cargo package --workspace --allow-dirty` without the `publish = false` crates (cargo
-//! 1.95 packages those too and fails on their unversioned path dependencies; cargo resolves the unpublished
-//! the unpublished workspace dependencies of each package against the other packages just made,
-//! so dependents verify without a registry upload). Verification builds each package in `target/package`:
-//! several minutes, which is why this is a chore and not part of `.ci/run`. `--no-verify` only
+//! 1.95 packages those too and fails on their unversioned path dependencies). Cargo resolves
+//! the unpublished workspace dependencies of each package against the other packages just
+//! made, so dependents verify without a registry upload. Verification builds each package in
+//! `target/package`: several minutes, which is why this is a chore and not part of `.ci/run`.
+//! `--no-verify` only
 //! checks the manifests and the file lists (seconds).
 
 use std::process::Command;

@@ -145,14 +145,22 @@ fn full_size_official_checkpoint_loads() -> Result<()> {
     Ok(())
 }
 
+/// A [`tiny`] network with non-trivial running statistics (and BatchNorm counters):
+/// `forwards` train-mode forwards of 3 clouds of [`random_cells`] with `seed`, which it returns.
+fn trained_tiny(forwards: usize, seed: u64) -> Result<(NdtTransformer, Vec<f32>)> {
+    let net = NdtTransformer::new(tiny(), &Device::Cpu)?;
+    let cells = random_cells(3, 16, seed);
+    let x = Tensor::from_slice(&cells, (3, 16, 12), &Device::Cpu)?;
+    for _ in 0..forwards {
+        net.forward_t(&x, true)?;
+    }
+    Ok((net, cells))
+}
+
 #[test]
 fn safetensors_round_trip() -> Result<()> {
     let dev = Device::Cpu;
-    let net = NdtTransformer::new(tiny(), &dev)?;
-    // Non-trivial running statistics: one train-mode forward.
-    let cells = random_cells(3, 16, 2);
-    let x = Tensor::from_slice(&cells, (3, 16, 12), &dev)?;
-    net.forward_t(&x, true)?;
+    let (net, cells) = trained_tiny(1, 2)?;
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("net.safetensors");
     net.save(&path)?;
@@ -323,12 +331,7 @@ fn pth_export_has_the_official_full_state_dict() -> Result<()> {
 #[test]
 fn pth_export_reads_back_bit_identical() -> Result<()> {
     let dev = Device::Cpu;
-    let net = NdtTransformer::new(tiny(), &dev)?;
-    // Non-trivial running statistics and counters: two train-mode forwards.
-    let cells = random_cells(3, 16, 5);
-    let x = Tensor::from_slice(&cells, (3, 16, 12), &dev)?;
-    net.forward_t(&x, true)?;
-    net.forward_t(&x, true)?;
+    let (net, cells) = trained_tiny(2, 5)?;
     assert!(net.num_batches_tracked().values().all(|&n| n == 2));
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("tiny.pth.tar");

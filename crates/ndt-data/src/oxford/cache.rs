@@ -154,32 +154,17 @@ mod tests {
     }
 
     #[test]
-    fn cache_hits_until_the_source_changes() -> Result<(), DataError> {
-        let dir = tempfile::tempdir().map_err(|source| DataError::Io {
-            path: "tempdir".into(),
-            source,
-        })?;
+    fn cache_hits_until_the_source_changes() -> Result<(), Box<dyn std::error::Error>> {
+        let dir = tempfile::tempdir()?;
         let json = dir.path().join("sets.json");
-        let write = |s: &str| {
-            std::fs::write(&json, s).map_err(|source| DataError::Io {
-                path: json.clone(),
-                source,
-            })
-        };
-        write("a\nb\n")?;
-        let (v, o) = load(&json, parse_lines)?;
-        assert_eq!(
-            (v, o),
-            (vec!["a".to_string(), "b".into()], CacheOutcome::Miss)
-        );
+        std::fs::write(&json, "a\nb\n")?;
+        let ab = vec!["a".to_string(), "b".into()];
+        assert_eq!(load(&json, parse_lines)?, (ab.clone(), CacheOutcome::Miss));
         assert!(cache_path(&json).is_file());
-        let (v, o) = load(&json, |_| panic!("the cache must answer"))?;
-        assert_eq!(
-            (v, o),
-            (vec!["a".to_string(), "b".into()], CacheOutcome::Hit)
-        );
+        let hit = load(&json, |_| panic!("the cache must answer"))?;
+        assert_eq!(hit, (ab, CacheOutcome::Hit));
         // Same length, other content: stale.
-        write("a\nc\n")?;
+        std::fs::write(&json, "a\nc\n")?;
         let (v, o) = load(&json, parse_lines)?;
         assert_eq!(
             (v, o),
@@ -187,16 +172,10 @@ mod tests {
         );
         // A corrupted cache is ignored and rewritten.
         let cache = cache_path(&json);
-        let mut bytes = std::fs::read(&cache).map_err(|source| DataError::Io {
-            path: cache.clone(),
-            source,
-        })?;
+        let mut bytes = std::fs::read(&cache)?;
         let last = bytes.len() - 1;
         bytes[last] ^= 0x55;
-        std::fs::write(&cache, &bytes).map_err(|source| DataError::Io {
-            path: cache.clone(),
-            source,
-        })?;
+        std::fs::write(&cache, &bytes)?;
         assert_eq!(load(&json, parse_lines)?.1, CacheOutcome::Miss);
         assert_eq!(load(&json, parse_lines)?.1, CacheOutcome::Hit);
         Ok(())

@@ -61,9 +61,8 @@ fn places(n: usize) -> Vec<PlaceMeta> {
         .map(|i| PlaceMeta {
             run: "r".into(),
             file: i.to_string(),
-            timestamp: 0,
-            northing_m: 0.0,
-            easting_m: 0.0,
+            timestamp: ndt_index::Timestamp::UNKNOWN,
+            position: ndt_index::Position::default(),
         })
         .collect()
 }

@@ -90,10 +90,11 @@ fn prepared(root: &Path) -> Result<PathBuf> {
         ..EvalSets::default()
     };
     for run in 0..RUNS {
-        let place = |i: usize| Place {
-            file: format!("oxford/r{run}/pointcloud_20m/{i}.bin"),
-            northing: 100.0 * i as f64,
-            easting: 0.0,
+        let place = |i: usize| {
+            Place::new(
+                format!("oxford/r{run}/pointcloud_20m/{i}.bin"),
+                ndt_data::sets::Position::new(100.0 * i as f64, 0.0),
+            )
         };
         for i in 0..PLACES {
             let path = dir.join(format!("cells/oxford/r{run}/pointcloud_20m/{i}.ndt"));

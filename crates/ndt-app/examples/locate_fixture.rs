@@ -81,9 +81,12 @@ fn main() -> Result<()> {
         places.push(PlaceMeta {
             run: "random".into(),
             file: format!("place_{i:05}"),
-            timestamp: i as i64,
-            northing_m: rng.random::<f64>() * 10_000.0,
-            easting_m: rng.random::<f64>() * 10_000.0,
+            timestamp: ndt_index::Timestamp::from_micros(i as i64),
+            // Northing drawn before easting, as before.
+            position: ndt_index::Position::new(
+                rng.random::<f64>() * 10_000.0,
+                rng.random::<f64>() * 10_000.0,
+            ),
         });
     }
     let db = DescriptorDb::from_parts(Descriptors::from_vec(data, dim, "random")?, places)?;

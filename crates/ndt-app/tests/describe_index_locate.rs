@@ -272,9 +272,9 @@ fn index_build_round_trips_and_refuses_bad_input() -> Result<()> {
     assert_ok(&build(&places, &db_dir)?);
     let db = DescriptorDb::load(&db_dir)?;
     assert_eq!((db.len(), db.dim()), (5, DIM));
-    assert_eq!(db.places()[3].timestamp, 1003);
-    assert_eq!(db.places()[3].northing_m, 30.0);
-    assert_eq!(db.places()[3].easting_m, 3.5);
+    assert_eq!(db.places()[3].timestamp.as_micros(), 1003);
+    assert_eq!(db.places()[3].position.northing_m, 30.0);
+    assert_eq!(db.places()[3].position.easting_m, 3.5);
     assert_eq!(db.descriptors().row(3), &[3.0f32; DIM]);
     let info = ndt(&["index", "info", s(&db_dir)])?;
     assert_ok(&info);

@@ -104,3 +104,23 @@ pub enum DataError {
     #[error("synthetic city: {0}")]
     Synth(String),
 }
+
+impl From<ndt_fs::FsError> for DataError {
+    fn from(e: ndt_fs::FsError) -> Self {
+        DataError::Io {
+            path: e.path,
+            source: e.source,
+        }
+    }
+}
+
+impl From<ndt_places::PlacesError> for DataError {
+    fn from(e: ndt_places::PlacesError) -> Self {
+        match e {
+            ndt_places::PlacesError::Io { path, source } => DataError::Io { path, source },
+            ndt_places::PlacesError::Format { path, message } => {
+                DataError::Format { path, message }
+            }
+        }
+    }
+}

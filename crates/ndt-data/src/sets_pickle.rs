@@ -25,6 +25,7 @@ use std::path::Path;
 use crate::DataError;
 use crate::pickle::{self, Encoder, Value};
 use crate::sets::{EvalQuery, EvalSets, Place, TrainingQueries, TrainingTuple};
+use ndt_places::Position;
 
 fn shape_err(path: &Path, location: impl Into<String>, message: impl Into<String>) -> DataError {
     DataError::PickleShape {
@@ -133,11 +134,13 @@ fn index_list(path: &Path, location: &str, v: &Value, what: &str) -> Result<Vec<
 }
 
 fn place(path: &Path, location: &str, row: &Value) -> Result<Place, DataError> {
-    Ok(Place {
-        file: str_field(path, location, row, "query")?,
-        northing: float_field(path, location, row, "northing")?,
-        easting: float_field(path, location, row, "easting")?,
-    })
+    Ok(Place::new(
+        str_field(path, location, row, "query")?,
+        Position::new(
+            float_field(path, location, row, "northing")?,
+            float_field(path, location, row, "easting")?,
+        ),
+    ))
 }
 
 fn run_list<'a>(path: &Path, value: &'a Value) -> Result<&'a [Value], DataError> {
@@ -172,22 +175,42 @@ fn infer_run_names(databases: &[Vec<Place>]) -> Vec<String> {
     names
 }
 
-impl EvalSets {
+/// The official evaluation pickles of [`EvalSets`] (which lives in `ndt-places`, so these are
+/// an extension trait: `use ndt_data::sets_pickle::OfficialEvalSets`).
+pub trait OfficialEvalSets: Sized {
     /// Reads the official evaluation database and query pickles. Checks that both have the same
     /// number of runs and that every true-neighbour index points into its database. `run_names`
     /// are taken from the paths (`<dataset>/<run>/<dir>/<file>`) when every run agrees on one
     /// folder, else left empty.
-    pub fn read_official(
-        database_pickle: &Path,
-        query_pickle: &Path,
-    ) -> Result<EvalSets, DataError> {
+    fn read_official(database_pickle: &Path, query_pickle: &Path) -> Result<Self, DataError>;
+
+    /// [`OfficialEvalSets::read_official`] on already parsed pickles (paths only name them in
+    /// errors).
+    fn from_official_values(
+        database_path: &Path,
+        database: &Value,
+        query_path: &Path,
+        query: &Value,
+    ) -> Result<Self, DataError>;
+
+    /// The database pickle's bytes (list of dicts, keys ascending).
+    fn official_database_bytes(&self) -> Vec<u8>;
+
+    /// The query pickle's bytes (list of dicts, keys ascending, neighbour runs ascending).
+    fn official_query_bytes(&self) -> Vec<u8>;
+
+    /// Writes the official database and query pickles, each atomically.
+    fn write_official(&self, database_pickle: &Path, query_pickle: &Path) -> Result<(), DataError>;
+}
+
+impl OfficialEvalSets for EvalSets {
+    fn read_official(database_pickle: &Path, query_pickle: &Path) -> Result<EvalSets, DataError> {
         let db_value = pickle::read(database_pickle)?;
         let q_value = pickle::read(query_pickle)?;
         Self::from_official_values(database_pickle, &db_value, query_pickle, &q_value)
     }
 
-    /// [`EvalSets::read_official`] on already parsed pickles (paths only name them in errors).
-    pub fn from_official_values(
+    fn from_official_values(
         database_path: &Path,
         database: &Value,
         query_path: &Path,
@@ -266,8 +289,7 @@ impl EvalSets {
         })
     }
 
-    /// The database pickle's bytes (list of dicts, keys ascending).
-    pub fn official_database_bytes(&self) -> Vec<u8> {
+    fn official_database_bytes(&self) -> Vec<u8> {
         let mut enc = Encoder::new(Vec::new());
         enc.list(self.databases.len(), |e, run| {
             let db = &self.databases[run];
@@ -279,8 +301,7 @@ impl EvalSets {
         enc.finish()
     }
 
-    /// The query pickle's bytes (list of dicts, keys ascending, neighbour runs ascending).
-    pub fn official_query_bytes(&self) -> Vec<u8> {
+    fn official_query_bytes(&self) -> Vec<u8> {
         let mut enc = Encoder::new(Vec::new());
         enc.list(self.queries.len(), |e, run| {
             let qs = &self.queries[run];
@@ -298,12 +319,7 @@ impl EvalSets {
         enc.finish()
     }
 
-    /// Writes the official database and query pickles, each atomically.
-    pub fn write_official(
-        &self,
-        database_pickle: &Path,
-        query_pickle: &Path,
-    ) -> Result<(), DataError> {
+    fn write_official(&self, database_pickle: &Path, query_pickle: &Path) -> Result<(), DataError> {
         crate::atomic::write_atomic(database_pickle, &self.official_database_bytes())?;
         crate::atomic::write_atomic(query_pickle, &self.official_query_bytes())
     }
@@ -319,11 +335,11 @@ fn write_place(e: &mut Encoder, p: &Place, n_extra: usize, mut extra: impl FnMut
         }
         1 => {
             e.str("northing");
-            e.float(p.northing);
+            e.float(p.position.northing_m);
         }
         2 => {
             e.str("easting");
-            e.float(p.easting);
+            e.float(p.position.easting_m);
         }
         _ => {
             if let Some(f) = extra.take() {
@@ -355,11 +371,10 @@ impl TrainingQueries {
                     None => Ok(0.0),
                 }
             };
-            let place = Place {
-                file: str_field(path, &loc, row, "query")?,
-                northing: position("northing")?,
-                easting: position("easting")?,
-            };
+            let place = Place::new(
+                str_field(path, &loc, row, "query")?,
+                Position::new(position("northing")?, position("easting")?),
+            );
             let positives = index_list(
                 path,
                 &loc,

@@ -101,7 +101,9 @@ fn dense_submaps_segments_and_layout() -> Result<()> {
     // Scans are 0.97 m apart: a submap spans 21 steps (20.37 m >= 20 m); training submaps start
     // every 11 scans (10.67 m > 10 m), test submaps right after the previous one ends.
     let starts = |m: &[ndt_data::oxford::raw::DenseSubmap]| {
-        m.iter().map(|s| s.timestamp).collect::<Vec<_>>()
+        m.iter()
+            .map(|s| s.timestamp.as_micros())
+            .collect::<Vec<_>>()
     };
     assert_eq!(
         starts(&train),
@@ -126,11 +128,15 @@ fn dense_submaps_segments_and_layout() -> Result<()> {
         // ahead of the vehicle by about its mounting offset and ranges).
         let first_n = START_N + SPEED_M_S * (0.05 + 0.1 * *k as f64);
         assert!(
-            (m.northing - first_n) > -5.0 && (m.northing - first_n) < 35.0,
+            (m.position.northing_m - first_n) > -5.0 && (m.position.northing_m - first_n) < 35.0,
             "{}",
-            m.northing
+            m.position.northing_m
         );
-        assert!((m.easting - PE).abs() < 10.0, "{}", m.easting);
+        assert!(
+            (m.position.easting_m - PE).abs() < 10.0,
+            "{}",
+            m.position.easting_m
+        );
     }
     Ok(())
 }
@@ -167,7 +173,7 @@ fn raw_run_through_prepare() -> Result<()> {
     )?;
     let outside = rows
         .iter()
-        .filter(|r| !ndt_data::oxford::in_test_region(r.northing, r.easting))
+        .filter(|r| !ndt_data::oxford::in_test_region(r.position.northing_m, r.position.easting_m))
         .count();
     assert_eq!(m.counts.training_submaps, outside);
     assert!(

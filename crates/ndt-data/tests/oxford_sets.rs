@@ -10,7 +10,7 @@ use ndt_data::oxford::{
     BadInput, BenchmarkLayout, EvalOptions, PlaceNaming, RunPlaces, RunSelection, SubmapSet,
     TrainingOptions, assign_true_neighbours, eval_sets, training_set,
 };
-use ndt_data::sets::{EvalSets, Place, TrainingQueries, TrainingSet};
+use ndt_data::sets::{EvalSets, OfficialEvalSets, Place, TrainingQueries, TrainingSet};
 use oxford_fixture::*;
 
 fn run_places(layout: &BenchmarkLayout, runs: &[String], set: SubmapSet) -> Result<Vec<RunPlaces>> {
@@ -19,11 +19,7 @@ fn run_places(layout: &BenchmarkLayout, runs: &[String], set: SubmapSet) -> Resu
             let rows = layout.read_locations(run, set, BadInput::Error, &mut Vec::new())?;
             let places = rows
                 .iter()
-                .map(|l| Place {
-                    file: PlaceNaming::Benchmark.file(run, set, l),
-                    northing: l.northing,
-                    easting: l.easting,
-                })
+                .map(|l| Place::new(PlaceNaming::Benchmark.file(run, set, l), l.position))
                 .collect();
             Ok(RunPlaces {
                 run: run.clone(),
@@ -80,7 +76,7 @@ fn training_tuples_equal_hand_checked() -> Result<()> {
         set.places[3].file,
         format!("oxford/{}/pointcloud_20m_10overlap/{ts}.bin", RUNS[1])
     );
-    assert_eq!(set.places[4].northing, N0 + 50.5);
+    assert_eq!(set.places[4].position.northing_m, N0 + 50.5);
 
     // PointNetVLAD's quirk: the last sorted run is left out.
     let quirk = TrainingOptions {
@@ -197,7 +193,7 @@ fn golden_pickles_parse_and_match_our_neighbour_search() -> Result<()> {
     );
     let q = &sets.queries[0][0];
     assert_eq!(q.place.file, "oxford/run0/pointcloud_20m/1077.bin");
-    assert_eq!(q.place.northing, 5_735_690.053_979_699);
+    assert_eq!(q.place.position.northing_m, 5_735_690.053_979_699);
     let expected: Vec<(usize, Vec<usize>)> = vec![(1, vec![54]), (2, vec![68]), (3, vec![])];
     assert_eq!(
         q.true_neighbours.clone().into_iter().collect::<Vec<_>>(),

@@ -10,7 +10,9 @@ use std::path::{Path, PathBuf};
 
 use ndt_data::DataError;
 use ndt_data::pickle::{self, Value};
-use ndt_data::sets::{EvalQuery, EvalSets, Place, TrainingQueries, TrainingTuple};
+use ndt_data::sets::{
+    EvalQuery, EvalSets, OfficialEvalSets, Place, Position, TrainingQueries, TrainingTuple,
+};
 use proptest::prelude::*;
 
 fn data(rel: &str) -> PathBuf {
@@ -177,8 +179,8 @@ fn golden_evaluation_pickles_parse() -> Result<(), DataError> {
     let q = &sets.queries[0][0];
     assert_eq!(q.place.file, "oxford/run0/pointcloud_20m/1077.bin");
     // numpy.float64 raw bytes b'Dgt\x83B\xe1UA' and b'FGZ\x12C\xf7"A'.
-    assert_eq!(q.place.northing, 5735690.053979699);
-    assert_eq!(q.place.easting, 621473.5358450196);
+    assert_eq!(q.place.position.northing_m, 5735690.053979699);
+    assert_eq!(q.place.position.easting_m, 621473.5358450196);
     assert_eq!(q.true_neighbours.get(&1), Some(&vec![54]));
     assert_eq!(q.true_neighbours.get(&2), Some(&vec![68]));
     for (n, qs) in sets.queries.iter().enumerate() {
@@ -262,11 +264,10 @@ fn bad_shapes_are_clear_errors() -> Result<(), DataError> {
 #[test]
 fn training_queries_round_trip() -> Result<(), DataError> {
     let tuple = |i: usize| TrainingTuple {
-        place: Place {
-            file: format!("oxford/r/pointcloud_20m/{i}.bin"),
-            northing: 0.0,
-            easting: 0.0,
-        },
+        place: Place::new(
+            format!("oxford/r/pointcloud_20m/{i}.bin"),
+            Position::default(),
+        ),
         positives: vec![(i + 1) % 3],
         negatives: (0..3).filter(|&j| j != i).collect(),
     };
@@ -334,11 +335,7 @@ proptest! {
 
 #[test]
 fn eval_query_neighbours_survive_as_sorted_runs() -> Result<(), DataError> {
-    let p = |f: &str| Place {
-        file: f.into(),
-        northing: 1.5,
-        easting: -2.5,
-    };
+    let p = |f: &str| Place::new(f, Position::new(1.5, -2.5));
     let sets = EvalSets {
         run_names: vec![],
         databases: vec![vec![p("d0")], vec![p("d1"), p("d2")]],

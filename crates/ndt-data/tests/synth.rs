@@ -365,7 +365,7 @@ fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<
             .iter()
             .filter(|t| {
                 ours.iter()
-                    .any(|o| (o.1 - t.northing).hypot(o.2 - t.easting) < 10.0)
+                    .any(|o| (o.1 - t.position.northing_m).hypot(o.2 - t.position.easting_m) < 10.0)
             })
             .count();
         assert!(

@@ -8,9 +8,14 @@ pub enum EvalError {
     /// Descriptor loading or search failed (names the file).
     #[error(transparent)]
     Index(#[from] ndt_index::IndexError),
-    /// Reading or writing a data file failed (names the file).
-    #[error(transparent)]
-    Data(#[from] ndt_data::DataError),
+    /// Reading or writing a file failed (names the file).
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
     /// Sets and descriptors that do not fit together (run counts, row counts, dimensions).
     #[error("{0}")]
     Mismatch(String),
@@ -30,4 +35,13 @@ pub enum EvalError {
         /// What went wrong.
         message: String,
     },
+}
+
+impl From<ndt_fs::FsError> for EvalError {
+    fn from(e: ndt_fs::FsError) -> Self {
+        EvalError::Io {
+            path: e.path,
+            source: e.source,
+        }
+    }
 }

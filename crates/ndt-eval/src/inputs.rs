@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use ndt_data::sets::EvalSets;
 use ndt_index::Descriptors;
+use ndt_places::EvalSets;
 
 use crate::EvalError;
 

@@ -9,7 +9,7 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
-use ndt_data::sets::EvalSets;
+use ndt_places::EvalSets;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -156,28 +156,14 @@ fn render_with(
     let is_svg = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("svg"));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let ext = if is_svg { "svg" } else { "png" };
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}.{ext}", std::process::id()));
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
-    }
     let text = font_available();
-    let result = if is_svg {
-        svg((SVGBackend::new(&tmp, size).into_drawing_area(), text))
-    } else {
-        png((BitMapBackend::new(&tmp, size).into_drawing_area(), text))
-    };
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(err(e.to_string()));
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        err(e.to_string())
+    ndt_fs::write_via_path(path, |tmp| {
+        let drawn = if is_svg {
+            svg((SVGBackend::new(tmp, size).into_drawing_area(), text))
+        } else {
+            png((BitMapBackend::new(tmp, size).into_drawing_area(), text))
+        };
+        drawn.map_err(|e| err(e.to_string()))
     })
 }
 
@@ -317,7 +303,7 @@ pub fn plot_retrieval_map(
         points: queries
             .iter()
             .zip(&pair.outcomes)
-            .map(|(q, &o)| (q.place.easting, q.place.northing, o))
+            .map(|(q, &o)| (q.place.position.easting_m, q.place.position.northing_m, o))
             .collect(),
         title: &title,
     };

@@ -20,8 +20,8 @@
 //! out of the averages; a database with fewer than 25 rows (scikit-learn refuses `k > n`)
 //! returns all its rows.
 
-use ndt_data::sets::EvalSets;
 use ndt_index::search_exact;
+use ndt_places::EvalSets;
 
 use crate::numpy_sum::pairwise_sum;
 use crate::{EvalError, RunDescriptors};

@@ -49,12 +49,12 @@ impl RecallResults {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        Ok(ndt_data::atomic::write_atomic(path, &bytes)?)
+        Ok(ndt_fs::write(path, &bytes)?)
     }
 
     /// Reads results written by [`RecallResults::write_json`].
     pub fn read_json(path: &Path) -> Result<Self, EvalError> {
-        let bytes = std::fs::read(path).map_err(|source| ndt_data::DataError::Io {
+        let bytes = std::fs::read(path).map_err(|source| EvalError::Io {
             path: path.to_path_buf(),
             source,
         })?;

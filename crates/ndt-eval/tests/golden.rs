@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use ndt_data::sets::EvalSets;
+use ndt_data::sets::{EvalSets, OfficialEvalSets};
 use ndt_eval::{EvalError, RunDescriptors, evaluate};
 
 fn golden_dir() -> PathBuf {
@@ -16,7 +16,7 @@ fn close(a: f64, b: f64, what: &str) {
 }
 
 #[test]
-fn golden_recall_is_reproduced() -> Result<(), EvalError> {
+fn golden_recall_is_reproduced() -> Result<(), Box<dyn std::error::Error>> {
     let dir = golden_dir();
     let sets = EvalSets::read_official(
         &dir.join("evaluation_database.pickle"),
@@ -25,7 +25,7 @@ fn golden_recall_is_reproduced() -> Result<(), EvalError> {
     let descriptors = RunDescriptors::load_dir(&dir, &sets)?;
     let got = evaluate(&sets, &descriptors)?;
     let text = std::fs::read_to_string(dir.join("expected_recall.json")).map_err(|source| {
-        ndt_data::DataError::Io {
+        EvalError::Io {
             path: dir.join("expected_recall.json"),
             source,
         }

@@ -1,23 +1,22 @@
 //! Protocol properties (monotone curves, perfect descriptors, the 1% threshold), bad inputs,
 //! results JSON, Table I and the plots.
 
-use ndt_data::sets::{EvalQuery, EvalSets, Place};
 use ndt_eval::plot::{Curve, plot_recall_curves, plot_retrieval_map};
 use ndt_eval::report::table_i_markdown;
 use ndt_eval::{
     EvalError, QueryOutcome, RecallResults, RunDescriptors, evaluate, one_percent_threshold,
 };
 use ndt_index::Descriptors;
+use ndt_places::{EvalQuery, EvalSets, Place, Position};
 use proptest::prelude::*;
 
 type Result<T> = std::result::Result<T, EvalError>;
 
 fn place(i: usize, northing: f64) -> Place {
-    Place {
-        file: format!("d/r/p/{i}.bin"),
-        northing,
-        easting: 2.0 * northing,
-    }
+    Place::new(
+        format!("d/r/p/{i}.bin"),
+        Position::new(northing, 2.0 * northing),
+    )
 }
 
 /// `runs` runs of places along a line; query `j` of every run is at the position of database
@@ -52,7 +51,13 @@ fn descs(rows: &[Vec<f32>], dim: usize) -> Result<Descriptors> {
 
 /// Descriptors that encode the position exactly: every query's nearest is itself.
 fn perfect(sets: &EvalSets) -> Result<RunDescriptors> {
-    let enc = |p: &Place| vec![p.northing as f32, p.easting as f32, 1.0];
+    let enc = |p: &Place| {
+        vec![
+            p.position.northing_m as f32,
+            p.position.easting_m as f32,
+            1.0,
+        ]
+    };
     Ok(RunDescriptors {
         database: sets
             .databases
@@ -127,7 +132,7 @@ fn skipped_queries_are_not_counted_and_empty_pairs_not_averaged() -> Result<()> 
 #[test]
 fn bad_descriptor_folders_are_clear_errors() -> Result<()> {
     let sets = line_sets(2, 5, 3);
-    let dir = tempfile::tempdir().map_err(|source| ndt_data::DataError::Io {
+    let dir = tempfile::tempdir().map_err(|source| EvalError::Io {
         path: "tmp".into(),
         source,
     })?;
@@ -160,13 +165,13 @@ fn bad_descriptor_folders_are_clear_errors() -> Result<()> {
     // NaN.
     good.save_dir(dir.path())?;
     let path = dir.path().join("query_descriptors_1.npy");
-    let mut bytes = std::fs::read(&path).map_err(|source| ndt_data::DataError::Io {
+    let mut bytes = std::fs::read(&path).map_err(|source| EvalError::Io {
         path: path.clone(),
         source,
     })?;
     let n = bytes.len();
     bytes[n - 4..].copy_from_slice(&f32::NAN.to_le_bytes());
-    std::fs::write(&path, &bytes).map_err(|source| ndt_data::DataError::Io {
+    std::fs::write(&path, &bytes).map_err(|source| EvalError::Io {
         path: path.clone(),
         source,
     })?;
@@ -180,7 +185,7 @@ fn bad_descriptor_folders_are_clear_errors() -> Result<()> {
     );
 
     // Missing file.
-    std::fs::remove_file(&path).map_err(|source| ndt_data::DataError::Io {
+    std::fs::remove_file(&path).map_err(|source| EvalError::Io {
         path: path.clone(),
         source,
     })?;
@@ -197,7 +202,7 @@ fn bad_descriptor_folders_are_clear_errors() -> Result<()> {
 fn json_table_and_plots() -> Result<()> {
     let sets = line_sets(3, 12, 6);
     let r = evaluate(&sets, &perfect(&sets)?)?;
-    let dir = tempfile::tempdir().map_err(|source| ndt_data::DataError::Io {
+    let dir = tempfile::tempdir().map_err(|source| EvalError::Io {
         path: "tmp".into(),
         source,
     })?;
@@ -232,7 +237,7 @@ fn json_table_and_plots() -> Result<()> {
         } else {
             plot_retrieval_map(&sets, &r.pairs[0], &path)?;
         }
-        let bytes = std::fs::read(&path).map_err(|source| ndt_data::DataError::Io {
+        let bytes = std::fs::read(&path).map_err(|source| EvalError::Io {
             path: path.clone(),
             source,
         })?;
@@ -243,7 +248,7 @@ fn json_table_and_plots() -> Result<()> {
         }
     }
     let leftovers = std::fs::read_dir(dir.path())
-        .map_err(|source| ndt_data::DataError::Io {
+        .map_err(|source| EvalError::Io {
             path: dir.path().into(),
             source,
         })?

@@ -20,24 +20,59 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
+use ndt_places::{Position, Timestamp};
+
 use crate::exact::{self, finish, squared_distance};
 use crate::quant::QuantRows;
 use crate::{Descriptors, IndexError, KdTreeIndex, Neighbour};
 
-/// Where a descriptor comes from.
+/// Where a descriptor comes from. Serialized flat, as `places.json` always held it:
+/// `{"run", "file", "timestamp", "northing_m", "easting_m"}`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(from = "PlaceMetaRepr", into = "PlaceMetaRepr")]
 pub struct PlaceMeta {
     /// Run (folder) name.
     pub run: String,
     /// Submap path relative to the benchmark root.
     pub file: String,
-    /// Timestamp of the submap, microseconds since the Unix epoch (as the Oxford file names);
-    /// 0 when unknown.
-    pub timestamp: i64,
-    /// UTM northing, metres.
-    pub northing_m: f64,
-    /// UTM easting, metres.
-    pub easting_m: f64,
+    /// Timestamp of the submap (as the Oxford file names); [`Timestamp::UNKNOWN`] (0) when
+    /// unknown.
+    pub timestamp: Timestamp,
+    /// UTM position.
+    pub position: Position,
+}
+
+/// The stable serde form of [`PlaceMeta`].
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PlaceMetaRepr {
+    run: String,
+    file: String,
+    timestamp: Timestamp,
+    northing_m: f64,
+    easting_m: f64,
+}
+
+impl From<PlaceMetaRepr> for PlaceMeta {
+    fn from(r: PlaceMetaRepr) -> Self {
+        PlaceMeta {
+            run: r.run,
+            file: r.file,
+            timestamp: r.timestamp,
+            position: Position::new(r.northing_m, r.easting_m),
+        }
+    }
+}
+
+impl From<PlaceMeta> for PlaceMetaRepr {
+    fn from(p: PlaceMeta) -> Self {
+        PlaceMetaRepr {
+            run: p.run,
+            file: p.file,
+            timestamp: p.timestamp,
+            northing_m: p.position.northing_m,
+            easting_m: p.position.easting_m,
+        }
+    }
 }
 
 /// The search backend. Both return identical results (exact top k, ties by lower index).
@@ -182,10 +217,7 @@ impl DescriptorDb {
             path: dir.join("places.json"),
             message: e.to_string(),
         })?;
-        Ok(ndt_data::atomic::write_atomic(
-            &dir.join("places.json"),
-            &json,
-        )?)
+        Ok(ndt_fs::write(&dir.join("places.json"), &json)?)
     }
 
     /// Loads a database saved by [`DescriptorDb::save`]; the matrix is memory-mapped.
@@ -276,15 +308,18 @@ impl DescriptorDb {
     }
 
     /// "Where could I be": the `k` nearest rows to `query` (`[dim]`) among the places within
-    /// `radius_m` metres (inclusive) of (`northing_m`, `easting_m`), sorted by (distance, index).
+    /// `radius_m` metres (inclusive) of `at`, sorted by (distance, index).
     pub fn search_near(
         &self,
         query: &[f32],
         k: usize,
-        northing_m: f64,
-        easting_m: f64,
+        at: Position,
         radius_m: f64,
     ) -> Result<Vec<Neighbour>, IndexError> {
+        let Position {
+            northing_m,
+            easting_m,
+        } = at;
         if !(radius_m >= 0.0
             && radius_m.is_finite()
             && northing_m.is_finite()
@@ -302,7 +337,10 @@ impl DescriptorDb {
             .iter()
             .enumerate()
             .filter(|(_, p)| {
-                let (dn, de) = (p.northing_m - northing_m, p.easting_m - easting_m);
+                let (dn, de) = (
+                    p.position.northing_m - northing_m,
+                    p.position.easting_m - easting_m,
+                );
                 dn * dn + de * de <= r2
             })
             .map(|(index, _)| Neighbour {

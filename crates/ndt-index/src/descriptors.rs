@@ -90,7 +90,7 @@ impl Descriptors {
     /// Writes the matrix as a `<f4` npy file, atomically.
     pub fn write_npy(&self, path: &Path) -> Result<(), IndexError> {
         let bytes = npy::f32_matrix_bytes(self.as_slice(), self.rows, self.dim);
-        Ok(ndt_data::atomic::write_atomic(path, &bytes)?)
+        Ok(ndt_fs::write(path, &bytes)?)
     }
 
     /// Number of rows.

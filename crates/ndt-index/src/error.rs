@@ -66,7 +66,13 @@ pub enum IndexError {
     /// Bad search arguments (k = 0, a negative radius...).
     #[error("invalid search: {0}")]
     InvalidSearch(String),
-    /// An error from `ndt-data` (atomic writes).
-    #[error(transparent)]
-    Data(#[from] ndt_data::DataError),
+}
+
+impl From<ndt_fs::FsError> for IndexError {
+    fn from(e: ndt_fs::FsError) -> Self {
+        IndexError::Io {
+            path: e.path,
+            source: e.source,
+        }
+    }
 }

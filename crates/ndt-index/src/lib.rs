@@ -18,10 +18,10 @@
 //! `kdtree` (the KD-tree backend).
 //!
 //! ```
-//! use ndt_index::{Backend, DescriptorDb, Descriptors, PlaceMeta};
+//! use ndt_index::{Backend, DescriptorDb, Descriptors, PlaceMeta, Position, Timestamp};
 //! let mut db = DescriptorDb::new(2);
 //! let place = |file: &str, northing_m| PlaceMeta { run: "r".into(), file: file.into(),
-//!     timestamp: 0, northing_m, easting_m: 0.0 };
+//!     timestamp: Timestamp::UNKNOWN, position: Position::new(northing_m, 0.0) };
 //! db.add(&Descriptors::from_vec(vec![0.0, 0.0, 1.0, 1.0], 2, "rows")?,
 //!        vec![place("a", 0.0), place("b", 10.0)])?;
 //! let q = Descriptors::from_vec(vec![0.9, 1.0], 2, "query")?;
@@ -46,6 +46,8 @@ pub use descriptors::Descriptors;
 pub use error::IndexError;
 pub use exact::{ExactIndex, brute_force, search as search_exact, squared_distance};
 pub use kdtree::{KD_TREE_DIMS, KdTreeIndex};
+/// The place types of [`PlaceMeta`], from `ndt-places`.
+pub use ndt_places::{Position, Timestamp};
 pub use quant::{MAX_DIM as MAX_SCREEN_DIM, MAX_NORM as MAX_SCREEN_NORM, QuantRows};
 
 /// One search result: a database row and its squared Euclidean distance to the query

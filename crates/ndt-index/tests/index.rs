@@ -3,7 +3,8 @@
 use std::path::Path;
 
 use ndt_index::{
-    Backend, DescriptorDb, Descriptors, IndexError, Neighbour, PlaceMeta, brute_force, search_exact,
+    Backend, DescriptorDb, Descriptors, IndexError, Neighbour, PlaceMeta, Position, Timestamp,
+    brute_force, search_exact,
 };
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -14,9 +15,8 @@ fn place(i: usize) -> PlaceMeta {
     PlaceMeta {
         run: format!("run{}", i % 3),
         file: format!("oxford/run{}/pointcloud_20m/{i}.bin", i % 3),
-        timestamp: 1_400_000_000_000_000 + i as i64,
-        northing_m: 10.0 * i as f64,
-        easting_m: -5.0 * i as f64,
+        timestamp: Timestamp::from_micros(1_400_000_000_000_000 + i as i64),
+        position: Position::new(10.0 * i as f64, -5.0 * i as f64),
     }
 }
 
@@ -82,12 +82,12 @@ proptest! {
         radius_m in 0.0f64..200.0,
     ) {
         let db = db_of(data.clone(), 3).map_err(|e| TestCaseError::fail(e.to_string()))?;
-        let got = db.search_near(&q, k, 100.0, -50.0, radius_m).map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let got = db.search_near(&q, k, Position::new(100.0, -50.0), radius_m).map_err(|e| TestCaseError::fail(e.to_string()))?;
         let mut want: Vec<Neighbour> = brute_force(&data, 3, &q, 40)
             .into_iter()
             .filter(|nb| {
                 let p = &db.places()[nb.index];
-                (p.northing_m - 100.0).hypot(p.easting_m + 50.0) <= radius_m + 1e-9
+                (p.position.northing_m - 100.0).hypot(p.position.easting_m + 50.0) <= radius_m + 1e-9
             })
             .collect();
         want.truncate(k);
@@ -269,7 +269,7 @@ fn mismatches_are_clear_errors() -> Result<()> {
         "query vs database: dimension 3, expected 4"
     );
     let err = db
-        .search_near(&[0.0; 4], 1, 0.0, 0.0, -1.0)
+        .search_near(&[0.0; 4], 1, Position::default(), -1.0)
         .expect_err("radius");
     assert!(err.to_string().contains("radius -1 m"), "{err}");
     let err =
@@ -378,5 +378,55 @@ fn kept_norms_and_codes_follow_add_and_load() -> Result<()> {
     assert!(index.search(&qs[..dim - 1], 3).is_err());
     assert!(ndt_index::ExactIndex::new(&all[..dim + 1], dim).is_err());
     assert!(ndt_index::ExactIndex::new(&[f32::NAN; 4], 2).is_err());
+    Ok(())
+}
+
+/// `places.json` as the build before `ndt-places` wrote it (serde_json pretty, flat rows): it
+/// loads into typed positions and timestamps, and saving gives the same bytes back.
+#[test]
+fn places_file_of_the_old_format_loads_and_saves_identically() -> Result<()> {
+    const OLD: &str = r#"{
+  "format": "ndt-descriptor-db",
+  "version": 1,
+  "dim": 2,
+  "places": [
+    {
+      "run": "run0",
+      "file": "oxford/run0/pointcloud_20m/1400000000000000.bin",
+      "timestamp": 1400000000000000,
+      "northing_m": 5735712.768124,
+      "easting_m": 620084.5
+    },
+    {
+      "run": "",
+      "file": "",
+      "timestamp": 0,
+      "northing_m": -1.25,
+      "easting_m": 0.0
+    }
+  ]
+}"#;
+    let dir = tempfile::tempdir().map_err(|source| IndexError::Io {
+        path: "tmp".into(),
+        source,
+    })?;
+    Descriptors::from_vec(vec![0.0, 1.0, 2.0, 3.0], 2, "rows")?
+        .write_npy(&dir.path().join("descriptors.npy"))?;
+    let json = dir.path().join("places.json");
+    write(&json, OLD.as_bytes())?;
+    let db = DescriptorDb::load(dir.path())?;
+    let p = &db.places()[0];
+    assert_eq!(p.timestamp, Timestamp::from_micros(1_400_000_000_000_000));
+    assert_eq!(p.position, Position::new(5_735_712.768_124, 620_084.5));
+    assert_eq!(db.places()[1].timestamp, Timestamp::UNKNOWN);
+    assert_eq!(db.places()[1].position, Position::new(-1.25, 0.0));
+    let again = dir.path().join("again");
+    db.save(&again)?;
+    let saved =
+        std::fs::read_to_string(again.join("places.json")).map_err(|source| IndexError::Io {
+            path: again.clone(),
+            source,
+        })?;
+    assert_eq!(saved, OLD);
     Ok(())
 }

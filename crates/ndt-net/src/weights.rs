@@ -3,7 +3,7 @@
 //! with the [`NetConfig`] JSON in the metadata (written atomically).
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
@@ -195,32 +195,10 @@ pub fn read_config(path: impl AsRef<Path>) -> Result<NetConfig, NetError> {
     Ok(cfg)
 }
 
-/// Writes `bytes` to a temporary file beside `path`, syncs it, then renames it over `path`.
+/// Writes `bytes` to `path` atomically ([`ndt_fs::write`]).
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), NetError> {
-    let io = |source| NetError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => std::path::PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| NetError::BadWeightFile {
-            path: path.to_path_buf(),
-            reason: "not a file path".into(),
-        })?
-        .to_string_lossy();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let res = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    res.map_err(io)
+    ndt_fs::write(path, bytes).map_err(|e| NetError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }

@@ -34,9 +34,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use ndt_data::atomic::SyncBatch;
 use ndt_data::cell_io::{CellFile, write_cell_file_in, write_official_cells_in};
 use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
+use ndt_fs::SyncBatch;
 use ndt_sample::{SamplerConfig, sample_cells};
 use rayon::prelude::*;
 

@@ -19,7 +19,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use ndt_index::{DescriptorDb, Descriptors, PlaceMeta};
+use ndt_index::{DescriptorDb, Descriptors, PlaceMeta, Position, Timestamp};
 
 /// Arguments of `ndt index`.
 #[derive(Debug, clap::Args)]
@@ -76,9 +76,8 @@ impl From<PlaceRow> for PlaceMeta {
         PlaceMeta {
             run: r.run,
             file: r.file,
-            timestamp: r.timestamp,
-            northing_m: r.northing_m,
-            easting_m: r.easting_m,
+            timestamp: Timestamp::from_micros(r.timestamp),
+            position: Position::new(r.northing_m, r.easting_m),
         }
     }
 }
@@ -140,9 +139,8 @@ pub fn read_places_csv(path: &Path) -> Result<Vec<PlaceMeta>> {
         places.push(PlaceMeta {
             run: text_of(run),
             file: text_of(file),
-            timestamp,
-            northing_m: number(northing)?,
-            easting_m: number(easting)?,
+            timestamp: Timestamp::from_micros(timestamp),
+            position: Position::new(number(northing)?, number(easting)?),
         });
     }
     Ok(places)
@@ -174,7 +172,8 @@ pub fn read_places(path: &Path) -> Result<Vec<PlaceMeta>> {
     Ok(rows.into_iter().map(PlaceMeta::from).collect())
 }
 
-/// Saves `db` as the new directory `dir`: into a temporary sibling, then renamed.
+/// Saves `db` as the new directory `dir`: into a temporary sibling, then renamed
+/// ([`ndt_fs::create_dir_via`]).
 pub fn save_new_db(db: &DescriptorDb, dir: &Path) -> Result<()> {
     if dir.exists() {
         bail!(
@@ -182,24 +181,7 @@ pub fn save_new_db(db: &DescriptorDb, dir: &Path) -> Result<()> {
             dir.display()
         );
     }
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = dir
-        .file_name()
-        .with_context(|| format!("{}: not a directory name", dir.display()))?
-        .to_string_lossy()
-        .into_owned();
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let result = db.save(&tmp).map_err(anyhow::Error::from).and_then(|()| {
-        std::fs::rename(&tmp, dir).with_context(|| format!("renaming into {}", dir.display()))
-    });
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result
+    ndt_fs::create_dir_via(dir, |tmp| db.save(tmp).map_err(anyhow::Error::from))
 }
 
 /// Runs `ndt index`.
@@ -251,17 +233,16 @@ fn info(dir: &Path) -> Result<()> {
         println!("  run {run}: {n} places");
     }
     if let Some(first) = db.places().first() {
-        let (mut n0, mut n1, mut e0, mut e1) = (
-            first.northing_m,
-            first.northing_m,
-            first.easting_m,
-            first.easting_m,
-        );
+        let Position {
+            northing_m: mut n0,
+            easting_m: mut e0,
+        } = first.position;
+        let (mut n1, mut e1) = (n0, e0);
         for p in db.places() {
-            n0 = n0.min(p.northing_m);
-            n1 = n1.max(p.northing_m);
-            e0 = e0.min(p.easting_m);
-            e1 = e1.max(p.easting_m);
+            n0 = n0.min(p.position.northing_m);
+            n1 = n1.max(p.position.northing_m);
+            e0 = e0.min(p.position.easting_m);
+            e1 = e1.max(p.position.easting_m);
         }
         println!("  northing {n0:.1} .. {n1:.1} m, easting {e0:.1} .. {e1:.1} m");
     }

@@ -165,7 +165,9 @@ pub fn run(args: Args) -> Result<()> {
         let network_ms = ms(t);
         let t = Instant::now();
         let hits: Vec<Neighbour> = match near {
-            Some((n, e, r)) => db.search_near(&descriptor, args.top_k, n, e, r)?,
+            Some((n, e, r)) => {
+                db.search_near(&descriptor, args.top_k, ndt_index::Position::new(n, e), r)?
+            }
             None => {
                 let q = Descriptors::from_vec(descriptor, cfg.output_dim, "query")?;
                 db.search(&q, args.top_k, Backend::Exact)?
@@ -186,8 +188,8 @@ pub fn run(args: Args) -> Result<()> {
                     "run": p.run,
                     "file": p.file,
                     "timestamp": p.timestamp,
-                    "northing_m": p.northing_m,
-                    "easting_m": p.easting_m,
+                    "northing_m": p.position.northing_m,
+                    "easting_m": p.position.easting_m,
                     "distance": h.distance(),
                 })
             })

@@ -208,11 +208,10 @@ mod tests {
     use super::*;
 
     fn place(i: usize) -> Place {
-        Place {
-            file: format!("p{i}.bin"),
-            northing: i as f64,
-            easting: 0.0,
-        }
+        Place::new(
+            format!("p{i}.bin"),
+            ndt_data::sets::Position::new(i as f64, 0.0),
+        )
     }
 
     /// Two runs of 3 places (1-d descriptors): run 1's query 0 retrieves its true neighbour,

@@ -36,11 +36,10 @@ pub(crate) fn baseline(out: &Path) -> anyhow::Result<()> {
                 csv.display(),
                 i + 1
             );
-            places.push(Place {
-                file: format!("oxford/{run}/{}/{}.bin", synth::TEST_DIR, f[0]),
-                northing: f[1].parse()?,
-                easting: f[2].parse()?,
-            });
+            places.push(Place::new(
+                format!("oxford/{run}/{}/{}.bin", synth::TEST_DIR, f[0]),
+                ndt_data::sets::Position::new(f[1].parse()?, f[2].parse()?),
+            ));
         }
         runs.push(ndt_data::oxford::RunPlaces {
             run: run.clone(),

@@ -48,7 +48,7 @@ pub fn write_cell_file_in(
     path: &Path,
     file: &CellFile,
 ) -> Result<(), DataError> {
-    batch.write(path, &cell_file_bytes(path, file)?)
+    Ok(batch.write(path, &cell_file_bytes(path, file)?)?)
 }
 
 /// The bytes of an own-format cell file (`path` names the file in errors).

@@ -58,7 +58,7 @@ pub fn write_official_cells_in(
     path: &Path,
     cells: &[NdtCell],
 ) -> Result<(), DataError> {
-    batch.write(path, &official_bytes(path, cells)?)
+    Ok(batch.write(path, &official_bytes(path, cells)?)?)
 }
 
 /// The bytes of an official cell file (`path` names the file in errors).

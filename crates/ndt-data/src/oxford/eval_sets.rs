@@ -43,7 +43,7 @@ pub fn eval_sets(runs: &[RunPlaces], options: &EvalOptions) -> EvalSets {
             .map(|r| {
                 r.places
                     .iter()
-                    .filter(|p| in_test_region(p.northing, p.easting))
+                    .filter(|p| in_test_region(p.position.northing_m, p.position.easting_m))
                     .map(|p| EvalQuery {
                         place: p.clone(),
                         true_neighbours: BTreeMap::new(),
@@ -63,13 +63,13 @@ pub fn assign_true_neighbours(sets: &mut EvalSets, radius_m: f64) {
         .databases
         .iter()
         .map(|db| {
-            let pos = db.iter().map(|p| [p.northing, p.easting]).collect();
+            let pos = db.iter().map(|p| p.position.to_array()).collect();
             RadiusIndex::new(pos, radius_m.max(1e-9))
         })
         .collect();
     for (n, queries) in sets.queries.iter_mut().enumerate() {
         for q in queries {
-            let at = [q.place.northing, q.place.easting];
+            let at = q.place.position.to_array();
             q.true_neighbours = (0..indices.len())
                 .filter(|&m| m != n)
                 .map(|m| (m, indices[m].within(at, radius_m)))

@@ -3,6 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
+use ndt_places::{Position, Timestamp};
+
 use crate::DataError;
 use crate::oxford::report::{BadInput, Skipped};
 
@@ -50,11 +52,9 @@ pub struct Location {
     /// 0-based data row in the CSV (the header is not a row); the `<row>` of `cloud_<row>_ndt.bin`.
     pub row: usize,
     /// The submap's file stem: UNIX microseconds of its first lidar scan.
-    pub timestamp: i64,
-    /// UTM northing of the submap centroid, metres.
-    pub northing: f64,
-    /// UTM easting of the submap centroid, metres.
-    pub easting: f64,
+    pub timestamp: Timestamp,
+    /// UTM position of the submap centroid.
+    pub position: Position,
     /// 1-based line of the row in the CSV (for messages).
     pub line: usize,
 }
@@ -143,7 +143,7 @@ impl BenchmarkLayout {
     }
 
     /// The submap `.bin` of a row.
-    pub fn submap_path(&self, run: &str, set: SubmapSet, timestamp: i64) -> PathBuf {
+    pub fn submap_path(&self, run: &str, set: SubmapSet, timestamp: Timestamp) -> PathBuf {
         self.run_dir(run)
             .join(set.cloud_dir())
             .join(format!("{timestamp}.bin"))
@@ -254,9 +254,8 @@ pub fn read_locations_csv(
             };
             Ok(Location {
                 row: this_row,
-                timestamp,
-                northing: number(n_col, "northing")?,
-                easting: number(e_col, "easting")?,
+                timestamp: Timestamp::from_micros(timestamp),
+                position: Position::new(number(n_col, "northing")?, number(e_col, "easting")?),
                 line,
             })
         })();
@@ -308,8 +307,8 @@ mod tests {
         assert_eq!(
             (
                 rows[1].row,
-                rows[1].timestamp,
-                rows[1].northing,
+                rows[1].timestamp.as_micros(),
+                rows[1].position.northing_m,
                 rows[1].line
             ),
             (1, 11, 3.0, 4)
@@ -361,7 +360,7 @@ mod tests {
             "timestamp,northing,easting\n1400000000000000,5735712.768124,620084.500000\n"
         );
         let rows = read_locations_csv(&path, BadInput::Error, &mut Vec::new())?;
-        assert_eq!(rows[0].northing, 5_735_712.768_124);
+        assert_eq!(rows[0].position.northing_m, 5_735_712.768_124);
         Ok(())
     }
 
@@ -369,9 +368,8 @@ mod tests {
     fn place_names() {
         let loc = Location {
             row: 7,
-            timestamp: 123,
-            northing: 0.0,
-            easting: 0.0,
+            timestamp: Timestamp::from_micros(123),
+            position: Position::default(),
             line: 9,
         };
         assert_eq!(

@@ -30,7 +30,7 @@ use crate::oxford::regions::in_test_region;
 use crate::oxford::report::{BadInput, Skipped};
 use crate::oxford::runs::RunSelection;
 use crate::oxford::tuples::{RunPlaces, TrainingOptions, training_set};
-use crate::sets::Place;
+use crate::sets::{OfficialEvalSets, Place};
 
 /// Everything [`prepare`] needs.
 #[derive(Debug, Clone, PartialEq)]
@@ -203,7 +203,7 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
         let mut out = Vec::new();
         for (run_index, (run, rows)) in runs.iter().zip(rows).enumerate() {
             for loc in rows {
-                if training && in_test_region(loc.northing, loc.easting) {
+                if training && in_test_region(loc.position.northing_m, loc.position.easting_m) {
                     continue;
                 }
                 let source = match options.cells {
@@ -212,8 +212,7 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
                 };
                 let place = Place {
                     file: naming.file(run, set, loc),
-                    northing: loc.northing,
-                    easting: loc.easting,
+                    position: loc.position,
                 };
                 out.push(Candidate {
                     run_index,

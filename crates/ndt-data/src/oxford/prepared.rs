@@ -56,7 +56,7 @@ impl Prepared {
 
     /// The evaluation sets.
     pub fn eval_sets(&self) -> Result<EvalSets, DataError> {
-        EvalSets::read_json(&self.dir.join(EVALUATION_FILE))
+        Ok(EvalSets::read_json(&self.dir.join(EVALUATION_FILE))?)
     }
 
     /// The cell file of a place of the sets.

@@ -49,10 +49,10 @@ pub fn training_set(runs: &[RunPlaces], options: &TrainingOptions) -> TrainingSe
     let places: Vec<Place> = runs
         .iter()
         .flat_map(|r| r.places.iter())
-        .filter(|p| !in_test_region(p.northing, p.easting))
+        .filter(|p| !in_test_region(p.position.northing_m, p.position.easting_m))
         .cloned()
         .collect();
-    let positions: Vec<[f64; 2]> = places.iter().map(|p| [p.northing, p.easting]).collect();
+    let positions: Vec<[f64; 2]> = places.iter().map(|p| p.position.to_array()).collect();
     let cell_m = options
         .positive_radius_m
         .max(options.negative_radius_m)

@@ -67,22 +67,8 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
         .copied()
         .ok_or_else(|| DataError::Synth("run 0 has no submap to draw".into()))?;
     let fonts = register_font();
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(|source| DataError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
-    let tmp = dir.join(format!(
-        ".{}.tmp.png",
-        path.file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default()
-    ));
-    {
-        let root = BitMapBackend::new(&tmp, (1800, 1000)).into_drawing_area();
+    ndt_fs::write_via_path(path, |tmp| {
+        let root = BitMapBackend::new(tmp, (1800, 1000)).into_drawing_area();
         root.fill(&WHITE).map_err(draw_err(path))?;
         let (left, right) = root.split_horizontally(1000);
         let (top, bottom) = right.split_vertically(500);
@@ -260,9 +246,6 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
                 .map_err(draw_err(path))?;
         }
         root.present().map_err(draw_err(path))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
+        Ok::<(), DataError>(())
     })
 }

@@ -5,7 +5,6 @@
 //! schedule, RNG position, per-Var optimiser step counts). Written atomically.
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
@@ -75,25 +74,10 @@ impl TrainState {
     }
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, flushed and
-/// synced, then renamed over `path`.
+/// Writes `bytes` to `path` atomically ([`ndt_fs::write`]: a unique temporary file in the same
+/// directory, synced, renamed over `path`, the directory synced).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let io = |e| TrainError::io(&tmp, e);
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+    Ok(ndt_fs::write(path, bytes)?)
 }
 
 /// Saves a checkpoint of `model`, `optimizer`, `state` and `cache` to `path` (atomic).

@@ -69,5 +69,11 @@ impl TrainError {
     }
 }
 
+impl From<ndt_fs::FsError> for TrainError {
+    fn from(e: ndt_fs::FsError) -> Self {
+        TrainError::io(e.path, e.source)
+    }
+}
+
 /// Result alias of the training module.
 pub type Result<T, E = TrainError> = std::result::Result<T, E>;

@@ -44,9 +44,9 @@ pub fn plot_metrics(records: &[Record], path: &Path) -> Result<()> {
         path: path.to_path_buf(),
         message: e,
     };
-    let tmp = path.with_extension("tmp.png");
-    draw(records, &tmp, font_available()).map_err(|e| err(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+    ndt_fs::write_via_path(path, |tmp| {
+        draw(records, tmp, font_available()).map_err(|e| err(e.to_string()))
+    })
 }
 
 type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;

@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Point3};
 use ndt_core::Cloud;
+use ndt_places::{Position, Timestamp};
 use rayon::prelude::*;
 
 use super::extrinsics::Extrinsics;
@@ -71,11 +72,9 @@ impl Default for DenseSubmapConfig {
 #[derive(Debug, Clone, PartialEq)]
 pub struct DenseSubmap {
     /// UNIX microseconds of its first scan (the file stem).
-    pub timestamp: i64,
-    /// UTM northing of the centroid, metres.
-    pub northing: f64,
-    /// UTM easting of the centroid, metres.
-    pub easting: f64,
+    pub timestamp: Timestamp,
+    /// UTM position of the centroid.
+    pub position: Position,
     /// Points in metres: axes of the first scan's INS frame, origin at the centroid.
     pub points: Cloud,
 }
@@ -250,9 +249,8 @@ impl RawRun {
             source,
         })?;
         Ok(Ok(DenseSubmap {
-            timestamp,
-            northing: centroid_world.x,
-            easting: centroid_world.y,
+            timestamp: Timestamp::from_micros(timestamp),
+            position: Position::new(centroid_world.x, centroid_world.y),
             points,
         }))
     }
@@ -325,7 +323,13 @@ pub fn write_dense_layout(
             })?;
             let rows: Vec<(i64, f64, f64)> = submaps
                 .iter()
-                .map(|m| (m.timestamp, m.northing, m.easting))
+                .map(|m| {
+                    (
+                        m.timestamp.as_micros(),
+                        m.position.northing_m,
+                        m.position.easting_m,
+                    )
+                })
                 .collect();
             write_locations_csv(&out.csv_path(run, set), &rows)?;
             counts.push((run.clone(), set, submaps.len()));

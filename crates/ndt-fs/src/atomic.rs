@@ -1,0 +1,216 @@
+//! The atomic write itself: unique temporary names beside the target, write, fsync, rename,
+//! directory fsync, and clean-up on every error path.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::FsError;
+
+/// Calls of this process so far: with the pid, makes every temporary name unique per process
+/// and call (two threads writing the same target never share a temporary file).
+static CALLS: AtomicU64 = AtomicU64::new(0);
+
+/// Attempts at a fresh temporary name before giving up (a name is only taken again when a
+/// crashed process with the same pid left its temporary file behind).
+const NAME_ATTEMPTS: u32 = 64;
+
+/// The directory holding `path` (`.` for a bare file name).
+pub(crate) fn dir_of(path: &Path) -> &Path {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    }
+}
+
+/// The final component of `path`, or an error naming `path` if it has none (`/`, `..`).
+fn file_name(path: &Path) -> Result<String, FsError> {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .ok_or_else(|| {
+            FsError::new(
+                path,
+                std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file path"),
+            )
+        })
+}
+
+/// A fresh temporary name beside `path`: `.NAME.tmp-PID-N`, plus `.EXT` when `keep_ext`.
+fn temp_name(path: &Path, name: &str, keep_ext: bool) -> PathBuf {
+    let n = CALLS.fetch_add(1, Ordering::Relaxed);
+    let mut tmp = format!(".{name}.tmp-{}-{n}", std::process::id());
+    if keep_ext && let Some(ext) = path.extension() {
+        tmp.push('.');
+        tmp.push_str(&ext.to_string_lossy());
+    }
+    path.with_file_name(tmp)
+}
+
+/// Creates the parent directory of `path` if needed.
+fn create_parent(path: &Path) -> Result<(), FsError> {
+    let dir = dir_of(path);
+    std::fs::create_dir_all(dir).map_err(FsError::on(dir))
+}
+
+/// Creates (exclusively) a new temporary file beside `path`.
+fn create_temp(path: &Path, keep_ext: bool) -> Result<(File, PathBuf), FsError> {
+    let name = file_name(path)?;
+    let mut last = None;
+    for _ in 0..NAME_ATTEMPTS {
+        let tmp = temp_name(path, &name, keep_ext);
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+        {
+            Ok(file) => return Ok((file, tmp)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(FsError::new(path, e)),
+        }
+    }
+    Err(FsError::new(
+        path,
+        last.unwrap_or_else(|| std::io::Error::other("no free temporary name")),
+    ))
+}
+
+/// `fsync` of a directory (makes the renames into it durable); a no-op where directories
+/// cannot be opened as files (Windows).
+pub(crate) fn sync_dir(dir: &Path) -> Result<(), FsError> {
+    #[cfg(unix)]
+    {
+        File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(FsError::on(dir))?;
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
+    Ok(())
+}
+
+/// Writes `path` through a fresh temporary file beside it: every byte written (and with `sync`
+/// the data on disk, then the directory entry) before the rename makes it visible. On any error
+/// the temporary file is removed and the destination is left untouched.
+pub(crate) fn write_via_temp(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+    sync: bool,
+) -> Result<(), FsError> {
+    create_parent(path)?;
+    let (file, tmp) = create_temp(path, false)?;
+    let result = (|| {
+        let mut buf = std::io::BufWriter::new(file);
+        write(&mut buf)?;
+        let file = buf.into_inner().map_err(|e| e.into_error())?;
+        if sync {
+            file.sync_all()?;
+        }
+        drop(file);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(source) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(FsError::new(path, source));
+    }
+    if sync {
+        sync_dir(dir_of(path))?;
+    }
+    Ok(())
+}
+
+/// Writes the bytes `write` produces (through a `BufWriter`) to `path` atomically, creating its
+/// directory if needed. On any error, the writer's included, the temporary file is removed and
+/// `path` is left as it was; the error names `path`.
+pub fn write_with(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), FsError> {
+    write_via_temp(path, write, true)
+}
+
+/// Writes `bytes` to `path` atomically (see [`write_with`]).
+pub fn write(path: &Path, bytes: &[u8]) -> Result<(), FsError> {
+    write_with(path, |w| w.write_all(bytes))
+}
+
+/// Writes `path` atomically with a writer that opens a path itself (a plotters backend, a
+/// library that only saves to a path): `write` receives a fresh, empty temporary file beside
+/// `path` with the same extension (`.NAME.tmp-PID-N.EXT`), so extension-based format choices
+/// still work. After `write` returns `Ok` the file is synced and renamed over `path`; on any
+/// error the temporary file is removed and `path` is left as it was. The writer's own error
+/// type passes through unchanged.
+pub fn write_via_path<E: From<FsError>>(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    create_parent(path)?;
+    let (file, tmp) = create_temp(path, true)?;
+    drop(file);
+    if let Err(e) = write(&tmp) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    let result = File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(source) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(FsError::new(path, source).into());
+    }
+    sync_dir(dir_of(path))?;
+    Ok(())
+}
+
+/// Creates the new directory `dir` atomically: `fill` writes its content into a fresh
+/// temporary sibling (`.NAME.tmp-PID-N`), which is then synced and renamed to `dir`, and the
+/// parent synced. `dir` must not exist (an `AlreadyExists` error naming it otherwise); on any
+/// error the temporary directory is removed and nothing appears under `dir`. `fill` should
+/// write its files with [`write`] (each synced) so the content is durable with the rename.
+pub fn create_dir_via<E: From<FsError>>(
+    dir: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    let already = || {
+        FsError::new(
+            dir,
+            std::io::Error::new(std::io::ErrorKind::AlreadyExists, "already exists"),
+        )
+    };
+    if dir.exists() {
+        return Err(already().into());
+    }
+    let name = file_name(dir)?;
+    create_parent(dir)?;
+    let mut tmp = None;
+    for _ in 0..NAME_ATTEMPTS {
+        let candidate = temp_name(dir, &name, false);
+        match std::fs::create_dir(&candidate) {
+            Ok(()) => {
+                tmp = Some(candidate);
+                break;
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(FsError::new(dir, e).into()),
+        }
+    }
+    let tmp = tmp.ok_or_else(|| {
+        FsError::new(
+            dir,
+            std::io::Error::other("no free temporary directory name"),
+        )
+    })?;
+    let result = fill(&tmp).and_then(|()| {
+        sync_dir(&tmp)?;
+        if dir.exists() {
+            return Err(already().into());
+        }
+        std::fs::rename(&tmp, dir).map_err(|e| FsError::new(dir, e).into())
+    });
+    if let Err(e) = result {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    sync_dir(dir_of(dir))?;
+    Ok(())
+}

@@ -111,8 +111,11 @@ mod readme_commands {
         assert_eq!(places.len(), 2);
         let p = &places[0];
         assert_eq!((p.file.as_str(), p.run.as_str()), ("scan_000.pcd", "day1"));
-        assert_eq!(p.timestamp, 1_415_984_726_474_530);
-        assert_eq!((p.northing_m, p.easting_m), (5_735_678.25, 620_139.5));
+        assert_eq!(p.timestamp.as_micros(), 1_415_984_726_474_530);
+        assert_eq!(
+            (p.position.northing_m, p.position.easting_m),
+            (5_735_678.25, 620_139.5)
+        );
         Ok(())
     }
 }

@@ -117,8 +117,7 @@ fn runs(runs: usize, per_run: usize, spacing_m: f64, folder: &str) -> Vec<RunPla
                             "oxford/{run}/{folder}/{}.bin",
                             1_400_000_000_000_000u64 + i as u64
                         ),
-                        northing: n + noise(),
-                        easting: e + noise(),
+                        position: ndt_data::sets::Position::new(n + noise(), e + noise()),
                     }
                 })
                 .collect();
@@ -157,6 +156,8 @@ fn main() -> Result<(), DataError> {
         }
     };
     time(&dir.join("training.json"), TrainingSet::read_json)?;
-    time(&dir.join("evaluation.json"), EvalSets::read_json)?;
+    time(&dir.join("evaluation.json"), |p| {
+        Ok(EvalSets::read_json(p)?)
+    })?;
     Ok(())
 }

@@ -129,7 +129,9 @@ fn dense_submaps_segments_and_layout() -> Result<()> {
     // Scans are 0.97 m apart: a submap spans 21 steps (20.37 m >= 20 m); training submaps start
     // every 11 scans (10.67 m > 10 m), test submaps right after the previous one ends.
     let starts = |m: &[ndt_data::oxford::raw::DenseSubmap]| {
-        m.iter().map(|s| s.timestamp).collect::<Vec<_>>()
+        m.iter()
+            .map(|s| s.timestamp.as_micros())
+            .collect::<Vec<_>>()
     };
     assert_eq!(
         starts(&train),
@@ -154,11 +156,15 @@ fn dense_submaps_segments_and_layout() -> Result<()> {
         // ahead of the vehicle by about its mounting offset and ranges).
         let first_n = START_N + SPEED_M_S * (0.05 + 0.1 * *k as f64);
         assert!(
-            (m.northing - first_n) > -5.0 && (m.northing - first_n) < 35.0,
+            (m.position.northing_m - first_n) > -5.0 && (m.position.northing_m - first_n) < 35.0,
             "{}",
-            m.northing
+            m.position.northing_m
         );
-        assert!((m.easting - PE).abs() < 10.0, "{}", m.easting);
+        assert!(
+            (m.position.easting_m - PE).abs() < 10.0,
+            "{}",
+            m.position.easting_m
+        );
     }
     Ok(())
 }
@@ -195,7 +201,7 @@ fn raw_run_through_prepare() -> Result<()> {
     )?;
     let outside = rows
         .iter()
-        .filter(|r| !ndt_data::oxford::in_test_region(r.northing, r.easting))
+        .filter(|r| !ndt_data::oxford::in_test_region(r.position.northing_m, r.position.easting_m))
         .count();
     assert_eq!(m.counts.training_submaps, outside);
     assert!(
@@ -470,11 +476,14 @@ fn the_wall_lands_at_its_utm_position_while_yaw_and_pitch_vary() -> Result<()> {
         for m in &submaps {
             // The submap's axes are those of its first scan's INS frame; its origin is the
             // centroid at (northing, easting).
-            let (r0, _) = rigid(&swerve_ins_at(m.timestamp));
+            let (r0, _) = rigid(&swerve_ins_at(m.timestamp.as_micros()));
             let mut worst: f64 = 0.0;
             for q in m.points.points() {
                 let w = r0 * q.coords;
-                worst = worst.max(distance_to_wall([w.x + m.northing, w.y + m.easting]));
+                worst = worst.max(distance_to_wall([
+                    w.x + m.position.northing_m,
+                    w.y + m.position.easting_m,
+                ]));
             }
             assert!(
                 m.points.len() >= 500,

@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use ndt_data::sets::EvalSets;
 use ndt_index::Descriptors;
+use ndt_places::EvalSets;
 
 use crate::EvalError;
 
@@ -31,7 +31,7 @@ pub fn query_file_name(run: usize) -> String {
 /// Every place of `sets` in the order the evaluation describes them: every run's database, in
 /// run order, then every run's queries. [`RunDescriptors::from_flat`] splits descriptors made
 /// in this order back into per-run matrices.
-pub fn places_in_eval_order(sets: &EvalSets) -> Vec<&ndt_data::sets::Place> {
+pub fn places_in_eval_order(sets: &EvalSets) -> Vec<&ndt_places::Place> {
     let mut places = Vec::new();
     for db in &sets.databases {
         places.extend(db.iter());

@@ -1,8 +1,8 @@
 //! The Oxford evaluation protocol (`oxford.md` section 4, PointNetVLAD's `evaluate.py`),
 //! reproduced operation by operation; [`evaluate`]'s doc lists the operations.
 
-use ndt_data::sets::EvalSets;
 use ndt_index::search_exact;
+use ndt_places::EvalSets;
 
 use crate::numpy_sum::pairwise_sum;
 use crate::{EvalError, RunDescriptors};

@@ -25,7 +25,11 @@ fn main() -> Result<(), PipelineError> {
     for m in localiser.locate(&scan, &map, 3)? {
         println!(
             "{}. {} at {:.1} N, {:.1} E (distance {:.3})",
-            m.rank, m.place.file, m.place.northing_m, m.place.easting_m, m.distance
+            m.rank,
+            m.place.file,
+            m.place.position.northing_m,
+            m.place.position.easting_m,
+            m.distance
         );
     }
     Ok(())

@@ -43,6 +43,6 @@ pub use ndt_net as net;
 pub use ndt_sample as sample;
 
 pub use ndt_core::{Cloud, NdtCell};
-pub use ndt_index::{DescriptorDb, Descriptors, PlaceMeta};
+pub use ndt_index::{DescriptorDb, Descriptors, PlaceMeta, Position, Timestamp};
 pub use ndt_net::{CellBatch, FrozenNet, NetConfig};
 pub use ndt_sample::SamplerConfig;

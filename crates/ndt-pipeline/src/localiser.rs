@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use ndt_core::{Cloud, NdtCell};
-use ndt_index::{Backend, DescriptorDb, Descriptors, Neighbour, PlaceMeta};
+use ndt_index::{Backend, DescriptorDb, Descriptors, Neighbour, PlaceMeta, Position};
 use ndt_net::{CellBatch, FrozenNet, NetConfig};
 use ndt_sample::{SamplerConfig, sample_cells};
 
@@ -30,14 +30,11 @@ pub struct Match {
     pub distance: f64,
 }
 
-/// A position prior: search only the places within `radius_m` metres of (`northing_m`,
-/// `easting_m`), inclusive.
+/// A position prior: search only the places within `radius_m` metres of `at`, inclusive.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prior {
-    /// Northing of the prior position, metres.
-    pub northing_m: f64,
-    /// Easting of the prior position, metres.
-    pub easting_m: f64,
+    /// The prior position.
+    pub at: Position,
     /// Search radius, metres.
     pub radius_m: f64,
 }
@@ -199,7 +196,7 @@ impl Localiser {
             return Err(PipelineError::Invalid("k must be at least 1".into()));
         }
         let hits: Vec<Neighbour> = match prior {
-            Some(p) => db.search_near(descriptor, k, p.northing_m, p.easting_m, p.radius_m)?,
+            Some(p) => db.search_near(descriptor, k, p.at, p.radius_m)?,
             None => {
                 let q = Descriptors::from_vec(descriptor.to_vec(), self.dim(), "query")?;
                 db.search(&q, k, Backend::Exact)?.pop().unwrap_or_default()

@@ -23,10 +23,10 @@ fn the_readme_example_finds_the_place() -> Result<(), PipelineError> {
     let descriptor = loc.describe_cloud(&scan)?; // [256]
     let matches = loc.search(&map, &descriptor, 3, None)?;
     for m in &matches {
-        let (p, d) = (&m.place, m.distance);
+        let (p, d) = (&m.place.position, m.distance);
         println!(
             "{}. {} at {:.1} N {:.1} E, distance {d:.3}",
-            m.rank, p.file, p.northing_m, p.easting_m
+            m.rank, m.place.file, p.northing_m, p.easting_m
         );
     }
     // README example: end

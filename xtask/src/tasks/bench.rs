@@ -301,9 +301,8 @@ pub fn run(args: Args) -> Result<()> {
         .map(|i| PlaceMeta {
             run: "bench".into(),
             file: format!("{i}.bin"),
-            timestamp: i,
-            northing_m: i as f64,
-            easting_m: 0.0,
+            timestamp: ndt_index::Timestamp::from_micros(i),
+            position: ndt_index::Position::new(i as f64, 0.0),
         })
         .collect();
     let db = DescriptorDb::from_parts(Descriptors::from_vec(db_10k, dim, "bench")?, places)?;

@@ -103,8 +103,7 @@ pub fn run(args: Args) -> Result<()> {
                 bail!("--radius-m {r}: must be finite and >= 0");
             }
             Some(Prior {
-                northing_m: n,
-                easting_m: e,
+                at: ndt_pipeline::Position::new(n, e),
                 radius_m: r,
             })
         }
@@ -182,8 +181,8 @@ pub fn run(args: Args) -> Result<()> {
                     "run": p.run,
                     "file": p.file,
                     "timestamp": p.timestamp,
-                    "northing_m": p.northing_m,
-                    "easting_m": p.easting_m,
+                    "northing_m": p.position.northing_m,
+                    "easting_m": p.position.easting_m,
                     "distance": h.distance,
                 })
             })

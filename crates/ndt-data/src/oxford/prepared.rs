@@ -71,7 +71,7 @@ impl Prepared {
     /// [`Self::eval_sets`] and whether the cache answered.
     pub fn eval_sets_cached(&self) -> Result<(EvalSets, CacheOutcome), DataError> {
         let path = self.dir.join(EVALUATION_FILE);
-        cache::load(&path, |_| EvalSets::read_json(&path))
+        cache::load(&path, |_| Ok(EvalSets::read_json(&path)?))
     }
 
     /// The cell file of a place of the sets.

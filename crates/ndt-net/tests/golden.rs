@@ -336,10 +336,12 @@ fn official_checkpoint_round_trips_through_the_pth_export() -> Result<()> {
     let path = dir.path().join("again.pth.tar");
     net.export_pth(&path)?;
     // Every tensor of the export equals the official file's, bit for bit, counters included.
-    let official: HashMap<String, Tensor> =
-        candle_core::pickle::read_all_with_key(data("official_small.pth.tar"), Some("state_dict"))?
-            .into_iter()
-            .collect();
+    let official: HashMap<String, Tensor> = candle_core::pickle::read_all_with_key(
+        golden::official_small_checkpoint(),
+        Some("state_dict"),
+    )?
+    .into_iter()
+    .collect();
     let ours = candle_core::pickle::read_all_with_key(&path, Some("state_dict"))?;
     assert_eq!(ours.len(), official.len());
     for (name, t) in ours {

@@ -126,7 +126,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn load(weights: &Path, config: Option<ndt_net::NetConfig>) -> anyhow::Result<FrozenNet> {
+/// Opens a weight file on the CPU, frozen for inference (weights packed once for this CPU's
+/// kernels): the one weight loader of the commands (`ndt describe`, `locate`, `loop-closure`,
+/// `eval`). `config`: the `--net-config` override.
+pub fn load(weights: &Path, config: Option<ndt_net::NetConfig>) -> anyhow::Result<FrozenNet> {
     if !weights.is_file() {
         bail!("{}: no such weight file", weights.display());
     }

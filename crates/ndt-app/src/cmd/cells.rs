@@ -78,6 +78,10 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// Sync every cell file to disk as it is written (slower), instead of syncing the whole
+    /// batch once at the end (the default; either way no file is ever seen half-written).
+    #[arg(long)]
+    sync_each: bool,
 }
 
 /// `--preset`.
@@ -167,7 +171,11 @@ pub fn run(args: Args) -> Result<()> {
         progress.set_style(style);
     }
     let single = jobs.len() == 1;
-    let batch = SyncBatch::new();
+    let batch = if args.sync_each {
+        SyncBatch::per_file()
+    } else {
+        SyncBatch::new()
+    };
     let start = Instant::now();
     let results: Vec<Result<Done>> = pool.install(|| {
         jobs.par_iter()

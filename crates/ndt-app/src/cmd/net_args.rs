@@ -24,18 +24,13 @@ impl NetArgs {
     /// Loads the network on the CPU, frozen for inference (weights packed once for this CPU's
     /// kernels).
     pub fn load(&self) -> Result<FrozenNet> {
-        if !self.weights.is_file() {
-            anyhow::bail!("{}: no such weight file", self.weights.display());
-        }
         let config = self
             .net_config
             .as_deref()
             .map(parse_net_config)
             .transpose()
             .context("--net-config")?;
-        FrozenNet::open(&self.weights, config, &candle_core::Device::Cpu)
-            .map_err(|e| anyhow::anyhow!(ndt_app::one_line(&e.to_string())))
-            .with_context(|| format!("loading weights {}", self.weights.display()))
+        ndt_app::eval::load(&self.weights, config)
     }
 }
 

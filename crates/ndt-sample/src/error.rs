@@ -71,4 +71,10 @@ pub enum SampleError {
         /// What ndt-core said.
         source: ndt_core::CoreError,
     },
+    /// A preset name that is not `paper` or `pointnetvlad`.
+    #[error("unknown sampler preset {given:?}: expected one of paper, pointnetvlad")]
+    UnknownPreset {
+        /// The name given.
+        given: String,
+    },
 }

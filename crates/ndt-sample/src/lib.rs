@@ -41,6 +41,7 @@ mod downsample;
 mod error;
 mod estimate;
 mod grid;
+mod preset;
 mod prune;
 mod sampler;
 
@@ -48,4 +49,5 @@ pub use config::{RadiusSearch, SamplerConfig};
 pub use error::SampleError;
 /// The SIMD level type of [`Sampler::with_isa`] (re-exported from `ndt-cpu`).
 pub use ndt_cpu::Isa;
+pub use preset::SamplerPreset;
 pub use sampler::{Sampled, Sampler, StageTimes, sample_cells, sample_cells_timed, sample_many};

@@ -40,7 +40,7 @@ use anyhow::{Context, Result, bail};
 use ndt_data::cell_io::{CellFile, write_cell_file_in, write_official_cells_in};
 use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
 use ndt_fs::SyncBatch;
-use ndt_sample::{SamplerConfig, sample_cells};
+use ndt_sample::{SamplerConfig, SamplerPreset, sample_cells};
 use rayon::prelude::*;
 
 /// Arguments of `ndt cells`.
@@ -67,8 +67,8 @@ pub struct Args {
     #[arg(long, value_name = "R")]
     radius_m: Option<f64>,
     /// Base sampler configuration.
-    #[arg(long, value_enum, default_value_t = Preset::Paper)]
-    preset: Preset,
+    #[arg(long, value_enum, default_value_t = SamplerPreset::Paper)]
+    preset: SamplerPreset,
     /// Cell file format written.
     #[arg(long, value_enum, default_value_t = OutputFormat::Official)]
     format: OutputFormat,
@@ -78,15 +78,6 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
-}
-
-/// `--preset`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum Preset {
-    /// The paper: k = 2000, r = 0.8 m (dense submaps in metres).
-    Paper,
-    /// PointNetVLAD benchmark clouds (normalised to [-1, 1], 4096 points).
-    Pointnetvlad,
 }
 
 /// `--format`.
@@ -262,10 +253,7 @@ fn convert(
 
 /// The preset with the overrides, validated.
 fn sampler_config(args: &Args) -> Result<SamplerConfig> {
-    let mut config = match args.preset {
-        Preset::Paper => SamplerConfig::paper(),
-        Preset::Pointnetvlad => SamplerConfig::pointnetvlad(),
-    };
+    let mut config = args.preset.config();
     if let Some(k) = args.cells {
         config.n_cells = k;
     }

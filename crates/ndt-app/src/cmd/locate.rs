@@ -28,7 +28,7 @@ use anyhow::{Context, Result, bail};
 use ndt_data::cloud_io::{read_cloud, read_cloud_as};
 use ndt_index::DescriptorDb;
 use ndt_pipeline::{Localiser, Prior};
-use ndt_sample::SamplerConfig;
+use ndt_sample::{SamplerConfig, SamplerPreset};
 use serde_json::json;
 
 use super::net_args::NetArgs;
@@ -55,8 +55,8 @@ pub struct Args {
     #[arg(long, value_name = "N,E", requires = "radius_m")]
     pub near: Option<String>,
     /// Base sampler configuration (its cell count is replaced by the network's).
-    #[arg(long, value_enum, default_value_t = Preset::Paper)]
-    pub preset: Preset,
+    #[arg(long, value_enum, default_value_t = SamplerPreset::Paper)]
+    pub preset: SamplerPreset,
     /// Cell neighbourhood radius in cloud units (default: the preset's).
     #[arg(long, value_name = "R")]
     pub cell_radius_m: Option<f64>,
@@ -66,15 +66,6 @@ pub struct Args {
     /// Add per-stage timings to every JSON line and print start-up costs on stderr.
     #[arg(long)]
     pub timings: bool,
-}
-
-/// `--preset`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Preset {
-    /// The paper: r = 0.8 m (dense submaps in metres).
-    Paper,
-    /// PointNetVLAD benchmark clouds (normalised to [-1, 1]).
-    Pointnetvlad,
 }
 
 /// `--input-format`: the same choices as `ndt cells`.
@@ -124,10 +115,7 @@ pub fn run(args: Args) -> Result<()> {
     let t = Instant::now();
     let net = args.net.load()?;
     let weights_ms = ms(t);
-    let base = match args.preset {
-        Preset::Paper => SamplerConfig::paper(),
-        Preset::Pointnetvlad => SamplerConfig::pointnetvlad(),
-    };
+    let base = args.preset.config();
     let base = match args.cell_radius_m {
         Some(r) => SamplerConfig {
             radius_m: r,

@@ -34,7 +34,7 @@ use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor
 use ndt_data::synth::{normalise, remove_ground};
 use ndt_eval::loop_closure::{loop_candidates, loop_metrics};
 use ndt_pipeline::Localiser;
-use ndt_sample::SamplerConfig;
+use ndt_sample::SamplerPreset;
 use rand::SeedableRng;
 use rayon::prelude::*;
 use serde_json::json;
@@ -143,10 +143,11 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let mut base = if args.normalise {
-        SamplerConfig::pointnetvlad()
+        SamplerPreset::Pointnetvlad
     } else {
-        SamplerConfig::paper()
-    };
+        SamplerPreset::Paper
+    }
+    .config();
     if let Some(r) = args.cell_radius_m {
         base.radius_m = r;
     }

@@ -69,12 +69,13 @@ pub fn read_kitti_bin(path: &Path) -> Result<Cloud, DataError> {
 /// Writes a PointNetVLAD `.bin` (raw little-endian float64 `[N, 3]`), atomically. Also the
 /// format of the dense float64 submaps of the dataset generators.
 pub fn write_pointnetvlad_bin(path: &Path, cloud: &Cloud) -> Result<(), DataError> {
-    let mut bytes = Vec::with_capacity(cloud.len() * PNV_POINT_BYTES);
-    for p in cloud.points() {
-        for v in [p.x, p.y, p.z] {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-    }
+    write_f64_bin(path, cloud.points().iter().flat_map(|p| [p.x, p.y, p.z]))
+}
+
+/// Writes raw little-endian float64 values, no header, atomically: the one writer of every
+/// float64 `.bin` (PointNetVLAD clouds, dense submaps, RobotCar `lms_front` scans).
+pub fn write_f64_bin(path: &Path, values: impl Iterator<Item = f64>) -> Result<(), DataError> {
+    let bytes: Vec<u8> = values.flat_map(f64::to_le_bytes).collect();
     write_atomic_with(path, |w| w.write_all(&bytes))
 }
 

@@ -43,7 +43,9 @@ use ndt_core::Cloud;
 
 use crate::DataError;
 
-pub use bin::{read_kitti_bin, read_pointnetvlad_bin, write_kitti_bin, write_pointnetvlad_bin};
+pub use bin::{
+    read_kitti_bin, read_pointnetvlad_bin, write_f64_bin, write_kitti_bin, write_pointnetvlad_bin,
+};
 pub use las::{read_las, write_las};
 pub use npy::{read_npy, write_npy};
 pub use pcd::{read_pcd, write_pcd, write_pcd_compressed};

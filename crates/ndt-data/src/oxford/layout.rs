@@ -22,7 +22,7 @@ pub enum SubmapSet {
 
 impl SubmapSet {
     /// Folder of the benchmark (or dense) submap `.bin` files.
-    pub fn cloud_dir(self) -> &'static str {
+    pub const fn cloud_dir(self) -> &'static str {
         match self {
             Self::Training => "pointcloud_20m_10overlap",
             Self::Test => "pointcloud_20m",
@@ -30,7 +30,7 @@ impl SubmapSet {
     }
 
     /// Name of the location CSV beside the folder.
-    pub fn csv_name(self) -> &'static str {
+    pub const fn csv_name(self) -> &'static str {
         match self {
             Self::Training => "pointcloud_locations_20m_10overlap.csv",
             Self::Test => "pointcloud_locations_20m.csv",
@@ -45,6 +45,9 @@ impl SubmapSet {
         }
     }
 }
+
+/// The header of the PointNetVLAD location CSVs.
+pub const LOCATIONS_CSV_HEADER: &str = "timestamp,northing,easting";
 
 /// One row of a location CSV.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -274,7 +277,7 @@ pub fn read_locations_csv(
 /// official MATLAB `%f`.
 pub fn write_locations_csv(path: &Path, rows: &[(i64, f64, f64)]) -> Result<(), DataError> {
     crate::atomic::write_atomic_with(path, |w| {
-        writeln!(w, "timestamp,northing,easting")?;
+        writeln!(w, "{LOCATIONS_CSV_HEADER}")?;
         for (ts, n, e) in rows {
             writeln!(w, "{ts},{n:.6},{e:.6}")?;
         }

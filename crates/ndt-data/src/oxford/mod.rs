@@ -69,7 +69,8 @@ pub use cache::{CACHE_DIR, CacheOutcome, cache_path, load as load_cached};
 pub use cells::{CellJob, CellsReport, generate_cells};
 pub use eval_sets::{EvalOptions, assign_true_neighbours, eval_sets};
 pub use layout::{
-    BenchmarkLayout, Location, PlaceNaming, SubmapSet, read_locations_csv, write_locations_csv,
+    BenchmarkLayout, LOCATIONS_CSV_HEADER, Location, PlaceNaming, SubmapSet, read_locations_csv,
+    write_locations_csv,
 };
 pub use manifest::{
     CellsLocation, CellsMode, Counts, Inputs, MANIFEST_FORMAT, MANIFEST_VERSION, Manifest, Settings,

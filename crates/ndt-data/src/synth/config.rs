@@ -5,16 +5,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::DataError;
 
-/// The official Oxford test-region centres `[northing, easting]` (oxford.md section 2). The city
-/// is laid out in the same UTM-like frame so that the official split selects queries unchanged.
-pub const OXFORD_TEST_REGIONS: [[f64; 2]; 4] = [
-    [5_735_712.768_124, 620_084.402_381],
-    [5_735_611.299_219, 620_540.270_327],
-    [5_735_237.358_209, 620_543.094_379],
-    [5_734_749.303_802, 619_932.693_364],
-];
+/// The official Oxford test-region centres `[northing, easting]` (oxford.md section 2), the one
+/// definition in [`crate::oxford`]. The city is laid out in the same UTM-like frame so that the
+/// official split selects queries unchanged.
+pub const OXFORD_TEST_REGIONS: [[f64; 2]; 4] = crate::oxford::TEST_REGION_CENTRES;
 /// Half-width of the official test squares, metres (strict inequalities).
-pub const OXFORD_TEST_HALF_WIDTH_M: f64 = 150.0;
+pub const OXFORD_TEST_HALF_WIDTH_M: f64 = crate::oxford::TEST_REGION_HALF_WIDTH_M;
 
 /// Which lidar scans the scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -45,6 +45,7 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
+pub use crate::oxford::LOCATIONS_CSV_HEADER;
 pub use city::{City, ORIGIN_NE, Polyline};
 pub use config::{
     CityConfig, GridConfig, InsConfig, LidarKind, OXFORD_TEST_HALF_WIDTH_M, OXFORD_TEST_REGIONS,
@@ -56,20 +57,21 @@ pub use ins::{INS_XYZRPY, InsSample, LMS_REAR_XYZRPY, interpolate, se3};
 pub use runs::{RunPlan, VEHICLE_ORIGIN_HEIGHT_M, civil_from_days, days_from_civil, plan_runs};
 pub use sensors::VELODYNE_XYZRPY;
 pub use submaps::{Segment, normalise, remove_ground, search_voxel_size, segments, voxel_average};
-pub use writers::{INS_CSV_HEADER, LOCATIONS_CSV_HEADER};
+pub use writers::INS_CSV_HEADER;
 
 use crate::DataError;
+use crate::oxford::SubmapSet;
 use rng::Domain;
 use scene::{Material, Scene};
 
 /// Training-set folder and CSV names (PointNetVLAD).
-pub const TRAIN_DIR: &str = "pointcloud_20m_10overlap";
+pub const TRAIN_DIR: &str = SubmapSet::Training.cloud_dir();
 /// Training-set CSV.
-pub const TRAIN_CSV: &str = "pointcloud_locations_20m_10overlap.csv";
+pub const TRAIN_CSV: &str = SubmapSet::Training.csv_name();
 /// Test-set folder.
-pub const TEST_DIR: &str = "pointcloud_20m";
+pub const TEST_DIR: &str = SubmapSet::Test.cloud_dir();
 /// Test-set CSV.
-pub const TEST_CSV: &str = "pointcloud_locations_20m.csv";
+pub const TEST_CSV: &str = SubmapSet::Test.csv_name();
 
 /// A progress report: `done` of `total` units of `stage` in run `run` of `n_runs`.
 #[derive(Debug, Clone, Copy)]
@@ -264,7 +266,7 @@ fn simulate_run(
             } else {
                 let pts = sensors::lms_scan(&scene, &dynamic, &sensor, &cfg.sensor, key, &mut r);
                 if cfg.outputs.raw {
-                    writers::write_f64_bin(
+                    crate::cloud_io::write_f64_bin(
                         &run_dir.join("lms_front").join(format!("{t_us}.bin")),
                         pts.iter().flatten().copied(),
                     )?;
@@ -435,10 +437,10 @@ fn write_set(
         }
     }
     if cfg.outputs.benchmark {
-        writers::write_locations_csv(&bench.join(csv), &kept)?;
+        crate::oxford::write_locations_csv(&bench.join(csv), &kept)?;
     }
     if cfg.outputs.dense {
-        writers::write_locations_csv(&dense.join(csv), &kept)?;
+        crate::oxford::write_locations_csv(&dense.join(csv), &kept)?;
     }
     Ok((kept.len(), dropped))
 }

@@ -11,33 +11,14 @@ use super::city::ORIGIN_NE;
 use super::ins::InsSample;
 use crate::DataError;
 use crate::atomic::{write_atomic, write_atomic_with};
+use crate::cloud_io::write_f64_bin;
 
 /// The exact header of Oxford RobotCar `gps/ins.csv`.
 pub const INS_CSV_HEADER: &str = "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,velocity_north,velocity_east,velocity_down,roll,pitch,yaw";
 
-/// The header of the PointNetVLAD location CSVs.
-pub const LOCATIONS_CSV_HEADER: &str = "timestamp,northing,easting";
-
-/// Writes raw little-endian float64 values (PointNetVLAD `.bin`, dense submaps, LMS scans).
-pub fn write_f64_bin(path: &Path, values: impl Iterator<Item = f64>) -> Result<(), DataError> {
-    let bytes: Vec<u8> = values.flat_map(f64::to_le_bytes).collect();
-    write_atomic(path, &bytes)
-}
-
 /// Writes points as interleaved float64 `x y z`.
 pub fn write_points_f64(path: &Path, points: &[Point3<f64>]) -> Result<(), DataError> {
     write_f64_bin(path, points.iter().flat_map(|p| [p.x, p.y, p.z]))
-}
-
-/// Writes `timestamp,northing,easting` rows (six decimals).
-pub fn write_locations_csv(path: &Path, rows: &[(i64, f64, f64)]) -> Result<(), DataError> {
-    write_atomic_with(path, |w| {
-        writeln!(w, "{LOCATIONS_CSV_HEADER}")?;
-        for (t, n, e) in rows {
-            writeln!(w, "{t},{n:.6},{e:.6}")?;
-        }
-        Ok(())
-    })
 }
 
 /// Writes `lms_front.timestamps`: lines `<UNIX us> 1`.

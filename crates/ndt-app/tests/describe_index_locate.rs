@@ -436,3 +436,24 @@ fn locate_finds_the_place_whose_cells_match() -> Result<()> {
     assert_one_error(&with(&[s(&db4), s(&cloud_path)])?, &["8-d", "4-d"]);
     Ok(())
 }
+
+#[test]
+fn export_refuses_to_overwrite_its_weights() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (weights, _) = tiny_weights(dir.path())?;
+    let before = std::fs::read(&weights)?;
+    let out = ndt(&[
+        "export",
+        "--weights",
+        s(&weights),
+        "--format",
+        "pth",
+        "--output",
+        s(&weights),
+    ])?;
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("is the --weights file itself"), "{stderr}");
+    assert_eq!(std::fs::read(&weights)?, before);
+    Ok(())
+}

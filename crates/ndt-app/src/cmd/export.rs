@@ -50,6 +50,17 @@ pub fn run(args: Args) -> Result<()> {
     if !weights.is_file() {
         anyhow::bail!("{}: no such weight file", weights.display());
     }
+    // Never write over the input: the export is a new file beside it.
+    if let (Ok(a), Ok(b)) = (
+        std::fs::canonicalize(weights),
+        std::fs::canonicalize(&args.output),
+    ) && a == b
+    {
+        anyhow::bail!(
+            "{}: --output is the --weights file itself; choose another path",
+            args.output.display()
+        );
+    }
     let config = args
         .net
         .net_config

@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 
 use ndt_core::NdtCell;
 use ndt_data::cell_io::{CellFile, write_cell_file};
-use ndt_data::sets::{EvalQuery, EvalSets, Place};
+use ndt_places::{EvalQuery, EvalSets, Place};
 use ndt_eval::{RecallResults, RunDescriptors, evaluate};
 use ndt_net::{NdtTransformer, NetConfig};
 
@@ -81,7 +81,7 @@ fn prepared(root: &Path) -> Result<PathBuf> {
         let place = |i: usize| {
             Place::new(
                 format!("oxford/r{run}/pointcloud_20m/{i}.bin"),
-                ndt_data::sets::Position::new(100.0 * i as f64, 0.0),
+                ndt_places::Position::new(100.0 * i as f64, 0.0),
             )
         };
         for i in 0..PLACES {

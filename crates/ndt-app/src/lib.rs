@@ -8,7 +8,7 @@
 //! - [`run_train`]: `ndt train` / `cargo xtask train`: a training run of `ndt_net::train` on a
 //!   prepared benchmark (`ndt_data::oxford::Prepared`), validated with `ndt_eval`.
 //! - [`synth`]: `ndt synth` / `cargo xtask prepare-synthetic`: the synthetic city benchmark of
-//!   `ndt_data::synth`, optionally with its figure and the non-learned baselines.
+//!   `ndt_synth`, optionally with its figure and the non-learned baselines.
 //! - [`doc_commands`]: the shell commands of a Markdown document (the tests that run the
 //!   READMEs' commands).
 //! - [`parse_sampler_config`]: a `--sampler` value (preset, inline JSON or JSON file).

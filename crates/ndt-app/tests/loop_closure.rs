@@ -9,7 +9,7 @@ use std::process::Output;
 
 use common::{Result, ndt};
 
-use ndt_data::synth::{self, LidarKind, Outputs, SynthConfig};
+use ndt_synth::{LidarKind, Outputs, SynthConfig};
 use ndt_net::{NdtTransformer, NetConfig};
 use serde_json::Value;
 
@@ -39,7 +39,7 @@ fn synthetic_sequence(out: &Path) -> Result<PathBuf> {
         benchmark: false,
         dense: false,
     };
-    synth::generate(&cfg, out, &|_| {})?;
+    ndt_synth::generate(&cfg, out, &|_| {})?;
     Ok(out.join("kitti/sequences/00"))
 }
 

@@ -92,7 +92,7 @@ fn golden_folder_reproduces_expected_recall() -> Result<(), Box<dyn std::error::
 #[test]
 fn our_json_sets_give_the_same_result() -> Result<(), Box<dyn std::error::Error>> {
     let g = golden();
-    let sets = <ndt_data::sets::EvalSets as ndt_data::sets::OfficialEvalSets>::read_official(
+    let sets = <ndt_places::EvalSets as ndt_data::sets_pickle::OfficialEvalSets>::read_official(
         &g.join("evaluation_database.pickle"),
         &g.join("evaluation_query.pickle"),
     )?;

@@ -12,7 +12,8 @@ use std::sync::OnceLock;
 use common::{Result, assert_ok, assert_one_error, ndt};
 
 use ndt_data::oxford::{CellsMode, EvalOptions, PrepareOptions, RunSelection, TrainingOptions};
-use ndt_data::synth::{self, SynthConfig};
+use ndt_data::oxford::SubmapSet;
+use ndt_synth::{Outputs, SynthConfig};
 use ndt_net::{NdtTransformer, NetConfig};
 use ndt_sample::SamplerConfig;
 
@@ -110,7 +111,7 @@ fn make_fixture() -> Result<(PathBuf, PathBuf)> {
 }
 
 /// `ndt synth` writes the benchmark layout: one folder per run with both CSVs, a `.bin` per CSV
-/// row, the config; byte for byte what `ndt_data::synth::generate` writes for the same flags.
+/// row, the config; byte for byte what `ndt_synth::generate` writes for the same flags.
 #[test]
 fn synth_writes_the_benchmark_layout_of_the_library() -> Result<()> {
     let (synthetic, _) = fixture()?;
@@ -122,7 +123,7 @@ fn synth_writes_the_benchmark_layout_of_the_library() -> Result<()> {
     assert_eq!(runs.len(), 2, "{runs:?}");
     for run in &runs {
         for (csv, dir) in [
-            (synth::TEST_CSV, synth::TEST_DIR),
+            (SubmapSet::Test.csv_name(), SubmapSet::Test.cloud_dir()),
             (
                 "pointcloud_locations_20m_10overlap.csv",
                 "pointcloud_20m_10overlap",
@@ -147,13 +148,13 @@ fn synth_writes_the_benchmark_layout_of_the_library() -> Result<()> {
     // The same files and bytes as the library with the flags' config.
     let mut cfg = SynthConfig::tiny(0);
     cfg.runs.n_runs = 2;
-    cfg.outputs = synth::Outputs {
+    cfg.outputs = Outputs {
         raw: false,
         benchmark: true,
         dense: false,
     };
     let dir = tempfile::tempdir()?;
-    synth::generate(&cfg, dir.path(), &|_| {})?;
+    ndt_synth::generate(&cfg, dir.path(), &|_| {})?;
     let files = files_under(synthetic)?;
     assert_eq!(files, files_under(dir.path())?);
     for f in &files {

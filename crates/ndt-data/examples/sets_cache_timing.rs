@@ -20,7 +20,8 @@ use ndt_data::oxford::{
     CacheOutcome, EvalOptions, RunPlaces, TEST_REGION_CENTRES, TrainingOptions, cache_path,
     eval_sets, load_cached, training_set,
 };
-use ndt_data::sets::{EvalSets, Place, TrainingSet};
+use ndt_places::{EvalSets, Place};
+use ndt_data::sets::TrainingSet;
 
 /// Milliseconds of the fastest of 5 runs of `f`.
 fn best_ms<T>(mut f: impl FnMut() -> Result<T, DataError>) -> Result<f64, DataError> {
@@ -117,7 +118,7 @@ fn runs(runs: usize, per_run: usize, spacing_m: f64, folder: &str) -> Vec<RunPla
                             "oxford/{run}/{folder}/{}.bin",
                             1_400_000_000_000_000u64 + i as u64
                         ),
-                        position: ndt_data::sets::Position::new(n + noise(), e + noise()),
+                        position: ndt_places::Position::new(n + noise(), e + noise()),
                     }
                 })
                 .collect();

@@ -1,11 +1,8 @@
-//! Atomic file writes, from `ndt-fs` (the one implementation of the workspace), with
-//! [`DataError`] results for this crate's writers. [`SyncBatch`] and [`SYNC_THREADS`] are
-//! `ndt_fs`'s, re-exported so `ndt_data::atomic::SyncBatch` keeps resolving.
+//! Atomic file writes of this crate's writers: `ndt-fs` (the one implementation of the
+//! workspace) with [`DataError`] results.
 
 use std::io::Write;
 use std::path::Path;
-
-pub use ndt_fs::{SYNC_THREADS, SyncBatch};
 
 use crate::DataError;
 

@@ -100,9 +100,6 @@ pub enum DataError {
         /// What is wrong.
         message: String,
     },
-    /// The synthetic city generator was given an invalid configuration.
-    #[error("synthetic city: {0}")]
-    Synth(String),
 }
 
 impl From<ndt_fs::FsError> for DataError {

@@ -1,9 +1,8 @@
-//! The benchmark sets: training tuples (here) and evaluation database/query sets (`ndt-places`,
-//! re-exported), with the official semantics of `oxford.md` sections 2 and 3. Indices are row
-//! positions, as in the official pickles.
+//! The training sets (tuples) with the official semantics of `oxford.md` section 3; the
+//! evaluation database/query sets and the places are `ndt_places`' (`ndt_data::ndt_places`).
+//! Indices are row positions, as in the official pickles.
 
-pub use crate::sets_pickle::OfficialEvalSets;
-pub use ndt_places::{EvalQuery, EvalSets, Place, Position, Timestamp};
+use ndt_places::Place;
 
 /// A training query with its positives (within 10 m) and negatives (beyond 50 m).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -24,7 +24,8 @@ use std::path::Path;
 
 use crate::DataError;
 use crate::pickle::{self, Encoder, Value};
-use crate::sets::{EvalQuery, EvalSets, Place, TrainingQueries, TrainingTuple};
+use ndt_places::{EvalQuery, EvalSets, Place};
+use crate::sets::{TrainingQueries, TrainingTuple};
 use ndt_places::Position;
 
 fn shape_err(path: &Path, location: impl Into<String>, message: impl Into<String>) -> DataError {

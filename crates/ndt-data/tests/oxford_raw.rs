@@ -5,7 +5,8 @@ mod oxford_fixture;
 
 use std::path::{Path, PathBuf};
 
-use ndt_data::oxford::raw::{DenseSubmapConfig, Extrinsics, GroundConfig, RawRun};
+use ndt_data::ground::GroundConfig;
+use ndt_data::oxford::raw::{DenseSubmapConfig, Extrinsics, RawRun};
 use ndt_data::oxford::{
     BadInput, BenchmarkLayout, CellsMode, EvalOptions, MANIFEST_FILE, PrepareOptions, Prepared,
     RunSelection, SubmapSet, prepare, read_locations_csv,

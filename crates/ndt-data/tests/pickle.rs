@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 
 use ndt_data::DataError;
 use ndt_data::pickle::{self, Value};
-use ndt_data::sets::{
-    EvalQuery, EvalSets, OfficialEvalSets, Place, Position, TrainingQueries, TrainingTuple,
-};
+use ndt_places::{EvalQuery, EvalSets, Place, Position};
+use ndt_data::sets_pickle::OfficialEvalSets;
+use ndt_data::sets::{TrainingQueries, TrainingTuple};
 use proptest::prelude::*;
 
 fn data(rel: &str) -> PathBuf {
@@ -366,7 +366,7 @@ fn eval_query_neighbours_survive_as_sorted_runs() -> Result<(), DataError> {
 fn ours_eval_sets() -> EvalSets {
     let p = |run: &str, stamp: u64, northing: f64, easting: f64| Place {
         file: format!("oxford/{run}/pointcloud_20m/{stamp}.bin"),
-        position: ndt_data::sets::Position::new(northing, easting),
+        position: ndt_places::Position::new(northing, easting),
     };
     let a0 = p("run_a", 1400000000000001, 5735712.0625, 620084.5);
     let a1 = p("run_a", 1400000000000002, 5735720.1, 620090.25);
@@ -400,7 +400,7 @@ fn ours_training_queries() -> TrainingQueries {
     let tuple = |i: usize| TrainingTuple {
         place: Place {
             file: format!("oxford/run_a/pointcloud_20m/{}.bin", 1400000000000001 + i),
-            position: ndt_data::sets::Position::new(0.0, 0.0),
+            position: ndt_places::Position::new(0.0, 0.0),
         },
         positives: vec![(i + 1) % 3],
         negatives: (0..3).filter(|&j| j != i).collect(),

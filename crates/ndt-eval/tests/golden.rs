@@ -4,7 +4,8 @@
 
 use std::path::PathBuf;
 
-use ndt_data::sets::{EvalSets, OfficialEvalSets};
+use ndt_places::EvalSets;
+use ndt_data::sets_pickle::OfficialEvalSets;
 use ndt_eval::{EvalError, RunDescriptors, evaluate};
 
 fn golden_dir() -> PathBuf {

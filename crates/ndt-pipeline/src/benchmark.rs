@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use ndt_data::oxford::Prepared;
-use ndt_data::sets::EvalSets;
+use ndt_places::EvalSets;
 use ndt_eval::plot::{Curve, plot_recall_curves, plot_retrieval_map};
 use ndt_eval::report::table_i_markdown;
 use ndt_eval::{RecallResults, RunDescriptors, evaluate, places_in_eval_order, table_ii_markdown};
@@ -121,7 +121,7 @@ pub fn evaluate_prepared(
         progress,
     )?;
     eval.table = table_i_markdown(&[(&options.name, &eval.results)]);
-    ndt_data::atomic::write_atomic(&options.out.join("table_i.md"), eval.table.as_bytes())?;
+    ndt_fs::write(&options.out.join("table_i.md"), eval.table.as_bytes())?;
     eval.results.write_json(&options.out.join("results.json"))?;
     plot_recall_curves(
         &[Curve {
@@ -182,7 +182,7 @@ pub fn evaluate_ablations<N: Describe>(
     }
     let refs: Vec<(&str, &RecallResults)> = rows.iter().map(|(n, r)| (*n, r)).collect();
     let table = table_ii_markdown(&refs);
-    ndt_data::atomic::write_atomic(&out.join("table_ii.md"), table.as_bytes())?;
+    ndt_fs::write(&out.join("table_ii.md"), table.as_bytes())?;
     Ok((table, rows))
 }
 

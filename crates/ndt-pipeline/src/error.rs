@@ -55,7 +55,7 @@ pub enum PipelineError {
     /// An invalid argument (a bad prior, a zero batch, a zero k).
     #[error("{0}")]
     Invalid(String),
-    /// Creating a directory failed.
+    /// Creating a directory or writing a file failed.
     #[error("{path}: {error}")]
     Io {
         /// The directory.
@@ -85,3 +85,12 @@ impl PipelineError {
 
 /// `Result` with [`PipelineError`].
 pub type Result<T, E = PipelineError> = std::result::Result<T, E>;
+
+impl From<ndt_fs::FsError> for PipelineError {
+    fn from(e: ndt_fs::FsError) -> Self {
+        PipelineError::Io {
+            path: e.path,
+            error: e.source,
+        }
+    }
+}

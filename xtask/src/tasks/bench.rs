@@ -150,7 +150,7 @@ fn date_utc() -> String {
 
 /// `YYYY-MM-DDTHH:MM:SSZ` of Unix seconds.
 fn format_utc(secs: i64) -> String {
-    let (y, m, d) = ndt_data::synth::civil_from_days(secs.div_euclid(86_400));
+    let (y, m, d) = ndt_synth::civil_from_days(secs.div_euclid(86_400));
     let s = secs.rem_euclid(86_400);
     format!(
         "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
@@ -343,7 +343,7 @@ pub fn run(args: Args) -> Result<()> {
         results: b.rows,
     };
     let json = serde_json::to_string_pretty(&report)?;
-    ndt_data::atomic::write_atomic(&args.out, format!("{json}\n").as_bytes())?;
+    ndt_fs::write(&args.out, format!("{json}\n").as_bytes())?;
     let csv_path = args.out.with_extension("csv");
     let mut csv = String::from("commit,date_utc,quick,nproc,name,value,unit\n");
     for r in &report.results {
@@ -358,7 +358,7 @@ pub fn run(args: Args) -> Result<()> {
             r.unit
         ));
     }
-    ndt_data::atomic::write_atomic(&csv_path, csv.as_bytes())?;
+    ndt_fs::write(&csv_path, csv.as_bytes())?;
     eprintln!(
         "wrote {} and {} (load average at the end {})",
         args.out.display(),

@@ -27,7 +27,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use clap::Parser;
 use ndt_data::oxford::{
     CellsMode, EvalOptions, Manifest, PrepareOptions, RunSelection, TrainingOptions, is_prepared,
     prepare,
@@ -37,6 +36,7 @@ use ndt_eval::plot::{Curve, plot_recall_curves};
 use ndt_eval::report::table_i_markdown;
 use ndt_net::NetConfig;
 use ndt_sample::SamplerConfig;
+use ndt_synth::{LidarKind, Output, Preset};
 
 use super::{eval, prepare_synthetic, train};
 
@@ -59,8 +59,8 @@ pub struct Args {
     #[arg(long)]
     train: bool,
     /// Synthetic preset: tiny, small (default) or oxford.
-    #[arg(long, default_value = "small")]
-    preset: String,
+    #[arg(long, value_enum, default_value_t = Preset::Small)]
+    preset: Preset,
     /// Seed of the synthetic city.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -78,26 +78,6 @@ const MODEL_NAME: &str = "NDT-Transformer small (synthetic)";
 
 /// Marker written when a stage is complete.
 const DONE_FILE: &str = "demo_done.json";
-
-/// Parses a clap `Args` of another xtask command from flags (reuses its defaults and checks).
-#[derive(Debug, Parser)]
-#[command(name = "xtask")]
-struct Sub<A: clap::Args> {
-    #[command(flatten)]
-    args: A,
-}
-
-fn sub_args<A: clap::Args>(flags: &[&str]) -> anyhow::Result<A> {
-    let argv = std::iter::once("xtask").chain(flags.iter().copied());
-    Ok(Sub::<A>::try_parse_from(argv)
-        .map_err(|e| anyhow::anyhow!("{}", e.to_string().trim()))?
-        .args)
-}
-
-fn path_str(p: &Path) -> anyhow::Result<&str> {
-    p.to_str()
-        .with_context(|| format!("{}: not a UTF-8 path", p.display()))
-}
 
 /// Runs `cargo xtask demo`.
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -167,7 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// Stage 1: the synthetic benchmark layout. Returns true when it was (re)generated.
 fn stage_synthetic(args: &Args, dir: &Path) -> anyhow::Result<bool> {
     let t = Instant::now();
-    let stamp = serde_json::json!({ "preset": args.preset, "seed": args.seed });
+    let stamp = serde_json::json!({ "preset": args.preset.name(), "seed": args.seed });
     let done = dir.join(DONE_FILE);
     if read_stamp(&done).as_ref() == Some(&stamp) {
         println!(
@@ -188,18 +168,19 @@ fn stage_synthetic(args: &Args, dir: &Path) -> anyhow::Result<bool> {
     if dir.exists() {
         std::fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
     }
-    let seed = args.seed.to_string();
-    let synth: prepare_synthetic::Args = sub_args(&[
-        "--preset",
-        &args.preset,
-        "--seed",
-        &seed,
-        "--outputs",
-        "benchmark",
-        "--out",
-        path_str(dir)?,
-    ])?;
-    prepare_synthetic::run(synth)?;
+    prepare_synthetic::run(prepare_synthetic::Args {
+        preset: args.preset,
+        seed: args.seed,
+        out: dir.to_path_buf(),
+        outputs: Some(vec![Output::Benchmark]),
+        lidar: LidarKind::Lms,
+        runs: None,
+        config: None,
+        figure: None,
+        figure_only: false,
+        baseline: false,
+        baseline_only: false,
+    })?;
     write_stamp(&done, &stamp)?;
     println!(
         "[1/4] synthetic benchmark: {:.1} s",
@@ -281,7 +262,7 @@ fn stage_train(out: &Path, prepared: &Path) -> anyhow::Result<PathBuf> {
         return Ok(weights);
     }
     let config = out.join("train.toml");
-    ndt_data::atomic::write_atomic(&config, TRAIN_CONFIG.as_bytes())
+    ndt_fs::write(&config, TRAIN_CONFIG.as_bytes())
         .with_context(|| format!("writing {}", config.display()))?;
     let resume = run_dir
         .join("checkpoints")
@@ -305,18 +286,15 @@ fn stage_train(out: &Path, prepared: &Path) -> anyhow::Result<PathBuf> {
         run_dir.display(),
         config.display()
     );
-    let mut flags = vec![
-        "--data",
-        path_str(prepared)?,
-        "--config",
-        path_str(&config)?,
-        "--out",
-        path_str(&run_dir)?,
-    ];
-    if resume {
-        flags.push("--resume");
-    }
-    train::run(sub_args(&flags)?)?;
+    train::run(train::Args {
+        data: Some(prepared.to_path_buf()),
+        config: Some(config),
+        out: Some(run_dir),
+        resume,
+        init: None,
+        no_validation: false,
+        time_steps: None,
+    })?;
     if !weights.is_file() {
         bail!(
             "{}: training finished without final weights",
@@ -399,31 +377,13 @@ fn read_stamp(path: &Path) -> Option<serde_json::Value> {
 
 fn write_stamp(path: &Path, stamp: &serde_json::Value) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(stamp)?;
-    ndt_data::atomic::write_atomic(path, text.as_bytes())
+    ndt_fs::write(path, text.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The other commands' flags parse into their `Args` (a renamed flag would break the demo).
-    #[test]
-    fn sub_commands_parse_the_demo_flags() -> anyhow::Result<()> {
-        let _: prepare_synthetic::Args = sub_args(&[
-            "--preset",
-            "tiny",
-            "--seed",
-            "0",
-            "--outputs",
-            "benchmark",
-            "--out",
-            "x",
-        ])?;
-        let _: train::Args = sub_args(&["--data", "p", "--config", "c", "--out", "r", "--resume"])?;
-        assert!(sub_args::<train::Args>(&["--no-such-flag"]).is_err());
-        Ok(())
-    }
 
     /// The embedded training recipe is a valid `cargo xtask train` config (small network).
     #[test]
@@ -452,7 +412,7 @@ mod tests {
             out: out.clone(),
             weights: weights.clone(),
             train: false,
-            preset: "tiny".into(),
+            preset: Preset::Tiny,
             seed: 0,
             fresh: false,
         };
@@ -486,7 +446,7 @@ mod tests {
             out: std::env::temp_dir().join("ndt-demo-never-created"),
             weights: PathBuf::from("/nonexistent/small.safetensors"),
             train: false,
-            preset: "tiny".into(),
+            preset: Preset::Tiny,
             seed: 0,
             fresh: false,
         };

@@ -31,7 +31,8 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use ndt_core::{Cloud, NdtCell};
 use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor};
-use ndt_data::synth::{normalise, remove_ground};
+use ndt_data::ground::remove_ground_with;
+use ndt_synth::normalise;
 use ndt_eval::loop_closure::{loop_candidates, loop_metrics};
 use ndt_pipeline::Localiser;
 use ndt_sample::SamplerPreset;
@@ -78,7 +79,7 @@ pub struct Args {
     #[arg(long, value_name = "R")]
     pub cell_radius_m: Option<f64>,
     /// Make every submap a PointNetVLAD benchmark cloud first (ground removed, 4096 points,
-    /// `[-1, 1]`: `ndt_data::synth::{remove_ground, normalise}`) and sample it with the
+    /// `[-1, 1]`: `ndt_data::ground` and `ndt_synth::normalise`) and sample it with the
     /// PointNetVLAD preset: for models trained on the benchmark layout, such as
     /// `data/models/small.safetensors`.
     #[arg(long)]
@@ -153,7 +154,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius-m")?;
     let dim = localiser.dim();
-    let benchmark = ndt_data::synth::SynthConfig::small(0).submaps;
+    let benchmark = ndt_synth::SynthConfig::small(0).submaps;
+    let ground = benchmark.ground();
     // Submaps -> cells in parallel (each reads its own scans), then batched forwards.
     let cells: Vec<Vec<NdtCell>> = plans
         .par_iter()
@@ -164,7 +166,7 @@ pub fn run(args: Args) -> Result<()> {
             if args.normalise {
                 // Seeded per submap: the same sequence gives the same clouds on any thread count.
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
-                let ground_free = remove_ground(cloud.points(), &benchmark, &mut rng);
+                let ground_free = remove_ground_with(cloud.points(), &ground, &mut rng);
                 if ground_free.is_empty() {
                     bail!("submap at {}: no points off the ground", anchor.display());
                 }

@@ -5,7 +5,8 @@
 use std::borrow::Cow;
 
 use ndt_data::oxford::Prepared;
-use ndt_data::sets::{EvalSets, Place, TrainingSet};
+use ndt_places::{EvalSets, Place};
+use ndt_data::sets::TrainingSet;
 use ndt_net::train::{CloudSource, Descriptors, TrainingSource, ValidationScore};
 
 /// Converts stored cells to the network's `[n_cells, 12]` f32 rows.
@@ -183,14 +184,14 @@ fn recall(sets: &EvalSets, d: &Descriptors) -> ndt_net::train::Result<Validation
 mod tests {
     use std::collections::BTreeMap;
 
-    use ndt_data::sets::EvalQuery;
+    use ndt_places::EvalQuery;
 
     use super::*;
 
     fn place(i: usize) -> Place {
         Place::new(
             format!("p{i}.bin"),
-            ndt_data::sets::Position::new(i as f64, 0.0),
+            ndt_places::Position::new(i as f64, 0.0),
         )
     }
 

@@ -1,5 +1,5 @@
 //! `ndt synth` and `cargo xtask prepare-synthetic`: generates the synthetic city benchmark
-//! (`ndt_data::synth`) with a progress bar, optionally renders its figure and evaluates the
+//! (`ndt_synth`) with a progress bar, optionally renders its figure and evaluates the
 //! non-learned baselines.
 //!
 //! ```text
@@ -8,13 +8,13 @@
 //!           [--figure-only] [--baseline] [--baseline-only]
 //! ```
 //!
-//! Outputs (`ndt_data::synth` documents the layouts): `benchmark` = the PointNetVLAD/Oxford
-//! benchmark folders (`benchmark_datasets/oxford/<run>/...`, what `cargo xtask prepare-oxford`
+//! Outputs (`ndt_synth` documents the layouts): `benchmark` = the PointNetVLAD/Oxford
+//! benchmark folders (`benchmark_datasets/oxford/<run>/...`, what `ndt prepare-oxford`
 //! and the demo read), `raw` = the raw scans; with `--lidar velodyne32` the raw output is a
 //! KITTI-odometry sequence per run (`kitti/sequences/NN/velodyne/*.bin`, `poses.txt`,
 //! `times.txt`), the input of `ndt loop-closure`. `dense` = dense submaps in metres.
 //!
-//! Glue only: the city, the sensor, the layouts and the baselines live in `ndt_data::synth`.
+//! Glue only: the city, the sensor, the layouts and the baselines live in `ndt_synth`.
 
 mod baseline;
 
@@ -22,14 +22,14 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use ndt_data::synth::{self, LidarKind, Outputs, Progress, SynthConfig};
+use ndt_synth::{LidarKind, Output, Outputs, Preset, Progress, SynthConfig};
 
 /// Arguments of `ndt synth` and `cargo xtask prepare-synthetic`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Args {
     /// Preset: tiny (tests), small (the demo), oxford (44 runs, real-benchmark sized).
-    #[arg(long, default_value = "small")]
-    pub preset: String,
+    #[arg(long, value_enum, default_value_t = Preset::Small)]
+    pub preset: Preset,
     /// Seed of every random stream (same seed and preset: byte-identical output).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -37,11 +37,11 @@ pub struct Args {
     #[arg(long)]
     pub out: PathBuf,
     /// Comma-separated outputs: raw, benchmark, dense (default: the preset's).
-    #[arg(long, value_delimiter = ',')]
-    pub outputs: Option<Vec<String>>,
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub outputs: Option<Vec<Output>>,
     /// Lidar: lms (Oxford LMS-151 push-broom) or velodyne32 (raw output: KITTI sequences).
-    #[arg(long, default_value = "lms")]
-    pub lidar: String,
+    #[arg(long, value_enum, default_value_t = LidarKind::Lms)]
+    pub lidar: LidarKind,
     /// Number of runs (overrides the preset).
     #[arg(long)]
     pub runs: Option<usize>,
@@ -71,30 +71,13 @@ pub fn config(args: &Args) -> anyhow::Result<SynthConfig> {
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
             serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
         }
-        None => SynthConfig::preset(&args.preset, args.seed)?,
+        None => args.preset.config(args.seed),
     };
     cfg.seed = args.seed;
     if let Some(list) = &args.outputs {
-        let mut o = Outputs {
-            raw: false,
-            benchmark: false,
-            dense: false,
-        };
-        for name in list {
-            match name.trim() {
-                "raw" => o.raw = true,
-                "benchmark" => o.benchmark = true,
-                "dense" => o.dense = true,
-                other => anyhow::bail!("unknown output {other:?} (expected raw, benchmark, dense)"),
-            }
-        }
-        cfg.outputs = o;
+        cfg.outputs = Outputs::only(list);
     }
-    cfg.sensor.lidar = match args.lidar.as_str() {
-        "lms" => LidarKind::Lms,
-        "velodyne32" => LidarKind::Velodyne32,
-        other => anyhow::bail!("unknown lidar {other:?} (expected lms or velodyne32)"),
-    };
+    cfg.sensor.lidar = args.lidar;
     if let Some(n) = args.runs {
         cfg.runs.n_runs = n;
     }
@@ -136,7 +119,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 p.total
             ));
         };
-        let summary = synth::generate(&cfg, &args.out, &progress).with_context(|| {
+        let summary = ndt_synth::generate(&cfg, &args.out, &progress).with_context(|| {
             format!(
                 "generating the {} preset in {}",
                 cfg.preset,
@@ -172,7 +155,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         baseline::baseline(&args.out)?;
     }
     if let Some(fig) = &args.figure {
-        synth::render_figure(&cfg, fig).with_context(|| format!("rendering {}", fig.display()))?;
+        ndt_synth::render_figure(&cfg, fig).with_context(|| format!("rendering {}", fig.display()))?;
         println!(
             "figure -> {} ({:.1} s in all)",
             fig.display(),

@@ -9,7 +9,8 @@ use ndt_sample::SamplerConfig;
 use super::official::{OFFICIAL_ROW_BYTES, push_row, row_from_le};
 use super::{CellFile, first_non_finite};
 use crate::DataError;
-use crate::atomic::{SyncBatch, write_atomic};
+use crate::atomic::write_atomic;
+use ndt_fs::SyncBatch;
 
 /// The first 8 bytes of an own-format cell file.
 pub const CELL_FILE_MAGIC: [u8; 8] = *b"NDTCELLS";

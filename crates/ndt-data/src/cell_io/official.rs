@@ -6,7 +6,8 @@ use ndt_core::NdtCell;
 
 use super::first_non_finite;
 use crate::DataError;
-use crate::atomic::{SyncBatch, write_atomic};
+use crate::atomic::write_atomic;
+use ndt_fs::SyncBatch;
 
 /// Bytes per row of the official format (12 x f64).
 pub const OFFICIAL_ROW_BYTES: usize = 96;

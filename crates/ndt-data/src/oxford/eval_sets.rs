@@ -12,7 +12,7 @@ use crate::oxford::neighbours::RadiusIndex;
 use crate::oxford::regions::in_test_region;
 use crate::oxford::runs::RunSelection;
 use crate::oxford::tuples::RunPlaces;
-use crate::sets::{EvalQuery, EvalSets};
+use ndt_places::{EvalQuery, EvalSets};
 
 /// Options of the evaluation sets.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -9,7 +9,8 @@ use super::cache::{self, CacheOutcome};
 use super::cellfiles::read_cells;
 use crate::DataError;
 use crate::oxford::manifest::{CellsLocation, Manifest};
-use crate::sets::{EvalSets, Place, TrainingSet};
+use ndt_places::{EvalSets, Place};
+use crate::sets::TrainingSet;
 
 /// `manifest.json`.
 pub const MANIFEST_FILE: &str = "manifest.json";

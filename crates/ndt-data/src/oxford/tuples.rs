@@ -10,7 +10,8 @@
 use crate::oxford::neighbours::RadiusIndex;
 use crate::oxford::regions::in_test_region;
 use crate::oxford::runs::RunSelection;
-use crate::sets::{Place, TrainingSet};
+use ndt_places::Place;
+use crate::sets::TrainingSet;
 
 /// The places of one run's set, in CSV row order.
 #[derive(Debug, Clone, PartialEq)]

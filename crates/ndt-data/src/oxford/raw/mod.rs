@@ -2,14 +2,12 @@
 //! extrinsics, pose interpolation, ground removal, submaps in the benchmark layout.
 
 mod extrinsics;
-mod ground;
 mod ins;
 mod lms;
 mod se3;
 mod submaps;
 
 pub use extrinsics::{Extrinsics, read_extrinsics_file};
-pub use ground::{GroundConfig, remove_ground};
 pub use ins::read_ins_csv;
 pub use lms::{ScanStamp, read_scan, read_timestamps};
 pub use se3::{StampedPose, interpolate_pose, pose_from_components};

@@ -22,11 +22,11 @@ use ndt_places::{Position, Timestamp};
 use rayon::prelude::*;
 
 use super::extrinsics::Extrinsics;
-use super::ground::{GroundConfig, remove_ground};
 use super::ins::read_ins_csv;
 use super::lms::{ScanStamp, read_scan, read_timestamps};
 use super::se3::{StampedPose, interpolate_pose};
 use crate::DataError;
+use crate::ground::{GroundConfig, remove_ground};
 use crate::oxford::layout::{BenchmarkLayout, SubmapSet, write_locations_csv};
 use crate::oxford::report::{BadInput, Skipped, apply_policy};
 

@@ -19,16 +19,17 @@
 //! same config gives byte-identical files whatever the thread count.
 //!
 //! ```no_run
-//! use ndt_data::synth::{SynthConfig, generate};
+//! use ndt_synth::{SynthConfig, generate};
 //! let cfg = SynthConfig::tiny(7);
 //! let summary = generate(&cfg, std::path::Path::new("/tmp/synth"), &|_| {})?;
 //! println!("{} training submaps", summary.train_submaps());
-//! # Ok::<(), ndt_data::DataError>(())
+//! # Ok::<(), ndt_synth::SynthError>(())
 //! ```
 
 pub mod baseline;
 mod city;
 mod config;
+mod error;
 #[cfg(feature = "figure")]
 mod figure;
 mod ins;
@@ -45,33 +46,24 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
-pub use crate::oxford::LOCATIONS_CSV_HEADER;
 pub use city::{City, ORIGIN_NE, Polyline};
 pub use config::{
-    CityConfig, GridConfig, InsConfig, LidarKind, OXFORD_TEST_HALF_WIDTH_M, OXFORD_TEST_REGIONS,
-    Outputs, RouteConfig, RunsConfig, SensorConfig, SubmapConfig, SynthConfig,
+    CityConfig, GridConfig, InsConfig, LidarKind, Output, Outputs, Preset, RouteConfig,
+    RunsConfig, SensorConfig, SubmapConfig, SynthConfig,
 };
 #[cfg(feature = "figure")]
 pub use figure::render_figure;
 pub use ins::{INS_XYZRPY, InsSample, LMS_REAR_XYZRPY, interpolate, se3};
 pub use runs::{RunPlan, VEHICLE_ORIGIN_HEIGHT_M, civil_from_days, days_from_civil, plan_runs};
 pub use sensors::VELODYNE_XYZRPY;
-pub use submaps::{Segment, normalise, remove_ground, search_voxel_size, segments, voxel_average};
+pub use submaps::{Segment, normalise, search_voxel_size, segments, voxel_average};
 pub use writers::INS_CSV_HEADER;
 
-use crate::DataError;
-use crate::oxford::SubmapSet;
+pub use error::SynthError;
+use ndt_data::oxford::SubmapSet;
 use rng::Domain;
 use scene::{Material, Scene};
 
-/// Training-set folder and CSV names (PointNetVLAD).
-pub const TRAIN_DIR: &str = SubmapSet::Training.cloud_dir();
-/// Training-set CSV.
-pub const TRAIN_CSV: &str = SubmapSet::Training.csv_name();
-/// Test-set folder.
-pub const TEST_DIR: &str = SubmapSet::Test.cloud_dir();
-/// Test-set CSV.
-pub const TEST_CSV: &str = SubmapSet::Test.csv_name();
 
 /// A progress report: `done` of `total` units of `stage` in run `run` of `n_runs`.
 #[derive(Debug, Clone, Copy)]
@@ -171,12 +163,12 @@ struct RunScans {
 /// A simulated run: its scans, its noisy INS samples and the true sensor poses per scan.
 type SimulatedRun = (RunScans, Vec<InsSample>, Vec<Isometry3<f64>>);
 /// One simulated scan: timestamp, world points (f32, local NED) and the true sensor pose.
-type ScanResult = Result<(i64, Vec<[f32; 3]>, Isometry3<f64>), DataError>;
+type ScanResult = Result<(i64, Vec<[f32; 3]>, Isometry3<f64>), SynthError>;
 /// One submap's CSV row, or None when it was dropped.
-type RowResult = Result<Option<(i64, f64, f64)>, DataError>;
+type RowResult = Result<Option<(i64, f64, f64)>, SynthError>;
 
-fn io_dir(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
-    move |source| DataError::Io {
+fn io_dir(path: &Path) -> impl FnOnce(std::io::Error) -> SynthError + '_ {
+    move |source| SynthError::Io {
         path: path.to_path_buf(),
         source,
     }
@@ -208,7 +200,7 @@ fn simulate_run(
     plan: &RunPlan,
     out: &Path,
     progress: &(dyn Fn(Progress) + Sync),
-) -> Result<SimulatedRun, DataError> {
+) -> Result<SimulatedRun, SynthError> {
     let route = &city.routes[plan.variant];
     let motion = runs::simulate(cfg, plan, route);
     let ins = ins::ins_samples(cfg, plan, &motion, route);
@@ -266,7 +258,7 @@ fn simulate_run(
             } else {
                 let pts = sensors::lms_scan(&scene, &dynamic, &sensor, &cfg.sensor, key, &mut r);
                 if cfg.outputs.raw {
-                    crate::cloud_io::write_f64_bin(
+                    ndt_data::cloud_io::write_f64_bin(
                         &run_dir.join("lms_front").join(format!("{t_us}.bin")),
                         pts.iter().flatten().copied(),
                     )?;
@@ -340,7 +332,7 @@ fn build_submap(
         .flatten()
         .map(|p| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))
         .collect();
-    let kept = remove_ground(&pts, &cfg.submaps, r);
+    let kept = ndt_data::ground::remove_ground_with(&pts, &cfg.submaps.ground(), r);
     if kept.len() < cfg.submaps.n_points {
         return None;
     }
@@ -377,18 +369,19 @@ fn write_set(
     out: &Path,
     train: bool,
     progress: &(dyn Fn(Progress) + Sync),
-) -> Result<(usize, usize), DataError> {
+) -> Result<(usize, usize), SynthError> {
     let sc = &cfg.submaps;
     let spacing = if train {
         sc.train_spacing_m
     } else {
         sc.test_spacing_m
     };
-    let (dir, csv) = if train {
-        (TRAIN_DIR, TRAIN_CSV)
+    let set = if train {
+        SubmapSet::Training
     } else {
-        (TEST_DIR, TEST_CSV)
+        SubmapSet::Test
     };
+    let (dir, csv) = (set.cloud_dir(), set.csv_name());
     let segs = segments(&scans.dist_m, sc.length_m, spacing);
     let bench = out
         .join("benchmark_datasets")
@@ -437,10 +430,10 @@ fn write_set(
         }
     }
     if cfg.outputs.benchmark {
-        crate::oxford::write_locations_csv(&bench.join(csv), &kept)?;
+        ndt_data::oxford::write_locations_csv(&bench.join(csv), &kept)?;
     }
     if cfg.outputs.dense {
-        crate::oxford::write_locations_csv(&dense.join(csv), &kept)?;
+        ndt_data::oxford::write_locations_csv(&dense.join(csv), &kept)?;
     }
     Ok((kept.len(), dropped))
 }
@@ -450,13 +443,13 @@ pub fn generate(
     cfg: &SynthConfig,
     out: &Path,
     progress: &(dyn Fn(Progress) + Sync),
-) -> Result<Summary, DataError> {
+) -> Result<Summary, SynthError> {
     let t0 = Instant::now();
     cfg.validate()?;
     std::fs::create_dir_all(out).map_err(io_dir(out))?;
     let json = serde_json::to_vec_pretty(cfg)
-        .map_err(|e| DataError::Synth(format!("serialising config: {e}")))?;
-    crate::atomic::write_atomic(&out.join("synth_config.json"), &json)?;
+        .map_err(|e| SynthError::Config(format!("serialising config: {e}")))?;
+    ndt_fs::write(&out.join("synth_config.json"), &json)?;
     let city = City::generate(cfg);
     let plans = plan_runs(cfg, &city)?;
     let velodyne = cfg.sensor.lidar == LidarKind::Velodyne32;
@@ -524,12 +517,12 @@ pub fn generate(
 pub fn preview_run(
     cfg: &SynthConfig,
     run: usize,
-) -> Result<(City, RunPlan, Vec<InsSample>, Vec<BuiltSubmap>), DataError> {
+) -> Result<(City, RunPlan, Vec<InsSample>, Vec<BuiltSubmap>), SynthError> {
     cfg.validate()?;
     let city = City::generate(cfg);
     let plans = plan_runs(cfg, &city)?;
     let plan = plans.get(run).cloned().ok_or_else(|| {
-        DataError::Synth(format!("run {run} out of range ({} runs)", plans.len()))
+        SynthError::Config(format!("run {run} out of range ({} runs)", plans.len()))
     })?;
     let mut c = cfg.clone();
     c.outputs = Outputs {

@@ -6,22 +6,23 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use super::{
-    City, ORIGIN_NE, OXFORD_TEST_HALF_WIDTH_M, OXFORD_TEST_REGIONS, SynthConfig, ins, plan_runs,
+use crate::{
+    City, ORIGIN_NE, SynthConfig, ins, plan_runs,
     preview_run, runs,
 };
-use crate::DataError;
+use crate::SynthError;
+use ndt_data::oxford::{TEST_REGION_CENTRES, TEST_REGION_HALF_WIDTH_M};
 
-fn draw_err<E: std::fmt::Debug>(path: &Path) -> impl FnOnce(E) -> DataError + '_ {
-    move |e| DataError::Format {
+fn draw_err<E: std::fmt::Debug>(path: &Path) -> impl FnOnce(E) -> SynthError + '_ {
+    move |e| SynthError::Figure {
         path: path.to_path_buf(),
-        message: format!("drawing the figure: {e:?}"),
+        message: format!("{e:?}"),
     }
 }
 
 /// Renders the figure of `cfg` (runs 0 and 1, a test-set submap of run 0) to the PNG `path`
 /// (through a temporary file in the same directory, then a rename).
-pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
+pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), SynthError> {
     let city = City::generate(cfg);
     let plans = plan_runs(cfg, &city)?;
     let mut tracks = Vec::new();
@@ -45,12 +46,12 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
     }
     let (_, _, _, subs) = preview_run(cfg, 0)?;
     // A typical submap: the median point count (a stop at a traffic light piles up scans).
-    let mut order: Vec<&super::BuiltSubmap> = subs.iter().collect();
+    let mut order: Vec<&crate::BuiltSubmap> = subs.iter().collect();
     order.sort_by_key(|s| (s.n_ground_removed, s.timestamp_us));
     let sub = order
         .get(order.len() / 2)
         .copied()
-        .ok_or_else(|| DataError::Synth("run 0 has no submap to draw".into()))?;
+        .ok_or_else(|| SynthError::Config("run 0 has no submap to draw".into()))?;
     let fonts = ndt_plot::has_font();
     ndt_fs::write_via_path(path, |tmp| {
         let root = BitMapBackend::new(tmp, (1800, 1000)).into_drawing_area();
@@ -68,8 +69,8 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
         for &(e, n) in &pts {
             (e0, e1, n0, n1) = (e0.min(e), e1.max(e), n0.min(n), n1.max(n));
         }
-        for c in OXFORD_TEST_REGIONS {
-            let h = OXFORD_TEST_HALF_WIDTH_M;
+        for c in TEST_REGION_CENTRES {
+            let h = TEST_REGION_HALF_WIDTH_M;
             (e0, e1, n0, n1) = (
                 e0.min(c[1] - h),
                 e1.max(c[1] + h),
@@ -128,8 +129,8 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
                     .map(|t| Circle::new(g([t[0], t[1]]), 2, RGBColor(40, 150, 60).filled())),
             )
             .map_err(draw_err(path))?;
-        for c in OXFORD_TEST_REGIONS {
-            let h = OXFORD_TEST_HALF_WIDTH_M;
+        for c in TEST_REGION_CENTRES {
+            let h = TEST_REGION_HALF_WIDTH_M;
             chart
                 .draw_series(std::iter::once(Rectangle::new(
                     [(c[1] - h, c[0] - h), (c[1] + h, c[0] + h)],
@@ -231,6 +232,6 @@ pub fn render_figure(cfg: &SynthConfig, path: &Path) -> Result<(), DataError> {
                 .map_err(draw_err(path))?;
         }
         root.present().map_err(draw_err(path))?;
-        Ok::<(), DataError>(())
+        Ok::<(), SynthError>(())
     })
 }

@@ -8,8 +8,8 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::config::SensorConfig;
-use super::scene::{Prim, Scene};
+use crate::config::SensorConfig;
+use crate::scene::{Prim, Scene};
 
 /// Velodyne pose in the vehicle frame (roof, flipped to forward-left-up): `x y z roll pitch yaw`.
 pub const VELODYNE_XYZRPY: [f64; 6] = [0.0, 0.0, -0.35, std::f64::consts::PI, 0.0, 0.0];

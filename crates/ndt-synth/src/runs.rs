@@ -6,11 +6,11 @@
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::Rng;
 
-use super::city::{City, Polyline};
-use super::config::SynthConfig;
-use super::rng::{self, Domain};
-use super::scene::{Material, Prim, Shape, yaw_box};
-use crate::DataError;
+use crate::city::{City, Polyline};
+use crate::config::SynthConfig;
+use crate::rng::{self, Domain};
+use crate::scene::{Material, Prim, Shape, yaw_box};
+use crate::SynthError;
 
 /// Height of the vehicle frame origin (Oxford: the roof-mounted stereo camera) above ground, metres.
 pub const VEHICLE_ORIGIN_HEIGHT_M: f64 = 2.1;
@@ -40,8 +40,8 @@ pub fn civil_from_days(z: i64) -> (i64, u32, u32) {
     (if m <= 2 { y + 1 } else { y }, m, d)
 }
 
-fn parse_date(s: &str) -> Result<i64, DataError> {
-    let bad = || DataError::Synth(format!("invalid date {s:?} (expected YYYY-MM-DD)"));
+fn parse_date(s: &str) -> Result<i64, SynthError> {
+    let bad = || SynthError::Config(format!("invalid date {s:?} (expected YYYY-MM-DD)"));
     let mut it = s.split('-');
     let y: i64 = it.next().and_then(|v| v.parse().ok()).ok_or_else(bad)?;
     let m: u32 = it.next().and_then(|v| v.parse().ok()).ok_or_else(bad)?;
@@ -76,11 +76,11 @@ pub struct RunPlan {
 }
 
 /// Plans all runs of `cfg` (date order).
-pub fn plan_runs(cfg: &SynthConfig, city: &City) -> Result<Vec<RunPlan>, DataError> {
+pub fn plan_runs(cfg: &SynthConfig, city: &City) -> Result<Vec<RunPlan>, SynthError> {
     let rc = &cfg.runs;
     let (d0, d1) = (parse_date(&rc.first_date)?, parse_date(&rc.last_date)?);
     if d1 < d0 {
-        return Err(DataError::Synth(format!(
+        return Err(SynthError::Config(format!(
             "last_date {} before first_date {}",
             rc.last_date, rc.first_date
         )));

@@ -4,7 +4,7 @@
 //! a probability decided by a stateless hash of (ray, primitive), so casting is deterministic and
 //! order-free.
 
-use super::rng;
+use crate::rng;
 
 /// Surface materials: albedo for the reflectance channel and extra dropout (glass).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use ndt_data::synth::{self, LidarKind, SynthConfig};
+use ndt_synth::{LidarKind, SynthConfig};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
@@ -25,7 +25,7 @@ fn velodyne_writes_a_kitti_sequence_and_submaps() -> Result<()> {
     cfg.sensor.lidar = LidarKind::Velodyne32;
     cfg.sensor.velodyne_azimuths = 256;
     let dir = tempdir();
-    let summary = synth::generate(&cfg, dir.path(), &|_| {})?;
+    let summary = ndt_synth::generate(&cfg, dir.path(), &|_| {})?;
     let run = &summary.runs[0];
     let seq = dir.path().join("kitti/sequences/00");
     let poses = std::fs::read_to_string(seq.join("poses.txt"))?;

@@ -6,10 +6,10 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::city::Polyline;
-use super::config::SynthConfig;
-use super::rng::{self, Domain};
-use super::runs::{Motion, RunPlan};
+use crate::city::Polyline;
+use crate::config::SynthConfig;
+use crate::rng::{self, Domain};
+use crate::runs::{Motion, RunPlan};
 
 /// `SE3(x, y, z, roll, pitch, yaw)` with `R = Rz(yaw) Ry(pitch) Rx(roll)` (oxford.md section 6).
 pub fn se3(xyzrpy: &[f64; 6]) -> Isometry3<f64> {

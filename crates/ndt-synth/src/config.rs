@@ -1,19 +1,57 @@
-//! [`SynthConfig`]: every knob of the synthetic city (serde), and the presets `tiny`, `small` and
-//! `oxford` as constructors.
+//! [`SynthConfig`]: every knob of the synthetic city (serde), the presets `tiny`, `small` and
+//! `oxford` ([`Preset`]), and the option enums a command line parses ([`Preset`], [`LidarKind`],
+//! [`Output`]: `FromStr`, and `clap::ValueEnum` with the `clap` feature).
+//!
+//! The city is laid out in the UTM-like frame of Oxford so that the official test regions
+//! (`ndt_data::oxford::TEST_REGION_CENTRES`) select queries unchanged.
 
+use std::fmt;
+use std::str::FromStr;
+
+use ndt_data::ground::GroundConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::DataError;
+use crate::SynthError;
 
-/// The official Oxford test-region centres `[northing, easting]` (oxford.md section 2), the one
-/// definition in [`crate::oxford`]. The city is laid out in the same UTM-like frame so that the
-/// official split selects queries unchanged.
-pub const OXFORD_TEST_REGIONS: [[f64; 2]; 4] = crate::oxford::TEST_REGION_CENTRES;
-/// Half-width of the official test squares, metres (strict inequalities).
-pub const OXFORD_TEST_HALF_WIDTH_M: f64 = crate::oxford::TEST_REGION_HALF_WIDTH_M;
+/// A named configuration of the city.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// 3 runs of a 0.6 km route (tests).
+    Tiny,
+    /// 8 runs of a 3.2 km loop through the four test regions (the demo).
+    Small,
+    /// 44 runs of a 6.3 km route (real-benchmark sized).
+    Oxford,
+}
+
+impl Preset {
+    /// Every preset, in size order.
+    pub const ALL: [Preset; 3] = [Preset::Tiny, Preset::Small, Preset::Oxford];
+
+    /// The spelling of the command line and of `synth_config.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Tiny => "tiny",
+            Preset::Small => "small",
+            Preset::Oxford => "oxford",
+        }
+    }
+
+    /// The configuration of this preset with `seed`.
+    pub fn config(self, seed: u64) -> SynthConfig {
+        match self {
+            Preset::Tiny => SynthConfig::tiny(seed),
+            Preset::Small => SynthConfig::small(seed),
+            Preset::Oxford => SynthConfig::oxford(seed),
+        }
+    }
+}
 
 /// Which lidar scans the scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum LidarKind {
     /// The push-broom SICK LMS-151 of Oxford RobotCar (`lms_front`).
@@ -21,6 +59,80 @@ pub enum LidarKind {
     /// A 32-beam spinning lidar (HDL-32E-like); raw output is a KITTI-odometry sequence.
     Velodyne32,
 }
+
+impl LidarKind {
+    /// Every lidar.
+    pub const ALL: [LidarKind; 2] = [LidarKind::Lms, LidarKind::Velodyne32];
+
+    /// The spelling of the command line and of `synth_config.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            LidarKind::Lms => "lms",
+            LidarKind::Velodyne32 => "velodyne32",
+        }
+    }
+}
+
+/// One of the three outputs of [`Outputs`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Output {
+    /// Raw RobotCar-style runs (or KITTI sequences for the Velodyne).
+    Raw,
+    /// The PointNetVLAD benchmark layout.
+    Benchmark,
+    /// Dense submaps in metres.
+    Dense,
+}
+
+impl Output {
+    /// Every output.
+    pub const ALL: [Output; 3] = [Output::Raw, Output::Benchmark, Output::Dense];
+
+    /// The spelling of the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Output::Raw => "raw",
+            Output::Benchmark => "benchmark",
+            Output::Dense => "dense",
+        }
+    }
+}
+
+/// `FromStr` and `Display` by [`name`](Preset::name) for the option enums, with an error that
+/// lists the accepted spellings.
+macro_rules! spelled {
+    ($t:ty, $what:literal) => {
+        impl FromStr for $t {
+            type Err = SynthError;
+
+            fn from_str(s: &str) -> Result<Self, SynthError> {
+                <$t>::ALL
+                    .into_iter()
+                    .find(|v| v.name() == s.trim())
+                    .ok_or_else(|| {
+                        let names: Vec<&str> = <$t>::ALL.iter().map(|v| v.name()).collect();
+                        SynthError::Config(format!(
+                            "unknown {} {s:?} (expected {})",
+                            $what,
+                            names.join(", ")
+                        ))
+                    })
+            }
+        }
+
+        impl fmt::Display for $t {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+    };
+}
+
+spelled!(Preset, "synthetic preset");
+spelled!(LidarKind, "lidar");
+spelled!(Output, "output");
 
 /// Which outputs are written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -31,6 +143,28 @@ pub struct Outputs {
     pub benchmark: bool,
     /// (c) dense submaps in metres under `dense/oxford/` (same CSV layout).
     pub dense: bool,
+}
+
+impl Outputs {
+    /// No output.
+    pub const NONE: Outputs = Outputs {
+        raw: false,
+        benchmark: false,
+        dense: false,
+    };
+
+    /// Exactly the listed outputs.
+    pub fn only(list: &[Output]) -> Self {
+        let mut o = Self::NONE;
+        for output in list {
+            match output {
+                Output::Raw => o.raw = true,
+                Output::Benchmark => o.benchmark = true,
+                Output::Dense => o.dense = true,
+            }
+        }
+        o
+    }
 }
 
 impl Default for Outputs {
@@ -194,11 +328,25 @@ pub struct SubmapConfig {
     pub dense_voxel_m: f64,
 }
 
+impl SubmapConfig {
+    /// The ground removal of the synthetic submaps: RANSAC on 2000 points drawn with replacement,
+    /// near-horizontal planes only (`|n_z| >= 0.9`), `ransac_iterations` trials (at least one).
+    pub fn ground(&self) -> GroundConfig {
+        GroundConfig {
+            threshold_m: self.ground_threshold_m,
+            trials: self.ransac_iterations.max(1),
+            fit_subset: Some(2000),
+            min_normal_z: 0.9,
+            seed: 0,
+        }
+    }
+}
+
 /// The whole configuration of the synthetic benchmark. Same config, same bytes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SynthConfig {
-    /// Preset name (informational).
-    pub preset: String,
+    /// The preset it was made from (informational: every knob below is what counts).
+    pub preset: Preset,
     /// The seed every random stream derives from.
     pub seed: u64,
     /// Street grid.
@@ -236,7 +384,7 @@ impl SynthConfig {
     /// (a few hundred submaps per run).
     pub fn small(seed: u64) -> Self {
         Self {
-            preset: "small".into(),
+            preset: Preset::Small,
             seed,
             grid: grid(),
             route: RouteConfig {
@@ -315,7 +463,7 @@ impl SynthConfig {
     /// The `tiny` preset: 3 runs of a 0.6 km L-shaped route through test regions p1, p2 and p3 (tests).
     pub fn tiny(seed: u64) -> Self {
         let mut c = Self::small(seed);
-        c.preset = "tiny".into();
+        c.preset = Preset::Tiny;
         c.route = RouteConfig {
             nodes: vec![[7, 3], [7, 5], [5, 5]],
             curved_legs: vec![],
@@ -340,7 +488,7 @@ impl SynthConfig {
     /// submaps with 2,252 queries.
     pub fn oxford(seed: u64) -> Self {
         let mut c = Self::small(seed);
-        c.preset = "oxford".into();
+        c.preset = Preset::Oxford;
         c.route = RouteConfig {
             nodes: vec![
                 [7, 0],
@@ -362,21 +510,9 @@ impl SynthConfig {
         c
     }
 
-    /// A preset by name: `tiny`, `small` or `oxford`.
-    pub fn preset(name: &str, seed: u64) -> Result<Self, DataError> {
-        match name {
-            "tiny" => Ok(Self::tiny(seed)),
-            "small" => Ok(Self::small(seed)),
-            "oxford" => Ok(Self::oxford(seed)),
-            other => Err(DataError::Synth(format!(
-                "unknown synthetic preset {other:?} (expected tiny, small or oxford)"
-            ))),
-        }
-    }
-
     /// Checks the knobs that would otherwise make generation fail or loop.
-    pub fn validate(&self) -> Result<(), DataError> {
-        let bad = |m: &str| Err(DataError::Synth(format!("invalid synthetic config: {m}")));
+    pub fn validate(&self) -> Result<(), SynthError> {
+        let bad = |m: &str| Err(SynthError::Config(format!("invalid synthetic config: {m}")));
         if self.route.nodes.len() < 2 {
             return bad("route needs at least 2 nodes");
         }

@@ -6,9 +6,9 @@
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::config::SynthConfig;
-use super::rng::{self, Domain};
-use super::scene::{Material, Prim, Shape, yaw_box};
+use crate::config::SynthConfig;
+use crate::rng::{self, Domain};
+use crate::scene::{Material, Prim, Shape, yaw_box};
 
 /// Northing and easting of the local frame's origin (UTM-like, near Oxford's test regions).
 pub const ORIGIN_NE: [f64; 2] = [5_735_000.0, 620_000.0];

@@ -8,7 +8,7 @@ use nalgebra::{Point3, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use super::config::SubmapConfig;
+use crate::config::SubmapConfig;
 
 /// A trajectory segment: scan index range and the timestamp of its first scan.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,54 +36,6 @@ pub fn segments(dist_m: &[f64], length_m: f64, spacing_m: f64) -> Vec<Segment> {
         s0 += spacing_m;
     }
     out
-}
-
-/// Removes the dominant near-horizontal plane (RANSAC on a random subset; points within
-/// `threshold_m` of the plane are removed).
-pub fn remove_ground(
-    points: &[Point3<f64>],
-    cfg: &SubmapConfig,
-    r: &mut ChaCha8Rng,
-) -> Vec<Point3<f64>> {
-    if points.len() < 3 {
-        return points.to_vec();
-    }
-    let subset: Vec<Point3<f64>> = (0..2000.min(points.len()))
-        .map(|_| points[r.random_range(0..points.len())])
-        .collect();
-    let mut best: Option<(Vector3<f64>, f64, usize)> = None;
-    for _ in 0..cfg.ransac_iterations.max(1) {
-        let (a, b, c) = (
-            subset[r.random_range(0..subset.len())],
-            subset[r.random_range(0..subset.len())],
-            subset[r.random_range(0..subset.len())],
-        );
-        let n = (b - a).cross(&(c - a));
-        let norm = n.norm();
-        if norm < 1e-9 {
-            continue;
-        }
-        let n = n / norm;
-        if n.z.abs() < 0.9 {
-            continue;
-        }
-        let d = -n.dot(&a.coords);
-        let count = subset
-            .iter()
-            .filter(|p| (n.dot(&p.coords) + d).abs() < cfg.ground_threshold_m)
-            .count();
-        if best.is_none_or(|b| count > b.2) {
-            best = Some((n, d, count));
-        }
-    }
-    match best {
-        Some((n, d, _)) => points
-            .iter()
-            .copied()
-            .filter(|p| (n.dot(&p.coords) + d).abs() >= cfg.ground_threshold_m)
-            .collect(),
-        None => points.to_vec(),
-    }
 }
 
 fn voxel_keys(points: &[Point3<f64>], size: f64) -> Vec<u64> {
@@ -251,7 +203,7 @@ mod tests {
     fn normalised_cloud_has_exact_size_unit_scale_and_bounds() {
         let mut r = ChaCha8Rng::seed_from_u64(2);
         let pts = cloud(20_000, &mut r);
-        let cfg = crate::synth::SynthConfig::tiny(0).submaps;
+        let cfg = crate::SynthConfig::tiny(0).submaps;
         let out = normalise(&pts, &cfg, &mut r);
         assert_eq!(out.len(), 4096);
         assert!(
@@ -279,8 +231,8 @@ mod tests {
             (0..1000)
                 .map(|_| Point3::new(5.0, r.random_range(-20.0..20.0), -r.random_range(1.0..10.0))),
         );
-        let cfg = crate::synth::SynthConfig::tiny(0).submaps;
-        let kept = remove_ground(&pts, &cfg, &mut r);
+        let cfg = crate::SynthConfig::tiny(0).submaps;
+        let kept = ndt_data::ground::remove_ground_with(&pts, &cfg.ground(), &mut r);
         assert_eq!(kept.len(), 1000);
     }
 }

@@ -1,4 +1,4 @@
-//! Writers of the three outputs (all through [`crate::atomic`]): raw RobotCar-style runs
+//! Writers of the three outputs (all atomic, through `ndt-fs`): raw RobotCar-style runs
 //! (`lms_front/<us>.bin` float64 `(x, y, reflectance)`, `lms_front.timestamps`, `gps/ins.csv`,
 //! extrinsics), the PointNetVLAD CSVs and float64 `.bin` clouds, and KITTI-odometry sequences
 //! (float32 `xyzi` scans, `poses.txt` with 3x4 row-major poses, `times.txt`).
@@ -7,28 +7,31 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Point3};
 
-use super::city::ORIGIN_NE;
-use super::ins::InsSample;
-use crate::DataError;
-use crate::atomic::{write_atomic, write_atomic_with};
-use crate::cloud_io::write_f64_bin;
+use crate::city::ORIGIN_NE;
+use crate::ins::InsSample;
+use crate::SynthError;
+
+use ndt_data::cloud_io::write_f64_bin;
 
 /// The exact header of Oxford RobotCar `gps/ins.csv`.
 pub const INS_CSV_HEADER: &str = "timestamp,ins_status,latitude,longitude,altitude,northing,easting,down,utm_zone,velocity_north,velocity_east,velocity_down,roll,pitch,yaw";
 
 /// Writes points as interleaved float64 `x y z`.
-pub fn write_points_f64(path: &Path, points: &[Point3<f64>]) -> Result<(), DataError> {
-    write_f64_bin(path, points.iter().flat_map(|p| [p.x, p.y, p.z]))
+pub fn write_points_f64(path: &Path, points: &[Point3<f64>]) -> Result<(), SynthError> {
+    Ok(write_f64_bin(
+        path,
+        points.iter().flat_map(|p| [p.x, p.y, p.z]),
+    )?)
 }
 
 /// Writes `lms_front.timestamps`: lines `<UNIX us> 1`.
-pub fn write_timestamps(path: &Path, stamps: &[i64]) -> Result<(), DataError> {
-    write_atomic_with(path, |w| {
+pub fn write_timestamps(path: &Path, stamps: &[i64]) -> Result<(), SynthError> {
+    Ok(ndt_fs::write_with(path, |w| {
         for t in stamps {
             writeln!(w, "{t} 1")?;
         }
         Ok(())
-    })
+    })?)
 }
 
 /// Latitude and longitude (degrees) of a UTM-like position: linearised around Oxford (informative
@@ -40,8 +43,8 @@ fn lat_lon(northing: f64, easting: f64) -> (f64, f64) {
 }
 
 /// Writes `gps/ins.csv` (local poses shifted to the UTM-like frame; NED, radians).
-pub fn write_ins_csv(path: &Path, samples: &[InsSample]) -> Result<(), DataError> {
-    write_atomic_with(path, |w| {
+pub fn write_ins_csv(path: &Path, samples: &[InsSample]) -> Result<(), SynthError> {
+    Ok(ndt_fs::write_with(path, |w| {
         writeln!(w, "{INS_CSV_HEADER}")?;
         for s in samples {
             let t = s.pose.translation.vector;
@@ -60,31 +63,31 @@ pub fn write_ins_csv(path: &Path, samples: &[InsSample]) -> Result<(), DataError
             )?;
         }
         Ok(())
-    })
+    })?)
 }
 
 /// Writes an extrinsics file: one line `x y z roll pitch yaw`.
-pub fn write_extrinsics(path: &Path, xyzrpy: &[f64; 6]) -> Result<(), DataError> {
+pub fn write_extrinsics(path: &Path, xyzrpy: &[f64; 6]) -> Result<(), SynthError> {
     let line = xyzrpy
         .iter()
         .map(|v| format!("{v}"))
         .collect::<Vec<_>>()
         .join(" ");
-    write_atomic(path, format!("{line}\n").as_bytes())
+    Ok(ndt_fs::write(path, format!("{line}\n").as_bytes())?)
 }
 
 /// Writes a KITTI velodyne scan: float32 `x y z intensity` little-endian.
-pub fn write_kitti_scan(path: &Path, points: &[[f32; 4]]) -> Result<(), DataError> {
+pub fn write_kitti_scan(path: &Path, points: &[[f32; 4]]) -> Result<(), SynthError> {
     let bytes: Vec<u8> = points
         .iter()
         .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
         .collect();
-    write_atomic(path, &bytes)
+    Ok(ndt_fs::write(path, &bytes)?)
 }
 
 /// Writes KITTI `poses.txt`: one 3x4 row-major `[R | t]` per line.
-pub fn write_kitti_poses(path: &Path, poses: &[Isometry3<f64>]) -> Result<(), DataError> {
-    write_atomic_with(path, |w| {
+pub fn write_kitti_poses(path: &Path, poses: &[Isometry3<f64>]) -> Result<(), SynthError> {
+    Ok(ndt_fs::write_with(path, |w| {
         for p in poses {
             let m = p.to_homogeneous();
             let vals: Vec<String> = (0..3)
@@ -94,15 +97,15 @@ pub fn write_kitti_poses(path: &Path, poses: &[Isometry3<f64>]) -> Result<(), Da
             writeln!(w, "{}", vals.join(" "))?;
         }
         Ok(())
-    })
+    })?)
 }
 
 /// Writes KITTI `times.txt`: seconds since the first scan, one per line.
-pub fn write_kitti_times(path: &Path, times_s: &[f64]) -> Result<(), DataError> {
-    write_atomic_with(path, |w| {
+pub fn write_kitti_times(path: &Path, times_s: &[f64]) -> Result<(), SynthError> {
+    Ok(ndt_fs::write_with(path, |w| {
         for t in times_s {
             writeln!(w, "{t:.6e}")?;
         }
         Ok(())
-    })
+    })?)
 }

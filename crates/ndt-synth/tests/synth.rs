@@ -7,9 +7,9 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use ndt_data::DataError;
-use ndt_data::synth::{
-    self, BuiltSubmap, City, INS_CSV_HEADER, OXFORD_TEST_HALF_WIDTH_M, OXFORD_TEST_REGIONS,
-    Summary, SynthConfig,
+use ndt_data::oxford::{SubmapSet, TEST_REGION_CENTRES, TEST_REGION_HALF_WIDTH_M};
+use ndt_synth::{
+    BuiltSubmap, City, INS_CSV_HEADER, LidarKind, Output, Outputs, Preset, Summary, SynthConfig,
 };
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
@@ -64,7 +64,7 @@ fn tiny() -> &'static (tempfile::TempDir, Summary) {
     CELL.get_or_init(|| {
         let dir = tempdir();
         let summary =
-            synth::generate(&SynthConfig::tiny(1), dir.path(), &|_| {}).expect("generate tiny");
+            ndt_synth::generate(&SynthConfig::tiny(1), dir.path(), &|_| {}).expect("generate tiny");
         (dir, summary)
     })
 }
@@ -101,8 +101,8 @@ fn read_csv(path: &Path) -> Result<Vec<(i64, f64, f64)>> {
 }
 
 fn in_test_region(n: f64, e: f64) -> bool {
-    OXFORD_TEST_REGIONS.iter().any(|c| {
-        (n - c[0]).abs() < OXFORD_TEST_HALF_WIDTH_M && (e - c[1]).abs() < OXFORD_TEST_HALF_WIDTH_M
+    TEST_REGION_CENTRES.iter().any(|c| {
+        (n - c[0]).abs() < TEST_REGION_HALF_WIDTH_M && (e - c[1]).abs() < TEST_REGION_HALF_WIDTH_M
     })
 }
 
@@ -110,7 +110,7 @@ fn in_test_region(n: f64, e: f64) -> bool {
 fn same_seed_gives_byte_identical_output_and_other_seeds_other_cities() -> Result<()> {
     let (dir, _) = tiny();
     let again = tempdir();
-    synth::generate(&SynthConfig::tiny(1), again.path(), &|_| {})?;
+    ndt_synth::generate(&SynthConfig::tiny(1), again.path(), &|_| {})?;
     let (a, b) = (hash_tree(dir.path())?, hash_tree(again.path())?);
     assert!(a.len() > 300, "only {} files", a.len());
     assert_eq!(a, b, "same seed and preset must give byte-identical files");
@@ -178,8 +178,8 @@ fn layouts_and_formats_follow_oxford() -> Result<()> {
         }
         // Benchmark and dense submaps.
         for (dir_name, csv, train) in [
-            (synth::TRAIN_DIR, synth::TRAIN_CSV, true),
-            (synth::TEST_DIR, synth::TEST_CSV, false),
+            (SubmapSet::Training.cloud_dir(), SubmapSet::Training.csv_name(), true),
+            (SubmapSet::Test.cloud_dir(), SubmapSet::Test.csv_name(), false),
         ] {
             let bench = root.join("benchmark_datasets/oxford").join(&run.name);
             let rows = read_csv(&bench.join(csv))?;
@@ -251,7 +251,7 @@ fn preview(run: usize) -> &'static [BuiltSubmap] {
     &CELL.get_or_init(|| {
         (0..2)
             .map(|r| {
-                synth::preview_run(&SynthConfig::tiny(1), r)
+                ndt_synth::preview_run(&SynthConfig::tiny(1), r)
                     .expect("preview")
                     .3
             })
@@ -317,22 +317,41 @@ fn revisits_share_structure_but_differ() {
 }
 
 #[test]
-fn presets_are_valid_and_sized() {
+fn presets_are_valid_and_sized() -> Result<()> {
     for (name, runs) in [("tiny", 3), ("small", 8), ("oxford", 44)] {
-        let c = SynthConfig::preset(name, 3).expect("preset");
+        let preset: Preset = name.parse().expect("preset");
+        assert_eq!(preset.name(), name);
+        let c = preset.config(3);
+        assert_eq!(c.preset, preset);
         c.validate().expect("valid");
         assert_eq!(c.runs.n_runs, runs);
         let json = serde_json::to_string(&c).expect("json");
         let back: SynthConfig = serde_json::from_str(&json).expect("parse");
         assert_eq!(back, c);
     }
-    assert!(SynthConfig::preset("huge", 0).is_err());
+    let err = "huge".parse::<Preset>().expect_err("no such preset");
+    assert!(
+        err.to_string().contains("tiny, small, oxford"),
+        "the error lists the presets: {err}"
+    );
+    let outputs: Vec<Output> = ["raw", "dense"].iter().map(|s| s.parse()).collect::<std::result::Result<_, _>>()?;
+    assert_eq!(
+        Outputs::only(&outputs),
+        Outputs {
+            raw: true,
+            benchmark: false,
+            dense: true
+        }
+    );
+    assert_eq!("velodyne32".parse::<LidarKind>()?, LidarKind::Velodyne32);
+    assert!("lidar2".parse::<LidarKind>().is_err());
+    Ok(())
 }
 
 #[test]
 fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<()> {
     use ndt_data::oxford::raw::{DenseSubmapConfig, Extrinsics, RawRun};
-    use ndt_data::oxford::{BadInput, SubmapSet};
+    use ndt_data::oxford::BadInput;
     let (dir, summary) = tiny();
     let ext = Extrinsics::from_dir(&dir.path().join("raw/extrinsics"))?;
     // The synthetic runs have no car park to skip at the start and end.
@@ -350,7 +369,7 @@ fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<
             &dir.path()
                 .join("dense/oxford")
                 .join(&run.name)
-                .join(synth::TEST_CSV),
+                .join(SubmapSet::Test.csv_name()),
         )?;
         let diff = theirs.len().abs_diff(ours.len());
         assert!(

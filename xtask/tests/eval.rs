@@ -7,9 +7,9 @@ use std::process::{Command, Output};
 
 use ndt_core::NdtCell;
 use ndt_data::cell_io::{CellFile, write_cell_file};
-use ndt_places::{EvalQuery, EvalSets, Place};
 use ndt_eval::{RecallResults, RunDescriptors, evaluate};
 use ndt_net::{NdtTransformer, NetConfig};
+use ndt_places::{EvalQuery, EvalSets, Place};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 

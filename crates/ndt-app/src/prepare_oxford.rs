@@ -62,7 +62,7 @@ pub struct Args {
     pub expected_cells: usize,
     /// Sampler config: `paper`, `pointnetvlad`, inline JSON or a JSON file (fields of
     /// `ndt_sample::SamplerConfig`; missing fields take the paper defaults), e.g.
-    /// `'{"n_cells":1000,"radius_m":0.1}'`. Default: the paper config for dense, the
+    /// `'{"n_cells":1000,"radius":0.1}'`. Default: the paper config for dense, the
     /// PointNetVLAD preset for benchmark.
     #[arg(long, value_name = "PRESET|JSON|FILE")]
     pub sampler: Option<String>,
@@ -245,7 +245,7 @@ mod tests {
             "--cell-count",
             "keep",
             "--sampler",
-            r#"{"n_cells": 1000, "radius_m": 0.1}"#,
+            r#"{"n_cells": 1000, "radius": 0.1}"#,
         ])?;
         assert_eq!(a.cells, Some(CellsMode::Official));
         assert_eq!(a.runs, RunSelection::Indices(vec![1, 2]));
@@ -253,7 +253,7 @@ mod tests {
         assert_eq!(a.cell_count, CellCountPolicy::Keep);
         let sampler = crate::parse_sampler_config(a.sampler.as_deref().unwrap_or_default())
             .map_err(|e| e.to_string())?;
-        assert_eq!((sampler.n_cells, sampler.radius_m), (1000, 0.1));
+        assert_eq!((sampler.n_cells, sampler.radius), (1000, 0.1));
         Ok(())
     }
 

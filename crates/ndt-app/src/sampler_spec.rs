@@ -9,15 +9,15 @@ use ndt_sample::SamplerConfig;
 /// Parses a `--sampler` value:
 ///
 /// - `paper` or `pointnetvlad`: [`SamplerConfig::paper`] / [`SamplerConfig::pointnetvlad`];
-/// - text starting with `{`: inline JSON, e.g. `{"n_cells":1000,"radius_m":0.1}`;
+/// - text starting with `{`: inline JSON, e.g. `{"n_cells":1000,"radius":0.1}`;
 /// - anything else: the path of a JSON file.
 ///
 /// JSON holds fields of [`SamplerConfig`]; missing fields take the paper defaults and unknown
 /// fields are refused. The result is validated. Errors name the value or the file.
 ///
 /// ```
-/// let cfg = ndt_app::parse_sampler_config(r#"{"n_cells": 1000, "radius_m": 0.1}"#)?;
-/// assert_eq!((cfg.n_cells, cfg.radius_m), (1000, 0.1));
+/// let cfg = ndt_app::parse_sampler_config(r#"{"n_cells": 1000, "radius": 0.1}"#)?;
+/// assert_eq!((cfg.n_cells, cfg.radius), (1000, 0.1));
 /// # Ok::<(), anyhow::Error>(())
 /// ```
 pub fn parse_sampler_config(spec: &str) -> Result<SamplerConfig> {
@@ -59,18 +59,21 @@ mod tests {
             SamplerConfig::pointnetvlad()
         );
         // The value of data/models/README.md: missing fields are the paper's.
-        let inline = parse_sampler_config(r#" {"n_cells":1000,"radius_m":0.1}"#)?;
+        let inline = parse_sampler_config(r#" {"n_cells":1000,"radius":0.1}"#)?;
         let expected = SamplerConfig {
             n_cells: 1000,
-            radius_m: 0.1,
+            radius: 0.1,
             ..SamplerConfig::paper()
         };
         assert_eq!(inline, expected);
         let dir = tempfile::tempdir()?;
         let path = dir.path().join("sampler.json");
-        std::fs::write(&path, r#"{"n_cells":1000,"radius_m":0.1}"#)?;
+        std::fs::write(&path, r#"{"n_cells":1000,"radius":0.1}"#)?;
         let path = path.to_str().expect("utf-8 temp path");
         assert_eq!(parse_sampler_config(path)?, expected);
+        // Configs written before the field lost its `_m` (cloud units, not metres) still read.
+        let old = parse_sampler_config(r#"{"n_cells":1000,"radius_m":0.1}"#)?;
+        assert_eq!(old, expected);
         Ok(())
     }
 
@@ -90,7 +93,7 @@ mod tests {
             m.contains("n_cell") && m.contains("not a sampler config"),
             "{m}"
         );
-        let m = message(r#"{"radius_m": -1}"#);
-        assert!(m.contains("radius_m"), "{m}");
+        let m = message(r#"{"radius": -1}"#);
+        assert!(m.contains("radius"), "{m}");
     }
 }

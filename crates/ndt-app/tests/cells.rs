@@ -47,7 +47,7 @@ fn stderr_lines(out: &Output) -> Vec<String> {
         .collect()
 }
 
-const SMALL: [&str; 4] = ["--cells", "20", "--radius-m", "1.0"];
+const SMALL: [&str; 4] = ["--cells", "20", "--radius", "1.0"];
 
 #[test]
 fn one_cloud_to_one_official_file() -> Result<()> {
@@ -116,7 +116,7 @@ fn a_directory_of_mixed_formats_to_own_format_files() -> Result<()> {
             "{name}: point counts kept"
         );
         let sampler = file.sampler.ok_or("no sampler parameters")?;
-        assert_eq!((sampler.n_cells, sampler.radius_m), (20, 1.0));
+        assert_eq!((sampler.n_cells, sampler.radius), (20, 1.0));
         assert!(file.source.is_some_and(|p| p.ends_with(src)));
         assert!(file.voxel_size_m.is_some_and(|v| v > 0.0));
     }
@@ -270,13 +270,13 @@ fn invalid_parameters_are_refused() -> Result<()> {
         s(&input),
         "--output",
         s(&dir.path().join("o.bin")),
-        "--radius-m",
+        "--radius",
         "0",
     ])?;
     assert!(!out.status.success());
     let lines = stderr_lines(&out);
     assert_eq!(lines.len(), 1, "{lines:?}");
-    assert!(lines[0].contains("radius_m"), "{lines:?}");
+    assert!(lines[0].contains("radius"), "{lines:?}");
     Ok(())
 }
 
@@ -290,7 +290,7 @@ fn weights_set_the_cell_count_to_the_networks() -> Result<()> {
     ndt_net::NdtTransformer::new(config, &candle_core::Device::Cpu)?.save(&weights)?;
     let output = dir.path().join("scan_ndt.bin");
     let cells_with = |extra: &[&str]| -> Result<usize> {
-        let base = [s(&input), "--weights", s(&weights), "--radius-m", "1.0"];
+        let base = [s(&input), "--weights", s(&weights), "--radius", "1.0"];
         let out = ndt(&[&base[..], extra, &["-o", s(&output)]].concat())?;
         assert!(out.status.success(), "{:?}", stderr_lines(&out));
         Ok(read_official_cells(&output)?.len())

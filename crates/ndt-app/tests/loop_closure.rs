@@ -9,8 +9,8 @@ use std::process::Output;
 
 use common::{Result, ndt};
 
-use ndt_synth::{LidarKind, Outputs, SynthConfig};
 use ndt_net::{NdtTransformer, NetConfig};
+use ndt_synth::{LidarKind, Outputs, SynthConfig};
 use serde_json::Value;
 
 fn tiny_config(n_cells: usize, output_dim: usize) -> NetConfig {

@@ -11,11 +11,11 @@ use std::sync::OnceLock;
 
 use common::{Result, assert_ok, assert_one_error, ndt};
 
-use ndt_data::oxford::{CellsMode, EvalOptions, PrepareOptions, RunSelection, TrainingOptions};
 use ndt_data::oxford::SubmapSet;
-use ndt_synth::{Outputs, SynthConfig};
+use ndt_data::oxford::{CellsMode, EvalOptions, PrepareOptions, RunSelection, TrainingOptions};
 use ndt_net::{NdtTransformer, NetConfig};
 use ndt_sample::SamplerConfig;
+use ndt_synth::{Outputs, SynthConfig};
 
 fn s(p: &Path) -> Result<&str> {
     Ok(p.to_str().ok_or("not a UTF-8 path")?)

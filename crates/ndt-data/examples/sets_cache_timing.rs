@@ -20,8 +20,8 @@ use ndt_data::oxford::{
     CacheOutcome, EvalOptions, RunPlaces, TEST_REGION_CENTRES, TrainingOptions, cache_path,
     eval_sets, load_cached, training_set,
 };
-use ndt_places::{EvalSets, Place};
 use ndt_data::sets::TrainingSet;
+use ndt_places::{EvalSets, Place};
 
 /// Milliseconds of the fastest of 5 runs of `f`.
 fn best_ms<T>(mut f: impl FnMut() -> Result<T, DataError>) -> Result<f64, DataError> {

@@ -81,7 +81,7 @@ pub fn remove_ground_with<R: Rng + ?Sized>(
         let normal = (b - a).cross(&(c - a));
         let norm = normal.norm();
         // Degenerate (or non-finite) triples give no plane.
-        if !(norm >= 1e-9) {
+        if norm.is_nan() || norm < 1e-9 {
             continue;
         }
         let normal = normal / norm;
@@ -156,14 +156,21 @@ mod tests {
         let off = remove_ground(&pts, &config, 7);
         let wall = off.iter().filter(|p| p.z >= 1.0 && p.x == 3.0).count();
         assert_eq!(wall, 650, "every wall point stays");
-        assert!(off.len() - wall <= 10, "{} ground points stay", off.len() - wall);
+        assert!(
+            off.len() - wall <= 10,
+            "{} ground points stay",
+            off.len() - wall
+        );
         // Without the constraint the vertical plane wins and is removed instead.
         let any = GroundConfig {
             min_normal_z: 0.0,
             ..config
         };
         let off = remove_ground(&pts, &any, 7);
-        assert!(off.iter().all(|p| p.x != 3.0), "the wall plane is the largest");
+        assert!(
+            off.iter().all(|p| p.x != 3.0),
+            "the wall plane is the largest"
+        );
     }
 
     #[test]

@@ -24,9 +24,9 @@ use std::path::Path;
 
 use crate::DataError;
 use crate::pickle::{self, Encoder, Value};
-use ndt_places::{EvalQuery, EvalSets, Place};
 use crate::sets::{TrainingQueries, TrainingTuple};
 use ndt_places::Position;
+use ndt_places::{EvalQuery, EvalSets, Place};
 
 fn shape_err(path: &Path, location: impl Into<String>, message: impl Into<String>) -> DataError {
     DataError::PickleShape {

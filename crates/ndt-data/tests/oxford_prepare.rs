@@ -11,8 +11,8 @@ use ndt_data::oxford::{
     BadInput, CellCountPolicy, CellsMode, EvalOptions, MANIFEST_FILE, PrepareOptions, Prepared,
     RunSelection, TRAINING_FILE, prepare,
 };
-use ndt_places::EvalSets;
 use ndt_data::sets_pickle::OfficialEvalSets;
+use ndt_places::EvalSets;
 use oxford_fixture::*;
 
 struct Case {

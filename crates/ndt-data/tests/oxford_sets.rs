@@ -10,9 +10,9 @@ use ndt_data::oxford::{
     BadInput, BenchmarkLayout, EvalOptions, PlaceNaming, RunPlaces, RunSelection, SubmapSet,
     TrainingOptions, assign_true_neighbours, eval_sets, training_set,
 };
-use ndt_places::{EvalSets, Place};
-use ndt_data::sets_pickle::OfficialEvalSets;
 use ndt_data::sets::{TrainingQueries, TrainingSet};
+use ndt_data::sets_pickle::OfficialEvalSets;
+use ndt_places::{EvalSets, Place};
 use oxford_fixture::*;
 
 fn run_places(layout: &BenchmarkLayout, runs: &[String], set: SubmapSet) -> Result<Vec<RunPlaces>> {

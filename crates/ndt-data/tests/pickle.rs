@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 
 use ndt_data::DataError;
 use ndt_data::pickle::{self, Value};
-use ndt_places::{EvalQuery, EvalSets, Place, Position};
-use ndt_data::sets_pickle::OfficialEvalSets;
 use ndt_data::sets::{TrainingQueries, TrainingTuple};
+use ndt_data::sets_pickle::OfficialEvalSets;
+use ndt_places::{EvalQuery, EvalSets, Place, Position};
 use proptest::prelude::*;
 
 fn data(rel: &str) -> PathBuf {

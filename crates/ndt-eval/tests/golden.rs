@@ -4,9 +4,9 @@
 
 use std::path::PathBuf;
 
-use ndt_places::EvalSets;
 use ndt_data::sets_pickle::OfficialEvalSets;
 use ndt_eval::{EvalError, RunDescriptors, evaluate};
+use ndt_places::EvalSets;
 
 fn golden_dir() -> PathBuf {
     ndt_testkit::golden::recall_dir()

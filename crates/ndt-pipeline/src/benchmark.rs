@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use ndt_data::oxford::Prepared;
-use ndt_places::EvalSets;
 use ndt_eval::plot::{Curve, plot_recall_curves, plot_retrieval_map};
 use ndt_eval::report::table_i_markdown;
 use ndt_eval::{RecallResults, RunDescriptors, evaluate, places_in_eval_order, table_ii_markdown};
 use ndt_index::Descriptors;
 use ndt_net::Describe;
+use ndt_places::EvalSets;
 
 use crate::{PipelineError, Result};
 

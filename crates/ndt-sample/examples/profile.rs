@@ -97,7 +97,7 @@ fn main() {
                 let cloud = fixtures::pointnetvlad_cloud(seed);
                 for r in [0.035, 0.05, 0.07, 0.1] {
                     let c = SamplerConfig {
-                        radius_m: r,
+                        radius: r,
                         max_retries: 0,
                         ..SamplerConfig::pointnetvlad()
                     };

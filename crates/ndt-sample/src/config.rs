@@ -9,7 +9,7 @@ use crate::SampleError;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RadiusSearch {
-    /// A dense bucket grid of cells `radius_m / 2` when its index fits (at most 4 cells per point
+    /// A dense bucket grid of cells `radius / 2` when its index fits (at most 4 cells per point
     /// plus 2^20), otherwise the kiddo KD-tree. The grid is several times faster on submaps.
     #[default]
     Auto,
@@ -33,16 +33,18 @@ pub enum RadiusSearch {
 pub struct SamplerConfig {
     /// `k`: cells out, exactly. Paper: 2000.
     pub n_cells: usize,
-    /// `r`: radius of the search in the original cloud around each seed. Paper: the NDT
-    /// resolution, 0.8 m.
-    pub radius_m: f64,
+    /// `r`: radius of the search in the original cloud around each seed, in the cloud's units
+    /// (metres for dense submaps, benchmark units for normalised clouds). Paper: the NDT
+    /// resolution, 0.8 m. Files written before the rename call it `radius_m` (still read).
+    #[serde(alias = "radius_m")]
+    pub radius: f64,
     /// `c`: step 1 aims at `k * c` seeds (must exceed `1 + tolerance`). Not in the paper; 1.5 leaves
     /// room for seeds dropped by `min_points_per_cell` and for pruning to choose from.
     pub oversample: f64,
     /// `t`: relative tolerance of the seed count, the window is `[k c (1 - t), k c (1 + t)]`.
     /// Not in the paper; 0.05.
     pub tolerance: f64,
-    /// Cells with fewer original points within `radius_m` are dropped in step 2. Not in the paper;
+    /// Cells with fewer original points within `radius` are dropped in step 2. Not in the paper;
     /// 5 (see [`DEFAULT_MIN_POINTS_PER_CELL`]).
     pub min_points_per_cell: usize,
     /// Eigenvalue floor relative to the largest eigenvalue for the KL divergence (Magnusson 1e-3).
@@ -72,7 +74,7 @@ impl SamplerConfig {
         let reg = Regularisation::default();
         Self {
             n_cells: 2000,
-            radius_m: 0.8,
+            radius: 0.8,
             oversample: 1.5,
             tolerance: 0.05,
             min_points_per_cell: DEFAULT_MIN_POINTS_PER_CELL,
@@ -100,14 +102,14 @@ impl SamplerConfig {
     ///
     /// With 4096 points a 0.8 m ball is too sparse: a tenth of the seeds are dropped and most
     /// covariances come from 5-10 points, which is noise for a 3x3 covariance (6 parameters).
-    /// `radius_m = 0.1` (about 2-2.5 m) gives every seed a cell of ~57 points (>= 36 for 90 %),
+    /// `radius = 0.1` (about 2-2.5 m) gives every seed a cell of ~57 points (>= 36 for 90 %),
     /// enough for a stable covariance, while the ball stays a local structure (a few times the
     /// paper's scale; 4096 points over ~20-25 m are far sparser than the paper's dense submaps).
     /// 0.07 would also be usable (~29 points); 0.1 is the value the committed small model was
     /// trained with (`data/models/`), so it stays the preset.
     pub fn pointnetvlad() -> Self {
         Self {
-            radius_m: 0.1,
+            radius: 0.1,
             ..Self::paper()
         }
     }
@@ -137,8 +139,8 @@ impl SamplerConfig {
         if self.n_cells == 0 {
             return bad("n_cells", 0.0, "must be >= 1");
         }
-        if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
-            return bad("radius_m", self.radius_m, "must be finite and > 0");
+        if !(self.radius.is_finite() && self.radius > 0.0) {
+            return bad("radius", self.radius, "must be finite and > 0");
         }
         if !(self.tolerance.is_finite() && (0.0..1.0).contains(&self.tolerance)) {
             return bad("tolerance", self.tolerance, "must be in [0, 1)");

@@ -43,11 +43,11 @@ pub enum SampleError {
         /// Cells asked for.
         needed: usize,
     },
-    /// After the radius search too few seeds have `min_points_per_cell` points within `radius_m`.
+    /// After the radius search too few seeds have `min_points_per_cell` points within `radius`.
     #[error(
-        "only {usable} of {seeds} seeds have at least {min_points} points within radius {radius_m} \
+        "only {usable} of {seeds} seeds have at least {min_points} points within radius {radius} \
          ({points} points in the cloud), fewer than the {needed} cells asked for; \
-         try a larger radius_m or a smaller min_points_per_cell"
+         try a larger radius or a smaller min_points_per_cell"
     )]
     TooFewCells {
         /// Cells that survived step 2.
@@ -57,7 +57,7 @@ pub enum SampleError {
         /// The point minimum.
         min_points: usize,
         /// The radius searched.
-        radius_m: f64,
+        radius: f64,
         /// Points in the cloud.
         points: usize,
         /// Cells asked for.

@@ -1,4 +1,4 @@
-//! Step 2 of G: one cell per seed from all ORIGINAL points within `radius_m`.
+//! Step 2 of G: one cell per seed from all ORIGINAL points within `radius`.
 //!
 //! Two exact backends give the same point sets: the dense bucket grid ([`PointGrid`], the fast
 //! default whenever its index fits in memory) and the kiddo KD-tree (`within_unsorted`, built once

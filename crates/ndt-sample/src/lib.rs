@@ -2,7 +2,7 @@
 //!
 //! Turns a cloud into exactly `k` NDT cells: voxel-grid downsampling to about `k * c` seeds
 //! ([`SamplerConfig::oversample`], safeguarded secant search on the voxel size), one cell per seed
-//! from the ORIGINAL points within `radius_m` (an exact bucket-grid search, or the kiddo KD-tree,
+//! from the ORIGINAL points within `radius` (an exact bucket-grid search, or the kiddo KD-tree,
 //! see [`RadiusSearch`]), then KL-divergence pruning of the most redundant cells until `k` remain
 //! (priority queue with lazy deletion, no rescans).
 //!
@@ -26,7 +26,7 @@
 //!     })
 //!     .collect();
 //! let cloud = Cloud::from_xyz(&xyz).unwrap();
-//! let config = SamplerConfig { n_cells: 100, radius_m: 0.3, ..SamplerConfig::paper() };
+//! let config = SamplerConfig { n_cells: 100, radius: 0.3, ..SamplerConfig::paper() };
 //! let sampled = sample_cells(&cloud, &config).unwrap();
 //! assert_eq!(sampled.cells.len(), 100);
 //! ```

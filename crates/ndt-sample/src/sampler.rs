@@ -202,7 +202,7 @@ fn run(
         });
     }
     let frame = GridFrame::of(points);
-    let grid_cell = 0.5 * config.radius_m;
+    let grid_cell = 0.5 * config.radius;
     let grid = match config.radius_search {
         RadiusSearch::Auto => {
             let grid = grid_buf.get_or_insert_with(PointGrid::empty);
@@ -265,7 +265,7 @@ fn run(
         estimate_cells(
             &searcher,
             &seeds.centroids,
-            config.radius_m,
+            config.radius,
             config.min_points_per_cell,
             estimated,
         );
@@ -293,7 +293,7 @@ fn run(
                 usable: n_usable,
                 seeds: seeds.centroids.len(),
                 min_points: config.min_points_per_cell,
-                radius_m: config.radius_m,
+                radius: config.radius,
                 points: points.len(),
                 needed: k,
             });

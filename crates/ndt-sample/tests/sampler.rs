@@ -35,7 +35,7 @@ fn brute_force(
 fn small_config(k: usize, r: f64) -> SamplerConfig {
     SamplerConfig {
         n_cells: k,
-        radius_m: r,
+        radius: r,
         ..SamplerConfig::paper()
     }
 }
@@ -51,7 +51,7 @@ fn urban_submap_gives_exactly_k_cells_equal_to_brute_force() -> Result {
     let (lo, hi) = (3000.0 * 0.95, 3000.0 * 1.05);
     assert!((lo..=hi).contains(&(s.n_seeds as f64)));
     for (cell, seed) in s.cells.iter().zip(&s.seeds).step_by(37) {
-        let (n, mean, cov) = brute_force(cloud.points(), seed, config.radius_m);
+        let (n, mean, cov) = brute_force(cloud.points(), seed, config.radius);
         assert_eq!(cell.n_points as usize, n);
         assert!(n >= config.min_points_per_cell);
         assert!((cell.mean - mean).norm() <= 1e-12 * (1.0 + mean.norm()));
@@ -160,7 +160,7 @@ fn pointnetvlad_preset_on_a_benchmark_style_cloud() -> Result {
     );
     // The paper's 0.8 m is about 0.035 benchmark units: balls of a handful of points.
     let metric = SamplerConfig {
-        radius_m: 0.035,
+        radius: 0.035,
         ..SamplerConfig::pointnetvlad()
     };
     let (_, metric_p10) = p10(&metric)?;
@@ -247,7 +247,7 @@ fn sparse_cloud_has_too_few_usable_cells() -> Result {
         ),
         "{err}"
     );
-    assert!(err.to_string().contains("try a larger radius_m"));
+    assert!(err.to_string().contains("try a larger radius"));
     Ok(())
 }
 
@@ -289,7 +289,7 @@ fn invalid_config_is_rejected() {
             ..SamplerConfig::paper()
         },
         SamplerConfig {
-            radius_m: -1.0,
+            radius: -1.0,
             ..SamplerConfig::paper()
         },
         SamplerConfig {
@@ -332,7 +332,7 @@ fn config_serde_round_trip_and_defaults() -> Result {
     assert_eq!(
         (
             SamplerConfig::paper().n_cells,
-            SamplerConfig::paper().radius_m
+            SamplerConfig::paper().radius
         ),
         (2000, 0.8)
     );
@@ -387,7 +387,7 @@ fn million_point_cloud_is_linear_and_exact() -> Result {
     );
 
     for (cell, seed) in big.cells.iter().zip(&big.seeds).step_by(41) {
-        let (n, mean, cov) = brute_force(million.points(), seed, config.radius_m);
+        let (n, mean, cov) = brute_force(million.points(), seed, config.radius);
         assert_eq!(cell.n_points as usize, n);
         assert!((cell.mean - mean).norm() <= 1e-12 * (1.0 + mean.norm()));
         assert!((cell.cov - cov).abs().max() <= 1e-12 * (1.0 + cov.abs().max()));

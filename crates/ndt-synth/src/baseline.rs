@@ -62,7 +62,8 @@ pub fn evaluate_baselines(out: &Path) -> Result<BaselineReport, SynthError> {
     let layout = BenchmarkLayout::new(out.join("benchmark_datasets"));
     let mut runs = Vec::new();
     for run in layout.list_runs()? {
-        let locations = layout.read_locations(&run, SubmapSet::Test, BadInput::Error, &mut Vec::new())?;
+        let locations =
+            layout.read_locations(&run, SubmapSet::Test, BadInput::Error, &mut Vec::new())?;
         let places = locations
             .iter()
             .map(|loc| {

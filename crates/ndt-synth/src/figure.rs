@@ -6,11 +6,8 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::{
-    City, ORIGIN_NE, SynthConfig, ins, plan_runs,
-    preview_run, runs,
-};
 use crate::SynthError;
+use crate::{City, ORIGIN_NE, SynthConfig, ins, plan_runs, preview_run, runs};
 use ndt_data::oxford::{TEST_REGION_CENTRES, TEST_REGION_HALF_WIDTH_M};
 
 fn draw_err<E: std::fmt::Debug>(path: &Path) -> impl FnOnce(E) -> SynthError + '_ {

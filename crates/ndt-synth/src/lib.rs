@@ -25,6 +25,14 @@
 //! println!("{} training submaps", summary.train_submaps());
 //! # Ok::<(), ndt_synth::SynthError>(())
 //! ```
+//!
+//! Built on `ndt-data` (the benchmark layout, cloud writers, the one ground removal) and used by
+//! `ndt synth` / `cargo xtask prepare-synthetic` and the demo; nothing below it depends on it.
+
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
 
 pub mod baseline;
 mod city;
@@ -48,8 +56,8 @@ use rayon::prelude::*;
 
 pub use city::{City, ORIGIN_NE, Polyline};
 pub use config::{
-    CityConfig, GridConfig, InsConfig, LidarKind, Output, Outputs, Preset, RouteConfig,
-    RunsConfig, SensorConfig, SubmapConfig, SynthConfig,
+    CityConfig, GridConfig, InsConfig, LidarKind, Output, Outputs, Preset, RouteConfig, RunsConfig,
+    SensorConfig, SubmapConfig, SynthConfig,
 };
 #[cfg(feature = "figure")]
 pub use figure::render_figure;
@@ -63,7 +71,6 @@ pub use error::SynthError;
 use ndt_data::oxford::SubmapSet;
 use rng::Domain;
 use scene::{Material, Scene};
-
 
 /// A progress report: `done` of `total` units of `stage` in run `run` of `n_runs`.
 #[derive(Debug, Clone, Copy)]

@@ -6,11 +6,11 @@
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rand::Rng;
 
+use crate::SynthError;
 use crate::city::{City, Polyline};
 use crate::config::SynthConfig;
 use crate::rng::{self, Domain};
 use crate::scene::{Material, Prim, Shape, yaw_box};
-use crate::SynthError;
 
 /// Height of the vehicle frame origin (Oxford: the roof-mounted stereo camera) above ground, metres.
 pub const VEHICLE_ORIGIN_HEIGHT_M: f64 = 2.1;

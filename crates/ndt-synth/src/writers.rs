@@ -7,9 +7,9 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Point3};
 
+use crate::SynthError;
 use crate::city::ORIGIN_NE;
 use crate::ins::InsSample;
-use crate::SynthError;
 
 use ndt_data::cloud_io::write_f64_bin;
 

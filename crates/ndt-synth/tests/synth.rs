@@ -178,8 +178,16 @@ fn layouts_and_formats_follow_oxford() -> Result<()> {
         }
         // Benchmark and dense submaps.
         for (dir_name, csv, train) in [
-            (SubmapSet::Training.cloud_dir(), SubmapSet::Training.csv_name(), true),
-            (SubmapSet::Test.cloud_dir(), SubmapSet::Test.csv_name(), false),
+            (
+                SubmapSet::Training.cloud_dir(),
+                SubmapSet::Training.csv_name(),
+                true,
+            ),
+            (
+                SubmapSet::Test.cloud_dir(),
+                SubmapSet::Test.csv_name(),
+                false,
+            ),
         ] {
             let bench = root.join("benchmark_datasets/oxford").join(&run.name);
             let rows = read_csv(&bench.join(csv))?;
@@ -334,7 +342,10 @@ fn presets_are_valid_and_sized() -> Result<()> {
         err.to_string().contains("tiny, small, oxford"),
         "the error lists the presets: {err}"
     );
-    let outputs: Vec<Output> = ["raw", "dense"].iter().map(|s| s.parse()).collect::<std::result::Result<_, _>>()?;
+    let outputs: Vec<Output> = ["raw", "dense"]
+        .iter()
+        .map(|s| s.parse())
+        .collect::<std::result::Result<_, _>>()?;
     assert_eq!(
         Outputs::only(&outputs),
         Outputs {
@@ -350,8 +361,8 @@ fn presets_are_valid_and_sized() -> Result<()> {
 
 #[test]
 fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<()> {
-    use ndt_data::oxford::raw::{DenseSubmapConfig, Extrinsics, RawRun};
     use ndt_data::oxford::BadInput;
+    use ndt_data::oxford::raw::{DenseSubmapConfig, Extrinsics, RawRun};
     let (dir, summary) = tiny();
     let ext = Extrinsics::from_dir(&dir.path().join("raw/extrinsics"))?;
     // The synthetic runs have no car park to skip at the start and end.

@@ -377,8 +377,7 @@ fn read_stamp(path: &Path) -> Option<serde_json::Value> {
 
 fn write_stamp(path: &Path, stamp: &serde_json::Value) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(stamp)?;
-    ndt_fs::write(path, text.as_bytes())
-        .with_context(|| format!("writing {}", path.display()))
+    ndt_fs::write(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! ndt cells INPUT... --output DIR|FILE [--cells 2000 | --weights W [--net-config PRESET|JSON]]
-//!           [--radius-m 0.8] [--preset paper|pointnetvlad] [--format official|ndt]
+//!           [--radius 0.8] [--preset paper|pointnetvlad] [--format official|ndt]
 //!           [--input-format auto|pointnetvlad-bin|kitti-bin|pcd|ply|las|npy] [--threads N]
 //! ```
 //!
@@ -17,7 +17,7 @@
 //!   output name are refused before anything runs.
 //! - `--preset` picks the base [`SamplerConfig`] (`paper`: k = 2000, r = 0.8 m for dense
 //!   submaps in metres; `pointnetvlad`: the normalised 4096-point benchmark clouds), then
-//!   `--cells` and `--radius-m` override it. `--weights W` sets the cell count to the one the
+//!   `--cells` and `--radius` override it. `--weights W` sets the cell count to the one the
 //!   network W expects (the config stored in W, or `--net-config`, else the paper's 2000, as
 //!   `ndt describe` reads W), so the cells fit the model that describes them; only the config is
 //!   read, not the tensors.
@@ -63,9 +63,10 @@ pub struct Args {
     /// JSON file (as for `ndt describe`).
     #[arg(long, value_name = "PRESET|JSON", requires = "weights")]
     net_config: Option<String>,
-    /// Radius of the cell neighbourhood in cloud units (default: the preset's, 0.8 m for paper).
-    #[arg(long, value_name = "R")]
-    radius_m: Option<f64>,
+    /// Radius of the cell neighbourhood in cloud units (default: the preset's, 0.8 m for paper;
+    /// `--radius-m` is the old spelling).
+    #[arg(long, value_name = "R", alias = "radius-m")]
+    radius: Option<f64>,
     /// Base sampler configuration.
     #[arg(long, value_enum, default_value_t = SamplerPreset::Paper)]
     preset: SamplerPreset,
@@ -279,10 +280,10 @@ fn sampler_config(args: &Args) -> Result<SamplerConfig> {
             .with_context(|| format!("reading the network config of {}", weights.display()))?
             .n_cells;
     }
-    if let Some(r) = args.radius_m {
-        config.radius_m = r;
+    if let Some(r) = args.radius {
+        config.radius = r;
     }
-    config.validate().context("invalid --cells / --radius-m")?;
+    config.validate().context("invalid --cells / --radius")?;
     Ok(config)
 }
 

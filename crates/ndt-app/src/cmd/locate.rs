@@ -2,12 +2,12 @@
 //!
 //! ```text
 //! ndt locate --weights W --index DB CLOUD... [--top-k 5] [--radius-m R --near N,E]
-//!            [--preset paper|pointnetvlad] [--cell-radius-m R] [--input-format FORMAT]
+//!            [--preset paper|pointnetvlad] [--cell-radius R] [--input-format FORMAT]
 //!            [--net-config PRESET|JSON] [--timings]
 //! ```
 //!
 //! Per cloud (an `ndt_pipeline::Localiser`): read (any format of `ndt_data::cloud_io`), sample
-//! the network's `n_cells` NDT cells (`--preset` sampler, `--cell-radius-m` overriding its
+//! the network's `n_cells` NDT cells (`--preset` sampler, `--cell-radius` overriding its
 //! radius), one eval forward, exact top-k search (all places, or only those within `--radius-m` metres of `--near
 //! NORTHING,EASTING`). One JSON line per cloud on stdout:
 //!
@@ -57,9 +57,10 @@ pub struct Args {
     /// Base sampler configuration (its cell count is replaced by the network's).
     #[arg(long, value_enum, default_value_t = SamplerPreset::Paper)]
     pub preset: SamplerPreset,
-    /// Cell neighbourhood radius in cloud units (default: the preset's).
-    #[arg(long, value_name = "R")]
-    pub cell_radius_m: Option<f64>,
+    /// Cell neighbourhood radius in cloud units (default: the preset's; `--cell-radius-m` is
+    /// the old spelling).
+    #[arg(long, value_name = "R", alias = "cell-radius-m")]
+    pub cell_radius: Option<f64>,
     /// Point cloud format (`auto`: from the extension, `.bin` = PointNetVLAD float64).
     #[arg(long, value_enum, default_value_t = InputFormat::Auto)]
     pub input_format: InputFormat,
@@ -116,14 +117,11 @@ pub fn run(args: Args) -> Result<()> {
     let net = args.net.load()?;
     let weights_ms = ms(t);
     let base = args.preset.config();
-    let base = match args.cell_radius_m {
-        Some(r) => SamplerConfig {
-            radius_m: r,
-            ..base
-        },
+    let base = match args.cell_radius {
+        Some(r) => SamplerConfig { radius: r, ..base },
         None => base,
     };
-    let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius-m")?;
+    let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius")?;
     localiser.check_database(&db).with_context(|| {
         format!(
             "weights {} and index {}",

@@ -3,7 +3,7 @@
 //! ```text
 //! ndt loop-closure --weights W SEQUENCE [--scans-per-submap 10] [--stride 5] [--anchor middle]
 //!                  [--exclude-s 30 | --exclude-frames N] [--top-k 1] [--max-distance D]
-//!                  [--gt-radius-m 5] [--cell-radius-m R] [--normalise] [--net-config PRESET|JSON]
+//!                  [--gt-radius-m 5] [--cell-radius R] [--normalise] [--net-config PRESET|JSON]
 //! ```
 //!
 //! `SEQUENCE` holds `velodyne/*.bin` (float32 xyzi), `poses.txt` (3x4 per scan) and optionally
@@ -30,12 +30,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndt_core::{Cloud, NdtCell};
-use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor};
 use ndt_data::ground::remove_ground_with;
-use ndt_synth::normalise;
+use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor};
 use ndt_eval::loop_closure::{loop_candidates, loop_metrics};
 use ndt_pipeline::Localiser;
 use ndt_sample::SamplerPreset;
+use ndt_synth::normalise;
 use rand::SeedableRng;
 use rayon::prelude::*;
 use serde_json::json;
@@ -75,9 +75,10 @@ pub struct Args {
     /// A pair is a true loop when its submap positions are within this many metres.
     #[arg(long, default_value_t = 5.0, value_name = "M")]
     pub gt_radius_m: f64,
-    /// Cell neighbourhood radius in metres (default: the paper's 0.8; 0.1 with --normalise).
-    #[arg(long, value_name = "R")]
-    pub cell_radius_m: Option<f64>,
+    /// Cell neighbourhood radius in cloud units: metres, or benchmark units with --normalise
+    /// (default: the paper's 0.8; 0.1 with --normalise). `--cell-radius-m` is the old spelling.
+    #[arg(long, value_name = "R", alias = "cell-radius-m")]
+    pub cell_radius: Option<f64>,
     /// Make every submap a PointNetVLAD benchmark cloud first (ground removed, 4096 points,
     /// `[-1, 1]`: `ndt_data::ground` and `ndt_synth::normalise`) and sample it with the
     /// PointNetVLAD preset: for models trained on the benchmark layout, such as
@@ -149,10 +150,10 @@ pub fn run(args: Args) -> Result<()> {
         SamplerPreset::Paper
     }
     .config();
-    if let Some(r) = args.cell_radius_m {
-        base.radius_m = r;
+    if let Some(r) = args.cell_radius {
+        base.radius = r;
     }
-    let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius-m")?;
+    let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius")?;
     let dim = localiser.dim();
     let benchmark = ndt_synth::SynthConfig::small(0).submaps;
     let ground = benchmark.ground();

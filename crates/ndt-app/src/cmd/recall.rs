@@ -20,11 +20,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use ndt_places::EvalSets;
 use ndt_data::sets_pickle::OfficialEvalSets;
 use ndt_eval::plot::{Curve, plot_recall_curves, plot_retrieval_map};
 use ndt_eval::report::table_i_markdown;
 use ndt_eval::{RunDescriptors, evaluate};
+use ndt_places::EvalSets;
 
 /// Arguments of `ndt recall`.
 #[derive(Debug, clap::Args)]

@@ -5,9 +5,9 @@
 use std::borrow::Cow;
 
 use ndt_data::oxford::Prepared;
-use ndt_places::{EvalSets, Place};
 use ndt_data::sets::TrainingSet;
 use ndt_net::train::{CloudSource, Descriptors, TrainingSource, ValidationScore};
+use ndt_places::{EvalSets, Place};
 
 /// Converts stored cells to the network's `[n_cells, 12]` f32 rows.
 fn load_rows(

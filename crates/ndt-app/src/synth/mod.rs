@@ -155,7 +155,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         baseline::baseline(&args.out)?;
     }
     if let Some(fig) = &args.figure {
-        ndt_synth::render_figure(&cfg, fig).with_context(|| format!("rendering {}", fig.display()))?;
+        ndt_synth::render_figure(&cfg, fig)
+            .with_context(|| format!("rendering {}", fig.display()))?;
         println!(
             "figure -> {} ({:.1} s in all)",
             fig.display(),

@@ -30,8 +30,8 @@ use crate::oxford::regions::in_test_region;
 use crate::oxford::report::{BadInput, Skipped};
 use crate::oxford::runs::RunSelection;
 use crate::oxford::tuples::{RunPlaces, TrainingOptions, training_set};
-use ndt_places::Place;
 use crate::sets_pickle::OfficialEvalSets;
+use ndt_places::Place;
 
 /// Everything [`prepare`] needs.
 #[derive(Debug, Clone, PartialEq)]

@@ -9,8 +9,8 @@ use super::cache::{self, CacheOutcome};
 use super::cellfiles::read_cells;
 use crate::DataError;
 use crate::oxford::manifest::{CellsLocation, Manifest};
-use ndt_places::{EvalSets, Place};
 use crate::sets::TrainingSet;
+use ndt_places::{EvalSets, Place};
 
 /// `manifest.json`.
 pub const MANIFEST_FILE: &str = "manifest.json";

@@ -10,8 +10,8 @@
 use crate::oxford::neighbours::RadiusIndex;
 use crate::oxford::regions::in_test_region;
 use crate::oxford::runs::RunSelection;
-use ndt_places::Place;
 use crate::sets::TrainingSet;
+use ndt_places::Place;
 
 /// The places of one run's set, in CSV row order.
 #[derive(Debug, Clone, PartialEq)]

@@ -186,7 +186,7 @@ pub fn write_benchmark(root: &Path) -> Result<()> {
 pub fn tiny_sampler() -> SamplerConfig {
     SamplerConfig {
         n_cells: 8,
-        radius_m: 2.0,
+        radius: 2.0,
         ..SamplerConfig::paper()
     }
 }

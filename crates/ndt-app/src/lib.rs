@@ -40,6 +40,8 @@ pub mod progress;
 pub mod run_train;
 mod sampler_spec;
 pub mod synth;
+mod usage;
 
 pub use one_line::{error_line, one_line};
 pub use sampler_spec::parse_sampler_config;
+pub use usage::usage_error_line;

@@ -42,7 +42,25 @@ enum Command {
 fn main() -> std::process::ExitCode {
     // Keep candle's tensor-sized buffers in the heap (see ndt_net::tune_allocator_for_tensors).
     ndt_net::tune_allocator_for_tensors();
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // Help and version go to stdout as clap prints them.
+        Err(err) if !err.use_stderr() => {
+            let _ = err.print();
+            return std::process::ExitCode::SUCCESS;
+        }
+        // No subcommand: the help, as clap prints it.
+        Err(err)
+            if err.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand =>
+        {
+            let _ = err.print();
+            return std::process::ExitCode::from(2);
+        }
+        Err(err) => {
+            eprintln!("error: {}", ndt_app::usage_error_line(&err));
+            return std::process::ExitCode::from(2);
+        }
+    };
     let result = match cli.command {
         Command::Cells(args) => cmd::cells::run(args),
         Command::Recall(args) => cmd::recall::run(args),

@@ -269,6 +269,27 @@ impl NdtTransformer {
             .collect()
     }
 
+    /// Sets the `num_batches_tracked` counters (names as [`Self::num_batches_tracked`]), e.g.
+    /// from a training checkpoint. Every name must be one of this model's; checked before any
+    /// counter changes. Counters not named keep their value.
+    pub fn set_num_batches_tracked(
+        &self,
+        counters: &BTreeMap<String, i64>,
+    ) -> Result<(), NetError> {
+        if let Some(unknown) = counters
+            .keys()
+            .find(|k| !self.batches_tracked.contains_key(*k))
+        {
+            return Err(NetError::InvalidConfig(format!(
+                "no BatchNorm counter {unknown:?} in this model"
+            )));
+        }
+        for (name, n) in counters {
+            self.batches_tracked[name].store(*n, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
     /// Every tensor in PyTorch's `state_dict()` order and form (what the official model's
     /// `load_state_dict(strict=True)` expects): parameters and running statistics as f32 CPU
     /// tensors, each BatchNorm's `num_batches_tracked` as an i64 scalar after its running

@@ -412,3 +412,46 @@ fn batch_norm_counters_round_trip_through_safetensors() -> Result<()> {
     assert!(net.num_batches_tracked().values().all(|&n| n == 0));
     Ok(())
 }
+
+/// A training checkpoint carries the BatchNorm `num_batches_tracked` counters, so a resumed run
+/// writes the same counters into its final weights as an uninterrupted one.
+#[test]
+fn checkpoints_keep_the_batch_norm_counters() -> std::result::Result<(), Box<dyn std::error::Error>>
+{
+    use ndt_net::train::{
+        Optimizer, OptimizerConfig, TrainState, TrainableModel, load_checkpoint, save_checkpoint,
+    };
+    let (net, _) = trained_tiny(3, 7)?;
+    let counters = net.num_batches_tracked();
+    // One counter per BatchNorm (each has a running mean).
+    let batch_norms = net
+        .named_tensors()
+        .keys()
+        .filter(|k| k.ends_with(".running_mean"))
+        .count();
+    assert!(batch_norms > 0);
+    assert_eq!(counters.len(), batch_norms);
+    assert!(counters.values().all(|&n| n == 3), "{counters:?}");
+    let optimizer = Optimizer::new(net.trainable_vars(), &OptimizerConfig::default(), true)?;
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("latest.safetensors");
+    save_checkpoint(&path, &net, &optimizer, &TrainState::fresh(1, 1e-5), None)?;
+
+    // A fresh process: its counters start at 0 and come back from the checkpoint.
+    let fresh = NdtTransformer::new(tiny(), &Device::Cpu)?;
+    assert!(fresh.num_batches_tracked().values().all(|&n| n == 0));
+    let mut opt = Optimizer::new(fresh.trainable_vars(), &OptimizerConfig::default(), true)?;
+    load_checkpoint(&path, &fresh, &mut opt)?;
+    assert_eq!(fresh.num_batches_tracked(), counters);
+    // And the final weights it writes hold them.
+    let weights = dir.path().join("weights.safetensors");
+    fresh.save(&weights)?;
+    let back = NdtTransformer::load(&weights, &Device::Cpu)?;
+    assert_eq!(back.num_batches_tracked(), counters);
+    // A counter the model does not have is refused, naming it.
+    let mut unknown = counters.clone();
+    unknown.insert("Transformer.bn9.num_batches_tracked".into(), 1);
+    let err = fresh.set_num_batches_tracked(&unknown).unwrap_err();
+    assert!(err.to_string().contains("bn9"), "{err}");
+    Ok(())
+}

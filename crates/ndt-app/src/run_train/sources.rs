@@ -110,28 +110,21 @@ pub(crate) struct EvalClouds<'a> {
     prepared: &'a Prepared,
     sets: EvalSets,
     n_cells: usize,
-    /// Index of cloud `i` in `places_in_eval_order(&sets)`: `(run, index, is_query)`.
-    items: Vec<(usize, usize, bool)>,
+    /// Cloud `i` is `places[i]`: `places_in_eval_order(&sets)`.
+    places: Vec<Place>,
 }
 
 impl<'a> EvalClouds<'a> {
     pub(crate) fn new(prepared: &'a Prepared, sets: EvalSets, n_cells: usize) -> Self {
-        let databases = sets
-            .databases
-            .iter()
-            .enumerate()
-            .flat_map(|(run, db)| (0..db.len()).map(move |i| (run, i, false)));
-        let queries = sets
-            .queries
-            .iter()
-            .enumerate()
-            .flat_map(|(run, q)| (0..q.len()).map(move |i| (run, i, true)));
-        let items = databases.chain(queries).collect();
+        let places = ndt_eval::places_in_eval_order(&sets)
+            .into_iter()
+            .cloned()
+            .collect();
         Self {
             prepared,
             sets,
             n_cells,
-            items,
+            places,
         }
     }
 
@@ -143,7 +136,7 @@ impl<'a> EvalClouds<'a> {
 
 impl CloudSource for EvalClouds<'_> {
     fn len(&self) -> usize {
-        self.items.len()
+        self.places.len()
     }
 
     fn n_cells(&self) -> usize {
@@ -151,13 +144,7 @@ impl CloudSource for EvalClouds<'_> {
     }
 
     fn load_cells(&self, item: usize) -> ndt_net::train::Result<Vec<f32>> {
-        let (run, i, query) = self.items[item];
-        let place = if query {
-            &self.sets.queries[run][i].place
-        } else {
-            &self.sets.databases[run][i]
-        };
-        load_rows(self.prepared, place, self.n_cells, item)
+        load_rows(self.prepared, &self.places[item], self.n_cells, item)
     }
 }
 

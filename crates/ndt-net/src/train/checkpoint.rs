@@ -1,6 +1,8 @@
 //! Checkpoints: one safetensors file holding the model's tensors (`model.<name>`, BatchNorm
 //! running statistics included), the optimiser moments (`optim.m.<name>`, `optim.v.<name>`),
-//! the latent cache of hard negative mining (`latent_cache [n_items, dim]`, when active) and,
+//! the model's integer counters (`counter.<name>`, i64 scalars: BatchNorm `num_batches_tracked`;
+//! absent in checkpoints written before they were kept, which leave the model's counters as they
+//! are), the latent cache of hard negative mining (`latent_cache [n_items, dim]`, when active) and,
 //! in the metadata under [`STATE_METADATA_KEY`], the [`TrainState`] as JSON (epoch, step,
 //! schedule, RNG position, per-Var optimiser step counts). Written atomically.
 
@@ -17,6 +19,9 @@ use super::optim::Optimizer;
 
 /// Metadata key of the [`TrainState`] JSON.
 pub const STATE_METADATA_KEY: &str = "ndt_train_state";
+
+/// Name prefix of the model's counters in a checkpoint.
+const COUNTER_PREFIX: &str = "counter.";
 
 /// Format version of [`TrainState`].
 pub const STATE_FORMAT: u32 = 1;
@@ -99,6 +104,12 @@ pub fn save_checkpoint<M: TrainableModel + ?Sized>(
             var.as_detached_tensor().to_device(&Device::Cpu)?,
         ));
     }
+    for (name, n) in model.state_counters() {
+        tensors.push((
+            format!("{COUNTER_PREFIX}{name}"),
+            Tensor::new(n, &Device::Cpu)?,
+        ));
+    }
     let (moments, steps) = optimizer.state()?;
     for (name, t) in moments {
         tensors.push((name, t.to_device(&Device::Cpu)?));
@@ -179,9 +190,29 @@ pub fn load_checkpoint<M: TrainableModel + ?Sized>(
             )));
         }
     }
+    let mut counters = BTreeMap::new();
+    for (key, t) in &tensors {
+        if let Some(name) = key.strip_prefix(COUNTER_PREFIX) {
+            let v = match t.elem_count() {
+                1 => t
+                    .flatten_all()?
+                    .to_dtype(candle_core::DType::I64)?
+                    .to_vec1::<i64>()?[0],
+                _ => return Err(bad(format!("{key} is {:?}, not a scalar", t.dims()))),
+            };
+            counters.insert(name.to_string(), v);
+        }
+    }
+    let known = model.state_counters();
+    if let Some(name) = counters.keys().find(|k| !known.contains_key(*k)) {
+        return Err(bad(format!(
+            "{COUNTER_PREFIX}{name}: the model has no such counter"
+        )));
+    }
     for (name, var) in &vars {
         var.set(&tensors[&format!("model.{name}")].to_device(var.device())?)?;
     }
+    model.set_state_counters(&counters)?;
     optimizer
         .load_state(&tensors, &state.optimizer_steps)
         .map_err(bad)?;

@@ -1,6 +1,7 @@
 //! What training needs from a network ([`TrainableModel`], implemented for
 //! [`crate::NdtTransformer`]), and eval-mode descriptors of a whole [`CloudSource`].
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor, Var};
@@ -36,6 +37,18 @@ pub trait TrainableModel {
 
     /// Writes the final weights (in the model's own loadable format) to `path`, atomically.
     fn save_weights(&self, path: &Path) -> Result<()>;
+
+    /// Integer state a checkpoint must carry besides the Vars (e.g. BatchNorm's
+    /// `num_batches_tracked`, which the final weights record), by name. Default: none.
+    fn state_counters(&self) -> BTreeMap<String, i64> {
+        BTreeMap::new()
+    }
+
+    /// Restores counters saved from [`Self::state_counters`] (the caller passes only names
+    /// that [`Self::state_counters`] lists). Default: nothing to restore.
+    fn set_state_counters(&self, _counters: &BTreeMap<String, i64>) -> Result<()> {
+        Ok(())
+    }
 }
 
 impl TrainableModel for crate::NdtTransformer {
@@ -72,6 +85,14 @@ impl TrainableModel for crate::NdtTransformer {
 
     fn save_weights(&self, path: &Path) -> Result<()> {
         Ok(self.save(path)?)
+    }
+
+    fn state_counters(&self) -> BTreeMap<String, i64> {
+        self.num_batches_tracked()
+    }
+
+    fn set_state_counters(&self, counters: &BTreeMap<String, i64>) -> Result<()> {
+        Ok(self.set_num_batches_tracked(counters)?)
     }
 }
 

@@ -90,11 +90,7 @@ pub fn evaluate_baselines(out: &Path) -> Result<BaselineReport, SynthError> {
         let results = ndt_eval::evaluate(&sets, &descriptors)?;
         recalls.push(BaselineRecall {
             name,
-            recall_at_1: results
-                .average_recall_at_n
-                .first()
-                .copied()
-                .unwrap_or(f64::NAN),
+            recall_at_1: results.average_recall_at_1(),
             recall_at_1_percent: results.average_recall_at_1_percent,
         });
     }

@@ -158,11 +158,7 @@ fn recall(sets: &EvalSets, d: &Descriptors) -> ndt_net::train::Result<Validation
         ndt_eval::RunDescriptors::from_flat(sets, &all).map_err(|e| err(format!("{e:#}")))?;
     let results = ndt_eval::evaluate(sets, &runs).map_err(|e| err(format!("{e:#}")))?;
     Ok(ValidationScore {
-        recall_at_1: results
-            .average_recall_at_n
-            .first()
-            .copied()
-            .unwrap_or(f64::NAN),
+        recall_at_1: results.average_recall_at_1(),
         recall_at_1_percent: results.average_recall_at_1_percent,
     })
 }

@@ -49,6 +49,13 @@ pub fn recall_dir() -> PathBuf {
     golden("recall")
 }
 
+/// The truncated Smooth-AP golden values (`smoothap_reference.safetensors`, float64): cases
+/// `euclid`, `cosine`, `euclid_margin`, `few_pos`, each with `<case>.{embeddings, positives,
+/// negatives, loss, grad}`.
+pub fn smoothap_reference() -> PathBuf {
+    golden("smoothap_reference.safetensors")
+}
+
 /// The repository root.
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")

@@ -36,6 +36,7 @@ mod model;
 mod optim;
 mod plot;
 pub mod rng;
+mod smooth_ap;
 mod source;
 mod trainer;
 
@@ -60,6 +61,7 @@ pub use mining::{Descriptors, LatentCache};
 pub use model::{TrainableModel, describe_all, load_batch};
 pub use optim::{Optimizer, OptimizerState, StepReport};
 pub use plot::{FONT_CANDIDATES, plot_metrics};
+pub use smooth_ap::{PairMasks, Similarity, SmoothApConfig, truncated_smooth_ap};
 pub use source::{CloudSource, InMemorySource, TrainingSource};
 pub use trainer::{
     NoObserver, RunOptions, RunPaths, ScoreFn, TrainObserver, TrainSummary, Validation,

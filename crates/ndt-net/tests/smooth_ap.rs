@@ -129,3 +129,71 @@ fn bad_masks_and_batches_without_positives_are_errors() -> Result<()> {
     assert!(truncated_smooth_ap(&x, &wrong, &config).is_err());
     Ok(())
 }
+
+/// Multi-staged backpropagation (chunks of 5 over 23 embeddings) gives the loss and parameter
+/// gradients of one-pass backpropagation, for a per-row model (two layers, no batch statistics).
+#[test]
+fn multi_staged_backward_equals_one_pass_backpropagation() -> Result<()> {
+    use ndt_net::train::multi_staged_backward;
+    let dev = Device::Cpu;
+    let mut lcg = ndt_testkit::Lcg::new(11);
+    let (n, d_in, d_hidden, d_out) = (23usize, 7usize, 9usize, 5usize);
+    let mut values = |len: usize| -> Vec<f64> { (0..len).map(|_| lcg.unit_f64() - 0.5).collect() };
+    let inputs = Tensor::from_vec(values(n * d_in), (n, d_in), &dev)?;
+    let w1 = Var::from_tensor(&Tensor::from_vec(
+        values(d_in * d_hidden),
+        (d_in, d_hidden),
+        &dev,
+    )?)?;
+    let w2 = Var::from_tensor(&Tensor::from_vec(
+        values(d_hidden * d_out),
+        (d_hidden, d_out),
+        &dev,
+    )?)?;
+    let embed = |rows: std::ops::Range<usize>| -> Result<Tensor> {
+        inputs
+            .narrow(0, rows.start, rows.len())?
+            .matmul(w1.as_tensor())?
+            .tanh()?
+            .matmul(w2.as_tensor())
+    };
+    // Places on a line: positives within 1.5, negatives beyond 4.
+    let at: Vec<f64> = (0..n)
+        .map(|i| (i % 8) as f64 * 0.9 + (i / 8) as f64 * 0.1)
+        .collect();
+    let mut masks = PairMasks {
+        n,
+        positives: vec![false; n * n],
+        negatives: vec![false; n * n],
+    };
+    for i in 0..n {
+        for j in 0..n {
+            let d = (at[i] - at[j]).abs();
+            masks.positives[i * n + j] = i != j && d <= 1.5;
+            masks.negatives[i * n + j] = d > 4.0;
+        }
+    }
+    let config = SmoothApConfig::default();
+    let loss = |x: &Tensor| truncated_smooth_ap(x, &masks, &config);
+
+    let one_pass = loss(&embed(0..n)?)?;
+    let want = one_pass.backward()?;
+    let vars = [w1.clone(), w2.clone()];
+    let (value, got) = multi_staged_backward(n, 5, &vars, |r, _graph| embed(r), loss)?;
+    assert!((value - one_pass.to_scalar::<f64>()?).abs() < 1e-12);
+    for v in &vars {
+        let (a, b) = (
+            want.get(v.as_tensor()).expect("one-pass gradient"),
+            got.get(v.as_tensor()).expect("multi-staged gradient"),
+        );
+        let err = (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f64>()?;
+        let scale = a.abs()?.flatten_all()?.max(0)?.to_scalar::<f64>()?;
+        assert!(scale > 1e-6, "the gradient is not trivially zero ({scale})");
+        assert!(
+            err <= 1e-12 * (1.0 + scale),
+            "gradients differ by {err} (scale {scale})"
+        );
+    }
+    assert!(multi_staged_backward(n, 0, &vars, |r, _| embed(r), loss).is_err());
+    Ok(())
+}

@@ -33,6 +33,7 @@ mod loss;
 mod metrics;
 mod mining;
 mod model;
+mod multi_stage;
 mod optim;
 mod plot;
 pub mod rng;
@@ -59,6 +60,7 @@ pub use metrics::{
 };
 pub use mining::{Descriptors, LatentCache};
 pub use model::{TrainableModel, describe_all, load_batch};
+pub use multi_stage::multi_staged_backward;
 pub use optim::{Optimizer, OptimizerState, StepReport};
 pub use plot::{FONT_CANDIDATES, plot_metrics};
 pub use smooth_ap::{PairMasks, Similarity, SmoothApConfig, truncated_smooth_ap};

@@ -16,7 +16,9 @@
 //!   `retrieval_map_<db>_<query>.png` (the first pair and the worst pair),
 //!   `descriptors/{database,query}_descriptors_<run>.npy` (re-scored by `ndt recall
 //!   --descriptors`), and with `--ablations` `table_ii.md`, `ablation_<variant>.json` and
-//!   `ablations/<variant>/` descriptors. Every file is written atomically.
+//!   `ablations/<variant>/` descriptors. Every file is written atomically (replacing the files
+//!   of an earlier evaluation into OUT). OUT may lie inside PREPARED; an OUT that is PREPARED,
+//!   holds it, or holds the weights or the ablations folder is refused before any work.
 //!
 //! Glue only: the evaluation is `ndt_pipeline::benchmark`.
 
@@ -62,10 +64,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.weights.is_none() && args.ablations.is_none() {
         bail!("give --weights FILE and/or --ablations DIR");
     }
+    let out = args.out.clone().unwrap_or_else(|| args.data.join("eval"));
+    // OUT may lie inside PREPARED (the default), but must not be it, hold it or hold a weight file.
+    let mut inputs = vec![("--data", args.data.as_path())];
+    inputs.extend(args.weights.as_deref().map(|w| ("--weights", w)));
+    inputs.extend(args.ablations.as_deref().map(|a| ("--ablations", a)));
+    inputs.extend(
+        args.net_config
+            .as_deref()
+            .map(Path::new)
+            .filter(|p| p.is_file())
+            .map(|c| ("--net-config", c)),
+    );
+    ndt_fs::refuse_overwrite(&[ndt_fs::Output::NestedDir(&out)], &inputs)?;
     let prepared = Prepared::open(&args.data)
         .with_context(|| format!("{}: not a prepared benchmark", args.data.display()))?;
     let sets = prepared.eval_sets()?;
-    let out = args.out.clone().unwrap_or_else(|| args.data.join("eval"));
     let config = args
         .net_config
         .as_deref()

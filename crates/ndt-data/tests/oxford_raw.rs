@@ -507,3 +507,57 @@ fn the_wall_lands_at_its_utm_position_while_yaw_and_pitch_vary() -> Result<()> {
     assert!(checked >= 9, "{checked} submaps checked");
     Ok(())
 }
+
+/// The default dense config skips 5000 + 1000 scans: a run of 79 is an error naming the run,
+/// its scan count and both settings, not an empty benchmark that reports success.
+#[test]
+fn a_run_shorter_than_the_skipped_scans_is_an_error_naming_it() -> Result<()> {
+    let tmp = tempfile::tempdir().map_err(io(Path::new("tempdir")))?;
+    write_raw(&tmp.path().join("raw"))?;
+    let mut options = prepare_options(tmp.path());
+    options.dense = DenseSubmapConfig {
+        ground: config().ground,
+        ..DenseSubmapConfig::default()
+    };
+    let msg = prepare(&options)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    for needle in [
+        RUN,
+        &format!("{N_SCANS} scans"),
+        "skip_first_scans = 5000",
+        "skip_last_scans = 1000",
+    ] {
+        assert!(msg.contains(needle), "{needle:?} not in {msg:?}");
+    }
+    assert!(!tmp.path().join("prepared").join(MANIFEST_FILE).exists());
+    Ok(())
+}
+
+/// The prepared directory is never the raw root, inside it or around it: refused before any
+/// work, naming both.
+#[test]
+fn the_prepared_directory_is_never_in_or_around_the_raw_root() -> Result<()> {
+    let tmp = tempfile::tempdir().map_err(io(Path::new("tempdir")))?;
+    let raw = tmp.path().join("raw");
+    write_raw(&raw)?;
+    let before = all_files(tmp.path());
+    for (out, how) in [
+        (raw.clone(), "is the raw root directory itself"),
+        (raw.join("prepared"), "lies inside the raw root directory"),
+        (tmp.path().to_path_buf(), "contains the raw root directory"),
+    ] {
+        let mut options = prepare_options(tmp.path());
+        options.out = out.clone();
+        let msg = prepare(&options)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(msg.contains(how), "{how:?} not in {msg:?}");
+        assert!(msg.contains(&raw.display().to_string()), "{msg}");
+        assert!(msg.contains(&out.display().to_string()), "{msg}");
+    }
+    assert_eq!(all_files(tmp.path()), before, "nothing was written");
+    Ok(())
+}

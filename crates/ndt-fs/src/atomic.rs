@@ -36,21 +36,56 @@ fn file_name(path: &Path) -> Result<String, FsError> {
         })
 }
 
-/// A fresh temporary name beside `path`: `.NAME.tmp-PID-N`, plus `.EXT` when `keep_ext`.
+/// The longest file name (bytes) the common filesystems take (ext4, XFS, APFS, NTFS in UTF-16
+/// units): temporary names stay within it even when the target's own name is at the limit.
+pub const MAX_NAME_BYTES: usize = 255;
+
+/// A fresh temporary name beside `path`: `.NAME.tmp-PID-N`, plus `.EXT` when `keep_ext`. When
+/// that would exceed [`MAX_NAME_BYTES`], NAME is cut to a prefix (at a character boundary)
+/// followed by `~` and 16 hex digits of a hash of the whole name, so the temporary name still
+/// fits and still says which target it belongs to; the target's name is never changed.
 fn temp_name(path: &Path, name: &str, keep_ext: bool) -> PathBuf {
     let n = CALLS.fetch_add(1, Ordering::Relaxed);
-    let mut tmp = format!(".{name}.tmp-{}-{n}", std::process::id());
+    let mut suffix = format!(".tmp-{}-{n}", std::process::id());
     if keep_ext && let Some(ext) = path.extension() {
-        tmp.push('.');
-        tmp.push_str(&ext.to_string_lossy());
+        let ext = ext.to_string_lossy();
+        // An extension too long to keep beside the hash is dropped (the writer then decides the
+        // format some other way, as for a target without an extension).
+        if suffix.len() + 1 + ext.len() + 1 + HASHED_NAME_BYTES <= MAX_NAME_BYTES {
+            suffix.push('.');
+            suffix.push_str(&ext);
+        }
     }
+    let budget = MAX_NAME_BYTES - 1 - suffix.len();
+    let tmp = if name.len() <= budget {
+        format!(".{name}{suffix}")
+    } else {
+        let mut cut = budget - HASHED_NAME_BYTES;
+        while !name.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        format!(".{}~{:016x}{suffix}", &name[..cut], fnv1a(name.as_bytes()))
+    };
     path.with_file_name(tmp)
 }
 
-/// Creates the parent directory of `path` if needed.
+/// Bytes a shortened name adds after its prefix: `~` and 16 hex digits.
+const HASHED_NAME_BYTES: usize = 17;
+
+/// 64-bit FNV-1a: a stable hash of a long target name (not for security).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// Creates the parent directory of `path` if needed, and (once per directory and process)
+/// removes the temporary files that dead writers left in it ([`crate::sweep_stale_temps`]).
 fn create_parent(path: &Path) -> Result<(), FsError> {
     let dir = dir_of(path);
-    std::fs::create_dir_all(dir).map_err(FsError::on(dir))
+    std::fs::create_dir_all(dir).map_err(FsError::on(dir))?;
+    crate::stale::sweep_once(dir);
+    Ok(())
 }
 
 /// Creates (exclusively) a new temporary file beside `path`.

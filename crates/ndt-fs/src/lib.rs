@@ -12,7 +12,16 @@
 //!   temporary path keeps the target's extension, so format detection by extension still works;
 //! - [`create_dir_via`]: a new directory filled in a temporary sibling, then renamed into place;
 //! - [`SyncBatch`]: many files renamed into place without a per-file `fsync`, then every file
-//!   and directory synced once (batch conversions sync once, before their manifest).
+//!   and directory synced once (batch conversions sync once, before their manifest);
+//! - [`refuse_overwrite`] / [`InputGuard`]: the check every command makes before any work, that
+//!   no output is one of its inputs (same device and inode, or the same canonical path) and no
+//!   output directory holds or lies inside an input;
+//! - [`sweep_stale_temps`]: the temporary files of writers that died (`kill -9`) are removed by
+//!   the next writer into their directory (once per directory and process; Unix: only when the
+//!   pid in the name is no live process).
+//!
+//! Temporary names stay within [`MAX_NAME_BYTES`] even for targets whose own name is at the
+//! limit (a long NAME is cut and followed by a hash of it).
 //!
 //! ```
 //! # fn main() -> Result<(), ndt_fs::FsError> {
@@ -29,7 +38,11 @@
 mod atomic;
 mod batch;
 mod error;
+mod guard;
+mod stale;
 
-pub use atomic::{create_dir_via, write, write_via_path, write_with};
+pub use atomic::{MAX_NAME_BYTES, create_dir_via, write, write_via_path, write_with};
 pub use batch::{SYNC_THREADS, SyncBatch};
 pub use error::FsError;
+pub use guard::{InputGuard, Output, refuse_overwrite, resolve};
+pub use stale::{sweep_stale_temps, temp_owner};

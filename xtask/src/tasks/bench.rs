@@ -201,6 +201,13 @@ impl Bench {
 
 /// Runs `cargo xtask bench`.
 pub fn run(args: Args) -> Result<()> {
+    // The CSV goes beside the JSON: an --out that is already the CSV path would be overwritten.
+    if args.out.with_extension("csv") == args.out {
+        anyhow::bail!(
+            "--out {}: the CSV is written to the same path with `.csv`; give a .json path",
+            args.out.display()
+        );
+    }
     let nproc = std::thread::available_parallelism().map_or(1, |n| n.get());
     let load_start = load_average();
     let (reps, n_submaps) = if args.quick { (2, 2) } else { (7, 8) };

@@ -8,13 +8,17 @@
 //!
 //! - INPUT: cloud files and/or directories; a directory contributes the cloud files directly in
 //!   it (not recursive; with `--input-format auto` the files with a known extension, else those
-//!   with the format's extension), sorted by name. Hidden files and `*_ndt.bin` files (official
-//!   cell files, which would also parse as float64 `.bin` clouds) are skipped.
+//!   with the format's extension), sorted by name, whatever their names' encoding. Hidden files
+//!   and `*_ndt.bin` files (official cell files, which would also parse as float64 `.bin`
+//!   clouds) are skipped silently; subdirectories and other files are skipped with one note on
+//!   stderr naming them.
 //! - OUTPUT is a FILE when exactly one cloud file is given and OUTPUT is neither an existing
 //!   directory nor ends with `/`; otherwise it is a DIR (created if needed) receiving
 //!   `<stem>_ndt.bin` (`--format official`, the official N x 12 float64 layout) or `<stem>.ndt`
-//!   (`--format ndt`, with point counts and the sampler parameters). Two inputs with the same
-//!   output name are refused before anything runs.
+//!   (`--format ndt`, with point counts and the sampler parameters). Existing output files are
+//!   replaced. Two inputs with the same output name, and an output that is one of the inputs
+//!   (a cloud, `--weights`, a `--net-config` file; by device and inode, so also through links),
+//!   are refused before anything runs, naming both paths.
 //! - `--preset` picks the base [`SamplerConfig`] (`paper`: k = 2000, r = 0.8 m for dense
 //!   submaps in metres; `pointnetvlad`: the normalised 4096-point benchmark clouds), then
 //!   `--cells` and `--radius-m` override it. `--weights W` sets the cell count to the one the
@@ -26,22 +30,26 @@
 //!   stderr (drawn only on a terminal). Every output is written atomically: complete under a
 //!   temporary name, then renamed, so a killed run never leaves a half-written file under a final
 //!   name; the files (and their directory) are synced once after the last cloud, not one `fsync`
-//!   per file ([`SyncBatch`]), and the run reports success only after that sync. A cloud that
-//!   fails (unreadable, too few points) is reported on stderr and counted; the run then exits
-//!   non-zero. One summary line goes to stdout: clouds, cells, failures, wall time (the final
+//!   per file ([`SyncBatch`]), and the run reports success only after that sync. A killed run's
+//!   temporary files are removed by the next run into the same directory ([`ndt_fs`]). A cloud
+//!   that fails (unreadable, too few points) is reported on stderr and counted, and the others
+//!   are still converted (as `ndt locate` does); the run then exits non-zero. One summary line goes to stdout: clouds, cells, failures, wall time (the final
 //!   sync included), ms per cloud and clouds/s, the mean read / sample / write time per
 //!   converted cloud (writes without sync) and the time of the final sync.
 
 use std::collections::BTreeMap;
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndt_data::cell_io::{CellFile, write_cell_file_in, write_official_cells_in};
 use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
-use ndt_fs::SyncBatch;
+use ndt_fs::{InputGuard, Output, SyncBatch};
 use ndt_sample::{SamplerConfig, SamplerPreset, sample_cells};
 use rayon::prelude::*;
+
+use super::dir_inputs::{Entry, list_dir, name_ends_with};
 
 /// Arguments of `ndt cells`.
 #[derive(Debug, clap::Args)]
@@ -49,7 +57,8 @@ pub struct Args {
     /// Point cloud files or directories of them.
     #[arg(required = true, value_name = "INPUT")]
     inputs: Vec<PathBuf>,
-    /// Output file (one cloud) or directory (many clouds, or a directory input).
+    /// Output file (one cloud) or directory (many clouds, or a directory input); existing
+    /// output files are replaced, an output that is an input is refused.
     #[arg(short, long, value_name = "DIR|FILE")]
     output: PathBuf,
     /// Cells per cloud, k (default: the preset's, 2000, or the count of --weights).
@@ -286,34 +295,35 @@ fn sampler_config(args: &Args) -> Result<SamplerConfig> {
     Ok(config)
 }
 
-/// The output file name of a cloud: `<stem>_ndt.bin` or `<stem>.ndt`.
-fn output_name(input: &Path, format: OutputFormat) -> Result<String> {
-    let stem = input
+/// The output file name of a cloud: `<stem>_ndt.bin` or `<stem>.ndt` (the stem as it is, UTF-8
+/// or not).
+fn output_name(input: &Path, format: OutputFormat) -> Result<OsString> {
+    let mut name = input
         .file_stem()
-        .and_then(|s| s.to_str())
-        .with_context(|| format!("{}: file name is not valid UTF-8", input.display()))?;
-    Ok(match format {
-        OutputFormat::Official => format!("{stem}_ndt.bin"),
-        OutputFormat::Ndt => format!("{stem}.ndt"),
-    })
+        .with_context(|| format!("{}: not a file name", input.display()))?
+        .to_os_string();
+    name.push(match format {
+        OutputFormat::Official => "_ndt.bin",
+        OutputFormat::Ndt => ".ndt",
+    });
+    Ok(name)
 }
 
-/// Does a directory entry look like a cloud of the requested format?
-fn is_cloud_file(path: &Path, input_format: InputFormat) -> bool {
-    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
-        return false;
-    };
-    // Hidden files and our own outputs (an official `_ndt.bin` is a valid float64 `.bin` too).
-    if name.starts_with('.') || name.ends_with("_ndt.bin") || !path.is_file() {
-        return false;
+/// What a directory input does with one of its files (subdirectories and hidden files are
+/// handled by [`list_dir`]).
+fn classify(path: &Path, input_format: InputFormat) -> Entry {
+    // Our own outputs (an official `_ndt.bin` is a valid float64 `.bin` too).
+    if name_ends_with(path, "_ndt.bin") {
+        return Entry::Ignore;
     }
-    match input_format.cloud_format() {
+    let is_cloud = match input_format.cloud_format() {
         None => CloudFormat::from_path(path).is_some(),
         Some(f) => path
             .extension()
             .and_then(|e| e.to_str())
             .is_some_and(|e| e.eq_ignore_ascii_case(f.extension())),
-    }
+    };
+    if is_cloud { Entry::Take } else { Entry::Other }
 }
 
 /// Expands the inputs and decides every output path (refusing collisions) before any work.
@@ -323,13 +333,9 @@ fn plan(args: &Args) -> Result<Vec<Job>> {
     for input in &args.inputs {
         if input.is_dir() {
             any_dir = true;
-            let mut found: Vec<PathBuf> = std::fs::read_dir(input)
-                .with_context(|| format!("{}: cannot list the directory", input.display()))?
-                .map(|e| e.map(|e| e.path()))
-                .collect::<std::io::Result<_>>()
-                .with_context(|| format!("{}: cannot list the directory", input.display()))?;
-            found.retain(|p| is_cloud_file(p, args.input_format));
-            found.sort();
+            let found = list_dir("ndt cells", input, "point cloud", |p| {
+                classify(p, args.input_format)
+            })?;
             if found.is_empty() {
                 bail!(
                     "{}: no point cloud files in this directory",
@@ -348,8 +354,25 @@ fn plan(args: &Args) -> Result<Vec<Job>> {
         .as_os_str()
         .to_string_lossy()
         .ends_with(std::path::MAIN_SEPARATOR);
+    // No output may be an input: a cloud, a directory input, the weights or a config file.
+    let mut guard = InputGuard::new(args.inputs.iter().map(PathBuf::as_path));
+    for input in &inputs {
+        guard.add(input);
+    }
+    if let Some(w) = &args.weights {
+        guard.add_as("--weights", w);
+    }
+    if let Some(c) = args
+        .net_config
+        .as_deref()
+        .map(Path::new)
+        .filter(|c| c.is_file())
+    {
+        guard.add_as("--net-config", c);
+    }
     let to_file = inputs.len() == 1 && !any_dir && !args.output.is_dir() && !ends_with_slash;
     if to_file {
+        guard.check(Output::File(&args.output))?;
         return Ok(vec![Job {
             input: inputs.remove(0),
             output: args.output.clone(),
@@ -362,21 +385,21 @@ fn plan(args: &Args) -> Result<Vec<Job>> {
             inputs.len()
         );
     }
-    let mut by_name: BTreeMap<String, PathBuf> = BTreeMap::new();
+    let mut by_name: BTreeMap<OsString, PathBuf> = BTreeMap::new();
     let mut jobs = Vec::with_capacity(inputs.len());
     for input in inputs {
         let name = output_name(&input, args.format)?;
         if let Some(other) = by_name.insert(name.clone(), input.clone()) {
             bail!(
-                "{} and {} would both write {name}; convert them into different directories",
+                "{} and {} would both write {}; convert them into different directories",
                 other.display(),
-                input.display()
+                input.display(),
+                Path::new(&name).display()
             );
         }
-        jobs.push(Job {
-            output: args.output.join(&name),
-            input,
-        });
+        let output = args.output.join(&name);
+        guard.check(Output::File(&output))?;
+        jobs.push(Job { output, input });
     }
     Ok(jobs)
 }

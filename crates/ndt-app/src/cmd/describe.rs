@@ -5,20 +5,25 @@
 //! ```
 //!
 //! - CELLS: cell files (`.ndt` own format, anything else the official `[N, 12]` float64 layout)
-//!   and/or directories; a directory contributes its `*.ndt` and `*_ndt.bin` files, sorted by
-//!   name. Row `i` of the output is the `i`-th file in that order (the order is printed with
+//!   and/or directories; a directory contributes its `*.ndt` and `*_ndt.bin` files (any name
+//!   encoding), sorted by name; its subdirectories and other files are named in one note on
+//!   stderr. Row `i` of the output is the `i`-th file in that order (the order is printed with
 //!   `--list`).
 //! - The output is a `[n, output_dim]` float32 npy, written atomically once every file has been
-//!   described; any error (missing or malformed file, a cell count other than the network's
-//!   `n_cells`, weights that do not fit the config) is one error line, exit 1, nothing written.
+//!   described (an existing file is replaced); any error (missing or malformed file, a cell
+//!   count other than the network's `n_cells`, weights that do not fit the config) is one error
+//!   line, exit 1, nothing written. An output that is an input (`--weights`, a cell file, a
+//!   `--net-config` file) is refused before any work, naming both.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
+use ndt_fs::{InputGuard, Output};
 use ndt_index::Descriptors;
 use ndt_net::describe_many;
 
+use super::dir_inputs::{Entry, list_dir, name_ends_with};
 use super::net_args::{NetArgs, read_cells_for};
 
 /// Arguments of `ndt describe`.
@@ -30,7 +35,8 @@ pub struct Args {
     /// Cell files or directories of them.
     #[arg(required = true, value_name = "CELLS")]
     pub inputs: Vec<PathBuf>,
-    /// Output descriptor matrix (`.npy`, float32 `[n, output_dim]`).
+    /// Output descriptor matrix (`.npy`, float32 `[n, output_dim]`); an existing file is
+    /// replaced, an input (weights, cell file) is refused.
     #[arg(short, long, value_name = "FILE.npy")]
     pub output: PathBuf,
     /// Clouds per network forward.
@@ -41,28 +47,22 @@ pub struct Args {
     pub list: bool,
 }
 
-/// Is a directory entry a cell file?
-fn is_cell_file(path: &Path) -> bool {
-    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
-        return false;
-    };
-    !name.starts_with('.')
-        && path.is_file()
-        && (name.ends_with(".ndt") || name.ends_with("_ndt.bin"))
+/// What a directory input does with one of its files: cell files are `*.ndt` and `*_ndt.bin`.
+fn classify(path: &Path) -> Entry {
+    if name_ends_with(path, ".ndt") || name_ends_with(path, "_ndt.bin") {
+        Entry::Take
+    } else {
+        Entry::Other
+    }
 }
 
-/// The cell files of the inputs, directories expanded (sorted by name).
+/// The cell files of the inputs, directories expanded (sorted by name; what a directory holds
+/// besides is named on stderr).
 pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for input in inputs {
         if input.is_dir() {
-            let mut found: Vec<PathBuf> = std::fs::read_dir(input)
-                .with_context(|| format!("{}: cannot list the directory", input.display()))?
-                .map(|e| e.map(|e| e.path()))
-                .collect::<std::io::Result<_>>()
-                .with_context(|| format!("{}: cannot list the directory", input.display()))?;
-            found.retain(|p| is_cell_file(p));
-            found.sort();
+            let found = list_dir("ndt describe", input, "cell", classify)?;
             if found.is_empty() {
                 bail!(
                     "{}: no cell files (*.ndt, *_ndt.bin) in this directory",
@@ -91,6 +91,9 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     let files = expand_inputs(&args.inputs)?;
+    let mut guard = InputGuard::new(args.inputs.iter().chain(&files).map(PathBuf::as_path));
+    args.net.guard(&mut guard);
+    guard.check(Output::File(&args.output))?;
     let net = args.net.load()?;
     let cfg = net.config().clone();
     let progress = ndt_app::progress::bar(files.len() as u64, "clouds");

@@ -12,7 +12,8 @@
 //!   `--net-config`.
 //!
 //! The network is read like `ndt describe` reads it (every tensor checked by name and shape);
-//! the output is written atomically.
+//! the output is written atomically (an existing file is replaced; the `--weights` file itself,
+//! or a `--net-config` file, is refused before any work).
 
 use std::path::PathBuf;
 
@@ -51,16 +52,9 @@ pub fn run(args: Args) -> Result<()> {
         anyhow::bail!("{}: no such weight file", weights.display());
     }
     // Never write over the input: the export is a new file beside it.
-    if let (Ok(a), Ok(b)) = (
-        std::fs::canonicalize(weights),
-        std::fs::canonicalize(&args.output),
-    ) && a == b
-    {
-        anyhow::bail!(
-            "{}: --output is the --weights file itself; choose another path",
-            args.output.display()
-        );
-    }
+    let mut guard = ndt_fs::InputGuard::default();
+    args.net.guard(&mut guard);
+    guard.check(ndt_fs::Output::File(&args.output))?;
     let config = args
         .net
         .net_config

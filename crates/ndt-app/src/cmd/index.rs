@@ -13,7 +13,7 @@
 //!   - JSON: an array of objects with the same keys.
 //! - DB is a new directory (`descriptors.npy` + `places.json`); it is written into a temporary
 //!   directory beside it and renamed, so it appears complete or not at all. An existing DB is
-//!   refused.
+//!   refused, and so is a DB path that is (or would hold) `--descriptors` or `--places`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -201,6 +201,13 @@ fn build(args: BuildArgs) -> Result<()> {
     if !args.descriptors.is_file() {
         bail!("{}: no such file", args.descriptors.display());
     }
+    ndt_fs::refuse_overwrite(
+        &[ndt_fs::Output::Dir(&args.output)],
+        &[
+            ("--descriptors", &args.descriptors),
+            ("--places", &args.places),
+        ],
+    )?;
     let descriptors = Descriptors::read_npy(&args.descriptors)?;
     let places = read_places(&args.places)?;
     if places.len() != descriptors.rows() {

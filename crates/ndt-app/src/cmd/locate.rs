@@ -18,8 +18,11 @@
 //!
 //! `--timings` adds `"timings_ms": {read, cells, network, search, total}` per cloud and prints
 //! the one-off start-up costs (loading weights and the index) on stderr. The weights' output
-//! dimension must equal the database's. Errors are one line, exit 1; clouds are processed in
-//! order and the first failing one stops the run.
+//! dimension must equal the database's. Errors in the arguments, the weights or the index are
+//! one line, exit 1, before any cloud. Clouds are processed in order; as in `ndt cells`, a
+//! cloud that fails (unreadable, too few points) is reported on stderr (`error: ...`), gets no
+//! JSON line, and the others are still located; the run then exits 1 with a count of the
+//! failures (with a single cloud: its error line alone).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -137,7 +140,7 @@ pub fn run(args: Args) -> Result<()> {
             db.len()
         );
     }
-    for path in &args.clouds {
+    let locate_one = |path: &PathBuf| -> Result<serde_json::Value> {
         let t_total = Instant::now();
         let t = Instant::now();
         let cloud = match args.input_format.cloud_format() {
@@ -194,7 +197,22 @@ pub fn run(args: Args) -> Result<()> {
                 path.display()
             );
         }
-        println!("{line}");
+        Ok(line)
+    };
+    let n = args.clouds.len();
+    let mut failed = 0usize;
+    for path in &args.clouds {
+        match locate_one(path) {
+            Ok(line) => println!("{line}"),
+            Err(err) if n == 1 => return Err(err),
+            Err(err) => {
+                eprintln!("error: {}", ndt_app::error_line(&err));
+                failed += 1;
+            }
+        }
+    }
+    if failed > 0 {
+        bail!("{failed} of {n} clouds failed (listed above)");
     }
     Ok(())
 }

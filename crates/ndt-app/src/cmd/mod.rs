@@ -2,6 +2,7 @@
 
 pub mod cells;
 pub mod describe;
+pub mod dir_inputs;
 pub mod export;
 pub mod index;
 pub mod locate;

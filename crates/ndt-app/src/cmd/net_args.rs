@@ -32,6 +32,23 @@ impl NetArgs {
             .context("--net-config")?;
         ndt_app::eval::load(&self.weights, config)
     }
+
+    /// Adds the files these arguments read (`--weights`, a `--net-config` JSON file) to the
+    /// inputs no output may overwrite.
+    pub fn guard(&self, guard: &mut ndt_fs::InputGuard) {
+        guard.add_as("--weights", &self.weights);
+        if let Some(c) = self.net_config_file() {
+            guard.add_as("--net-config", c);
+        }
+    }
+
+    /// `--net-config` when it names an existing file (not a preset or inline JSON).
+    fn net_config_file(&self) -> Option<&Path> {
+        self.net_config
+            .as_deref()
+            .map(Path::new)
+            .filter(|p| p.is_file())
+    }
 }
 
 /// Reads a cell file: `.ndt` (own format), anything else as an official `[N, 12]` float64 file.

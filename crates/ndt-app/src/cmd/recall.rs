@@ -15,7 +15,11 @@
 //! - Prints one line per (database, query) pair, the averages and the Table I rows; `--json`
 //!   writes the full results, `--plot` the Recall@1..25 curve (PNG, or SVG by extension),
 //!   `--map` the retrieval map of pair `--map-pair` (default: the first pair). Outputs are
-//!   written atomically. Bad input (row counts, NaN, dimensions) is one error line, exit 1.
+//!   written atomically (existing files are replaced). Bad input (row counts, NaN, dimensions)
+//!   is one error line, exit 1.
+//! - Every argument is checked before the evaluation: `--map-pair` (two different runs of the
+//!   sets), and each output path (not a directory, not under a file, not one of the inputs:
+//!   the sets or a file of DIR, and no two outputs the same file).
 
 use std::path::{Path, PathBuf};
 
@@ -110,9 +114,76 @@ fn parse_pair(s: &str) -> Result<(usize, usize)> {
     parsed.with_context(|| format!("--map-pair {s:?}: expected two run indices M,N"))
 }
 
+/// The output files of `args`, with their flags.
+fn outputs(args: &Args) -> Vec<(&'static str, &Path)> {
+    [
+        ("--json", &args.json),
+        ("--plot", &args.plot),
+        ("--map", &args.map),
+    ]
+    .into_iter()
+    .filter_map(|(flag, p)| p.as_deref().map(|p| (flag, p)))
+    .collect()
+}
+
+/// Refuses, before any work, output paths that cannot be written or would overwrite an input.
+fn check_outputs(args: &Args) -> Result<()> {
+    let mut guard = ndt_fs::InputGuard::default();
+    guard.add_as("--database-sets", &args.database_sets);
+    guard.add_as("--query-sets", &args.query_sets);
+    guard.add_as("--descriptors", &args.descriptors);
+    if let Ok(entries) = std::fs::read_dir(&args.descriptors) {
+        for entry in entries.flatten() {
+            guard.add_as("--descriptors", &entry.path());
+        }
+    }
+    let outputs = outputs(args);
+    for (flag, path) in &outputs {
+        if path.is_dir() {
+            bail!(
+                "{flag} {}: is a directory, expected a file path",
+                path.display()
+            );
+        }
+        if let Some(file) = path.ancestors().skip(1).find(|a| a.is_file()) {
+            bail!(
+                "{flag} {}: {} is a file, not a directory",
+                path.display(),
+                file.display()
+            );
+        }
+    }
+    guard.check_all(outputs.iter().map(|(_, p)| ndt_fs::Output::File(p)))?;
+    Ok(())
+}
+
+/// The pair `--map` draws (`--map-pair`, else the first), checked against the sets' runs.
+fn map_pair(args: &Args, runs: usize) -> Result<Option<(usize, usize)>> {
+    if args.map.is_none() {
+        return Ok(None);
+    }
+    let (m, n) = match &args.map_pair {
+        Some(s) => parse_pair(s)?,
+        None if runs >= 2 => (0, 1),
+        None => bail!("--map: there is no pair of runs ({runs} run in the sets)"),
+    };
+    if m == n || m >= runs || n >= runs {
+        bail!(
+            "--map-pair {m},{n}: no such pair of different runs (the sets have runs 0..{})",
+            runs.saturating_sub(1)
+        );
+    }
+    Ok(Some((m, n)))
+}
+
 /// Runs `ndt recall`.
 pub fn run(args: Args) -> Result<()> {
+    if let Some(s) = &args.map_pair {
+        parse_pair(s)?;
+    }
+    check_outputs(&args)?;
     let sets = read_sets(&args.database_sets, &args.query_sets)?;
+    let pair = map_pair(&args, sets.databases.len())?;
     let descriptors = RunDescriptors::load_dir(&args.descriptors, &sets)?;
     let results = evaluate(&sets, &descriptors)?;
     print!("{}", results.summary());
@@ -130,23 +201,12 @@ pub fn run(args: Args) -> Result<()> {
         plot_recall_curves(&[curve], path)?;
         println!("recall curve: {}", path.display());
     }
-    if let Some(path) = &args.map {
-        let pair = match &args.map_pair {
-            Some(s) => {
-                let (m, n) = parse_pair(s)?;
-                results
-                    .pairs
-                    .iter()
-                    .find(|p| p.database_run == m && p.query_run == n)
-                    .with_context(|| {
-                        format!("--map-pair {m},{n}: no such pair of different runs")
-                    })?
-            }
-            None => results
-                .pairs
-                .first()
-                .context("--map: there is no pair of runs")?,
-        };
+    if let (Some(path), Some((m, n))) = (&args.map, pair) {
+        let pair = results
+            .pairs
+            .iter()
+            .find(|p| p.database_run == m && p.query_run == n)
+            .with_context(|| format!("--map-pair {m},{n}: no such pair of different runs"))?;
         plot_retrieval_map(&sets, pair, path)?;
         println!("retrieval map: {}", path.display());
     }

@@ -25,7 +25,9 @@
 //! `config.toml`, `checkpoints/`, `metrics.jsonl`, `plot.png`, `summary.json` and the final
 //! `weights.safetensors`. Everything that can be checked before training (the config, the
 //! prepared data and its cell count, the `--init` weights, the run directory's state) is checked
-//! before RUN_DIR is created or touched, so such an error leaves nothing behind.
+//! before RUN_DIR is created or touched, so such an error leaves nothing behind. RUN_DIR may
+//! lie inside PREPARED but must not be it or hold it, and none of its files may be the
+//! `--config` or `--init` file (refused first, naming both paths).
 //!
 //! Glue only: batches, losses, optimisers, checkpoints and metrics live in `ndt_net::train`; the
 //! datasets come from `ndt_data::oxford::Prepared`, validation recall from `ndt_eval::evaluate`
@@ -92,6 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--data PREPARED and --out RUN_DIR are required (or --time-steps N)");
     };
     let device = Device::Cpu;
+    refuse_input_overwrites(&args, data, out)?;
 
     // Checks before anything is written: the data, the network and --init, the run directory.
     let prepared = Prepared::open(data)
@@ -146,6 +149,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Checks that `out` can take this run: not a file; on `--resume`, a checkpoint to resume and
 /// the same network config as the run's `net.toml`; otherwise no checkpoint to overwrite.
+/// Refuses, before any work, a run directory that is or holds `--data` (it may lie inside it),
+/// and run files (config copy, checkpoint, metrics, plot, weights, summary, net
+/// config) that are the `--config` or `--init` file.
+fn refuse_input_overwrites(
+    args: &Args,
+    data: &std::path::Path,
+    out: &std::path::Path,
+) -> anyhow::Result<()> {
+    ndt_fs::refuse_overwrite(&[ndt_fs::Output::NestedDir(out)], &[("--data", data)])?;
+    let mut inputs = Vec::new();
+    inputs.extend(args.config.as_deref().map(|c| ("--config", c)));
+    inputs.extend(args.init.as_deref().map(|i| ("--init", i)));
+    let paths = RunPaths::new(out);
+    let net_path = out.join(NET_FILE);
+    let files = [
+        &paths.config,
+        &paths.latest,
+        &paths.metrics,
+        &paths.plot,
+        &paths.weights,
+        &paths.summary,
+        &net_path,
+    ];
+    let outputs: Vec<ndt_fs::Output<'_>> = files
+        .iter()
+        .map(|p| ndt_fs::Output::File(p.as_path()))
+        .collect();
+    ndt_fs::refuse_overwrite(&outputs, &inputs)?;
+    Ok(())
+}
+
 fn check_run_dir(out: &std::path::Path, net_cfg: &NetConfig, resume: bool) -> anyhow::Result<()> {
     if out.exists() && !out.is_dir() {
         bail!("{}: --out exists and is not a directory", out.display());

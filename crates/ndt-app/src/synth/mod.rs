@@ -105,6 +105,21 @@ pub fn config(args: &Args) -> anyhow::Result<SynthConfig> {
 /// Generates (and renders, evaluates) as `args` say.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = config(&args)?;
+    let outputs: Vec<_> = [
+        Some(ndt_fs::Output::File(&args.out)),
+        args.figure.as_deref().map(ndt_fs::Output::File),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    ndt_fs::refuse_overwrite(
+        &outputs,
+        &args
+            .config
+            .iter()
+            .map(|c| ("--config", c.as_path()))
+            .collect::<Vec<_>>(),
+    )?;
     let t0 = Instant::now();
     if args.baseline_only {
         return baseline::baseline(&args.out);

@@ -4,8 +4,9 @@
 //! Order: (raw runs -> dense layout), read the CSVs of the training and evaluation runs, make or
 //! check the cells of every place the sets can use (training rows outside the test regions,
 //! every test row of the evaluation runs), drop the places whose input was bad (under
-//! `--skip-bad`), build the sets from what is left, write the sets and pickles, and the manifest
-//! LAST. Every file is written atomically; an error leaves no sets and no manifest behind (cell
+//! `--skip-bad`), build the sets from what is left (none at all is an error), write the sets and
+//! pickles, and the manifest LAST. The output directory must not be, hold or lie inside an
+//! input folder (refused first). Every file is written atomically; an error leaves no sets and no manifest behind (cell
 //! files already written are complete and reused by the next run).
 
 use std::collections::BTreeSet;
@@ -129,6 +130,17 @@ pub fn prepare(options: &PrepareOptions) -> Result<PrepareReport, DataError> {
 
 fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareReport, DataError> {
     let out = &options.out;
+    // The prepared directory never is, holds or lies inside an input folder.
+    let inputs = [
+        ("benchmark root", &options.root),
+        ("raw root", &options.raw),
+        ("extrinsics folder", &options.extrinsics_dir),
+    ];
+    let inputs: Vec<(&str, &Path)> = inputs
+        .iter()
+        .filter_map(|(label, p)| p.as_deref().map(|p| (*label, p)))
+        .collect();
+    ndt_fs::refuse_overwrite(&[ndt_fs::Output::Dir(out)], &inputs)?;
     check_previous_settings(options)?;
     let mut skipped: Vec<Skipped> = Vec::new();
     let mut counts = Counts::default();
@@ -297,6 +309,20 @@ fn prepare_inner(options: &PrepareOptions, start: Instant) -> Result<PrepareRepo
     };
     let training = training_set(&group(&training_runs, training_cands), &options.training);
     let eval = eval_sets(&group(&eval_runs, eval_cands), &options.eval);
+
+    // Nothing to prepare is an error, not an empty benchmark that reports success.
+    if training.is_empty() && eval.n_database() == 0 {
+        return Err(DataError::Dataset {
+            path: layout.root().to_path_buf(),
+            message: format!(
+                "no training and no test submaps from {} training and {} evaluation runs \
+                 ({} inputs skipped); nothing was prepared",
+                training_runs.len(),
+                eval_runs.len(),
+                skipped.len()
+            ),
+        });
+    }
 
     // 5. Write the sets, the pickles, and the manifest last.
     training.write_json(&out.join(TRAINING_FILE))?;

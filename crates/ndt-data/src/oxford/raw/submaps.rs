@@ -127,6 +127,7 @@ impl RawRun {
         let mut stamps = read_timestamps(&stamps_path)?;
         let ins_path = self.ins_path();
         let ins: Vec<StampedPose> = read_ins_csv(&ins_path)?;
+        let n_scans = stamps.len();
         if let (Some(first), Some(last)) = (stamps.first().copied(), stamps.last().copied()) {
             let n_first = stamps.iter().take_while(|s| s.chunk == first.chunk).count();
             let n_last = stamps
@@ -138,6 +139,20 @@ impl RawRun {
             stamps.truncate(stamps.len() - drop_end);
             let drop_start = config.skip_first_scans.min(n_first).min(stamps.len());
             stamps.drain(..drop_start);
+        }
+        if stamps.is_empty() {
+            return Err(DataError::Dataset {
+                path: self.dir.clone(),
+                message: format!(
+                    "{n_scans} scans in {}, all dropped by skip_first_scans = {} and \
+                     skip_last_scans = {} (scans skipped at the start of the first chunk and the \
+                     end of the last): no submap can be built; lower them, e.g. --dense-config \
+                     '{{\"skip_first_scans\": 0, \"skip_last_scans\": 0}}'",
+                    stamps_path.display(),
+                    config.skip_first_scans,
+                    config.skip_last_scans
+                ),
+            });
         }
         let (t0, t1) = (ins[0].timestamp, ins[ins.len() - 1].timestamp);
         let max_rot = config.min_scan_rotation_deg.to_radians();

@@ -516,3 +516,65 @@ fn recall_checks_every_output_before_evaluating() -> Result<()> {
     assert_eq!(std::fs::read(copy.join(npy))?, npy_bytes);
     Ok(())
 }
+
+#[test]
+fn index_build_force_replaces_only_a_database_and_never_its_inputs() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let write_inputs = |n: usize, at: &Path| -> Result<(PathBuf, PathBuf)> {
+        let data: Vec<f32> = (0..n * DIM).map(|i| i as f32).collect();
+        let npy = at.join(format!("d{n}.npy"));
+        Descriptors::from_vec(data, DIM, "test")?.write_npy(&npy)?;
+        let mut csv = String::from("northing,easting\n");
+        for i in 0..n {
+            csv.push_str(&format!("{i},0\n"));
+        }
+        let places = at.join(format!("p{n}.csv"));
+        std::fs::write(&places, csv)?;
+        Ok((npy, places))
+    };
+    let build = |npy: &Path, places: &Path, db: &Path, force: bool| {
+        let mut args = vec![
+            "index",
+            "build",
+            "--descriptors",
+            s(npy),
+            "--places",
+            s(places),
+            "-o",
+            s(db),
+        ];
+        if force {
+            args.push("--force");
+        }
+        ndt(&args)
+    };
+    let (npy3, places3) = write_inputs(3, dir.path())?;
+    let (npy5, places5) = write_inputs(5, dir.path())?;
+    let db = dir.path().join("db");
+    assert_ok(&build(&npy3, &places3, &db, false)?);
+    assert_one_error(
+        &build(&npy5, &places5, &db, false)?,
+        &["already exists", "--force"],
+    );
+    assert_ok(&build(&npy5, &places5, &db, true)?);
+    let info = ndt(&["index", "info", s(&db)])?;
+    assert_ok(&info);
+    assert!(stdout(&info).contains("5 places"), "{}", stdout(&info));
+    let mut listing = names(dir.path())?;
+    listing.retain(|n| n.starts_with('.'));
+    assert_eq!(listing, Vec::<String>::new(), "nothing left beside the DB");
+
+    // Not a database: never replaced.
+    let other = dir.path().join("photos");
+    std::fs::create_dir(&other)?;
+    std::fs::write(other.join("keep.jpg"), b"jpg")?;
+    let out = build(&npy3, &places3, &other, true)?;
+    assert_one_error(&out, &["photos", "not a descriptor database"]);
+    assert_eq!(names(&other)?, ["keep.jpg"]);
+    // A DB holding the inputs: replacing it would delete them.
+    let (npy_in, places_in) = write_inputs(2, &db)?;
+    let out = build(&npy_in, &places_in, &db, true)?;
+    assert_one_error(&out, &["contains the --descriptors file"]);
+    assert!(npy_in.is_file() && places_in.is_file());
+    Ok(())
+}

@@ -197,24 +197,12 @@ pub fn write_via_path<E: From<FsError>>(
     Ok(())
 }
 
-/// Creates the new directory `dir` atomically: `fill` writes its content into a fresh
-/// temporary sibling (`.NAME.tmp-PID-N`), which is then synced and renamed to `dir`, and the
-/// parent synced. `dir` must not exist (an `AlreadyExists` error naming it otherwise); on any
-/// error the temporary directory is removed and nothing appears under `dir`. `fill` should
-/// write its files with [`write`] (each synced) so the content is durable with the rename.
-pub fn create_dir_via<E: From<FsError>>(
+/// A fresh temporary sibling directory of `dir` filled by `fill` and synced; removed on any
+/// error.
+fn filled_temp_dir<E: From<FsError>>(
     dir: &Path,
     fill: impl FnOnce(&Path) -> Result<(), E>,
-) -> Result<(), E> {
-    let already = || {
-        FsError::new(
-            dir,
-            std::io::Error::new(std::io::ErrorKind::AlreadyExists, "already exists"),
-        )
-    };
-    if dir.exists() {
-        return Err(already().into());
-    }
+) -> Result<PathBuf, E> {
     let name = file_name(dir)?;
     create_parent(dir)?;
     let mut tmp = None;
@@ -235,17 +223,129 @@ pub fn create_dir_via<E: From<FsError>>(
             std::io::Error::other("no free temporary directory name"),
         )
     })?;
-    let result = fill(&tmp).and_then(|()| {
-        sync_dir(&tmp)?;
-        if dir.exists() {
-            return Err(already().into());
-        }
-        std::fs::rename(&tmp, dir).map_err(|e| FsError::new(dir, e).into())
-    });
-    if let Err(e) = result {
+    if let Err(e) = fill(&tmp).and_then(|()| sync_dir(&tmp).map_err(E::from)) {
         let _ = std::fs::remove_dir_all(&tmp);
         return Err(e);
     }
+    Ok(tmp)
+}
+
+/// Creates the new directory `dir` atomically: `fill` writes its content into a fresh
+/// temporary sibling (`.NAME.tmp-PID-N`), which is then synced and renamed to `dir`, and the
+/// parent synced. `dir` must not exist (an `AlreadyExists` error naming it otherwise); on any
+/// error the temporary directory is removed and nothing appears under `dir`. `fill` should
+/// write its files with [`write`] (each synced) so the content is durable with the rename.
+pub fn create_dir_via<E: From<FsError>>(
+    dir: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    let already = || {
+        FsError::new(
+            dir,
+            std::io::Error::new(std::io::ErrorKind::AlreadyExists, "already exists"),
+        )
+    };
+    if dir.exists() {
+        return Err(already().into());
+    }
+    let tmp = filled_temp_dir(dir, fill)?;
+    let result = if dir.exists() {
+        Err(already())
+    } else {
+        std::fs::rename(&tmp, dir).map_err(|e| FsError::new(dir, e))
+    };
+    if let Err(e) = result {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e.into());
+    }
     sync_dir(dir_of(dir))?;
     Ok(())
+}
+
+/// Replaces the directory `dir` with a new one that `fill` writes into a fresh temporary
+/// sibling (as [`create_dir_via`]; a `dir` that does not exist is simply created). The switch
+/// is one atomic exchange on Linux (`renameat2(RENAME_EXCHANGE)`): a reader or a crash sees the
+/// old directory or the new one, never neither. Where the exchange is not available, the old
+/// directory is first renamed aside to `.NAME.old-PID-N` (a name the debris sweep never
+/// removes, so a crash between the two renames leaves it recoverable). The old content is then
+/// removed. On any error before the switch the temporary directory is removed and `dir` is as
+/// it was. The caller decides whether `dir` may be replaced at all (check what it holds first).
+pub fn replace_dir_via<E: From<FsError>>(
+    dir: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    if !dir.exists() {
+        return create_dir_via(dir, fill);
+    }
+    if !dir.is_dir() {
+        return Err(FsError::new(
+            dir,
+            std::io::Error::new(std::io::ErrorKind::InvalidInput, "is not a directory"),
+        )
+        .into());
+    }
+    let tmp = filled_temp_dir(dir, fill)?;
+    let old = match exchange(&tmp, dir) {
+        Ok(()) => tmp,
+        Err(_) => {
+            let aside = old_name(&tmp);
+            let moved = std::fs::rename(dir, &aside).and_then(|()| {
+                std::fs::rename(&tmp, dir).inspect_err(|_| {
+                    let _ = std::fs::rename(&aside, dir);
+                })
+            });
+            if let Err(e) = moved {
+                let _ = std::fs::remove_dir_all(&tmp);
+                return Err(FsError::new(dir, e).into());
+            }
+            aside
+        }
+    };
+    sync_dir(dir_of(dir))?;
+    std::fs::remove_dir_all(&old).map_err(|e| FsError::new(&old, e))?;
+    Ok(())
+}
+
+/// `.NAME.old-PID-N` for the temporary `.NAME.tmp-PID-N` (same length, not swept).
+fn old_name(tmp: &Path) -> PathBuf {
+    let name = tmp
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    match name.rsplit_once(".tmp-") {
+        Some((head, tail)) => tmp.with_file_name(format!("{head}.old-{tail}")),
+        None => tmp.with_file_name(format!("{name}.old")),
+    }
+}
+
+/// Atomically exchanges the entries `a` and `b` (Linux `renameat2(RENAME_EXCHANGE)`).
+#[cfg(target_os = "linux")]
+fn exchange(a: &Path, b: &Path) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = |p: &Path| {
+        std::ffi::CString::new(p.as_os_str().as_bytes())
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))
+    };
+    let (a, b) = (c(a)?, c(b)?);
+    // SAFETY: two valid NUL-terminated paths relative to the working directory.
+    let rc = unsafe {
+        libc::renameat2(
+            libc::AT_FDCWD,
+            a.as_ptr(),
+            libc::AT_FDCWD,
+            b.as_ptr(),
+            libc::RENAME_EXCHANGE,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// No atomic exchange here: [`replace_dir_via`] renames the old directory aside first.
+#[cfg(not(target_os = "linux"))]
+fn exchange(_a: &Path, _b: &Path) -> std::io::Result<()> {
+    Err(std::io::Error::from(std::io::ErrorKind::Unsupported))
 }

@@ -11,6 +11,7 @@
 //! - [`write_via_path`]: for writers that want a path of their own (plotters' backends): the
 //!   temporary path keeps the target's extension, so format detection by extension still works;
 //! - [`create_dir_via`]: a new directory filled in a temporary sibling, then renamed into place;
+//!   [`replace_dir_via`]: the same over an existing directory (one atomic exchange on Linux);
 //! - [`SyncBatch`]: many files renamed into place without a per-file `fsync`, then every file
 //!   and directory synced once (batch conversions sync once, before their manifest);
 //! - [`refuse_overwrite`] / [`InputGuard`]: the check every command makes before any work, that
@@ -41,7 +42,9 @@ mod error;
 mod guard;
 mod stale;
 
-pub use atomic::{MAX_NAME_BYTES, create_dir_via, write, write_via_path, write_with};
+pub use atomic::{
+    MAX_NAME_BYTES, create_dir_via, replace_dir_via, write, write_via_path, write_with,
+};
 pub use batch::{SYNC_THREADS, SyncBatch};
 pub use error::FsError;
 pub use guard::{InputGuard, Output, refuse_overwrite, resolve};

@@ -91,13 +91,14 @@ pub fn sweep_stale_temps(dir: &Path) -> Vec<PathBuf> {
 
 /// [`sweep_stale_temps`] of `dir` the first time this process writes into it.
 pub(crate) fn sweep_once(dir: &Path) {
-    let first = SWEPT
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .insert(dir.to_path_buf());
-    if first {
-        sweep_stale_temps(dir);
+    {
+        let mut swept = SWEPT.lock().unwrap_or_else(|e| e.into_inner());
+        if swept.contains(dir) {
+            return;
+        }
+        swept.insert(dir.to_path_buf());
     }
+    sweep_stale_temps(dir);
 }
 
 #[cfg(test)]

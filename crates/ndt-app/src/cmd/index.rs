@@ -1,7 +1,7 @@
 //! `ndt index`: build and inspect a descriptor database (`DescriptorDb` directory).
 //!
 //! ```text
-//! ndt index build --descriptors FILE.npy --places FILE.csv|FILE.json --output DB
+//! ndt index build --descriptors FILE.npy --places FILE.csv|FILE.json --output DB [--force]
 //! ndt index info DB
 //! ```
 //!
@@ -13,7 +13,9 @@
 //!   - JSON: an array of objects with the same keys.
 //! - DB is a new directory (`descriptors.npy` + `places.json`); it is written into a temporary
 //!   directory beside it and renamed, so it appears complete or not at all. An existing DB is
-//!   refused, and so is a DB path that is (or would hold) `--descriptors` or `--places`.
+//!   refused unless `--force` (which replaces only a descriptor database, in one atomic
+//!   exchange on Linux), checked before reading the inputs; a DB path that is or holds
+//!   `--descriptors` or `--places` is always refused.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -58,6 +60,11 @@ pub struct BuildArgs {
     /// The database directory to create.
     #[arg(short, long, value_name = "DB")]
     pub output: PathBuf,
+    /// Replace an existing DB: only a descriptor database (`ndt index info` reads it), never
+    /// any other directory; the new one takes its place in one atomic step (Linux) and the old
+    /// one is removed.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// One place as given in a places file (JSON form).
@@ -182,11 +189,25 @@ pub fn read_places(path: &Path) -> Result<Vec<PlaceMeta>> {
 pub fn save_new_db(db: &DescriptorDb, dir: &Path) -> Result<()> {
     if dir.exists() {
         bail!(
-            "{}: already exists; remove it or choose another --output",
+            "{}: already exists; remove it, choose another --output or pass --force",
             dir.display()
         );
     }
     ndt_fs::create_dir_via(dir, |tmp| db.save(tmp).map_err(anyhow::Error::from))
+}
+
+/// Refuses `--force` over anything but a descriptor database.
+fn check_replaceable(dir: &Path) -> Result<()> {
+    if dir.exists() {
+        DescriptorDb::load(dir).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: not a descriptor database ({}), so --force will not replace it",
+                dir.display(),
+                ndt_app::one_line(&e.to_string())
+            )
+        })?;
+    }
+    Ok(())
 }
 
 /// Runs `ndt index`.
@@ -208,6 +229,14 @@ fn build(args: BuildArgs) -> Result<()> {
             ("--places", &args.places),
         ],
     )?;
+    if args.force {
+        check_replaceable(&args.output)?;
+    } else if args.output.exists() {
+        bail!(
+            "{}: already exists; remove it, choose another --output or pass --force",
+            args.output.display()
+        );
+    }
     let descriptors = Descriptors::read_npy(&args.descriptors)?;
     let places = read_places(&args.places)?;
     if places.len() != descriptors.rows() {
@@ -220,7 +249,13 @@ fn build(args: BuildArgs) -> Result<()> {
         );
     }
     let db = DescriptorDb::from_parts(descriptors, places)?;
-    save_new_db(&db, &args.output)?;
+    if args.force {
+        ndt_fs::replace_dir_via(&args.output, |tmp| {
+            db.save(tmp).map_err(anyhow::Error::from)
+        })?;
+    } else {
+        save_new_db(&db, &args.output)?;
+    }
     println!(
         "ndt index build: {} places of dim {} -> {}",
         db.len(),

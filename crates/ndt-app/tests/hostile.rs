@@ -136,26 +136,15 @@ fn eval_train_and_prepare_refuse_outputs_in_or_around_their_inputs() -> Result<(
     std::fs::write(data.join("manifest.json"), "{}")?;
     let weights = tiny_weights(dir.path())?;
     let listing = names(&data)?;
-    let out = ndt(&[
-        "eval",
-        "--data",
-        s(&data),
-        "--weights",
-        s(&weights),
-        "--out",
-        s(&data),
-    ])?;
-    assert_one_error(&out, &["is the --data directory itself", s(&data)]);
-    let out = ndt(&[
-        "eval",
-        "--data",
-        s(&data),
-        "--weights",
-        s(&weights),
-        "--out",
-        s(dir.path()),
-    ])?;
-    assert_one_error(&out, &["contains the --data directory", s(&data)]);
+    let eval = |out: &Path| {
+        let args = ["eval", "--data", s(&data), "--weights", s(&weights)];
+        ndt(&[&args[..], &["--out", s(out)]].concat())
+    };
+    assert_one_error(&eval(&data)?, &["is the --data directory itself", s(&data)]);
+    assert_one_error(
+        &eval(dir.path())?,
+        &["contains the --data directory", s(&data)],
+    );
 
     let config = dir.path().join("train.toml");
     std::fs::write(&config, "")?;
@@ -380,6 +369,20 @@ fn directory_inputs_say_what_they_skip_and_take_any_file_name() -> Result<()> {
     Ok(())
 }
 
+/// `ndt index build` of `npy` and `places` into `db` (with `--force`).
+fn index_build(npy: &Path, places: &Path, db: &Path, force: bool) -> Result<Output> {
+    let args = [
+        "index",
+        "build",
+        "--descriptors",
+        s(npy),
+        "--places",
+        s(places),
+    ];
+    let force: &[&str] = if force { &["--force"] } else { &[] };
+    ndt(&[&args[..], &["-o", s(db)], force].concat())
+}
+
 #[test]
 fn locate_goes_on_after_a_bad_cloud_and_counts_it() -> Result<()> {
     let dir = tempfile::tempdir()?;
@@ -390,16 +393,7 @@ fn locate_goes_on_after_a_bad_cloud_and_counts_it() -> Result<()> {
     let places = dir.path().join("places.csv");
     std::fs::write(&places, "northing,easting\n0,0\n1,0\n2,0\n3,0\n")?;
     let db = dir.path().join("db");
-    assert_ok(&ndt(&[
-        "index",
-        "build",
-        "--descriptors",
-        s(&npy),
-        "--places",
-        s(&places),
-        "-o",
-        s(&db),
-    ])?);
+    assert_ok(&index_build(&npy, &places, &db, false)?);
     let good = dir.path().join("good.bin");
     write_pointnetvlad_bin(&good, &scene(2000, 8)?)?;
     let junk = dir.path().join("junk.bin");
@@ -532,22 +526,7 @@ fn index_build_force_replaces_only_a_database_and_never_its_inputs() -> Result<(
         std::fs::write(&places, csv)?;
         Ok((npy, places))
     };
-    let build = |npy: &Path, places: &Path, db: &Path, force: bool| {
-        let mut args = vec![
-            "index",
-            "build",
-            "--descriptors",
-            s(npy),
-            "--places",
-            s(places),
-            "-o",
-            s(db),
-        ];
-        if force {
-            args.push("--force");
-        }
-        ndt(&args)
-    };
+    let build = index_build;
     let (npy3, places3) = write_inputs(3, dir.path())?;
     let (npy5, places5) = write_inputs(5, dir.path())?;
     let db = dir.path().join("db");

@@ -182,3 +182,73 @@ fn a_path_without_a_file_name_is_an_error_naming_it() {
         "{err}"
     );
 }
+
+/// Targets whose names are at the 255-byte file-name limit: the temporary name is shortened
+/// (never the target's), so every writer works up to the limit and leaves nothing behind.
+#[test]
+fn names_of_236_to_255_bytes_are_written_under_their_own_name() -> TestResult {
+    let dir = tempfile::tempdir()?;
+    for len in [200, 236, 240, 250, 254, 255] {
+        // ASCII, and a multi-byte name cut at a character boundary.
+        for (stem, ext) in [("a", ".bin"), ("é", ".npy")] {
+            let unit = stem.len();
+            let reps = (len - ext.len()) / unit;
+            let name = format!("{}{}", stem.repeat(reps), ext);
+            assert!(name.len() <= 255 && name.len() > len - unit - 1);
+            let path = dir.path().join(&name);
+            ndt_fs::write(&path, b"x")?;
+            ndt_fs::write(&path, b"y")?;
+            ndt_fs::write_via_path::<ndt_fs::FsError>(&path, |tmp| {
+                let tmp_name = tmp.file_name().map(|n| n.len()).unwrap_or(0);
+                assert!(tmp_name <= ndt_fs::MAX_NAME_BYTES, "{tmp_name}");
+                assert_eq!(tmp.extension(), path.extension(), "extension kept");
+                std::fs::write(tmp, b"z").map_err(|e| ndt_fs::FsError::new(tmp, e))
+            })?;
+            assert_eq!(std::fs::read(&path)?, b"z");
+            let sub = dir
+                .path()
+                .join(format!("d{}", name.chars().skip(1).collect::<String>()));
+            ndt_fs::create_dir_via::<ndt_fs::FsError>(&sub, |tmp| {
+                ndt_fs::write(&tmp.join("f"), b"f")
+            })?;
+            assert!(sub.join("f").is_file());
+            std::fs::remove_dir_all(&sub)?;
+            std::fs::remove_file(&path)?;
+        }
+    }
+    assert_eq!(entries(dir.path())?, Vec::<String>::new());
+    Ok(())
+}
+
+/// `replace_dir_via`: an existing directory replaced by a complete new one, nothing left beside
+/// it; a failing fill leaves the old one as it was; a missing one is created.
+#[test]
+fn an_existing_directory_is_replaced_whole() -> TestResult {
+    let parent = tempfile::tempdir()?;
+    let db = parent.path().join("db");
+    ndt_fs::create_dir_via::<ndt_fs::FsError>(&db, |tmp| {
+        ndt_fs::write(&tmp.join("a"), b"old")?;
+        ndt_fs::write(&tmp.join("old-only"), b"old")
+    })?;
+    ndt_fs::replace_dir_via::<ndt_fs::FsError>(&db, |tmp| ndt_fs::write(&tmp.join("a"), b"new"))?;
+    assert_eq!(entries(&db)?, ["a"]);
+    assert_eq!(std::fs::read(db.join("a"))?, b"new");
+    assert_eq!(
+        entries(parent.path())?,
+        ["db"],
+        "no old or temporary directory left"
+    );
+
+    let failed = ndt_fs::replace_dir_via(&db, |tmp| {
+        ndt_fs::write(&tmp.join("a"), b"partial")?;
+        Err(ndt_fs::FsError::new(tmp, std::io::Error::other("boom")))
+    });
+    assert!(failed.is_err());
+    assert_eq!(std::fs::read(db.join("a"))?, b"new");
+    assert_eq!(entries(parent.path())?, ["db"]);
+
+    let fresh = parent.path().join("fresh");
+    ndt_fs::replace_dir_via::<ndt_fs::FsError>(&fresh, |tmp| ndt_fs::write(&tmp.join("f"), b"f"))?;
+    assert_eq!(entries(&fresh)?, ["f"]);
+    Ok(())
+}

@@ -36,21 +36,56 @@ fn file_name(path: &Path) -> Result<String, FsError> {
         })
 }
 
-/// A fresh temporary name beside `path`: `.NAME.tmp-PID-N`, plus `.EXT` when `keep_ext`.
+/// The longest file name (bytes) the common filesystems take (ext4, XFS, APFS, NTFS in UTF-16
+/// units): temporary names stay within it even when the target's own name is at the limit.
+pub const MAX_NAME_BYTES: usize = 255;
+
+/// A fresh temporary name beside `path`: `.NAME.tmp-PID-N`, plus `.EXT` when `keep_ext`. When
+/// that would exceed [`MAX_NAME_BYTES`], NAME is cut to a prefix (at a character boundary)
+/// followed by `~` and 16 hex digits of a hash of the whole name, so the temporary name still
+/// fits and still says which target it belongs to; the target's name is never changed.
 fn temp_name(path: &Path, name: &str, keep_ext: bool) -> PathBuf {
     let n = CALLS.fetch_add(1, Ordering::Relaxed);
-    let mut tmp = format!(".{name}.tmp-{}-{n}", std::process::id());
+    let mut suffix = format!(".tmp-{}-{n}", std::process::id());
     if keep_ext && let Some(ext) = path.extension() {
-        tmp.push('.');
-        tmp.push_str(&ext.to_string_lossy());
+        let ext = ext.to_string_lossy();
+        // An extension too long to keep beside the hash is dropped (the writer then decides the
+        // format some other way, as for a target without an extension).
+        if suffix.len() + 1 + ext.len() + 1 + HASHED_NAME_BYTES <= MAX_NAME_BYTES {
+            suffix.push('.');
+            suffix.push_str(&ext);
+        }
     }
+    let budget = MAX_NAME_BYTES - 1 - suffix.len();
+    let tmp = if name.len() <= budget {
+        format!(".{name}{suffix}")
+    } else {
+        let mut cut = budget - HASHED_NAME_BYTES;
+        while !name.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        format!(".{}~{:016x}{suffix}", &name[..cut], fnv1a(name.as_bytes()))
+    };
     path.with_file_name(tmp)
 }
 
-/// Creates the parent directory of `path` if needed.
+/// Bytes a shortened name adds after its prefix: `~` and 16 hex digits.
+const HASHED_NAME_BYTES: usize = 17;
+
+/// 64-bit FNV-1a: a stable hash of a long target name (not for security).
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// Creates the parent directory of `path` if needed, and (once per directory and process)
+/// removes the temporary files that dead writers left in it ([`crate::sweep_stale_temps`]).
 fn create_parent(path: &Path) -> Result<(), FsError> {
     let dir = dir_of(path);
-    std::fs::create_dir_all(dir).map_err(FsError::on(dir))
+    std::fs::create_dir_all(dir).map_err(FsError::on(dir))?;
+    crate::stale::sweep_once(dir);
+    Ok(())
 }
 
 /// Creates (exclusively) a new temporary file beside `path`.
@@ -162,24 +197,12 @@ pub fn write_via_path<E: From<FsError>>(
     Ok(())
 }
 
-/// Creates the new directory `dir` atomically: `fill` writes its content into a fresh
-/// temporary sibling (`.NAME.tmp-PID-N`), which is then synced and renamed to `dir`, and the
-/// parent synced. `dir` must not exist (an `AlreadyExists` error naming it otherwise); on any
-/// error the temporary directory is removed and nothing appears under `dir`. `fill` should
-/// write its files with [`write`] (each synced) so the content is durable with the rename.
-pub fn create_dir_via<E: From<FsError>>(
+/// A fresh temporary sibling directory of `dir` filled by `fill` and synced; removed on any
+/// error.
+fn filled_temp_dir<E: From<FsError>>(
     dir: &Path,
     fill: impl FnOnce(&Path) -> Result<(), E>,
-) -> Result<(), E> {
-    let already = || {
-        FsError::new(
-            dir,
-            std::io::Error::new(std::io::ErrorKind::AlreadyExists, "already exists"),
-        )
-    };
-    if dir.exists() {
-        return Err(already().into());
-    }
+) -> Result<PathBuf, E> {
     let name = file_name(dir)?;
     create_parent(dir)?;
     let mut tmp = None;
@@ -200,17 +223,129 @@ pub fn create_dir_via<E: From<FsError>>(
             std::io::Error::other("no free temporary directory name"),
         )
     })?;
-    let result = fill(&tmp).and_then(|()| {
-        sync_dir(&tmp)?;
-        if dir.exists() {
-            return Err(already().into());
-        }
-        std::fs::rename(&tmp, dir).map_err(|e| FsError::new(dir, e).into())
-    });
-    if let Err(e) = result {
+    if let Err(e) = fill(&tmp).and_then(|()| sync_dir(&tmp).map_err(E::from)) {
         let _ = std::fs::remove_dir_all(&tmp);
         return Err(e);
     }
+    Ok(tmp)
+}
+
+/// Creates the new directory `dir` atomically: `fill` writes its content into a fresh
+/// temporary sibling (`.NAME.tmp-PID-N`), which is then synced and renamed to `dir`, and the
+/// parent synced. `dir` must not exist (an `AlreadyExists` error naming it otherwise); on any
+/// error the temporary directory is removed and nothing appears under `dir`. `fill` should
+/// write its files with [`write`] (each synced) so the content is durable with the rename.
+pub fn create_dir_via<E: From<FsError>>(
+    dir: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    let already = || {
+        FsError::new(
+            dir,
+            std::io::Error::new(std::io::ErrorKind::AlreadyExists, "already exists"),
+        )
+    };
+    if dir.exists() {
+        return Err(already().into());
+    }
+    let tmp = filled_temp_dir(dir, fill)?;
+    let result = if dir.exists() {
+        Err(already())
+    } else {
+        std::fs::rename(&tmp, dir).map_err(|e| FsError::new(dir, e))
+    };
+    if let Err(e) = result {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e.into());
+    }
     sync_dir(dir_of(dir))?;
     Ok(())
+}
+
+/// Replaces the directory `dir` with a new one that `fill` writes into a fresh temporary
+/// sibling (as [`create_dir_via`]; a `dir` that does not exist is simply created). The switch
+/// is one atomic exchange on Linux (`renameat2(RENAME_EXCHANGE)`): a reader or a crash sees the
+/// old directory or the new one, never neither. Where the exchange is not available, the old
+/// directory is first renamed aside to `.NAME.old-PID-N` (a name the debris sweep never
+/// removes, so a crash between the two renames leaves it recoverable). The old content is then
+/// removed. On any error before the switch the temporary directory is removed and `dir` is as
+/// it was. The caller decides whether `dir` may be replaced at all (check what it holds first).
+pub fn replace_dir_via<E: From<FsError>>(
+    dir: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    if !dir.exists() {
+        return create_dir_via(dir, fill);
+    }
+    if !dir.is_dir() {
+        return Err(FsError::new(
+            dir,
+            std::io::Error::new(std::io::ErrorKind::InvalidInput, "is not a directory"),
+        )
+        .into());
+    }
+    let tmp = filled_temp_dir(dir, fill)?;
+    let old = match exchange(&tmp, dir) {
+        Ok(()) => tmp,
+        Err(_) => {
+            let aside = old_name(&tmp);
+            let moved = std::fs::rename(dir, &aside).and_then(|()| {
+                std::fs::rename(&tmp, dir).inspect_err(|_| {
+                    let _ = std::fs::rename(&aside, dir);
+                })
+            });
+            if let Err(e) = moved {
+                let _ = std::fs::remove_dir_all(&tmp);
+                return Err(FsError::new(dir, e).into());
+            }
+            aside
+        }
+    };
+    sync_dir(dir_of(dir))?;
+    std::fs::remove_dir_all(&old).map_err(|e| FsError::new(&old, e))?;
+    Ok(())
+}
+
+/// `.NAME.old-PID-N` for the temporary `.NAME.tmp-PID-N` (same length, not swept).
+fn old_name(tmp: &Path) -> PathBuf {
+    let name = tmp
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    match name.rsplit_once(".tmp-") {
+        Some((head, tail)) => tmp.with_file_name(format!("{head}.old-{tail}")),
+        None => tmp.with_file_name(format!("{name}.old")),
+    }
+}
+
+/// Atomically exchanges the entries `a` and `b` (Linux `renameat2(RENAME_EXCHANGE)`).
+#[cfg(target_os = "linux")]
+fn exchange(a: &Path, b: &Path) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = |p: &Path| {
+        std::ffi::CString::new(p.as_os_str().as_bytes())
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))
+    };
+    let (a, b) = (c(a)?, c(b)?);
+    // SAFETY: two valid NUL-terminated paths relative to the working directory.
+    let rc = unsafe {
+        libc::renameat2(
+            libc::AT_FDCWD,
+            a.as_ptr(),
+            libc::AT_FDCWD,
+            b.as_ptr(),
+            libc::RENAME_EXCHANGE,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// No atomic exchange here: [`replace_dir_via`] renames the old directory aside first.
+#[cfg(not(target_os = "linux"))]
+fn exchange(_a: &Path, _b: &Path) -> std::io::Result<()> {
+    Err(std::io::Error::from(std::io::ErrorKind::Unsupported))
 }

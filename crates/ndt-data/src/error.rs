@@ -121,6 +121,15 @@ impl From<ndt_places::PlacesError> for DataError {
             ndt_places::PlacesError::Format { path, message } => {
                 DataError::Format { path, message }
             }
+            ndt_places::PlacesError::Csv {
+                path,
+                line,
+                message,
+            } => DataError::Line {
+                path,
+                line,
+                message,
+            },
         }
     }
 }

@@ -469,3 +469,40 @@ fn our_writer_gives_the_python_checked_fixtures() -> Result<(), DataError> {
     );
     Ok(())
 }
+
+/// `data/pickle/protocols/*_pP.pickle`, written and reloaded by Python for every protocol 0-5
+/// (`make_protocol_pickles.py`): the value fixture and the three official set layouts.
+#[test]
+fn every_protocol_0_to_5_reads_the_python_written_fixtures() -> Result<(), DataError> {
+    for proto in 0..=5 {
+        let file = |name: &str| data(&format!("pickle/protocols/{name}_p{proto}.pickle"));
+        assert_eq!(
+            pickle::read(&file("value"))?,
+            python_fixture(),
+            "protocol {proto}"
+        );
+        assert_eq!(
+            EvalSets::read_official(&file("evaluation_database"), &file("evaluation_query"))?,
+            ours_eval_sets(),
+            "protocol {proto}"
+        );
+        assert_eq!(
+            TrainingQueries::read_official(&file("training_queries"))?,
+            ours_training_queries(),
+            "protocol {proto}"
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn protocol_0_unicode_escapes_decode_and_bad_ones_are_pickle_errors() -> Result<(), DataError> {
+    // Python 3.11: pickle.dumps("a\\\u00e9\u20ac\U0001f600\n", protocol=0), é as one byte.
+    let b = b"Va\\u005c\xe9\\u20ac\\U0001f600\\u000a\np0\n.";
+    assert_eq!(
+        pickle::parse(b, Path::new("mem"))?,
+        s("a\\\u{e9}\u{20ac}\u{1f600}\n")
+    );
+    assert_pickle_error(b"V\\u00zz\n.", 1, "bad \\u or \\U escape");
+    Ok(())
+}

@@ -13,6 +13,16 @@ pub enum PlacesError {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// A bad line of a CSV table ([`crate::CsvTable`]): the message names the column.
+    #[error("{path}:{line}: {message}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line (the header is line 1 when it is the first line).
+        line: usize,
+        /// What is wrong, naming the column where there is one.
+        message: String,
+    },
     /// A file whose content is not what its format requires.
     #[error("{path}: {message}")]
     Format {

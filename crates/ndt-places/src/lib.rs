@@ -3,7 +3,8 @@
 //! One position type ([`Position`]: UTM northing and easting in metres), one timestamp type
 //! ([`Timestamp`]: microseconds since the Unix epoch, as the Oxford file names), a benchmark
 //! [`Place`] (a submap file and its position) and the evaluation sets the benchmark protocol
-//! scores ([`EvalSets`], [`EvalQuery`]), with their versioned JSON files ([`json`]). Dataset
+//! scores ([`EvalSets`], [`EvalQuery`]), with their versioned JSON files ([`json`]), and the one
+//! reader of CSV tables of places ([`CsvTable`], the `csv` crate). Dataset
 //! readers (`ndt-data`), descriptor databases (`ndt-index`) and the protocol (`ndt-eval`) all
 //! speak these types, so none of them needs another's code.
 //!
@@ -23,8 +24,10 @@ mod eval_sets;
 pub mod json;
 mod place;
 mod position;
+mod table;
 
 pub use error::PlacesError;
 pub use eval_sets::{EvalQuery, EvalSets};
 pub use place::Place;
 pub use position::{Position, Timestamp};
+pub use table::{Column, CsvRow, CsvTable, MAX_ABS_COORDINATE_M};

@@ -1,12 +1,17 @@
 //! Headerless `.bin` clouds: PointNetVLAD (float64 `x y z`) and KITTI/velodyne (float32
 //! `x y z intensity`), both little-endian.
+//!
+//! A file whose size divides by 48 fits both layouts. Read as PointNetVLAD, such a file is
+//! refused with a hint to read it as kitti-bin when its values are nonsense as float64 but
+//! plausible as float32 (see `looks_like_kitti`); otherwise it is read as asked.
+//! Limits: the file is read whole (its size, plus 24 bytes per point for the cloud).
 
 use std::path::Path;
 
 use nalgebra::Point3;
 use ndt_core::Cloud;
 
-use super::{finish, le_f32, le_f64, read_nonempty, truncated};
+use super::{finish, format_err, le_f32, le_f64, read_nonempty, truncated};
 use crate::DataError;
 use crate::atomic::write_atomic_with;
 
@@ -33,11 +38,41 @@ pub fn read_pointnetvlad_bin(path: &Path) -> Result<Cloud, DataError> {
             ),
         ));
     }
+    if bytes.len().is_multiple_of(KITTI_POINT_BYTES) && looks_like_kitti(&bytes) {
+        return Err(format_err(
+            path,
+            format!(
+                "{} bytes read as PointNetVLAD float64 x,y,z give subnormal, huge or non-finite \
+                 coordinates, while as KITTI/velodyne float32 x,y,z,intensity every value is \
+                 plausible: read it as kitti-bin (--input-format kitti-bin)",
+                bytes.len()
+            ),
+        ));
+    }
     let points = bytes
         .chunks_exact(PNV_POINT_BYTES)
         .map(|p| Point3::new(le_f64(p, 0), le_f64(p, 8), le_f64(p, 16)))
         .collect();
     finish(path, points)
+}
+
+/// Whether `bytes` (a multiple of 48) are nonsense as float64 but plausible as KITTI float32
+/// `x y z intensity`: some float64 is non-finite, subnormal-small (a nonzero magnitude below
+/// 1e-30: the high half of a float64 is then a float32 intensity of 0 or a coordinate near 0) or
+/// above 1e15, while every float32 is finite with coordinates within 1e6 and intensities within
+/// [0, 1e6]. No real float64 cloud holds such values, so a float64 file is never refused.
+fn looks_like_kitti(bytes: &[u8]) -> bool {
+    let implausible_f64 = (0..bytes.len() / 8).any(|k| {
+        let v = le_f64(bytes, 8 * k).abs();
+        !v.is_finite() || (v != 0.0 && v < 1e-30) || v > 1e15
+    });
+    implausible_f64
+        && bytes.chunks_exact(KITTI_POINT_BYTES).all(|p| {
+            let [x, y, z, i] = [0, 4, 8, 12].map(|o| le_f32(p, o));
+            [x, y, z].iter().all(|c| c.is_finite() && c.abs() <= 1e6)
+                && i.is_finite()
+                && (0.0..=1e6).contains(&i)
+        })
 }
 
 /// Reads a KITTI/velodyne `.bin`: raw little-endian float32 `[N, 4]` (`x y z intensity`), no

@@ -4,11 +4,21 @@
 //! `o + 1` bytes back). Both directions are bounds-checked: corrupt input is an error, never a
 //! panic or an over-read.
 
-/// Decompresses `input` into exactly `out_len` bytes.
+/// The most output bytes one input byte can give: a 3-byte back reference gives 264.
+pub(super) const MAX_EXPANSION: usize = 88;
+
+/// Decompresses `input` into exactly `out_len` bytes; an `out_len` beyond what `input` can give
+/// ([`MAX_EXPANSION`] bytes per byte) is refused before anything is allocated.
 pub(super) fn decompress(input: &[u8], out_len: usize) -> Result<Vec<u8>, String> {
-    // Capacity from the header, but no more than the input could expand to (a 3-byte reference
-    // gives at most 264 bytes), so a lying header cannot force a huge allocation.
-    let mut out = Vec::with_capacity(out_len.min(input.len().saturating_mul(88)));
+    if out_len > input.len().saturating_mul(MAX_EXPANSION) {
+        return Err(format!(
+            "LZF data of {} bytes cannot give the declared {out_len} bytes (at most \
+             {MAX_EXPANSION} per byte)",
+            input.len()
+        ));
+    }
+    // Capacity from the header, checked above against what the input can expand to.
+    let mut out = Vec::with_capacity(out_len);
     let mut ip = 0;
     while ip < input.len() {
         let ctrl = usize::from(input[ip]);

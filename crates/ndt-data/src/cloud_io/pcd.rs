@@ -8,6 +8,13 @@
 //! one after another (all x, then all y, ...; see [`super::lzf`]).
 //! A point with a NaN coordinate (PCL's marker of an invalid point in an organised cloud) makes
 //! the file invalid, as for every reader.
+//!
+//! Sizes: the point count (`POINTS`, else `WIDTH x HEIGHT`) must match the data exactly. Binary
+//! data shorter than the count needs is a truncation and data that holds more points is an error
+//! naming both counts (a few bytes short of one more record are tolerated); ASCII data must have
+//! exactly that many non-blank rows. A `binary_compressed` header's sizes are checked against the
+//! count and the file before anything is allocated (LZF gives at most 88 bytes per input byte).
+//! Limits: the file is read whole; the cloud takes 24 bytes per point.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -241,6 +248,17 @@ pub fn read_pcd(path: &Path) -> Result<Cloud, DataError> {
                     ),
                 ));
             }
+            let holds = payload.len() / record.max(1);
+            if holds > n {
+                return Err(format_err(
+                    path,
+                    format!(
+                        "the header declares {n} points, but the data holds {holds} points \
+                         ({} bytes of {record}-byte records); fix POINTS (and WIDTH x HEIGHT)",
+                        payload.len()
+                    ),
+                ));
+            }
             payload[..need]
                 .chunks_exact(record.max(1))
                 .map(|r| {
@@ -306,6 +324,17 @@ fn read_ascii(
             }
             Err(msg) => return Err(format_err(path, format!("data row {}: {msg}", i + 1))),
         }
+    }
+    let extra = rows.count();
+    if extra > 0 {
+        return Err(format_err(
+            path,
+            format!(
+                "the header declares {n} points, but the data holds {} rows; fix POINTS (and \
+                 WIDTH x HEIGHT)",
+                n + extra
+            ),
+        ));
     }
     Ok(points)
 }

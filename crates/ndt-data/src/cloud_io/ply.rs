@@ -5,6 +5,11 @@
 //! (float and double in practice), other properties and elements are skipped. Writing is our own
 //! (a fixed header and `double x y z`), which also makes the round-trip tests a check of two
 //! independent implementations.
+//!
+//! Sizes: before any element is read, every element count of the header is checked against the
+//! data (in binary at least the bytes of an element's scalars and list lengths per element, in
+//! ASCII a line per element); a header that declares more is refused. Limits: the file is read
+//! whole; the cloud takes 24 bytes per vertex.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -12,7 +17,7 @@ use std::path::Path;
 use nalgebra::Point3;
 use ndt_core::Cloud;
 use ply_rs_bw::parser::{Parser, Reader};
-use ply_rs_bw::ply::{Property, PropertyAccess, PropertyAccessResult, PropertyType};
+use ply_rs_bw::ply::{Property, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType};
 
 use super::{Encoding, finish, format_err, read_nonempty, truncated};
 use crate::DataError;
@@ -88,6 +93,7 @@ pub fn read_ply(path: &Path) -> Result<Cloud, DataError> {
             }
         }
     }
+    check_counts(path, &bytes, &header)?;
     // Elements are stored in header order: read (and drop) the ones before `vertex`.
     for (name, element) in &header.elements {
         let elems = parser
@@ -102,6 +108,75 @@ pub fn read_ply(path: &Path) -> Result<Cloud, DataError> {
         }
     }
     Err(format_err(path, "PLY has no `vertex` element"))
+}
+
+/// Bytes of one scalar of `t`.
+fn scalar_bytes(t: &ScalarType) -> usize {
+    match t {
+        ScalarType::Char | ScalarType::UChar => 1,
+        ScalarType::Short | ScalarType::UShort => 2,
+        ScalarType::Int | ScalarType::UInt | ScalarType::Float => 4,
+        ScalarType::Double => 8,
+    }
+}
+
+/// Refuses a header whose element counts the payload cannot hold, before anything is read: in
+/// binary, every element takes at least the bytes of its scalars and list lengths; in ASCII, a
+/// line; an element without properties may not declare more elements than the file has bytes.
+fn check_counts(
+    path: &Path,
+    bytes: &[u8],
+    header: &ply_rs_bw::ply::Header,
+) -> Result<(), DataError> {
+    let Some(at) = bytes.windows(10).position(|w| w == b"end_header") else {
+        return Ok(()); // the parser accepted the header, so this does not happen
+    };
+    let payload = bytes[at..]
+        .iter()
+        .position(|&b| b == b'\n')
+        .map_or(0, |nl| bytes.len() - at - nl - 1);
+    let ascii = header.encoding == ply_rs_bw::ply::Encoding::Ascii;
+    let lines = bytes[bytes.len() - payload..]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1;
+    let (mut need, mut need_lines) = (0usize, 0usize);
+    for (name, element) in &header.elements {
+        let min_bytes: usize = element
+            .properties
+            .values()
+            .map(|p| match &p.data_type {
+                PropertyType::Scalar(t) => scalar_bytes(t),
+                PropertyType::List(index, _) => scalar_bytes(index),
+            })
+            .sum();
+        let too_many = |holds: String| {
+            truncated(
+                path,
+                format!(
+                    "PLY element {name:?} declares {} elements, more than the {payload} bytes of \
+                     data can hold ({holds})",
+                    element.count
+                ),
+            )
+        };
+        if ascii {
+            need_lines = need_lines.saturating_add(element.count);
+            if need_lines > lines {
+                return Err(too_many(format!("{lines} lines")));
+            }
+        } else {
+            need = need.saturating_add(element.count.saturating_mul(min_bytes.max(1)));
+            if need > payload {
+                return Err(too_many(format!(
+                    "at least {} bytes per element",
+                    min_bytes.max(1)
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Writes a `.ply` with one `vertex` element of `double x y z` (`ascii` or

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use ndt_places::{Position, Timestamp};
+use ndt_places::{CsvTable, PlacesError, Position, Timestamp};
 
 use crate::DataError;
 use crate::oxford::report::{BadInput, Skipped};
@@ -179,95 +179,43 @@ impl BenchmarkLayout {
 }
 
 /// Reads a location CSV: a header naming at least `timestamp`, `northing` and `easting` (any
-/// order, extra columns ignored, surrounding spaces, a UTF-8 BOM and CRLF tolerated), then one row
-/// per submap; blank lines are ignored. A malformed row is an error naming the file and line, or
-/// with [`BadInput::Skip`] a [`Skipped`] entry (the row is left out; the other rows keep their
-/// `row` numbers). A missing file or column is always an error.
+/// order and case, extra columns ignored, surrounding spaces, quoted fields, a UTF-8 BOM and CRLF
+/// tolerated; read by [`ndt_places::CsvTable`]), then one row per submap; blank lines are
+/// ignored. A malformed row (wrong field count, a timestamp that is no 64-bit integer, a
+/// non-finite or out-of-range position) is an error naming the file, line and column, or with
+/// [`BadInput::Skip`] a [`Skipped`] entry (the row is left out; the other rows keep their `row`
+/// numbers). A missing file, a missing or repeated column is always an error.
 pub fn read_locations_csv(
     path: &Path,
     policy: BadInput,
     skipped: &mut Vec<Skipped>,
 ) -> Result<Vec<Location>, DataError> {
-    let text = std::fs::read_to_string(path).map_err(|source| DataError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
-    let line_err = |line, message: String| DataError::Line {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
-    let (header_line, header) = lines
-        .by_ref()
-        .find(|(_, l)| !l.trim().is_empty())
-        .ok_or_else(|| {
-            line_err(
-                1,
-                "empty file: no header `timestamp,northing,easting`".into(),
-            )
-        })?;
-    let names: Vec<String> = header
-        .trim_start_matches('\u{feff}')
-        .split(',')
-        .map(|c| c.trim().to_string())
-        .collect();
-    let column = |name: &str| {
-        names.iter().position(|c| c == name).ok_or_else(|| {
-            line_err(
-                header_line,
-                format!("missing column `{name}` in header {header:?}"),
-            )
-        })
-    };
+    let table = CsvTable::read(path)?;
     let (ts_col, n_col, e_col) = (
-        column("timestamp")?,
-        column("northing")?,
-        column("easting")?,
+        table.require(&["timestamp"])?,
+        table.require(&["northing"])?,
+        table.require(&["easting"])?,
     );
-    let mut rows = Vec::new();
-    let mut row = 0;
-    for (line, text) in lines {
-        if text.trim().is_empty() {
-            continue;
-        }
-        let this_row = row;
-        row += 1;
-        let fields: Vec<&str> = text.split(',').map(str::trim).collect();
-        let parsed = (|| {
-            if fields.len() != names.len() {
-                return Err(format!(
-                    "expected {} columns, found {}",
-                    names.len(),
-                    fields.len()
-                ));
-            }
-            let timestamp = fields[ts_col]
-                .parse::<i64>()
-                .map_err(|_| format!("timestamp {:?} is not an integer", fields[ts_col]))?;
-            let number = |col: usize, name: &str| {
-                fields[col]
-                    .parse::<f64>()
-                    .ok()
-                    .filter(|v| v.is_finite())
-                    .ok_or_else(|| format!("{name} {:?} is not a finite number", fields[col]))
-            };
+    let mut rows = Vec::with_capacity(table.rows().len());
+    for (row, record) in table.rows().iter().enumerate() {
+        let parsed = (|| -> Result<Location, PlacesError> {
+            table.check_width(record)?;
             Ok(Location {
-                row: this_row,
-                timestamp: Timestamp::from_micros(timestamp),
-                position: Position::new(number(n_col, "northing")?, number(e_col, "easting")?),
-                line,
+                row,
+                timestamp: table.timestamp(record, &ts_col)?,
+                position: Position::new(
+                    table.number(record, &n_col)?,
+                    table.number(record, &e_col)?,
+                ),
+                line: record.line(),
             })
         })();
-        match parsed {
-            Ok(loc) => rows.push(loc),
-            Err(message) => match policy {
-                BadInput::Error => return Err(line_err(line, message)),
-                BadInput::Skip => skipped.push(Skipped::at_line(path, line, message)),
-            },
+        match (parsed, policy) {
+            (Ok(loc), _) => rows.push(loc),
+            (Err(PlacesError::Csv { line, message, .. }), BadInput::Skip) => {
+                skipped.push(Skipped::at_line(path, line, message));
+            }
+            (Err(e), _) => return Err(e.into()),
         }
     }
     Ok(rows)

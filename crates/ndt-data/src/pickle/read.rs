@@ -2,6 +2,15 @@
 //! containers in an arena (so `MEMOIZE`d containers filled later are seen filled, as in Python),
 //! then turns the result into a [`Value`] tree. Nothing is imported or executed: globals stay
 //! names, calls stay [`Value::Object`]s, except numpy scalars, which are decoded to numbers.
+//!
+//! Bounded memory and time: the stack machine does a bounded amount of work per opcode, so its
+//! arena is linear in the file size. The [`Value`] tree copies an object at every memo reference
+//! (a tree has no sharing), so a few hundred bytes of lists that each hold two references to the
+//! previous list would expand to gigabytes; the conversion therefore has a budget of
+//! [`EXPANSION_PER_BYTE`] bytes of tree per byte of file plus [`EXPANSION_FLOOR`] (a tree node
+//! costs `size_of::<Value>()`, a string or bytes its length too) and refuses a pickle that needs
+//! more with an error naming the file. Every real benchmark pickle needs a few bytes of tree per
+//! byte of file. Nesting deeper than [`MAX_DEPTH`] is refused too.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -10,7 +19,38 @@ use super::Value;
 use crate::DataError;
 
 /// Deepest nesting converted to a [`Value`] (also stops self-referencing structures).
-const MAX_DEPTH: usize = 256;
+pub const MAX_DEPTH: usize = 256;
+
+/// Bytes of [`Value`] tree allowed per byte of pickle (see the module doc).
+pub const EXPANSION_PER_BYTE: usize = 64;
+
+/// Bytes of [`Value`] tree allowed whatever the file size (see the module doc).
+pub const EXPANSION_FLOOR: usize = 64 << 20;
+
+/// The most bytes of [`Value`] tree [`parse`] builds from a pickle of `len` bytes.
+pub fn expansion_limit(len: usize) -> usize {
+    len.saturating_mul(EXPANSION_PER_BYTE)
+        .saturating_add(EXPANSION_FLOOR)
+}
+
+/// Counts the bytes of tree built against [`expansion_limit`].
+struct Budget {
+    left: usize,
+    limit: usize,
+}
+
+impl Budget {
+    /// Takes `bytes` from the budget; false when it is spent.
+    fn take(&mut self, bytes: usize) -> bool {
+        match self.left.checked_sub(bytes) {
+            Some(left) => {
+                self.left = left;
+                true
+            }
+            None => false,
+        }
+    }
+}
 
 /// Reads and parses the pickle file at `path`.
 pub fn read(path: &Path) -> Result<Value, DataError> {
@@ -33,7 +73,9 @@ pub fn parse(bytes: &[u8], path: &Path) -> Result<Value, DataError> {
         memo: HashMap::new(),
     };
     let root = vm.run()?;
-    vm.to_value(root, 0)
+    let limit = expansion_limit(bytes.len());
+    let mut budget = Budget { left: limit, limit };
+    vm.to_value(root, 0, &mut budget)
 }
 
 /// A stack slot: scalars inline, everything else an arena index.
@@ -128,16 +170,55 @@ impl<'a> Vm<'a> {
         usize::try_from(n).map_err(|_| self.err_at(self.pos, format!("length {n} too large")))
     }
 
-    /// A text line argument (protocol 0), without its trailing newline.
-    fn line(&mut self) -> Result<&'a str, DataError> {
+    /// A text line argument (protocol 0), without its trailing newline, as bytes.
+    fn line_bytes(&mut self) -> Result<&'a [u8], DataError> {
         let start = self.pos;
         let rest = &self.bytes[self.pos..];
         let Some(nl) = rest.iter().position(|&b| b == b'\n') else {
             return Err(self.err_at(start, "truncated: text argument without a newline"));
         };
         self.pos += nl + 1;
-        std::str::from_utf8(&rest[..nl])
-            .map_err(|_| self.err_at(start, "text argument is not UTF-8"))
+        Ok(&rest[..nl])
+    }
+
+    /// A text line argument (protocol 0), without its trailing newline.
+    fn line(&mut self) -> Result<&'a str, DataError> {
+        let start = self.pos;
+        let line = self.line_bytes()?;
+        std::str::from_utf8(line).map_err(|_| self.err_at(start, "text argument is not UTF-8"))
+    }
+
+    /// The `UNICODE` argument of protocol 0: `raw-unicode-escape` text (latin-1 bytes, and
+    /// `\uXXXX` / `\UXXXXXXXX` for everything else, backslashes included).
+    fn raw_unicode_line(&mut self) -> Result<String, DataError> {
+        let start = self.pos;
+        let line = self.line_bytes()?;
+        let mut out = String::with_capacity(line.len());
+        let mut i = 0;
+        while i < line.len() {
+            let b = line[i];
+            let width = match (b, line.get(i + 1)) {
+                (b'\\', Some(b'u')) => 4,
+                (b'\\', Some(b'U')) => 8,
+                _ => 0,
+            };
+            if width == 0 {
+                out.push(char::from(b));
+                i += 1;
+                continue;
+            }
+            let c = line
+                .get(i + 2..i + 2 + width)
+                .and_then(|h| std::str::from_utf8(h).ok())
+                .and_then(|h| u32::from_str_radix(h, 16).ok())
+                .and_then(char::from_u32)
+                .ok_or_else(|| {
+                    self.err_at(start + i, "UNICODE argument with a bad \\u or \\U escape")
+                })?;
+            out.push(c);
+            i += 2 + width;
+        }
+        Ok(out)
     }
 
     fn utf8(&mut self, n: usize) -> Result<String, DataError> {
@@ -493,7 +574,7 @@ impl<'a> Vm<'a> {
                     self.push_node(Node::Str(s));
                 }
                 b'V' => {
-                    let s = self.line()?.to_string();
+                    let s = self.raw_unicode_line()?;
                     self.push_node(Node::Str(s));
                 }
                 b'U' | b'T' => {
@@ -672,15 +753,37 @@ impl<'a> Vm<'a> {
         }
     }
 
-    fn to_value(&self, item: Item, depth: usize) -> Result<Value, DataError> {
+    fn to_value(&self, item: Item, depth: usize, budget: &mut Budget) -> Result<Value, DataError> {
         if depth > MAX_DEPTH {
             return Err(self.err_at(
                 self.pos,
                 format!("nesting deeper than {MAX_DEPTH} levels (or a self-referencing object)"),
             ));
         }
-        let seq = |v: &[Item]| -> Result<Vec<Value>, DataError> {
-            v.iter().map(|&i| self.to_value(i, depth + 1)).collect()
+        let payload = match item {
+            Item::Ref(i) => match &self.nodes[i] {
+                Node::Str(s) => s.len(),
+                Node::Bytes(b) => b.len(),
+                Node::Global { module, name } => module.len() + name.len(),
+                _ => 0,
+            },
+            _ => 0,
+        };
+        if !budget.take(std::mem::size_of::<Value>() + payload) {
+            return Err(self.err_at(
+                self.pos,
+                format!(
+                    "the decoded value would exceed {} MiB ({EXPANSION_PER_BYTE} bytes per byte \
+                     of pickle + {} MiB): shared objects are referenced too often (a pickle bomb?)",
+                    budget.limit >> 20,
+                    EXPANSION_FLOOR >> 20
+                ),
+            ));
+        }
+        let seq = |v: &[Item], budget: &mut Budget| -> Result<Vec<Value>, DataError> {
+            v.iter()
+                .map(|&i| self.to_value(i, depth + 1, budget))
+                .collect()
         };
         Ok(match item {
             Item::None => Value::None,
@@ -690,14 +793,17 @@ impl<'a> Vm<'a> {
             Item::Ref(i) => match &self.nodes[i] {
                 Node::Str(s) => Value::Str(s.clone()),
                 Node::Bytes(b) => Value::Bytes(b.clone()),
-                Node::List(v) => Value::List(seq(v)?),
-                Node::Tuple(v) => Value::Tuple(seq(v)?),
-                Node::Set(v) => Value::Set(seq(v)?),
+                Node::List(v) => Value::List(seq(v, budget)?),
+                Node::Tuple(v) => Value::Tuple(seq(v, budget)?),
+                Node::Set(v) => Value::Set(seq(v, budget)?),
                 Node::Dict(entries) => Value::Dict(dedup_keys(
                     entries
                         .iter()
                         .map(|&(k, v)| {
-                            Ok((self.to_value(k, depth + 1)?, self.to_value(v, depth + 1)?))
+                            Ok((
+                                self.to_value(k, depth + 1, budget)?,
+                                self.to_value(v, depth + 1, budget)?,
+                            ))
                         })
                         .collect::<Result<_, DataError>>()?,
                 )),
@@ -710,10 +816,10 @@ impl<'a> Vm<'a> {
                     args,
                     state,
                 } => Value::Object {
-                    callable: Box::new(self.to_value(*callable, depth + 1)?),
-                    args: Box::new(self.to_value(*args, depth + 1)?),
+                    callable: Box::new(self.to_value(*callable, depth + 1, budget)?),
+                    args: Box::new(self.to_value(*args, depth + 1, budget)?),
                     state: match state {
-                        Some(s) => Some(Box::new(self.to_value(*s, depth + 1)?)),
+                        Some(s) => Some(Box::new(self.to_value(*s, depth + 1, budget)?)),
                         None => None,
                     },
                 },

@@ -506,3 +506,32 @@ fn protocol_0_unicode_escapes_decode_and_bad_ones_are_pickle_errors() -> Result<
     assert_pickle_error(b"V\\u00zz\n.", 1, "bad \\u or \\U escape");
     Ok(())
 }
+
+/// `ndt recall` tells pickles from JSON by their first bytes: every protocol 0-5 is a pickle
+/// (protocols 0 and 1 have no `PROTO` byte), JSON is not, whitespace and a BOM before it or not.
+#[test]
+fn looks_like_pickle_knows_every_protocol_from_json() -> Result<(), DataError> {
+    for proto in 0..=5 {
+        for name in ["value", "evaluation_database", "evaluation_query"] {
+            let path = data(&format!("pickle/protocols/{name}_p{proto}.pickle"));
+            let bytes = std::fs::read(&path).map_err(|source| DataError::Io {
+                path: path.clone(),
+                source,
+            })?;
+            assert!(pickle::looks_like_pickle(&bytes), "{}", path.display());
+        }
+    }
+    for json in [
+        &b"{\"format\": 1}"[..],
+        b"  \n[1]",
+        b"\xEF\xBB\xBF{}",
+        b"\t {",
+    ] {
+        assert!(!pickle::looks_like_pickle(json), "{json:?}");
+    }
+    assert!(
+        pickle::looks_like_pickle(b""),
+        "an empty file goes to the pickle reader"
+    );
+    Ok(())
+}

@@ -180,10 +180,10 @@ pub(crate) fn read_f32_matrix(path: &Path) -> Result<Matrix, IndexError> {
             ));
         }
     };
-    let n = rows
+    let (n, need) = rows
         .checked_mul(cols)
-        .ok_or_else(|| format_err(path, "shape too large"))?;
-    let need = n * width;
+        .and_then(|n| Some((n, n.checked_mul(width)?)))
+        .ok_or_else(|| format_err(path, format!("shape ({rows}, {cols}) too large")))?;
     let have = map.len() - h.data_offset.min(map.len());
     if have != need {
         return Err(format_err(

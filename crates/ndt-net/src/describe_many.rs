@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use ndt_core::NdtCell;
 
-use crate::{CellBatch, Describe, NdtTransformer, NetConfig, NetError, read_config};
+use crate::{CellBatch, Describe, NdtTransformer, NetConfig, NetError};
 
 /// Descriptors `[count, output_dim]` (row-major) of clouds `0..count`.
 ///
@@ -144,7 +144,9 @@ fn is_safetensors(path: &Path) -> Result<bool, NetError> {
 /// - safetensors written by [`NdtTransformer::save`] (config in its metadata): that config,
 ///   unless `config` is given, which then must match the file's tensors;
 /// - anything else (official `.pth.tar`, safetensors with the official names and no config):
-///   `config`, or [`NetConfig::paper`] when `None`.
+///   `config`, or [`NetConfig::paper`] when `None`; weights that do not fit the paper config then
+///   fail with [`NetError::NoStoredConfig`], which says to pass the config;
+/// - safetensors whose config metadata is broken: an error (pass `config` to override).
 ///
 /// Every tensor is checked by name and shape ([`NdtTransformer::import_weights`]).
 pub fn open_weights(
@@ -161,7 +163,16 @@ pub fn open_weights(
     match (config, stored) {
         (Some(cfg), _) => NdtTransformer::from_official(path, cfg, device),
         (None, Some(_)) => NdtTransformer::load(path, device),
-        (None, None) => NdtTransformer::from_official(path, NetConfig::paper(), device),
+        (None, None) => {
+            NdtTransformer::from_official(path, NetConfig::paper(), device).map_err(|e| match e {
+                NetError::WeightMismatch { .. } => NetError::NoStoredConfig {
+                    path: path.to_path_buf(),
+                    tried: "paper".into(),
+                    mismatch: Box::new(e),
+                },
+                other => other,
+            })
+        }
     }
 }
 
@@ -179,13 +190,14 @@ pub fn weights_config(
 }
 
 /// The config in the metadata of a safetensors file written by [`NdtTransformer::save`], if it
-/// is one.
+/// is one: `None` for other files and for safetensors without config metadata, an error for
+/// broken config metadata (never silently replaced by the paper config).
 fn stored_config(path: &Path) -> Result<Option<NetConfig>, NetError> {
-    Ok(if is_safetensors(path)? {
-        read_config(path).ok()
+    if is_safetensors(path)? {
+        crate::weights::stored_config_of(path)
     } else {
-        None
-    })
+        Ok(None)
+    }
 }
 
 #[cfg(test)]

@@ -48,6 +48,21 @@ pub enum NetError {
         /// Tensors present with the wrong shape.
         mis_shaped: Vec<MisShaped>,
     },
+    /// A weight file that stores no network config and does not fit the config tried in its
+    /// place (the paper's): the caller must say which config the weights are for.
+    #[error(
+        "{path}: the file stores no network config, so the {tried} config was tried and the \
+         weights do not fit it; pass the network config (--net-config paper|small|official-small \
+         or a NetConfig JSON on the command line); {mismatch}"
+    )]
+    NoStoredConfig {
+        /// The weight file.
+        path: PathBuf,
+        /// The config tried (a preset name).
+        tried: String,
+        /// The [`NetError::WeightMismatch`] against that config.
+        mismatch: Box<NetError>,
+    },
     /// A PyTorch file in the legacy (pre-1.6, non-zip) serialisation, which candle cannot read.
     #[error(
         "{path}: legacy (non-zip) PyTorch serialisation is not supported; re-save it with a \

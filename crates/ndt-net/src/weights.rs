@@ -168,6 +168,20 @@ impl NdtTransformer {
 /// [`NdtTransformer::save`].
 pub fn read_config(path: impl AsRef<Path>) -> Result<NetConfig, NetError> {
     let path = path.as_ref();
+    stored_config_of(path)?.ok_or_else(|| NetError::BadWeightFile {
+        path: path.to_path_buf(),
+        reason: format!(
+            "no `{CONFIG_METADATA_KEY}` metadata (not written by ndt-net; use \
+             NdtTransformer::from_official with an explicit NetConfig)"
+        ),
+    })
+}
+
+/// The config in a safetensors file's metadata: `None` if the metadata has no
+/// [`CONFIG_METADATA_KEY`], an error if the file is no safetensors file or the config there is
+/// broken (bad JSON, invalid values). The declared header length is checked against the file
+/// size before it is read.
+pub(crate) fn stored_config_of(path: &Path) -> Result<Option<NetConfig>, NetError> {
     let bad = |reason: String| NetError::BadWeightFile {
         path: path.to_path_buf(),
         reason,
@@ -177,30 +191,41 @@ pub fn read_config(path: impl AsRef<Path>) -> Result<NetConfig, NetError> {
         source,
     };
     let mut f = std::fs::File::open(path).map_err(io)?;
+    let file_len = f.metadata().map_err(io)?.len();
     let mut len = [0u8; 8];
     f.read_exact(&mut len).map_err(io)?;
     let n = u64::from_le_bytes(len);
     if n > 100_000_000 {
         return Err(bad("not a safetensors file (header too large)".into()));
     }
+    if n > file_len.saturating_sub(8) {
+        return Err(bad(format!(
+            "truncated safetensors file: the header declares {n} bytes, the file holds {}",
+            file_len.saturating_sub(8)
+        )));
+    }
     let mut header = vec![0u8; n as usize];
     f.read_exact(&mut header).map_err(io)?;
     let header: serde_json::Value =
         serde_json::from_slice(&header).map_err(|e| bad(format!("bad safetensors header: {e}")))?;
-    let cfg = header
+    let Some(stored) = header
         .get("__metadata__")
         .and_then(|m| m.get(CONFIG_METADATA_KEY))
-        .and_then(|v| v.as_str())
-        .ok_or_else(|| {
-            bad(format!(
-                "no `{CONFIG_METADATA_KEY}` metadata (not written by ndt-net; use \
-                 NdtTransformer::from_official with an explicit NetConfig)"
-            ))
-        })?;
-    let cfg: NetConfig =
-        serde_json::from_str(cfg).map_err(|e| bad(format!("bad config metadata: {e}")))?;
-    cfg.validate()?;
-    Ok(cfg)
+    else {
+        return Ok(None);
+    };
+    let broken = |e: String| {
+        bad(format!(
+            "bad `{CONFIG_METADATA_KEY}` metadata ({e}); pass the network config yourself \
+             (--net-config on the command line)"
+        ))
+    };
+    let text = stored
+        .as_str()
+        .ok_or_else(|| broken("not a JSON string".into()))?;
+    let cfg: NetConfig = serde_json::from_str(text).map_err(|e| broken(e.to_string()))?;
+    cfg.validate().map_err(|e| broken(e.to_string()))?;
+    Ok(Some(cfg))
 }
 
 /// Writes `bytes` to `path` atomically ([`ndt_fs::write`]).

@@ -176,7 +176,7 @@ pub fn run(args: Args) -> Result<()> {
                 if let Err(err) = &result
                     && !single
                 {
-                    progress.suspend(|| eprintln!("error: {err:#}"));
+                    progress.suspend(|| eprintln!("error: {}", ndt_app::error_line(err)));
                 }
                 progress.inc(1);
                 result

@@ -79,6 +79,21 @@ pub fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// A non-finite descriptor as an error naming the cell file of its row and the weights.
+fn name_the_row(err: ndt_index::IndexError, files: &[PathBuf], weights: &Path) -> anyhow::Error {
+    match err {
+        ndt_index::IndexError::NonFinite {
+            row, col, value, ..
+        } if row < files.len() => anyhow::anyhow!(
+            "{}: the network with weights {} gives a non-finite descriptor ({value} in column \
+             {col} of output row {row}); check these cells and the weights",
+            files[row].display(),
+            weights.display()
+        ),
+        other => other.into(),
+    }
+}
+
 /// Runs `ndt describe`.
 pub fn run(args: Args) -> Result<()> {
     if args.batch == 0 {
@@ -104,7 +119,8 @@ pub fn run(args: Args) -> Result<()> {
     );
     progress.finish_and_clear();
     let rows = rows?;
-    let descriptors = Descriptors::from_vec(rows, cfg.output_dim, "descriptors")?;
+    let descriptors = Descriptors::from_vec(rows, cfg.output_dim, "descriptors")
+        .map_err(|e| name_the_row(e, &files, &args.net.weights))?;
     descriptors.write_npy(&args.output)?;
     let wall_s = start.elapsed().as_secs_f64();
     if args.list {

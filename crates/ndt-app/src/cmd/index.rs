@@ -9,7 +9,9 @@
 //!   - CSV with a header naming its columns, any order: `northing` and `easting` (metres,
 //!     also `northing_m` / `easting_m`) are required; `file`, `run` and `timestamp`
 //!     (microseconds) are optional. The Oxford `timestamp,northing,easting` files work as they
-//!     are.
+//!     are. Read with the `csv` crate ([`ndt_places::CsvTable`]): quoted fields, a UTF-8 BOM;
+//!     a column named twice, a non-finite or out-of-range number (positions beyond 1e9 m, a
+//!     timestamp beyond the 64-bit range) is an error naming the file, line and column.
 //!   - JSON: an array of objects with the same keys.
 //! - DB is a new directory (`descriptors.npy` + `places.json`); it is written into a temporary
 //!   directory beside it and renamed, so it appears complete or not at all. An existing DB is
@@ -20,6 +22,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use ndt_index::{DescriptorDb, Descriptors, PlaceMeta, Position, Timestamp};
+use ndt_places::{Column, CsvTable};
 
 /// Arguments of `ndt index`.
 #[derive(Debug, clap::Args)]
@@ -87,65 +90,35 @@ impl From<PlaceRow> for PlaceMeta {
     }
 }
 
-/// Reads a places CSV (see the module doc).
+/// Reads a places CSV (see the module doc) through [`ndt_places::CsvTable`]: quoting, a UTF-8
+/// BOM, repeated columns refused, numbers range-checked; errors name the file, line and column.
 pub fn read_places_csv(path: &Path) -> Result<Vec<PlaceMeta>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
-    let (_, header) = lines
-        .next()
-        .with_context(|| format!("{}: empty file", path.display()))?;
-    let names: Vec<String> = header
-        .split(',')
-        .map(|h| h.trim().to_ascii_lowercase())
-        .collect();
-    let column = |keys: &[&str]| names.iter().position(|n| keys.contains(&n.as_str()));
-    let northing = column(&["northing", "northing_m"]);
-    let easting = column(&["easting", "easting_m"]);
-    let (Some(northing), Some(easting)) = (northing, easting) else {
-        bail!(
-            "{}:1: the header {header:?} must name `northing` and `easting` columns",
-            path.display()
-        );
-    };
-    let (file, run, timestamp) = (column(&["file"]), column(&["run"]), column(&["timestamp"]));
-    let mut places = Vec::new();
-    for (i, line) in lines {
-        let at = || format!("{}:{}", path.display(), i + 1);
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != names.len() {
-            bail!(
-                "{}: {} fields, the header has {}",
-                at(),
-                fields.len(),
-                names.len()
-            );
-        }
-        let number = |c: usize| -> Result<f64> {
-            let v: f64 = fields[c]
-                .parse()
-                .with_context(|| format!("{}: {:?} is not a number", at(), fields[c]))?;
-            if !v.is_finite() {
-                bail!("{}: {:?} is not finite", at(), fields[c]);
-            }
-            Ok(v)
+    let table = CsvTable::read(path)?;
+    let northing = table.require(&["northing", "northing_m"])?;
+    let easting = table.require(&["easting", "easting_m"])?;
+    let (file, run, timestamp) = (
+        table.column(&["file"])?,
+        table.column(&["run"])?,
+        table.column(&["timestamp"])?,
+    );
+    let mut places = Vec::with_capacity(table.rows().len());
+    for row in table.rows() {
+        table.check_width(row)?;
+        let text_of = |c: &Option<Column>| -> Result<String> {
+            Ok(match c {
+                Some(c) => table.text(row, c)?.to_string(),
+                None => String::new(),
+            })
         };
-        let text_of = |c: Option<usize>| c.map(|c| fields[c].to_string()).unwrap_or_default();
-        let timestamp = match timestamp {
-            None => 0,
-            Some(c) => match fields[c].parse::<i64>() {
-                Ok(t) => t,
-                // Oxford CSVs written by pandas may carry the timestamp as a float.
-                Err(_) => number(c)? as i64,
-            },
+        let timestamp = match &timestamp {
+            Some(c) => table.timestamp(row, c)?,
+            None => Timestamp::from_micros(0),
         };
         places.push(PlaceMeta {
-            run: text_of(run),
-            file: text_of(file),
-            timestamp: Timestamp::from_micros(timestamp),
-            position: Position::new(number(northing)?, number(easting)?),
+            run: text_of(&run)?,
+            file: text_of(&file)?,
+            timestamp,
+            position: Position::new(table.number(row, &northing)?, table.number(row, &easting)?),
         });
     }
     Ok(places)

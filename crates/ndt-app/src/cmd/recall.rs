@@ -6,7 +6,7 @@
 //! ```
 //!
 //! - The sets are the official pickles (`oxford_evaluation_database.pickle` /
-//!   `oxford_evaluation_query.pickle`, recognised by the pickle `PROTO` byte) or our own
+//!   `oxford_evaluation_query.pickle`, recognised by their first bytes, any protocol 0-5) or our own
 //!   versioned JSON of `EvalSets` (`ndt-data/eval-sets`, e.g. `evaluation.json` of a prepared
 //!   benchmark); with JSON, databases come from the first file and queries from the second
 //!   (they may be the same file). Both must be in the same format.
@@ -54,15 +54,14 @@ pub struct Args {
     pub name: String,
 }
 
-/// Whether `path` starts like a pickle of protocol 2 or later.
+/// Whether `path` is a pickle (any protocol) rather than JSON, from its first bytes.
 fn is_pickle(path: &Path) -> Result<bool> {
     use std::io::Read;
-    let mut first = [0u8; 1];
-    let mut f = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
-    let n = f
-        .read(&mut first)
+    let mut head = Vec::with_capacity(256);
+    std::fs::File::open(path)
+        .and_then(|f| f.take(256).read_to_end(&mut head))
         .with_context(|| format!("{}", path.display()))?;
-    Ok(n == 1 && first[0] == 0x80)
+    Ok(ndt_data::pickle::looks_like_pickle(&head))
 }
 
 /// Reads the sets in either format (see the module doc).

@@ -10,7 +10,7 @@ fn a_shape_whose_byte_count_overflows_is_an_error() -> Result<(), Box<dyn std::e
     // (2^62, 1) float64: rows x cols fits in a usize, rows x cols x 8 does not.
     let header = "{'descr': '<f8', 'fortran_order': False, 'shape': (4611686018427387904, 1), }";
     let mut text = header.to_string();
-    while (10 + text.len() + 1) % 64 != 0 {
+    while !(10 + text.len() + 1).is_multiple_of(64) {
         text.push(' ');
     }
     text.push('\n');

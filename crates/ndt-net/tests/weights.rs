@@ -428,7 +428,7 @@ fn with_metadata(bytes: &[u8], metadata: Option<serde_json::Value>) -> Result<Ve
         header.insert("__metadata__".into(), m);
     }
     let mut text = serde_json::to_vec(&header)?;
-    while text.len() % 8 != 0 {
+    while !text.len().is_multiple_of(8) {
         text.push(b' ');
     }
     let mut out = (text.len() as u64).to_le_bytes().to_vec();

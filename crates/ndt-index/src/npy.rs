@@ -5,6 +5,9 @@
 //!
 //! Written files: format version 1.0, `{'descr': '<f4', 'fortran_order': False, 'shape': (n, d), }`,
 //! header padded with spaces to a multiple of 64 bytes and ended by `\n`, as numpy writes them.
+//!
+//! Sizes: the data must be exactly `rows x cols x item size` bytes (a product that overflows is an
+//! error naming the file), checked before the data is viewed or copied.
 
 use std::fs::File;
 use std::path::Path;

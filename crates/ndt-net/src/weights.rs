@@ -3,6 +3,12 @@
 //! with the [`NetConfig`] JSON in the metadata, and the export back to an official-style
 //! `.pth.tar` (`pth.rs`); both written atomically. Every file holds the BatchNorm
 //! `num_batches_tracked` counters, so PyTorch loads it with `strict=True`.
+//!
+//! Sizes: a safetensors header length is checked against the file size before it is read (and
+//! capped at 100 MB); tensor data is bounded by the file (the `safetensors` crate checks every
+//! offset). A file without our config metadata is read with the config the caller gives, else
+//! the paper's; broken config metadata is an error. Not bounded here: the pickle inside a
+//! `.pth.tar` is decoded by candle's reader.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;

@@ -1,5 +1,8 @@
 //! numpy `.npy` clouds through `npyz`: a 2-D array `[N, C]` with `C >= 3` of `f4` or `f8` (either
 //! byte order, C or Fortran order); the first three columns are `x y z`, the rest is ignored.
+//!
+//! Sizes: the header's shape times the item size must fit in 64 bits and in the file's data bytes,
+//! checked before anything sized by the header is allocated. Limits: the file is read whole.
 
 use std::path::Path;
 

@@ -469,3 +469,69 @@ fn our_writer_gives_the_python_checked_fixtures() -> Result<(), DataError> {
     );
     Ok(())
 }
+
+/// `data/pickle/protocols/*_pP.pickle`, written and reloaded by Python for every protocol 0-5
+/// (`make_protocol_pickles.py`): the value fixture and the three official set layouts.
+#[test]
+fn every_protocol_0_to_5_reads_the_python_written_fixtures() -> Result<(), DataError> {
+    for proto in 0..=5 {
+        let file = |name: &str| data(&format!("pickle/protocols/{name}_p{proto}.pickle"));
+        assert_eq!(
+            pickle::read(&file("value"))?,
+            python_fixture(),
+            "protocol {proto}"
+        );
+        assert_eq!(
+            EvalSets::read_official(&file("evaluation_database"), &file("evaluation_query"))?,
+            ours_eval_sets(),
+            "protocol {proto}"
+        );
+        assert_eq!(
+            TrainingQueries::read_official(&file("training_queries"))?,
+            ours_training_queries(),
+            "protocol {proto}"
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn protocol_0_unicode_escapes_decode_and_bad_ones_are_pickle_errors() -> Result<(), DataError> {
+    // Python 3.11: pickle.dumps("a\\\u00e9\u20ac\U0001f600\n", protocol=0), é as one byte.
+    let b = b"Va\\u005c\xe9\\u20ac\\U0001f600\\u000a\np0\n.";
+    assert_eq!(
+        pickle::parse(b, Path::new("mem"))?,
+        s("a\\\u{e9}\u{20ac}\u{1f600}\n")
+    );
+    assert_pickle_error(b"V\\u00zz\n.", 1, "bad \\u or \\U escape");
+    Ok(())
+}
+
+/// `ndt recall` tells pickles from JSON by their first bytes: every protocol 0-5 is a pickle
+/// (protocols 0 and 1 have no `PROTO` byte), JSON is not, whitespace and a BOM before it or not.
+#[test]
+fn looks_like_pickle_knows_every_protocol_from_json() -> Result<(), DataError> {
+    for proto in 0..=5 {
+        for name in ["value", "evaluation_database", "evaluation_query"] {
+            let path = data(&format!("pickle/protocols/{name}_p{proto}.pickle"));
+            let bytes = std::fs::read(&path).map_err(|source| DataError::Io {
+                path: path.clone(),
+                source,
+            })?;
+            assert!(pickle::looks_like_pickle(&bytes), "{}", path.display());
+        }
+    }
+    for json in [
+        &b"{\"format\": 1}"[..],
+        b"  \n[1]",
+        b"\xEF\xBB\xBF{}",
+        b"\t {",
+    ] {
+        assert!(!pickle::looks_like_pickle(json), "{json:?}");
+    }
+    assert!(
+        pickle::looks_like_pickle(b""),
+        "an empty file goes to the pickle reader"
+    );
+    Ok(())
+}

@@ -5,6 +5,9 @@
 //!
 //! Written files: format version 1.0, `{'descr': '<f4', 'fortran_order': False, 'shape': (n, d), }`,
 //! header padded with spaces to a multiple of 64 bytes and ended by `\n`, as numpy writes them.
+//!
+//! Sizes: the data must be exactly `rows x cols x item size` bytes (a product that overflows is an
+//! error naming the file), checked before the data is viewed or copied.
 
 use std::fs::File;
 use std::path::Path;
@@ -180,10 +183,10 @@ pub(crate) fn read_f32_matrix(path: &Path) -> Result<Matrix, IndexError> {
             ));
         }
     };
-    let n = rows
+    let (n, need) = rows
         .checked_mul(cols)
-        .ok_or_else(|| format_err(path, "shape too large"))?;
-    let need = n * width;
+        .and_then(|n| Some((n, n.checked_mul(width)?)))
+        .ok_or_else(|| format_err(path, format!("shape ({rows}, {cols}) too large")))?;
     let have = map.len() - h.data_offset.min(map.len());
     if have != need {
         return Err(format_err(

@@ -12,7 +12,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use ndt_data::DataError;
 use ndt_data::pickle;
-use ndt_data::sets::{EvalSets, OfficialEvalSets, TrainingQueries};
+use ndt_data::sets::TrainingQueries;
+use ndt_data::sets_pickle::OfficialEvalSets;
+use ndt_places::EvalSets;
 
 /// The system allocator, counting the bytes live now and the peak since the last reset.
 struct Counting;

@@ -5,29 +5,10 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use ndt_core::Cloud;
 use ndt_data::cell_io::{read_cell_file, read_official_cells};
 use ndt_data::cloud_io::{CloudFormat, Encoding, write_cloud_as, write_ply};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
-
-/// A small deterministic scene: a ground plane, two walls and a pole in a 10 m box, with a
-/// little noise from the tests' LCG.
-fn scene(n: usize, seed: u64) -> Cloud {
-    let mut r = ndt_testkit::Lcg::new(seed);
-    let mut next = move || r.unit_f64();
-    let mut xyz = Vec::with_capacity(3 * n);
-    for i in 0..n {
-        let (a, b, noise) = (next() * 10.0, next() * 4.0, (next() - 0.5) * 0.02);
-        let p = match i % 4 {
-            0 | 1 => [a, next() * 10.0, noise],
-            2 => [a, 0.0 + noise, b],
-            _ => [0.0 + noise, a, b],
-        };
-        xyz.extend_from_slice(&p);
-    }
-    Cloud::from_xyz(&xyz).expect("finite")
-}
 
 fn ndt(args: &[&str]) -> Result<Output> {
     Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
@@ -53,7 +34,11 @@ const SMALL: [&str; 4] = ["--cells", "20", "--radius", "1.0"];
 fn one_cloud_to_one_official_file() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let input = dir.path().join("1415984726474530.bin");
-    write_cloud_as(&input, &scene(2000, 1), CloudFormat::PointNetVladBin)?;
+    write_cloud_as(
+        &input,
+        &common::scene(2000, 1)?,
+        CloudFormat::PointNetVladBin,
+    )?;
     let output = dir.path().join("cells.bin");
     let out = ndt(&[&[s(&input), "--output", s(&output)], &SMALL[..]].concat())?;
     assert!(
@@ -81,11 +66,19 @@ fn a_directory_of_mixed_formats_to_own_format_files() -> Result<()> {
     let clouds = dir.path().join("clouds");
     write_cloud_as(
         &clouds.join("a.bin"),
-        &scene(1500, 2),
+        &common::scene(1500, 2)?,
         CloudFormat::PointNetVladBin,
     )?;
-    write_cloud_as(&clouds.join("b.pcd"), &scene(1500, 3), CloudFormat::Pcd)?;
-    write_ply(&clouds.join("c.ply"), &scene(1500, 4), Encoding::Ascii)?;
+    write_cloud_as(
+        &clouds.join("b.pcd"),
+        &common::scene(1500, 3)?,
+        CloudFormat::Pcd,
+    )?;
+    write_ply(
+        &clouds.join("c.ply"),
+        &common::scene(1500, 4)?,
+        Encoding::Ascii,
+    )?;
     std::fs::write(clouds.join("notes.txt"), "not a cloud")?;
     let output = dir.path().join("out");
     let out = ndt(&[
@@ -130,7 +123,7 @@ fn output_is_the_same_on_one_and_two_threads() -> Result<()> {
     for i in 0..4 {
         write_cloud_as(
             &clouds.join(format!("{i}.bin")),
-            &scene(1200, 10 + i),
+            &common::scene(1200, 10 + i)?,
             CloudFormat::PointNetVladBin,
         )?;
     }
@@ -215,12 +208,12 @@ fn a_failing_cloud_is_counted_and_the_others_are_written() -> Result<()> {
     let clouds = dir.path().join("clouds");
     write_cloud_as(
         &clouds.join("good.bin"),
-        &scene(1500, 6),
+        &common::scene(1500, 6)?,
         CloudFormat::PointNetVladBin,
     )?;
     write_cloud_as(
         &clouds.join("tiny.bin"),
-        &scene(10, 7),
+        &common::scene(10, 7)?,
         CloudFormat::PointNetVladBin,
     )?;
     let output: PathBuf = dir.path().join("out");
@@ -247,10 +240,14 @@ fn colliding_output_names_are_refused_before_any_work() -> Result<()> {
     let clouds = dir.path().join("clouds");
     write_cloud_as(
         &clouds.join("a.bin"),
-        &scene(1500, 8),
+        &common::scene(1500, 8)?,
         CloudFormat::PointNetVladBin,
     )?;
-    write_cloud_as(&clouds.join("a.pcd"), &scene(1500, 9), CloudFormat::Pcd)?;
+    write_cloud_as(
+        &clouds.join("a.pcd"),
+        &common::scene(1500, 9)?,
+        CloudFormat::Pcd,
+    )?;
     let output = dir.path().join("out");
     let out = ndt(&[&[s(&clouds), "--output", s(&output)], &SMALL[..]].concat())?;
     assert!(!out.status.success());
@@ -265,7 +262,11 @@ fn colliding_output_names_are_refused_before_any_work() -> Result<()> {
 fn invalid_parameters_are_refused() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let input = dir.path().join("a.bin");
-    write_cloud_as(&input, &scene(500, 1), CloudFormat::PointNetVladBin)?;
+    write_cloud_as(
+        &input,
+        &common::scene(500, 1)?,
+        CloudFormat::PointNetVladBin,
+    )?;
     let out = ndt(&[
         s(&input),
         "--output",
@@ -284,7 +285,7 @@ fn invalid_parameters_are_refused() -> Result<()> {
 fn weights_set_the_cell_count_to_the_networks() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let input = dir.path().join("scan.ply");
-    write_ply(&input, &scene(3000, 5), Encoding::Binary)?;
+    write_ply(&input, &common::scene(3000, 5)?, Encoding::Binary)?;
     let config = common::tiny_net(24, 8, 0);
     let weights = dir.path().join("tiny.safetensors");
     ndt_net::NdtTransformer::new(config, &candle_core::Device::Cpu)?.save(&weights)?;

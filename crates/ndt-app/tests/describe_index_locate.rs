@@ -8,7 +8,7 @@ use std::process::Output;
 
 use common::{Result, assert_ok, assert_one_error, lcg, ndt};
 
-use ndt_core::{Cloud, NdtCell};
+use ndt_core::NdtCell;
 use ndt_data::cell_io::{CellFile, write_cell_file, write_official_cells};
 use ndt_data::cloud_io::write_pointnetvlad_bin;
 use ndt_index::{DescriptorDb, Descriptors};
@@ -53,22 +53,6 @@ fn random_cells(n: usize, seed: u64) -> Vec<NdtCell> {
             NdtCell::from_row12(&row, 10)
         })
         .collect()
-}
-
-/// A ground plane, two walls and a pole in a 10 m box, 2000 points.
-fn scene(seed: u64) -> Result<Cloud> {
-    let mut r = lcg(seed);
-    let mut xyz = Vec::new();
-    for i in 0..2000 {
-        let (a, b, noise) = (r() * 10.0, r() * 4.0, (r() - 0.5) * 0.02);
-        let p = match i % 4 {
-            0 | 1 => [a, r() * 10.0, noise],
-            2 => [a, noise, b],
-            _ => [noise, a, b],
-        };
-        xyz.extend_from_slice(&p);
-    }
-    Ok(Cloud::from_xyz(&xyz)?)
 }
 
 fn s(p: &Path) -> &str {
@@ -306,7 +290,7 @@ fn locate_finds_the_place_whose_cells_match() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let (weights, _) = tiny_weights(dir.path())?;
     let cloud_path = dir.path().join("query.bin");
-    write_pointnetvlad_bin(&cloud_path, &scene(3)?)?;
+    write_pointnetvlad_bin(&cloud_path, &common::scene(2000, 3)?)?;
     // The same cloud through `ndt cells` + `ndt describe` gives the database row it must find.
     let cells = dir.path().join("query_ndt.bin");
     assert_ok(&ndt(&[

@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
 use common::{Result, assert_ok, assert_one_error, ndt};
-use ndt_core::Cloud;
 use ndt_data::cloud_io::write_pointnetvlad_bin;
 use ndt_index::Descriptors;
 use ndt_net::NdtTransformer;
@@ -19,22 +18,6 @@ const DIM: usize = 8;
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
-}
-
-/// A ground plane, two walls and a pole in a 10 m box.
-fn scene(n: usize, seed: u64) -> Result<Cloud> {
-    let mut r = common::lcg(seed);
-    let mut xyz = Vec::with_capacity(3 * n);
-    for i in 0..n {
-        let (a, b, noise) = (r() * 10.0, r() * 4.0, (r() - 0.5) * 0.02);
-        let p = match i % 4 {
-            0 | 1 => [a, r() * 10.0, noise],
-            2 => [a, noise, b],
-            _ => [noise, a, b],
-        };
-        xyz.extend_from_slice(&p);
-    }
-    Ok(Cloud::from_xyz(&xyz)?)
 }
 
 /// Random tiny weights saved in `dir`.
@@ -62,7 +45,7 @@ fn stdout(out: &Output) -> String {
 fn cells_and_describe_never_write_over_their_inputs() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let cloud = dir.path().join("x.bin");
-    write_pointnetvlad_bin(&cloud, &scene(2000, 1)?)?;
+    write_pointnetvlad_bin(&cloud, &common::scene(2000, 1)?)?;
     let cloud_bytes = std::fs::read(&cloud)?;
     // `ndt cells x.bin -o x.bin`, also spelt another way.
     let other_spelling = dir.path().join(".").join("x.bin");
@@ -201,7 +184,7 @@ fn eval_train_and_prepare_refuse_outputs_in_or_around_their_inputs() -> Result<(
 fn output_names_up_to_255_bytes_work() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let cloud = dir.path().join("x.bin");
-    write_pointnetvlad_bin(&cloud, &scene(2000, 2)?)?;
+    write_pointnetvlad_bin(&cloud, &common::scene(2000, 2)?)?;
     for len in [236, 250, 255] {
         let name = format!("{}.bin", "c".repeat(len - 4));
         let output = dir.path().join(&name);
@@ -228,7 +211,10 @@ fn a_killed_conversion_rerun_leaves_exactly_the_files_of_a_clean_run() -> Result
     let dir = tempfile::tempdir()?;
     let clouds = dir.path().join("clouds");
     for i in 0..24 {
-        write_pointnetvlad_bin(&clouds.join(format!("{i:02}.bin")), &scene(3000, 100 + i)?)?;
+        write_pointnetvlad_bin(
+            &clouds.join(format!("{i:02}.bin")),
+            &common::scene(3000, 100 + i)?,
+        )?;
     }
     let args = |out: &Path| -> Vec<String> {
         [
@@ -296,8 +282,8 @@ fn a_killed_conversion_rerun_leaves_exactly_the_files_of_a_clean_run() -> Result
 fn a_dead_runs_temporary_file_is_removed_by_the_rerun() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let clouds = dir.path().join("clouds");
-    write_pointnetvlad_bin(&clouds.join("a.bin"), &scene(2000, 3)?)?;
-    write_pointnetvlad_bin(&clouds.join("b.bin"), &scene(2000, 4)?)?;
+    write_pointnetvlad_bin(&clouds.join("a.bin"), &common::scene(2000, 3)?)?;
+    write_pointnetvlad_bin(&clouds.join("b.bin"), &common::scene(2000, 4)?)?;
     let out_dir = dir.path().join("out");
     std::fs::create_dir(&out_dir)?;
     let mut gone = Command::new("true").spawn()?;
@@ -320,14 +306,14 @@ fn a_dead_runs_temporary_file_is_removed_by_the_rerun() -> Result<()> {
 fn directory_inputs_say_what_they_skip_and_take_any_file_name() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let clouds = dir.path().join("clouds");
-    write_pointnetvlad_bin(&clouds.join("a.bin"), &scene(2000, 5)?)?;
-    write_pointnetvlad_bin(&clouds.join("more").join("b.bin"), &scene(2000, 6)?)?;
+    write_pointnetvlad_bin(&clouds.join("a.bin"), &common::scene(2000, 5)?)?;
+    write_pointnetvlad_bin(&clouds.join("more").join("b.bin"), &common::scene(2000, 6)?)?;
     std::fs::write(clouds.join("notes.txt"), "not a cloud")?;
     #[cfg(unix)]
     let odd = {
         use std::os::unix::ffi::OsStrExt;
         let name = std::ffi::OsStr::from_bytes(b"caf\xe9.bin");
-        write_pointnetvlad_bin(&clouds.join(name), &scene(2000, 7)?)?;
+        write_pointnetvlad_bin(&clouds.join(name), &common::scene(2000, 7)?)?;
         1
     };
     #[cfg(not(unix))]
@@ -395,7 +381,7 @@ fn locate_goes_on_after_a_bad_cloud_and_counts_it() -> Result<()> {
     let db = dir.path().join("db");
     assert_ok(&index_build(&npy, &places, &db, false)?);
     let good = dir.path().join("good.bin");
-    write_pointnetvlad_bin(&good, &scene(2000, 8)?)?;
+    write_pointnetvlad_bin(&good, &common::scene(2000, 8)?)?;
     let junk = dir.path().join("junk.bin");
     std::fs::write(&junk, [1u8; 7])?;
     let out = ndt(&[

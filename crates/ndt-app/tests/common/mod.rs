@@ -24,6 +24,23 @@ pub fn lcg(seed: u64) -> impl FnMut() -> f64 {
     move || r.unit_f64()
 }
 
+/// A small deterministic scene of `n` points: a ground plane, two walls and a pole in a 10 m
+/// box, with a little noise from the tests' LCG.
+pub fn scene(n: usize, seed: u64) -> Result<ndt_core::Cloud> {
+    let mut r = lcg(seed);
+    let mut xyz = Vec::with_capacity(3 * n);
+    for i in 0..n {
+        let (a, b, noise) = (r() * 10.0, r() * 4.0, (r() - 0.5) * 0.02);
+        let p = match i % 4 {
+            0 | 1 => [a, r() * 10.0, noise],
+            2 => [a, noise, b],
+            _ => [noise, a, b],
+        };
+        xyz.extend_from_slice(&p);
+    }
+    Ok(ndt_core::Cloud::from_xyz(&xyz)?)
+}
+
 /// Asserts a successful run (stderr in the message otherwise).
 pub fn assert_ok(out: &Output) {
     assert!(

@@ -324,16 +324,7 @@ fn locate_finds_the_place_whose_cells_match() -> Result<()> {
     }
     std::fs::write(&places, csv)?;
     let db = dir.path().join("db");
-    assert_ok(&ndt(&[
-        "index",
-        "build",
-        "--descriptors",
-        s(&npy),
-        "--places",
-        s(&places),
-        "-o",
-        s(&db),
-    ])?);
+    assert_ok(&common::index_build(&npy, &places, &db, false)?);
 
     let out = ndt(&[
         "locate",

@@ -355,20 +355,6 @@ fn directory_inputs_say_what_they_skip_and_take_any_file_name() -> Result<()> {
     Ok(())
 }
 
-/// `ndt index build` of `npy` and `places` into `db` (with `--force`).
-fn index_build(npy: &Path, places: &Path, db: &Path, force: bool) -> Result<Output> {
-    let args = [
-        "index",
-        "build",
-        "--descriptors",
-        s(npy),
-        "--places",
-        s(places),
-    ];
-    let force: &[&str] = if force { &["--force"] } else { &[] };
-    ndt(&[&args[..], &["-o", s(db)], force].concat())
-}
-
 #[test]
 fn locate_goes_on_after_a_bad_cloud_and_counts_it() -> Result<()> {
     let dir = tempfile::tempdir()?;
@@ -379,7 +365,7 @@ fn locate_goes_on_after_a_bad_cloud_and_counts_it() -> Result<()> {
     let places = dir.path().join("places.csv");
     std::fs::write(&places, "northing,easting\n0,0\n1,0\n2,0\n3,0\n")?;
     let db = dir.path().join("db");
-    assert_ok(&index_build(&npy, &places, &db, false)?);
+    assert_ok(&common::index_build(&npy, &places, &db, false)?);
     let good = dir.path().join("good.bin");
     write_pointnetvlad_bin(&good, &common::scene(2000, 8)?)?;
     let junk = dir.path().join("junk.bin");
@@ -512,7 +498,7 @@ fn index_build_force_replaces_only_a_database_and_never_its_inputs() -> Result<(
         std::fs::write(&places, csv)?;
         Ok((npy, places))
     };
-    let build = index_build;
+    let build = common::index_build;
     let (npy3, places3) = write_inputs(3, dir.path())?;
     let (npy5, places5) = write_inputs(5, dir.path())?;
     let db = dir.path().join("db");

@@ -22,19 +22,6 @@ fn descriptors(path: &Path, n: usize) -> Result<()> {
     Ok(())
 }
 
-fn index_build(npy: &Path, places: &Path, out: &Path) -> Result<std::process::Output> {
-    ndt(&[
-        "index",
-        "build",
-        "--descriptors",
-        s(npy),
-        "--places",
-        s(places),
-        "--output",
-        s(out),
-    ])
-}
-
 #[test]
 fn places_csv_takes_a_bom_and_quotes_and_refuses_huge_timestamps_and_repeated_columns() -> Result<()>
 {
@@ -52,7 +39,7 @@ fn places_csv_takes_a_bom_and_quotes_and_refuses_huge_timestamps_and_repeated_co
           \"scan \"\"1\"\".pcd\",day1,2,11.5,21.5\n",
     )?;
     let db = dir.path().join("db");
-    assert_ok(&index_build(&npy, &good, &db)?);
+    assert_ok(&common::index_build(&npy, &good, &db, false)?);
     let loaded = ndt_index::DescriptorDb::load(&db)?;
     assert_eq!(loaded.places()[0].file, "scan, 0.pcd");
     assert_eq!(loaded.places()[1].file, "scan \"1\".pcd");
@@ -61,10 +48,10 @@ fn places_csv_takes_a_bom_and_quotes_and_refuses_huge_timestamps_and_repeated_co
         "huge.csv",
         b"timestamp,northing,easting\n1e30,10.5,20.5\n2,11.5,21.5\n",
     )?;
-    let out = index_build(&npy, &huge, &dir.path().join("db2"))?;
+    let out = common::index_build(&npy, &huge, &dir.path().join("db2"), false)?;
     assert_one_error(&out, &["huge.csv:2:", "timestamp \"1e30\" is out of range"]);
     let dup = write("dup.csv", b"northing,easting,northing\n1,2,3\n4,5,6\n")?;
-    let out = index_build(&npy, &dup, &dir.path().join("db3"))?;
+    let out = common::index_build(&npy, &dup, &dir.path().join("db3"), false)?;
     assert_one_error(&out, &["dup.csv:1:", "`northing` appears twice"]);
     assert!(!dir.path().join("db2").exists() && !dir.path().join("db3").exists());
     Ok(())

@@ -41,6 +41,32 @@ pub fn scene(n: usize, seed: u64) -> Result<ndt_core::Cloud> {
     Ok(ndt_core::Cloud::from_xyz(&xyz)?)
 }
 
+/// `ndt index build --descriptors NPY --places PLACES -o DB` (with `--force` if `force`).
+pub fn index_build(
+    npy: &std::path::Path,
+    places: &std::path::Path,
+    db: &std::path::Path,
+    force: bool,
+) -> Result<Output> {
+    let path = |p: &std::path::Path| p.to_str().expect("utf-8 temp path").to_string();
+    let mut args = vec![
+        "index".to_string(),
+        "build".into(),
+        "--descriptors".into(),
+        path(npy),
+        "--places".into(),
+        path(places),
+        "-o".into(),
+        path(db),
+    ];
+    if force {
+        args.push("--force".into());
+    }
+    Ok(Command::new(env!("CARGO_BIN_EXE_ndt"))
+        .args(&args)
+        .output()?)
+}
+
 /// Asserts a successful run (stderr in the message otherwise).
 pub fn assert_ok(out: &Output) {
     assert!(

@@ -169,6 +169,44 @@ fn a_nan_descriptor_names_the_cell_file_and_the_weights() -> Result<()> {
     Ok(())
 }
 
+/// `ndt locate` with broken weights names the cloud and the weights (before: "query: row 0,
+/// column 0 is NaN").
+#[test]
+fn a_nan_descriptor_in_locate_names_the_cloud_and_the_weights() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let weights = dir.path().join("nan.safetensors");
+    NdtTransformer::new(common::tiny_net(16, 8, 7), &candle_core::Device::Cpu)?.save(&weights)?;
+    let mut bytes = std::fs::read(&weights)?;
+    poison_tensors(&mut bytes)?;
+    std::fs::write(&weights, &bytes)?;
+    let npy = dir.path().join("db.npy");
+    Descriptors::from_vec(vec![0.5; 2 * 8], 8, "test")?.write_npy(&npy)?;
+    let places = dir.path().join("places.csv");
+    std::fs::write(&places, "northing,easting\n0,0\n1,0\n")?;
+    let db = dir.path().join("db");
+    assert_ok(&common::index_build(&npy, &places, &db, false)?);
+    let cloud = dir.path().join("cloud.bin");
+    ndt_data::cloud_io::write_pointnetvlad_bin(&cloud, &common::scene(2000, 1)?)?;
+    let out = ndt(&[
+        "locate",
+        "--weights",
+        s(&weights),
+        "--index",
+        s(&db),
+        s(&cloud),
+    ])?;
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("cloud.bin"))
+        .ok_or("no error line names the cloud")?;
+    for needle in ["nan.safetensors", "non-finite descriptor"] {
+        assert!(line.contains(needle), "{needle:?} not in {line:?}");
+    }
+    Ok(())
+}
+
 #[test]
 fn a_cloud_error_in_a_directory_run_prints_its_cause_once() -> Result<()> {
     let dir = tempfile::tempdir()?;

@@ -121,11 +121,18 @@ impl Localiser {
         self.describe_one(&self.cells(cloud)?)
     }
 
-    /// The descriptor `[dim]` of one cloud's cells (exactly `n_cells` of them).
+    /// The descriptor `[dim]` of one cloud's cells (exactly `n_cells` of them); a non-finite
+    /// value (broken weights) is an error.
     pub fn describe_one(&self, cells: &[NdtCell]) -> Result<Vec<f32>> {
         let mut batch = CellBatch::new(self.n_cells());
         batch.push(cells)?;
-        Ok(self.net.describe(&batch)?)
+        let descriptor = self.net.describe(&batch)?;
+        if let Some((column, v)) = descriptor.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(PipelineError::Invalid(format!(
+                "the network gives a non-finite descriptor ({v} in column {column}): check the weights"
+            )));
+        }
+        Ok(descriptor)
     }
 
     /// Descriptors `[clouds.len(), dim]` of many clouds: cells sampled in parallel, `batch`

@@ -152,9 +152,13 @@ pub fn run(args: Args) -> Result<()> {
             .with_context(|| format!("{}", path.display()))?;
         let cells_ms = ms(t);
         let t = Instant::now();
-        let descriptor = localiser
-            .describe_one(&cells)
-            .with_context(|| format!("{}: network", path.display()))?;
+        let descriptor = localiser.describe_one(&cells).with_context(|| {
+            format!(
+                "{}: network with weights {}",
+                path.display(),
+                args.net.weights.display()
+            )
+        })?;
         let network_ms = ms(t);
         let t = Instant::now();
         let hits = localiser.search(&db, &descriptor, args.top_k, near)?;

@@ -407,3 +407,21 @@ fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<
     }
     Ok(())
 }
+
+/// The baselines score the tiny benchmark's test sets: every run a database, queries inside the
+/// test regions, recalls in percent.
+#[test]
+fn baselines_evaluate_the_test_sets() -> Result<()> {
+    let (dir, summary) = tiny();
+    let report = ndt_synth::baseline::evaluate_baselines(dir.path())?;
+    assert_eq!(report.runs, summary.runs.len());
+    assert_eq!(report.database_submaps, summary.test_submaps());
+    assert!(report.queries > 0 && report.queries < report.database_submaps);
+    assert_eq!(report.recalls.len(), ndt_synth::baseline::BASELINES.len());
+    for r in &report.recalls {
+        for v in [r.recall_at_1, r.recall_at_1_percent] {
+            assert!((0.0..=100.0).contains(&v), "{}: {v}", r.name);
+        }
+    }
+    Ok(())
+}

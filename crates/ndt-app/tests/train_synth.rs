@@ -439,3 +439,137 @@ fn train_errors_are_one_line_and_write_nothing() -> Result<()> {
     assert_eq!(std::fs::read(&file)?, b"x");
     Ok(())
 }
+
+/// Step records of a run directory's metrics, through the library's reader.
+fn step_records(run_dir: &Path) -> Result<Vec<ndt_net::train::StepRecord>> {
+    Ok(
+        ndt_net::train::read_metrics(&run_dir.join("metrics.jsonl"))?
+            .into_iter()
+            .filter_map(|r| match r {
+                ndt_net::train::Record::Step(s) => Some(s),
+                ndt_net::train::Record::Epoch(_) => None,
+            })
+            .collect(),
+    )
+}
+
+/// Whole lines of the metrics file that parse (a torn last line does not).
+fn metrics_steps_so_far(path: &Path) -> usize {
+    std::fs::read_to_string(path)
+        .map(|t| {
+            t.lines()
+                .filter(|l| l.contains("\"kind\":\"step\""))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+/// `ndt train` SIGKILLed between checkpoints (twice, at seeded step counts that are not
+/// checkpoint steps) and once with a half-written last metrics line (what a kill during the
+/// append leaves), each time resumed with `--resume`: the final weights are byte for byte those
+/// of an uninterrupted run, the step losses are the same, every step is recorded once, and no
+/// temporary file remains.
+#[cfg(unix)]
+#[test]
+fn train_killed_between_checkpoints_and_resumed_ends_identical() -> Result<()> {
+    use std::process::{Command, Stdio};
+
+    let (_, prepared) = fixture()?;
+    let dir = tempfile::tempdir()?;
+    let config = dir.path().join("run.toml");
+    // 2 epochs of 5 steps, a checkpoint every 3 steps (and at each epoch end): global steps 3,
+    // 5, 6, 9 and 10; validation only after the last epoch.
+    let text = tiny_run_config()
+        .replace(
+            "epochs = 1\nmax_steps_per_epoch = 2\n",
+            "epochs = 2\nmax_steps_per_epoch = 5\n",
+        )
+        .replace(
+            "[validation]\n",
+            "[checkpoint]\nevery_steps = 3\n\n[validation]\nevery_epochs = 0\n",
+        );
+    assert!(text.contains("every_steps = 3") && text.contains("epochs = 2"));
+    std::fs::write(&config, &text)?;
+    let args = |out: &Path, resume: bool| -> Result<Vec<String>> {
+        let mut a: Vec<String> = ["train", "--data", s(prepared)?, "--config", s(&config)?]
+            .iter()
+            .map(|x| x.to_string())
+            .collect();
+        a.extend(["--out".to_string(), s(out)?.to_string()]);
+        if resume {
+            a.push("--resume".into());
+        }
+        Ok(a)
+    };
+    let run = |out: &Path, resume: bool| -> Result<Output> {
+        let a = args(out, resume)?;
+        ndt(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+
+    let clean = dir.path().join("clean");
+    assert_ok(&run(&clean, false)?);
+    let clean_steps = step_records(&clean)?;
+    assert_eq!(clean_steps.len(), 10);
+
+    // Kill when the metrics show `target` steps: 4 and 8 are past the checkpoints at 3 and 6.
+    let killed = dir.path().join("killed");
+    let metrics = killed.join("metrics.jsonl");
+    let mut dropped_records = 0;
+    for (target, resume) in [(4, false), (8, true)] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ndt"))
+            .args(args(&killed, resume)?)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?;
+        let start = std::time::Instant::now();
+        while metrics_steps_so_far(&metrics) < target {
+            if child.try_wait()?.is_some() {
+                return Err(format!("the run ended before step {target}").into());
+            }
+            if start.elapsed() > std::time::Duration::from_secs(300) {
+                child.kill()?;
+                return Err(format!("no step {target} within 300 s").into());
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        child.kill()?; // SIGKILL on Unix
+        child.wait()?;
+        let state = ndt_net::train::read_state(&killed.join("checkpoints/latest.safetensors"))?;
+        let seen = step_records(&killed)?.len();
+        eprintln!(
+            "killed at {seen} recorded steps, checkpoint at global step {}",
+            state.global_step
+        );
+        dropped_records += seen.saturating_sub(state.global_step);
+    }
+    // The resumed runs must have dropped step records past the checkpoint (the case the
+    // in-process resume test never reaches).
+    assert!(
+        dropped_records > 0,
+        "every kill landed on a checkpoint: the test did not kill between checkpoints"
+    );
+    // A kill during a metrics append leaves a torn last line.
+    let mut torn = std::fs::read(&metrics)?;
+    torn.extend_from_slice(b"{\"kind\":\"step\",\"epoch\":1,\"step\":3,\"glob");
+    std::fs::write(&metrics, &torn)?;
+    assert_ok(&run(&killed, true)?);
+
+    assert_eq!(
+        std::fs::read(killed.join("weights.safetensors"))?,
+        std::fs::read(clean.join("weights.safetensors"))?,
+        "the resumed run's weights differ from the uninterrupted run's"
+    );
+    let resumed_steps = step_records(&killed)?;
+    let key = |v: &[ndt_net::train::StepRecord]| -> Vec<(usize, u64)> {
+        v.iter()
+            .map(|s| (s.global_step, s.loss.to_bits()))
+            .collect()
+    };
+    assert_eq!(key(&resumed_steps), key(&clean_steps), "step records");
+    assert_eq!(
+        files_under(&killed)?,
+        files_under(&clean)?,
+        "files (no temporaries)"
+    );
+    Ok(())
+}

@@ -2,7 +2,7 @@
 //! per epoch (`{"kind": "step", ...}` / `{"kind": "epoch", ...}`), appended and flushed as they
 //! happen so a run can be watched with `tail -f`.
 
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -109,26 +109,48 @@ impl MetricsWriter {
 }
 
 /// Reads every record of a metrics file; a malformed line is an error naming its line number.
+///
+/// The one exception is the signature of an interrupted append (a kill while
+/// [`MetricsWriter::write`] was writing): a last line without its newline that does not parse is
+/// ignored. A last line without its newline that parses is a whole record and is kept; a
+/// malformed line anywhere else is an error.
 pub fn read_metrics(path: &Path) -> Result<Vec<Record>> {
-    let file = std::fs::File::open(path).map_err(|e| TrainError::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    let bad = |message: String| TrainError::Metrics {
+        path: path.to_path_buf(),
+        message,
+    };
     let mut out = Vec::new();
-    for (i, line) in std::io::BufReader::new(file).lines().enumerate() {
-        let line = line.map_err(|e| TrainError::io(path, e))?;
-        if line.trim().is_empty() {
-            continue;
+    let mut lines = bytes.split(|&b| b == b'\n').enumerate().peekable();
+    while let Some((i, line)) = lines.next() {
+        // `split` yields one piece after the last newline: the unterminated tail (empty when
+        // the file ends with a newline).
+        let unterminated = lines.peek().is_none();
+        let parsed = std::str::from_utf8(line)
+            .map_err(|e| e.to_string())
+            .and_then(|text| {
+                if text.trim().is_empty() {
+                    Ok(None)
+                } else {
+                    serde_json::from_str::<Record>(text)
+                        .map(Some)
+                        .map_err(|e| e.to_string())
+                }
+            });
+        match parsed {
+            Ok(Some(r)) => out.push(r),
+            Ok(None) => {}
+            Err(_) if unterminated => {} // an append cut short by a kill
+            Err(e) => return Err(bad(format!("line {}: {e}", i + 1))),
         }
-        let r: Record = serde_json::from_str(&line).map_err(|e| TrainError::Metrics {
-            path: path.to_path_buf(),
-            message: format!("line {}: {e}", i + 1),
-        })?;
-        out.push(r);
     }
     Ok(out)
 }
 
 /// After a resume from the state `(epoch, global_step)`: keeps only the records that the
 /// checkpoint covers (steps up to `global_step`, epochs before `epoch`), so the file has no
-/// duplicates. A missing file is left missing. Atomic.
+/// duplicates, and drops a last line cut short by a kill (see [`read_metrics`]). A missing file
+/// is left missing. Atomic.
 pub fn truncate_for_resume(path: &Path, epoch: usize, global_step: usize) -> Result<()> {
     if !path.exists() {
         return Ok(());
@@ -149,4 +171,79 @@ pub fn truncate_for_resume(path: &Path, epoch: usize, global_step: usize) -> Res
         text.push('\n');
     }
     super::checkpoint::write_atomic(path, text.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step(global_step: usize, loss: f64) -> Record {
+        Record::Step(StepRecord {
+            epoch: 0,
+            step: global_step - 1,
+            global_step,
+            loss,
+            lr: 1e-3,
+            tuples: 1,
+            hard_negatives: 0,
+            step_s: 0.5,
+            wait_s: 0.0,
+            elapsed_s: global_step as f64,
+        })
+    }
+
+    fn line(r: &Record) -> String {
+        let mut s = serde_json::to_string(r).expect("serialises");
+        s.push('\n');
+        s
+    }
+
+    /// Every prefix of a last line (a kill at any byte of the append) reads as the records
+    /// before it; the full line without its newline is a whole record; a resume truncation of
+    /// such a file keeps exactly the records the checkpoint covers, each on a whole line.
+    #[test]
+    fn a_last_line_cut_at_any_byte_is_an_interrupted_append() -> Result<()> {
+        let dir = tempfile::tempdir().map_err(|e| TrainError::io(Path::new("tmp"), e))?;
+        let path = dir.path().join("metrics.jsonl");
+        let records: Vec<Record> = (1..=3).map(|g| step(g, 1.0 / g as f64)).collect();
+        let head: String = records[..2].iter().map(line).collect();
+        let last = line(&records[2]);
+        let body = last.trim_end_matches('\n');
+        for cut in 0..=body.len() {
+            std::fs::write(&path, format!("{head}{}", &body[..cut]))
+                .map_err(|e| TrainError::io(&path, e))?;
+            let read = read_metrics(&path)?;
+            let want = if cut == body.len() { 3 } else { 2 };
+            assert_eq!(read, records[..want].to_vec(), "cut at byte {cut}");
+        }
+        // Resume from a checkpoint at global step 1: the torn tail and step 2 go.
+        std::fs::write(&path, format!("{head}{}", &body[..body.len() / 2]))
+            .map_err(|e| TrainError::io(&path, e))?;
+        truncate_for_resume(&path, 0, 1)?;
+        let text = std::fs::read_to_string(&path).map_err(|e| TrainError::io(&path, e))?;
+        assert_eq!(text, line(&records[0]));
+        Ok(())
+    }
+
+    /// A malformed line that is not the unterminated last one stays an error naming its line.
+    #[test]
+    fn a_malformed_line_elsewhere_is_an_error_naming_it() -> Result<()> {
+        let dir = tempfile::tempdir().map_err(|e| TrainError::io(Path::new("tmp"), e))?;
+        let path = dir.path().join("metrics.jsonl");
+        let good = line(&step(1, 0.5));
+        for (text, line_no) in [
+            (format!("{good}{{\"kind\": \"st\n{good}"), 2),
+            (format!("{good}not json\n"), 2),
+            (format!("garbage\n{good}"), 1),
+        ] {
+            std::fs::write(&path, &text).map_err(|e| TrainError::io(&path, e))?;
+            let err = read_metrics(&path).expect_err(&text).to_string();
+            assert!(
+                err.contains(&format!("line {line_no}:")) && err.contains("metrics.jsonl"),
+                "{err}"
+            );
+            assert!(truncate_for_resume(&path, 0, 1).is_err());
+        }
+        Ok(())
+    }
 }

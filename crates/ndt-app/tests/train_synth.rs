@@ -573,3 +573,28 @@ fn train_killed_between_checkpoints_and_resumed_ends_identical() -> Result<()> {
     );
     Ok(())
 }
+
+/// Every training recipe committed under `data/models/` parses and validates as `ndt train`
+/// reads it (`[net]` table included).
+#[test]
+fn committed_training_recipes_parse() -> Result<()> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/models");
+    let mut seen = Vec::new();
+    for entry in std::fs::read_dir(&dir)? {
+        let path = entry?.path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let text = std::fs::read_to_string(&path)?;
+            let (config, net) = ndt_app::run_train::parse_run_config(&text, &path)
+                .map_err(|e| format!("{}: {e:#}", path.display()))?;
+            assert!(config.epochs > 0 && net.n_cells > 0, "{}", path.display());
+            seen.push(path.file_name().map(|n| n.to_string_lossy().into_owned()));
+        }
+    }
+    seen.sort();
+    assert!(
+        seen.contains(&Some("small_synth.toml".into()))
+            && seen.contains(&Some("small_smoothap.toml".into())),
+        "{seen:?}"
+    );
+    Ok(())
+}

@@ -6,9 +6,9 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
 use ndt_net::train::{
-    CloudSource, Descriptors, InMemorySource, LossKind, OptimizerKind, Record, RunOptions,
-    TrainConfig, TrainError, TrainObserver, TrainableModel, Validation, ValidationScore,
-    load_batch, plan_epoch, plan_step, read_metrics, read_state, step_loss, train,
+    BatchSampler, CloudSource, Descriptors, InMemorySource, LossKind, OptimizerKind, Record,
+    RunOptions, TrainConfig, TrainError, TrainObserver, TrainableModel, Validation,
+    ValidationScore, load_batch, plan_epoch, plan_step, read_metrics, read_state, step_loss, train,
 };
 use ndt_net::{NdtTransformer, NetConfig};
 use rand::{Rng, SeedableRng};
@@ -678,5 +678,138 @@ fn the_time_limit_counts_every_session_of_a_resumed_run() -> TestResult {
         st1.elapsed_s
     );
     assert!((last.elapsed_s - st.elapsed_s).abs() <= session_s);
+    Ok(())
+}
+
+/// The MinkLoc3Dv2 recipe on the toy model: truncated Smooth-AP over `place_pairs` batches of
+/// 12 clouds, multi-staged in chunks of 5 (5 + 5 + 2). It lowers the loss; an interrupted run
+/// (stopped between checkpoints' epochs) resumed from its checkpoint ends bit-identical to an
+/// uninterrupted one.
+#[test]
+fn smooth_ap_with_place_pairs_and_multi_stage_trains_and_resumes_bit_identical() -> TestResult {
+    let source = places(12, 3, 6, 0.3)?;
+    let mut config = small_config();
+    config.loss.kind = LossKind::SmoothAp;
+    config.loss.smooth_ap.tau = 0.1;
+    config.batch.sampler = BatchSampler::PlacePairs;
+    config.batch.queries_per_step = 6;
+    config.batch.split_size = Some(5);
+    config.optimizer.lr = 3e-2;
+    config.epochs = 6;
+    config.max_steps_per_epoch = None;
+    config.mining.start_epoch = None;
+    config.augment.enabled = false;
+    config.validate(Path::new("test.toml"))?;
+    // 12 places of 3 visits: per place the first unused visit pairs with another, the third
+    // (all its positives used) with one of them: 24 pairs, 4 steps of 6 pairs per epoch.
+    let epoch = plan_epoch(&source, &config, 0);
+    assert_eq!((epoch.pairs.len(), epoch.steps), (24, 4));
+    for &(a, b) in &epoch.pairs {
+        assert!(
+            source.positives[a].contains(&b),
+            "({a}, {b}) is not a positive pair"
+        );
+    }
+    let mut covered: Vec<usize> = epoch.pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
+    covered.sort_unstable();
+    covered.dedup();
+    assert_eq!(
+        covered,
+        (0..36).collect::<Vec<_>>(),
+        "every cloud is in a pair"
+    );
+
+    let model = Tiny::new(6, 16, 8, 2)?;
+    let before = eval_loss(&model, &source, &config)?;
+    let tmp = tempfile::tempdir()?;
+    let full_dir = tmp.path().join("full");
+    let summary = train(
+        &model,
+        &source,
+        None,
+        &config,
+        &RunOptions::new(&full_dir),
+        &mut ndt_net::train::NoObserver,
+    )?;
+    assert!(summary.finished && summary.global_step == 24, "{summary:?}");
+    let after = eval_loss(&model, &source, &config)?;
+    assert!(
+        before > 0.05 && after < 0.5 * before,
+        "Smooth-AP loss {before} -> {after}"
+    );
+
+    let dir = tmp.path().join("interrupted");
+    let mut resume = false;
+    let mut last = None;
+    for stop in [Some(5), Some(7), None] {
+        let m = Tiny::new(6, 16, 8, 2)?;
+        let opts = RunOptions {
+            resume,
+            stop_after_steps: stop,
+            ..RunOptions::new(&dir)
+        };
+        train(
+            &m,
+            &source,
+            None,
+            &config,
+            &opts,
+            &mut ndt_net::train::NoObserver,
+        )?;
+        resume = true;
+        last = Some(m);
+    }
+    let resumed = last.ok_or("ran")?;
+    assert_eq!(
+        state_bits(&model)?,
+        state_bits(&resumed)?,
+        "weights and buffers"
+    );
+    assert_eq!(step_losses(&full_dir)?, step_losses(&dir)?, "step losses");
+    Ok(())
+}
+
+/// `mining.start_epoch = "never"` reads as no mining and is written back the same way (TOML
+/// has no null: before, a run without mining wrote no key and read back as epoch 6).
+#[test]
+fn mining_start_epoch_can_say_never_and_round_trips() -> TestResult {
+    let path = Path::new("run.toml");
+    let c = TrainConfig::from_toml_str("[mining]\nstart_epoch = \"never\"\n", path)?;
+    assert_eq!(c.mining.start_epoch, None);
+    let text = c.to_toml_string()?;
+    assert!(text.contains("start_epoch = \"never\""), "{text}");
+    assert_eq!(TrainConfig::from_toml_str(&text, path)?, c);
+    let c = TrainConfig::from_toml_str("[mining]\nstart_epoch = 3\n", path)?;
+    assert_eq!(c.mining.start_epoch, Some(3));
+    assert_eq!(TrainConfig::from_toml_str(&c.to_toml_string()?, path)?, c);
+    let err = TrainConfig::from_toml_str("[mining]\nstart_epoch = \"later\"\n", path)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("\"never\"") && err.contains("later"), "{err}");
+    // The new batch and loss settings are checked.
+    for (text, needle) in [
+        (
+            "[batch]\nsampler = \"place_pairs\"\n[mining]\nstart_epoch = \"never\"\n",
+            "needs an in-batch loss",
+        ),
+        (
+            "[batch]\nsampler = \"place_pairs\"\n[loss]\nkind = \"smooth_ap\"\n",
+            "mining.start_epoch = \"never\"",
+        ),
+        (
+            "[batch]\nsplit_size = 0\n[loss]\nkind = \"smooth_ap\"\n",
+            "split_size must be >= 1",
+        ),
+        ("[batch]\nsplit_size = 64\n", "needs an in-batch loss"),
+        (
+            "[loss]\nkind = \"smooth_ap\"\n[loss.smooth_ap]\ntau = 0.0\n",
+            "tau > 0",
+        ),
+    ] {
+        let err = TrainConfig::from_toml_str(text, path)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(needle), "{text}: {err}");
+    }
     Ok(())
 }

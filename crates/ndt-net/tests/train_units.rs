@@ -108,6 +108,7 @@ fn loss_matches_formula_on_random_tuples_and_split_orders_roles() -> TestResult 
         positives_per_query: 2,
         negatives_per_query: 5,
         other_negative: true,
+        ..BatchConfig::default()
     };
     let dim = 4;
     let mut rng = ChaCha8Rng::seed_from_u64(7);

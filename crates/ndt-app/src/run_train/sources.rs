@@ -102,6 +102,10 @@ impl TrainingSource for PreparedTraining<'_> {
     fn negative_count(&self, item: usize) -> usize {
         self.set.len() - self.set.near[item].len()
     }
+
+    fn is_negative(&self, item: usize, other: usize) -> bool {
+        other < self.set.len() && self.set.near[item].binary_search(&other).is_err()
+    }
 }
 
 /// Every evaluation cloud in the evaluation's order (`ndt_eval::places_in_eval_order`: every

@@ -4,7 +4,9 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use ndt_net::train::{Optimizer, PairRelations, TrainConfig, TrainableModel, step_loss};
+use ndt_net::train::{
+    Optimizer, PairRelations, TrainConfig, TrainableModel, step_gradients, step_loss,
+};
 use ndt_net::{NdtTransformer, NetConfig};
 
 /// Peak resident memory of this process (Linux `VmHWM`), MiB.
@@ -49,7 +51,30 @@ pub(crate) fn time_steps(
     // In-batch losses: the step's clouds as (query, positive) pairs of distinct places.
     let relations = (config.loss.kind.in_batch()).then(|| PairRelations::consecutive_pairs(clouds));
     let mut times = Vec::new();
-    for step in 0..steps {
+    if let Some(split) = config.batch.split_size {
+        // Multi-staged: the step as the trainer runs it (embed pass, loss, gradient pass).
+        println!("multi-staged backpropagation in chunks of {split} clouds");
+        for step in 0..steps {
+            let t = Instant::now();
+            let (value, grads) = step_gradients(&net, &x, relations.as_ref(), config, step as u64)?;
+            let t_grad = t.elapsed().as_secs_f64();
+            let report = optimizer.step(&grads, config.optimizer.lr)?;
+            drop(grads);
+            let total = t.elapsed().as_secs_f64();
+            println!(
+                "step {step}: {total:.3} s (embed + loss + gradient passes {t_grad:.3}, optimiser {:.4}), loss {value:.4}, {} tensors without gradient",
+                total - t_grad,
+                report.without_grad.len()
+            );
+            times.push(total);
+        }
+    }
+    let one_pass_steps = if config.batch.split_size.is_none() {
+        steps
+    } else {
+        0
+    };
+    for step in 0..one_pass_steps {
         let t = Instant::now();
         let d = TrainableModel::forward_train(&net, &x, step as u64)?;
         let t_fwd = t.elapsed().as_secs_f64();

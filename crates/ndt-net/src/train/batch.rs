@@ -11,9 +11,10 @@ use std::collections::BTreeSet;
 use rand::Rng;
 use rand::seq::{SliceRandom, index};
 
-use super::config::TrainConfig;
+use super::config::{BatchSampler, TrainConfig};
 use super::mining::LatentCache;
 use super::rng::{self, Purpose};
+use super::smooth_ap::PairMasks;
 use super::source::TrainingSource;
 
 /// One query with the clouds it is compared with.
@@ -55,6 +56,8 @@ pub struct EpochPlan {
     pub skipped_few_positives: usize,
     /// Queries skipped for having fewer than `negatives_per_query` negatives.
     pub skipped_few_negatives: usize,
+    /// The `place_pairs` sampler's pairs (cloud, partner) in step order; empty with tuples.
+    pub pairs: Vec<(usize, usize)>,
 }
 
 /// The tuples of one step.
@@ -87,20 +90,20 @@ pub struct PairRelations {
 }
 
 impl PairRelations {
-    /// The relations of `items` (training-set indices, batch order) from the dataset.
+    /// The relations of `items` (training-set indices, batch order) from the dataset
+    /// (`n^2` [`TrainingSource::is_negative`] queries).
     pub fn from_source(source: &dyn TrainingSource, items: &[usize]) -> Self {
         let n = items.len();
         let mut labels = vec![0i8; n * n];
         for (i, &a) in items.iter().enumerate() {
             let positives: BTreeSet<usize> = source.positives(a).iter().copied().collect();
-            let negatives: BTreeSet<usize> = source.negatives(a).iter().copied().collect();
             for (j, &b) in items.iter().enumerate() {
                 if a == b {
                     continue;
                 }
                 labels[i * n + j] = if positives.contains(&b) {
                     1
-                } else if negatives.contains(&b) {
+                } else if source.is_negative(a, b) {
                     -1
                 } else {
                     0
@@ -124,6 +127,15 @@ impl PairRelations {
         Self { n, labels }
     }
 
+    /// The relations as Smooth-AP's pair masks (label 1 = positive, -1 = negative).
+    pub fn pair_masks(&self) -> PairMasks {
+        PairMasks {
+            n: self.n,
+            positives: self.labels.iter().map(|&l| l == 1).collect(),
+            negatives: self.labels.iter().map(|&l| l == -1).collect(),
+        }
+    }
+
     /// The label of the pair `(i, j)`.
     pub fn label(&self, i: usize, j: usize) -> i8 {
         self.labels[i * self.n + j]
@@ -137,8 +149,11 @@ impl StepPlan {
     }
 }
 
-/// The shuffled usable queries of `epoch`.
+/// The shuffled usable queries of `epoch` (and, with the `place_pairs` sampler, its pairs).
 pub fn plan_epoch(source: &dyn TrainingSource, config: &TrainConfig, epoch: usize) -> EpochPlan {
+    if config.batch.sampler == BatchSampler::PlacePairs {
+        return plan_pairs_epoch(source, config, epoch);
+    }
     let b = &config.batch;
     let mut order = Vec::with_capacity(source.len());
     let (mut few_pos, mut few_neg) = (0, 0);
@@ -163,6 +178,55 @@ pub fn plan_epoch(source: &dyn TrainingSource, config: &TrainConfig, epoch: usiz
         steps,
         skipped_few_positives: few_pos,
         skipped_few_negatives: few_neg,
+        pairs: Vec::new(),
+    }
+}
+
+/// The `place_pairs` epoch ([`BatchSampler::PlacePairs`]): the clouds with a positive,
+/// shuffled; each cloud not yet used takes a random unused positive as its partner (any
+/// positive when every one is used), both become used; `queries_per_step` pairs per step.
+fn plan_pairs_epoch(source: &dyn TrainingSource, config: &TrainConfig, epoch: usize) -> EpochPlan {
+    let mut order: Vec<usize> = (0..source.len())
+        .filter(|&i| !source.positives(i).is_empty())
+        .collect();
+    let few_pos = source.len() - order.len();
+    let mut rng = rng::stream(config.seed, Purpose::EpochOrder, epoch, 0, 0);
+    order.shuffle(&mut rng);
+    let mut used = vec![false; source.len()];
+    let mut pairs = Vec::with_capacity(order.len() / 2 + 1);
+    for &a in &order {
+        if used[a] {
+            continue;
+        }
+        used[a] = true;
+        let positives = source.positives(a);
+        let unused: Vec<usize> = positives
+            .iter()
+            .copied()
+            .filter(|&p| p < used.len() && !used[p])
+            .collect();
+        let partner = if unused.is_empty() {
+            positives[rng.random_range(0..positives.len())]
+        } else {
+            unused[rng.random_range(0..unused.len())]
+        };
+        if let Some(u) = used.get_mut(partner) {
+            *u = true;
+        }
+        pairs.push((a, partner));
+    }
+    let q = config.batch.queries_per_step.max(1);
+    let mut steps = pairs.len() / q;
+    if let Some(max) = config.max_steps_per_epoch {
+        steps = steps.min(max);
+    }
+    EpochPlan {
+        epoch,
+        order: pairs.iter().map(|&(a, _)| a).collect(),
+        steps,
+        skipped_few_positives: few_pos,
+        skipped_few_negatives: 0,
+        pairs,
     }
 }
 
@@ -184,6 +248,19 @@ pub fn plan_step(
         hard_negatives: 0,
         relations: None,
     };
+    if config.batch.sampler == BatchSampler::PlacePairs {
+        plan.tuples = epoch.pairs[step * q..(step + 1) * q]
+            .iter()
+            .map(|&(a, b)| QueryTuple {
+                query: a,
+                positives: vec![b],
+                negatives: Vec::new(),
+                other_negative: None,
+            })
+            .collect();
+        plan.relations = Some(PairRelations::from_source(source, &plan.items()));
+        return plan;
+    }
     for (slot, &query) in queries.iter().enumerate() {
         let mut rng = rng::stream(config.seed, Purpose::Tuple, epoch.epoch, step, slot);
         let (tuple, hard) = plan_tuple(source, config, query, cache, &mut rng);

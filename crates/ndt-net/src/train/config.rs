@@ -15,6 +15,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::error::{Result, TrainError};
+use super::smooth_ap::SmoothApConfig;
 
 /// Everything that defines a training run. Defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -71,11 +72,29 @@ impl Default for TrainConfig {
     }
 }
 
+/// How a step's clouds are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BatchSampler {
+    /// Query tuples (query, positives, negatives, other negative): the paper's batches.
+    #[default]
+    Tuples,
+    /// Pairs of one place (MinkLoc3D / MinkLoc3Dv2's `BatchSampler`): every usable cloud of the
+    /// epoch, shuffled, takes one of its positives not yet used this epoch (or any positive
+    /// when all are used) as its partner; a step is `queries_per_step` consecutive pairs, so
+    /// `2 * queries_per_step` clouds whose relations an in-batch loss uses (MinkLoc3Dv2's
+    /// `batch_size = 2048` is `queries_per_step = 1024`). The last incomplete step of an epoch
+    /// is dropped.
+    PlacePairs,
+}
+
 /// How a step's batch is made (`method.md` section 4: 2 x (1 + 2 + 18 + 1) = 44 clouds).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BatchConfig {
-    /// Queries per step. Paper: 2.
+    /// Query tuples (paper, default) or pairs of one place (MinkLoc3Dv2).
+    pub sampler: BatchSampler,
+    /// Queries per step (pairs per step with the `place_pairs` sampler). Paper: 2.
     pub queries_per_step: usize,
     /// Positives per query (sampled from those within 10 m). Paper: 2. Queries with fewer are
     /// skipped and counted.
@@ -85,6 +104,12 @@ pub struct BatchConfig {
     /// Add the "other negative" (no positive of the query nor of any chosen negative) that the
     /// quadruplet loss needs. Paper: true.
     pub other_negative: bool,
+    /// Multi-staged backpropagation (MinkLoc3Dv2's `batch_split_size`): embed the step's clouds
+    /// in chunks of this many with the graph of one chunk at a time, so memory is bounded by
+    /// the chunk, not the batch ([`super::multi_staged_backward`]). In-batch losses only. With
+    /// a chunk smaller than the batch, BatchNorm uses each chunk's statistics (as MinkLoc3Dv2).
+    /// Default: none (one pass).
+    pub split_size: Option<usize>,
 }
 
 impl Default for BatchConfig {
@@ -94,14 +119,24 @@ impl Default for BatchConfig {
             positives_per_query: 2,
             negatives_per_query: 18,
             other_negative: true,
+            sampler: BatchSampler::Tuples,
+            split_size: None,
         }
     }
 }
 
 impl BatchConfig {
-    /// Clouds per query tuple: `1 + positives + negatives (+ 1)`.
+    /// Clouds per query tuple: `1 + positives + negatives (+ 1)` (2 with the `place_pairs`
+    /// sampler).
     pub fn tuple_len(&self) -> usize {
-        1 + self.positives_per_query + self.negatives_per_query + usize::from(self.other_negative)
+        match self.sampler {
+            BatchSampler::Tuples => {
+                1 + self.positives_per_query
+                    + self.negatives_per_query
+                    + usize::from(self.other_negative)
+            }
+            BatchSampler::PlacePairs => 2,
+        }
     }
 
     /// Clouds per step.
@@ -126,13 +161,18 @@ pub enum LossKind {
     /// one positive each and no sampled negatives gives `2Q` anchors with `2Q - 2` candidate
     /// negatives each.
     BatchHard,
+    /// Truncated Smooth-AP over every pair of the step (MinkLoc3Dv2; settings in
+    /// `loss.smooth_ap`, [`super::truncated_smooth_ap`]): positives and negatives are the
+    /// dataset's 10 m / 50 m relations between the batch's clouds. Usually with the
+    /// `place_pairs` sampler, large batches and `batch.split_size`.
+    SmoothAp,
 }
 
 impl LossKind {
     /// Whether the loss relates every cloud of the step to every other (needs the step's
     /// [`super::PairRelations`]) rather than working on query tuples.
     pub fn in_batch(self) -> bool {
-        matches!(self, LossKind::BatchHard)
+        matches!(self, LossKind::BatchHard | LossKind::SmoothAp)
     }
 }
 
@@ -162,6 +202,8 @@ pub struct LossConfig {
     pub lazy: bool,
     /// Average only over tuples with a non-zero loss (official `LOSS_IGNORE_ZERO_BATCH`, false).
     pub ignore_zero_loss: bool,
+    /// The truncated Smooth-AP settings (`kind = "smooth_ap"`; MinkLoc3Dv2's defaults).
+    pub smooth_ap: SmoothApConfig,
 }
 
 impl Default for LossConfig {
@@ -173,6 +215,7 @@ impl Default for LossConfig {
             positive: PositiveChoice::Hardest,
             lazy: true,
             ignore_zero_loss: false,
+            smooth_ap: SmoothApConfig::default(),
         }
     }
 }
@@ -252,8 +295,9 @@ impl ScheduleConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MiningConfig {
-    /// First 0-based epoch that uses hard negatives; none = never. PointNetVLAD: epoch > 5,
-    /// i.e. 6.
+    /// First 0-based epoch that uses hard negatives; none = never (`start_epoch = "never"` in
+    /// TOML). PointNetVLAD: epoch > 5, i.e. 6.
+    #[serde(with = "epoch_or_never")]
     pub start_epoch: Option<usize>,
     /// Refresh the latent cache (eval-mode descriptors of every training cloud) every this many
     /// steps of an epoch (and at the first step of each mining epoch). PointNetVLAD: 700.
@@ -403,6 +447,49 @@ impl TrainConfig {
             })
         };
         let b = &self.batch;
+        if b.sampler == BatchSampler::PlacePairs {
+            if !self.loss.kind.in_batch() {
+                return bad(format!(
+                    "batch.sampler = \"place_pairs\" needs an in-batch loss (loss.kind = \
+                     \"smooth_ap\" or \"batch_hard\"), not {:?}",
+                    self.loss.kind
+                ));
+            }
+            if self.mining.start_epoch.is_some() {
+                return bad(
+                    "batch.sampler = \"place_pairs\" draws no negatives to mine: set \
+                     mining.start_epoch = \"never\""
+                        .into(),
+                );
+            }
+        }
+        if let Some(split) = b.split_size {
+            if split == 0 {
+                return bad("batch.split_size must be >= 1 (or absent for one pass)".into());
+            }
+            if !self.loss.kind.in_batch() {
+                return bad(
+                    "batch.split_size (multi-staged backpropagation) needs an in-batch \
+                     loss (loss.kind = \"smooth_ap\" or \"batch_hard\")"
+                        .into(),
+                );
+            }
+        }
+        if self.loss.kind == LossKind::SmoothAp {
+            let sap = &self.loss.smooth_ap;
+            if !(sap.tau > 0.0 && sap.tau.is_finite()) || sap.positives_per_query == 0 {
+                return bad(format!(
+                    "loss.smooth_ap needs tau > 0 and positives_per_query >= 1 (got {} and {})",
+                    sap.tau, sap.positives_per_query
+                ));
+            }
+            if !sap.margin.is_finite() {
+                return bad(format!(
+                    "loss.smooth_ap.margin must be finite, got {}",
+                    sap.margin
+                ));
+            }
+        }
         if self.loss.kind.in_batch() {
             if b.queries_per_step < 2 || b.positives_per_query == 0 {
                 return bad("batch: an in-batch loss needs queries_per_step >= 2 and \
@@ -439,5 +526,35 @@ impl TrainConfig {
             return bad("validation.batch must be >= 1".into());
         }
         Ok(())
+    }
+}
+
+/// `Option<usize>` as an integer or the string `"never"` (TOML has no null): `None` is written
+/// as `"never"`.
+mod epoch_or_never {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Repr {
+        Epoch(usize),
+        Word(String),
+    }
+
+    pub(super) fn serialize<S: Serializer>(v: &Option<usize>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(e) => s.serialize_u64(*e as u64),
+            None => s.serialize_str("never"),
+        }
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<usize>, D::Error> {
+        match Repr::deserialize(d)? {
+            Repr::Epoch(e) => Ok(Some(e)),
+            Repr::Word(w) if w == "never" => Ok(None),
+            Repr::Word(w) => Err(serde::de::Error::custom(format!(
+                "expected an epoch number or \"never\", got \"{w}\""
+            ))),
+        }
     }
 }

@@ -9,12 +9,14 @@
 //!   `ignore_zero_loss`);
 //! - batch-hard ([`batch_hard_loss`]): every cloud of the step with a positive and a negative
 //!   in the batch is an anchor, `[m1 + pos* - min_neg |a - neg|^2]_+`, averaged over the
-//!   anchors (or the non-zero ones).
+//!   anchors (or the non-zero ones);
+//! - truncated Smooth-AP ([`super::truncated_smooth_ap`]) over the same relations.
 
 use candle_core::{D, Result, Tensor};
 
 use super::batch::PairRelations;
 use super::config::{BatchConfig, LossConfig, LossKind, PositiveChoice};
+use super::smooth_ap::truncated_smooth_ap;
 
 /// The descriptors of a batch of tuples, split by role.
 #[derive(Debug, Clone)]
@@ -176,8 +178,9 @@ pub fn batch_loss(descriptors: &Tensor, batch: &BatchConfig, cfg: &LossConfig) -
     match cfg.kind {
         LossKind::Quadruplet => quadruplet_loss(&TupleDescriptors::split(descriptors, batch)?, cfg),
         LossKind::Triplet => triplet_loss(&TupleDescriptors::split(descriptors, batch)?, cfg),
-        LossKind::BatchHard => candle_core::bail!(
-            "the batch-hard loss needs the relations between the step's clouds (step_loss)"
+        LossKind::BatchHard | LossKind::SmoothAp => candle_core::bail!(
+            "the {:?} loss needs the relations between the step's clouds (step_loss)",
+            cfg.kind
         ),
     }
 }
@@ -191,6 +194,9 @@ pub fn step_loss(
     cfg: &LossConfig,
 ) -> Result<Tensor> {
     match (cfg.kind.in_batch(), relations) {
+        (true, Some(r)) if cfg.kind == LossKind::SmoothAp => {
+            truncated_smooth_ap(descriptors, &r.pair_masks(), &cfg.smooth_ap)
+        }
         (true, Some(r)) => batch_hard_loss(descriptors, r, cfg),
         (true, None) => batch_loss(descriptors, batch, cfg),
         (false, _) => batch_loss(descriptors, batch, cfg),

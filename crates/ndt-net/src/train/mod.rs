@@ -39,6 +39,7 @@ mod plot;
 pub mod rng;
 mod smooth_ap;
 mod source;
+mod step;
 mod trainer;
 
 pub use augment::{augment_cells, jitter_means, rotate_cells_z};
@@ -48,8 +49,9 @@ pub use checkpoint::{
     write_atomic,
 };
 pub use config::{
-    AugmentConfig, BatchConfig, CheckpointConfig, LoaderConfig, LossConfig, LossKind, MiningConfig,
-    OptimizerConfig, OptimizerKind, PositiveChoice, ScheduleConfig, TrainConfig, ValidationConfig,
+    AugmentConfig, BatchConfig, BatchSampler, CheckpointConfig, LoaderConfig, LossConfig, LossKind,
+    MiningConfig, OptimizerConfig, OptimizerKind, PositiveChoice, ScheduleConfig, TrainConfig,
+    ValidationConfig,
 };
 pub use error::{Result, TrainError};
 pub use loss::{
@@ -65,6 +67,7 @@ pub use optim::{Optimizer, OptimizerState, StepReport};
 pub use plot::{FONT_CANDIDATES, plot_metrics};
 pub use smooth_ap::{PairMasks, Similarity, SmoothApConfig, truncated_smooth_ap};
 pub use source::{CloudSource, InMemorySource, TrainingSource};
+pub use step::{MAX_CHUNKS_PER_STEP, chunk_key, step_gradients};
 pub use trainer::{
     NoObserver, RunOptions, RunPaths, ScoreFn, TrainObserver, TrainSummary, Validation,
     ValidationScore, train,

@@ -39,6 +39,12 @@ pub trait TrainingSource: CloudSource {
     fn negative_count(&self, item: usize) -> usize {
         self.negatives(item).len()
     }
+
+    /// Whether `other` is a negative of `item` (override when cheaper than searching the list:
+    /// in-batch losses ask this for every pair of a step).
+    fn is_negative(&self, item: usize, other: usize) -> bool {
+        self.negatives(item).contains(&other)
+    }
 }
 
 /// A source held in memory.

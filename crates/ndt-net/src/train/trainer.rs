@@ -25,7 +25,6 @@ use super::batch::{EpochPlan, StepPlan, plan_epoch, plan_step};
 use super::checkpoint::{TrainState, load_checkpoint, save_checkpoint, write_atomic};
 use super::config::TrainConfig;
 use super::error::{Result, TrainError};
-use super::loss::step_loss;
 use super::metrics::{self, EpochRecord, MetricsWriter, Record, StepRecord};
 use super::mining::{Descriptors, LatentCache};
 use super::model::{TrainableModel, describe_all, load_batch};
@@ -33,6 +32,7 @@ use super::optim::Optimizer;
 use super::plot::plot_metrics;
 use super::rng::{self, Purpose};
 use super::source::{CloudSource, TrainingSource};
+use super::step::step_gradients;
 
 /// Validation recall, in percent.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -285,19 +285,14 @@ impl<M: TrainableModel + ?Sized> Run<'_, M> {
         let n_clouds = plan.items().len();
         let n_cells = self.source.n_cells();
         let x = Tensor::from_vec(batch.cells, (n_clouds, n_cells, 12), self.model.device())?;
-        let desc = self
-            .model
-            .forward_train(&x, self.state.global_step as u64)?;
-        let loss = step_loss(
-            &desc,
+        let (loss_value, grads) = step_gradients(
+            self.model,
+            &x,
             plan.relations.as_ref(),
-            &self.config.batch,
-            &self.config.loss,
+            self.config,
+            self.state.global_step as u64,
         )?;
-        let loss_value = f64::from(loss.to_dtype(candle_core::DType::F32)?.to_scalar::<f32>()?);
-        let grads = loss.backward()?;
-        drop(loss);
-        drop(desc);
+        drop(x);
         let report = self.optimizer.step(&grads, lr)?;
         drop(grads);
         if !self.warned_grads {

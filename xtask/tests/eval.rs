@@ -162,6 +162,23 @@ fn eval_writes_tables_results_and_rescorable_descriptors() -> Result<()> {
     for (a, b) in descriptors.database[1].row(0).iter().zip(&expected) {
         assert!((a - b).abs() <= 1e-5, "{a} vs {b}");
     }
+    // Every query is a database place of its run: each of the 12 clouds is described once and
+    // a query's row is its place's row; the last query of run 1 is the network's descriptor of
+    // its cells (the expansion maps slots to the right clouds).
+    assert!(stdout.contains("12 clouds"), "{stdout}");
+    for run in 0..RUNS {
+        for i in 0..PLACES {
+            assert_eq!(
+                descriptors.queries[run].row(i),
+                descriptors.database[run].row(i),
+                "run {run} query {i}"
+            );
+        }
+    }
+    let expected = net.describe(&ndt_net::CellBatch::one(&cells(PLACES - 1, 1)))?;
+    for (a, b) in descriptors.queries[1].row(PLACES - 1).iter().zip(&expected) {
+        assert!((a - b).abs() <= 1e-5, "{a} vs {b}");
+    }
     for f in [
         "table_i.md",
         "recall_curve.png",

@@ -86,7 +86,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(parse_net_config)
         .transpose()
         .context("--net-config")?;
-    let n_clouds = ndt_eval::places_in_eval_order(&sets).len();
+    // Each distinct cloud is described once (queries are usually database places too).
+    let n_clouds = ndt_eval::DistinctPlaces::of(&sets).places.len();
     println!(
         "eval: {} runs, {n_clouds} clouds ({} database + query sets) from {}",
         sets.run_names.len().max(sets.databases.len()),

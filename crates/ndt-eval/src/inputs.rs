@@ -42,6 +42,58 @@ pub fn places_in_eval_order(sets: &EvalSets) -> Vec<&ndt_places::Place> {
     places
 }
 
+/// The places of an evaluation, each described once: a query is usually also a database place
+/// (the official sets take both from the same submaps), so describing
+/// [`places_in_eval_order`] slot by slot would describe those clouds twice.
+#[derive(Debug, Clone)]
+pub struct DistinctPlaces<'a> {
+    /// Every distinct place (by file name), in the order of their first slot.
+    pub places: Vec<&'a ndt_places::Place>,
+    /// `slot_to_place[slot]`: the index in `places` of slot `slot` of [`places_in_eval_order`].
+    pub slot_to_place: Vec<usize>,
+}
+
+impl<'a> DistinctPlaces<'a> {
+    /// The distinct places of `sets`.
+    pub fn of(sets: &'a EvalSets) -> Self {
+        let mut index: std::collections::BTreeMap<&str, usize> = Default::default();
+        let mut places = Vec::new();
+        let slot_to_place = places_in_eval_order(sets)
+            .into_iter()
+            .map(|p| {
+                *index.entry(p.file.as_str()).or_insert_with(|| {
+                    places.push(p);
+                    places.len() - 1
+                })
+            })
+            .collect();
+        Self {
+            places,
+            slot_to_place,
+        }
+    }
+
+    /// Rows `[places.len(), dim]` of the distinct places laid out per slot: `[slots, dim]` in
+    /// [`places_in_eval_order`], ready for [`RunDescriptors::from_flat`].
+    pub fn expand(&self, rows: &Descriptors) -> Result<Descriptors, EvalError> {
+        rows.expect_rows(
+            self.places.len(),
+            "descriptors of the distinct evaluation places",
+        )?;
+        let dim = rows.dim();
+        let flat: Vec<f32> = self
+            .slot_to_place
+            .iter()
+            .flat_map(|&i| rows.as_slice()[i * dim..(i + 1) * dim].iter().copied())
+            .collect();
+        Ok(Descriptors::from_vec(
+            flat,
+            dim,
+            "descriptors in evaluation order",
+        )?)
+    }
+}
+
 impl RunDescriptors {
     /// Splits `all` (`[places, dim]`, rows in [`places_in_eval_order`]) into per-run matrices.
     pub fn from_flat(sets: &EvalSets, all: &Descriptors) -> Result<Self, EvalError> {
@@ -162,6 +214,45 @@ impl RunDescriptors {
                 }));
             }
         }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use ndt_places::{EvalQuery, Place, Position};
+
+    use super::*;
+
+    fn place(name: &str) -> Place {
+        Place::new(name.to_string(), Position::new(0.0, 0.0))
+    }
+
+    /// Queries that are database places share their row; a query that is not gets its own; the
+    /// expansion reproduces the slot-by-slot layout.
+    #[test]
+    fn distinct_places_describe_each_file_once() -> Result<(), EvalError> {
+        let query = |name: &str| EvalQuery {
+            place: place(name),
+            true_neighbours: BTreeMap::new(),
+        };
+        let sets = EvalSets {
+            run_names: vec!["a".into(), "b".into()],
+            databases: vec![vec![place("a0"), place("a1")], vec![place("b0")]],
+            queries: vec![vec![query("a1")], vec![query("b0"), query("extra")]],
+        };
+        let d = DistinctPlaces::of(&sets);
+        let names: Vec<&str> = d.places.iter().map(|p| p.file.as_str()).collect();
+        assert_eq!(names, ["a0", "a1", "b0", "extra"]);
+        assert_eq!(d.slot_to_place, [0, 1, 2, 1, 2, 3]);
+        let rows = Descriptors::from_vec(vec![0.0, 1.0, 2.0, 3.0], 1, "t")?;
+        assert_eq!(d.expand(&rows)?.as_slice(), [0.0, 1.0, 2.0, 1.0, 2.0, 3.0]);
+        assert!(
+            d.expand(&Descriptors::from_vec(vec![0.0; 3], 1, "t")?)
+                .is_err()
+        );
         Ok(())
     }
 }

@@ -26,7 +26,9 @@ pub mod report;
 mod table_ii;
 
 pub use error::EvalError;
-pub use inputs::{RunDescriptors, database_file_name, places_in_eval_order, query_file_name};
+pub use inputs::{
+    DistinctPlaces, RunDescriptors, database_file_name, places_in_eval_order, query_file_name,
+};
 pub use protocol::{
     NUM_NEIGHBOURS, PairResult, QueryOutcome, RecallResults, average, dot_f32, evaluate,
     evaluate_pair, one_percent_threshold,

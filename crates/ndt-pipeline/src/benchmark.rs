@@ -10,7 +10,7 @@ use std::time::Instant;
 use ndt_data::oxford::Prepared;
 use ndt_eval::plot::{Curve, plot_recall_curves, plot_retrieval_map};
 use ndt_eval::report::table_i_markdown;
-use ndt_eval::{RecallResults, RunDescriptors, evaluate, places_in_eval_order, table_ii_markdown};
+use ndt_eval::{DistinctPlaces, RecallResults, RunDescriptors, evaluate, table_ii_markdown};
 use ndt_index::Descriptors;
 use ndt_net::Describe;
 use ndt_places::EvalSets;
@@ -19,8 +19,9 @@ use crate::{PipelineError, Result};
 
 /// Descriptors of every place of `sets` (all databases, then all queries), cells read from
 /// `prepared`, `batch` clouds per forward, `progress(done, total)` after every batch; split
-/// back into per-run matrices. A cell file with another cell count than the network's is an
-/// error naming the file.
+/// back into per-run matrices. Each distinct cloud is described once ([`DistinctPlaces`]: a
+/// query that is also a database place shares its row). A cell file with another cell count
+/// than the network's is an error naming the file.
 pub fn describe_eval_sets(
     net: &(impl Describe + ?Sized),
     prepared: &Prepared,
@@ -28,7 +29,8 @@ pub fn describe_eval_sets(
     batch: usize,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<RunDescriptors> {
-    let places = places_in_eval_order(sets);
+    let distinct = DistinctPlaces::of(sets);
+    let places = &distinct.places;
     let total = places.len();
     let rows = ndt_net::describe_many::<PipelineError, _, _>(
         net,
@@ -48,8 +50,8 @@ pub fn describe_eval_sets(
         },
         |done| progress(done, total),
     )?;
-    let all = Descriptors::from_vec(rows, net.config().output_dim, "descriptors")?;
-    Ok(RunDescriptors::from_flat(sets, &all)?)
+    let rows = Descriptors::from_vec(rows, net.config().output_dim, "descriptors")?;
+    Ok(RunDescriptors::from_flat(sets, &distinct.expand(&rows)?)?)
 }
 
 /// What [`evaluate_prepared`] does besides scoring.
@@ -89,7 +91,7 @@ pub fn describe_and_score(
     let start = Instant::now();
     let descriptors = describe_eval_sets(net, prepared, sets, batch, progress)?;
     let describe_s = start.elapsed().as_secs_f64();
-    let clouds = places_in_eval_order(sets).len();
+    let clouds = DistinctPlaces::of(sets).places.len();
     create_dir(descriptors_dir)?;
     descriptors.save_dir(descriptors_dir)?;
     Ok(Evaluation {

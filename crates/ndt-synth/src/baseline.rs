@@ -78,21 +78,9 @@ pub fn evaluate_baselines(out: &Path) -> Result<BaselineReport, SynthError> {
     let sets = eval_sets(&runs, &EvalOptions::default());
     // Every query is also a database place: each cloud is read and described once, then laid
     // out in the evaluation's order.
-    let database: Vec<&Place> = sets.databases.iter().flatten().collect();
-    let row_of: std::collections::BTreeMap<&str, usize> = database
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (p.file.as_str(), i))
-        .collect();
-    let order: Vec<usize> = ndt_eval::places_in_eval_order(&sets)
-        .iter()
-        .map(|p| {
-            row_of.get(p.file.as_str()).copied().ok_or_else(|| {
-                SynthError::Config(format!("query {} is not a database place", p.file))
-            })
-        })
-        .collect::<Result<_, _>>()?;
-    let clouds: Vec<ndt_core::Cloud> = database
+    let distinct = ndt_eval::DistinctPlaces::of(&sets);
+    let clouds: Vec<ndt_core::Cloud> = distinct
+        .places
         .par_iter()
         .map(|p| ndt_data::cloud_io::read_pointnetvlad_bin(&layout.resolve(&p.file)))
         .collect::<Result<_, _>>()?;
@@ -100,12 +88,9 @@ pub fn evaluate_baselines(out: &Path) -> Result<BaselineReport, SynthError> {
     for (name, describe) in BASELINES {
         let rows: Vec<Vec<f32>> = clouds.par_iter().map(|c| describe(c.points())).collect();
         let dim = rows.first().map_or(0, Vec::len);
-        let flat: Vec<f32> = order
-            .iter()
-            .flat_map(|&i| rows[i].iter().copied())
-            .collect();
-        let all = ndt_index::Descriptors::from_vec(flat, dim, name)?;
-        let descriptors = ndt_eval::RunDescriptors::from_flat(&sets, &all)?;
+        let flat: Vec<f32> = rows.concat();
+        let rows = ndt_index::Descriptors::from_vec(flat, dim, name)?;
+        let descriptors = ndt_eval::RunDescriptors::from_flat(&sets, &distinct.expand(&rows)?)?;
         let results = ndt_eval::evaluate(&sets, &descriptors)?;
         recalls.push(BaselineRecall {
             name,

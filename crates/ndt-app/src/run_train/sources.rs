@@ -108,33 +108,46 @@ impl TrainingSource for PreparedTraining<'_> {
     }
 }
 
-/// Every evaluation cloud in the evaluation's order (`ndt_eval::places_in_eval_order`: every
-/// run's database, then every run's queries).
+/// Every distinct evaluation cloud, each once (`ndt_eval::DistinctPlaces`: a query that is
+/// also a database place is described once), in the order of its first slot in the
+/// evaluation's order.
 pub(crate) struct EvalClouds<'a> {
     prepared: &'a Prepared,
     sets: EvalSets,
     n_cells: usize,
-    /// Cloud `i` is `places[i]`: `places_in_eval_order(&sets)`.
+    /// Cloud `i` is `places[i]`: `DistinctPlaces::of(&sets).places`.
     places: Vec<Place>,
+    /// `slot_to_place` of the distinct places: cloud of each evaluation slot.
+    slot_to_place: Vec<usize>,
 }
 
 impl<'a> EvalClouds<'a> {
     pub(crate) fn new(prepared: &'a Prepared, sets: EvalSets, n_cells: usize) -> Self {
-        let places = ndt_eval::places_in_eval_order(&sets)
-            .into_iter()
-            .cloned()
-            .collect();
+        let distinct = ndt_eval::DistinctPlaces::of(&sets);
+        let places = distinct.places.into_iter().cloned().collect();
+        let slot_to_place = distinct.slot_to_place;
         Self {
             prepared,
             sets,
             n_cells,
             places,
+            slot_to_place,
         }
     }
 
     /// Average Recall@1 and Recall@1% of descriptors of every cloud in this source's order.
     pub(crate) fn score(&self, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {
-        recall(&self.sets, d)
+        let mut rows = Vec::with_capacity(self.slot_to_place.len() * d.dim);
+        for &i in &self.slot_to_place {
+            rows.extend_from_slice(d.rows.get(i * d.dim..(i + 1) * d.dim).ok_or_else(|| {
+                ndt_net::train::TrainError::Validation(format!(
+                    "{} descriptor rows for {} clouds",
+                    d.rows.len() / d.dim.max(1),
+                    self.places.len()
+                ))
+            })?);
+        }
+        recall(&self.sets, &Descriptors { dim: d.dim, rows })
     }
 }
 

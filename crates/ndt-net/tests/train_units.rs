@@ -546,3 +546,100 @@ fn config_defaults_are_the_paper_and_toml_round_trips() -> TestResult {
     assert!(err.contains("quadruplet"), "{err}");
     Ok(())
 }
+
+/// A flip is the cell of the mirrored points (sample mean and covariance recomputed from the
+/// mirrored points, the independent reference); flipping twice is the identity.
+#[test]
+fn flips_are_the_cells_of_the_mirrored_points() -> TestResult {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let pts: Vec<[f64; 3]> = (0..50)
+        .map(|_| {
+            let t: f64 = rng.random_range(-1.0..1.0);
+            [
+                2.0 + t + rng.random_range(-0.1..0.1),
+                -1.0 + 0.5 * t + rng.random_range(-0.1..0.1),
+                0.3 * t + rng.random_range(-0.05..0.05),
+            ]
+        })
+        .collect();
+    let cell_of = |p: &[[f64; 3]]| -> Vec<f32> {
+        let n = p.len() as f64;
+        let mu: Vec<f64> = (0..3)
+            .map(|i| p.iter().map(|x| x[i]).sum::<f64>() / n)
+            .collect();
+        let mut out: Vec<f32> = mu.iter().map(|&m| m as f32).collect();
+        for i in 0..3 {
+            for j in 0..3 {
+                out.push(
+                    (p.iter()
+                        .map(|x| (x[i] - mu[i]) * (x[j] - mu[j]))
+                        .sum::<f64>()
+                        / (n - 1.0)) as f32,
+                );
+            }
+        }
+        out
+    };
+    let original = cell_of(&pts);
+    for (fx, fy) in [(true, false), (false, true), (true, true)] {
+        let mirrored: Vec<[f64; 3]> = pts
+            .iter()
+            .map(|p| {
+                [
+                    if fx { -p[0] } else { p[0] },
+                    if fy { -p[1] } else { p[1] },
+                    p[2],
+                ]
+            })
+            .collect();
+        let mut cell = original.clone();
+        ndt_net::train::flip_cells(&mut cell, fx, fy);
+        for (i, (a, b)) in cell.iter().zip(&cell_of(&mirrored)).enumerate() {
+            assert!(
+                (a - b).abs() < 1e-5,
+                "flip ({fx}, {fy}) value {i}: {a} vs {b}"
+            );
+        }
+        ndt_net::train::flip_cells(&mut cell, fx, fy);
+        assert_eq!(cell, original, "flipping twice");
+    }
+    Ok(())
+}
+
+/// Dropped cells become copies of kept cells: the cloud keeps its size, the distinct cells left
+/// are the originals minus the dropped count, and every cell is one of the originals.
+#[test]
+fn dropped_cells_are_replaced_by_kept_ones() -> TestResult {
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let n = 40;
+    let cells: Vec<f32> = (0..n * 12).map(|_| rng.random_range(-1.0..1.0)).collect();
+    for fraction in [0.0, 0.1, 0.5, 0.99] {
+        let mut out = cells.clone();
+        ndt_net::train::drop_cells(&mut out, fraction, &mut rng);
+        assert_eq!(out.len(), cells.len());
+        let originals: Vec<&[f32]> = cells.chunks(12).collect();
+        let mut distinct: Vec<&[f32]> = Vec::new();
+        for c in out.chunks(12) {
+            assert!(originals.contains(&c), "a cell that was not in the cloud");
+            if !distinct.contains(&c) {
+                distinct.push(c);
+            }
+        }
+        let dropped = ((fraction * n as f64).round() as usize).min(n - 1);
+        assert_eq!(distinct.len(), n - dropped, "fraction {fraction}");
+    }
+    // Off by default; configured, the config checks its range.
+    let c = TrainConfig::default();
+    assert_eq!(
+        (c.augment.flip_probability, c.augment.drop_max_fraction),
+        (0.0, 0.0)
+    );
+    let err = TrainConfig::from_toml_str(
+        "[augment]\nenabled = true\ndrop_max_fraction = 1.5\n",
+        std::path::Path::new("a.toml"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("drop_max_fraction"), "{err}");
+    Ok(())
+}

@@ -24,11 +24,22 @@ pub enum Preset {
     Small,
     /// 44 runs of a 6.3 km route (real-benchmark sized).
     Oxford,
+    /// An evaluation city of Oxford's evaluation size: the `oxford` route, 23 runs (as
+    /// Oxford's evaluation), test submaps every 15 m, so a run's database holds about as many
+    /// places as Oxford's (410-445) and 1% of it is several places.
+    #[serde(rename = "oxford-eval")]
+    #[cfg_attr(feature = "clap", value(name = "oxford-eval"))]
+    OxfordEval,
 }
 
 impl Preset {
     /// Every preset, in size order.
-    pub const ALL: [Preset; 3] = [Preset::Tiny, Preset::Small, Preset::Oxford];
+    pub const ALL: [Preset; 4] = [
+        Preset::Tiny,
+        Preset::Small,
+        Preset::Oxford,
+        Preset::OxfordEval,
+    ];
 
     /// The spelling of the command line and of `synth_config.json`.
     pub fn name(self) -> &'static str {
@@ -36,6 +47,7 @@ impl Preset {
             Preset::Tiny => "tiny",
             Preset::Small => "small",
             Preset::Oxford => "oxford",
+            Preset::OxfordEval => "oxford-eval",
         }
     }
 
@@ -45,6 +57,7 @@ impl Preset {
             Preset::Tiny => SynthConfig::tiny(seed),
             Preset::Small => SynthConfig::small(seed),
             Preset::Oxford => SynthConfig::oxford(seed),
+            Preset::OxfordEval => SynthConfig::oxford_eval(seed),
         }
     }
 }
@@ -507,6 +520,17 @@ impl SynthConfig {
             corner_radius_m: 12.0,
         };
         c.runs.n_runs = 44;
+        c
+    }
+
+    /// The `oxford-eval` preset ([`Preset::OxfordEval`]): the `oxford` city and route, 23 runs,
+    /// test submaps every 15 m instead of 20 (about 430 database places per run). Generate it
+    /// with a seed the model never trained on to evaluate on an unseen city.
+    pub fn oxford_eval(seed: u64) -> Self {
+        let mut c = Self::oxford(seed);
+        c.preset = Preset::OxfordEval;
+        c.runs.n_runs = 23;
+        c.submaps.test_spacing_m = 15.0;
         c
     }
 

@@ -326,7 +326,12 @@ fn revisits_share_structure_but_differ() {
 
 #[test]
 fn presets_are_valid_and_sized() -> Result<()> {
-    for (name, runs) in [("tiny", 3), ("small", 8), ("oxford", 44)] {
+    for (name, runs) in [
+        ("tiny", 3),
+        ("small", 8),
+        ("oxford", 44),
+        ("oxford-eval", 23),
+    ] {
         let preset: Preset = name.parse().expect("preset");
         assert_eq!(preset.name(), name);
         let c = preset.config(3);
@@ -336,7 +341,15 @@ fn presets_are_valid_and_sized() -> Result<()> {
         let json = serde_json::to_string(&c).expect("json");
         let back: SynthConfig = serde_json::from_str(&json).expect("parse");
         assert_eq!(back, c);
+        assert!(json.contains(&format!("\"preset\":\"{name}\"")), "{json}");
     }
+    // The evaluation city: the oxford city and route, denser test submaps.
+    let (eval, oxford) = (SynthConfig::oxford_eval(3), SynthConfig::oxford(3));
+    assert_eq!(
+        (eval.route.clone(), eval.city.clone()),
+        (oxford.route, oxford.city)
+    );
+    assert_eq!(eval.submaps.test_spacing_m, 15.0);
     let err = "huge".parse::<Preset>().expect_err("no such preset");
     assert!(
         err.to_string().contains("tiny, small, oxford"),

@@ -3,7 +3,7 @@
 //! non-learned baselines.
 //!
 //! ```text
-//! ndt synth --out DIR [--preset tiny|small|oxford] [--seed 0] [--outputs raw,benchmark,dense]
+//! ndt synth --out DIR [--preset tiny|small|oxford|oxford-eval] [--seed 0] [--outputs raw,benchmark,dense]
 //!           [--lidar lms|velodyne32] [--runs N] [--config SYNTH.json] [--figure PNG]
 //!           [--figure-only] [--baseline] [--baseline-only]
 //! ```

@@ -1,6 +1,8 @@
 //! Augmentation of NDT cells `[n_cells, 12]`: a rotation about the vertical (z) axis applied to
-//! means and covariances (`mu' = R mu`, `C' = R C R^T`), and a clipped Gaussian jitter of the
-//! means (covariances unchanged).
+//! means and covariances (`mu' = R mu`, `C' = R C R^T`), a clipped Gaussian jitter of the
+//! means (covariances unchanged), mirror flips of x and / or y (`C' = F C F`), and random cell
+//! drops (a dropped cell becomes a copy of a kept one). Each step draws from the generator only
+//! when it is on, so turning one on never changes what the others draw in runs without it.
 
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
@@ -51,6 +53,40 @@ pub fn jitter_means<R: Rng>(cells: &mut [f32], sigma: f64, clip: f64, rng: &mut 
     }
 }
 
+/// Mirrors every cell: `x -> -x` when `flip_x`, `y -> -y` when `flip_y` (means, and the
+/// covariance entries that pair a flipped axis with an unflipped one change sign).
+pub fn flip_cells(cells: &mut [f32], flip_x: bool, flip_y: bool) {
+    let sign = [
+        if flip_x { -1.0f32 } else { 1.0 },
+        if flip_y { -1.0 } else { 1.0 },
+        1.0,
+    ];
+    for cell in cells.chunks_exact_mut(12) {
+        for i in 0..3 {
+            cell[i] *= sign[i];
+            for j in 0..3 {
+                cell[3 + 3 * i + j] *= sign[i] * sign[j];
+            }
+        }
+    }
+}
+
+/// Replaces `round(fraction * n)` distinct random cells of the cloud by copies of random cells
+/// that are kept (at least one cell is kept).
+pub fn drop_cells<R: Rng>(cells: &mut [f32], fraction: f64, rng: &mut R) {
+    let n = cells.len() / 12;
+    let dropped = ((fraction.clamp(0.0, 1.0) * n as f64).round() as usize).min(n.saturating_sub(1));
+    if dropped == 0 {
+        return;
+    }
+    let order = rand::seq::index::sample(rng, n, n).into_vec();
+    let (gone, kept) = order.split_at(dropped);
+    for &g in gone {
+        let k = kept[rng.random_range(0..kept.len())];
+        cells.copy_within(k * 12..k * 12 + 12, g * 12);
+    }
+}
+
 /// Applies the configured augmentation to one cloud (nothing when disabled).
 pub fn augment_cells<R: Rng>(cells: &mut [f32], cfg: &AugmentConfig, rng: &mut R) {
     if !cfg.enabled {
@@ -63,5 +99,14 @@ pub fn augment_cells<R: Rng>(cells: &mut [f32], cfg: &AugmentConfig, rng: &mut R
     }
     if cfg.jitter_sigma > 0.0 {
         jitter_means(cells, cfg.jitter_sigma, cfg.jitter_clip, rng);
+    }
+    if cfg.flip_probability > 0.0 {
+        let flip_x = rng.random_bool(cfg.flip_probability);
+        let flip_y = rng.random_bool(cfg.flip_probability);
+        flip_cells(cells, flip_x, flip_y);
+    }
+    if cfg.drop_max_fraction > 0.0 {
+        let fraction = rng.random_range(0.0..=cfg.drop_max_fraction);
+        drop_cells(cells, fraction, rng);
     }
 }

@@ -345,6 +345,14 @@ pub struct AugmentConfig {
     pub jitter_sigma: f64,
     /// The jitter is clipped to [-clip, clip] (PointNetVLAD: 0.05).
     pub jitter_clip: f64,
+    /// Probability of mirroring the cloud across the x-z plane (`y -> -y`), and independently
+    /// across the y-z plane (`x -> -x`); means and covariances (`C' = F C F`). MinkLoc3Dv2's
+    /// `RandomFlip` uses 0.25 per axis. Default 0 (off).
+    pub flip_probability: f64,
+    /// Drop a uniformly random fraction in `[0, max]` of the cells, each replaced by a copy of a
+    /// random kept cell (the network takes a fixed cell count; a repeated cell changes nothing
+    /// a max-pool sees, as a missing one would). Default 0 (off).
+    pub drop_max_fraction: f64,
 }
 
 impl Default for AugmentConfig {
@@ -354,6 +362,8 @@ impl Default for AugmentConfig {
             max_rotation_deg: 180.0,
             jitter_sigma: 0.01,
             jitter_clip: 0.05,
+            flip_probability: 0.0,
+            drop_max_fraction: 0.0,
         }
     }
 }
@@ -521,6 +531,15 @@ impl TrainConfig {
                     self.mining.hard_negatives, b.negatives_per_query
                 ));
             }
+        }
+        let a = &self.augment;
+        if !(0.0..=1.0).contains(&a.flip_probability) || !(0.0..1.0).contains(&a.drop_max_fraction)
+        {
+            return bad(format!(
+                "augment.flip_probability must be in [0, 1] and augment.drop_max_fraction in \
+                 [0, 1) (got {} and {})",
+                a.flip_probability, a.drop_max_fraction
+            ));
         }
         if self.validation.batch == 0 {
             return bad("validation.batch must be >= 1".into());

@@ -42,7 +42,7 @@ mod source;
 mod step;
 mod trainer;
 
-pub use augment::{augment_cells, jitter_means, rotate_cells_z};
+pub use augment::{augment_cells, drop_cells, flip_cells, jitter_means, rotate_cells_z};
 pub use batch::{EpochPlan, PairRelations, QueryTuple, StepPlan, plan_epoch, plan_step};
 pub use checkpoint::{
     STATE_FORMAT, STATE_METADATA_KEY, TrainState, load_checkpoint, read_state, save_checkpoint,

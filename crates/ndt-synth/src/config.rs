@@ -24,9 +24,10 @@ pub enum Preset {
     Small,
     /// 44 runs of a 6.3 km route (real-benchmark sized).
     Oxford,
-    /// An evaluation city of Oxford's evaluation size: the `oxford` route, 23 runs (as
-    /// Oxford's evaluation), test submaps every 15 m, so a run's database holds about as many
-    /// places as Oxford's (410-445) and 1% of it is several places.
+    /// An evaluation city of Oxford's evaluation size: the `oxford` route (6.2 km), 23 full
+    /// runs (as Oxford's evaluation), test submaps every 13 m, so a run's database holds
+    /// about as many places as Oxford's (410-445 over its ~10 km at 20 m) and 1% of it is
+    /// several places.
     #[serde(rename = "oxford-eval")]
     #[cfg_attr(feature = "clap", value(name = "oxford-eval"))]
     OxfordEval,
@@ -523,14 +524,16 @@ impl SynthConfig {
         c
     }
 
-    /// The `oxford-eval` preset ([`Preset::OxfordEval`]): the `oxford` city and route, 23 runs,
-    /// test submaps every 15 m instead of 20 (about 430 database places per run). Generate it
-    /// with a seed the model never trained on to evaluate on an unseen city.
+    /// The `oxford-eval` preset ([`Preset::OxfordEval`]): the `oxford` city and route, 23 full
+    /// runs (no partial ones), test submaps every 13 m instead of 20 (about 430 database
+    /// places per run: seed 7 gives 432-445 in its first three runs). Generate it with a seed
+    /// the model never trained on to evaluate on an unseen city.
     pub fn oxford_eval(seed: u64) -> Self {
         let mut c = Self::oxford(seed);
         c.preset = Preset::OxfordEval;
         c.runs.n_runs = 23;
-        c.submaps.test_spacing_m = 15.0;
+        c.runs.partial_fraction = 0.0;
+        c.submaps.test_spacing_m = 13.0;
         c
     }
 

@@ -349,7 +349,8 @@ fn presets_are_valid_and_sized() -> Result<()> {
         (eval.route.clone(), eval.city.clone()),
         (oxford.route, oxford.city)
     );
-    assert_eq!(eval.submaps.test_spacing_m, 15.0);
+    assert_eq!(eval.submaps.test_spacing_m, 13.0);
+    assert_eq!(eval.runs.partial_fraction, 0.0);
     let err = "huge".parse::<Preset>().expect_err("no such preset");
     assert!(
         err.to_string().contains("tiny, small, oxford"),

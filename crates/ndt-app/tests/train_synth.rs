@@ -598,3 +598,83 @@ fn committed_training_recipes_parse() -> Result<()> {
     );
     Ok(())
 }
+
+/// `ndt train` with two `--data`: both training sets as one (the second prepared from one run
+/// only), validated on the first; the same benchmark twice is refused before anything is
+/// written.
+#[cfg(unix)]
+#[test]
+fn train_on_two_prepared_benchmarks() -> Result<()> {
+    let (synthetic, prepared) = fixture()?;
+    let dir = tempfile::tempdir()?;
+    let second = dir.path().join("second");
+    let mut options = PrepareOptions::new(synthetic.join("benchmark_datasets"), &second);
+    options.cells = CellsMode::Benchmark;
+    options.sampler = Some(SamplerConfig {
+        n_cells: tiny_net().n_cells,
+        ..SamplerConfig::pointnetvlad()
+    });
+    options.training = TrainingOptions {
+        runs: RunSelection::Indices(vec![0]),
+        ..TrainingOptions::default()
+    };
+    options.eval = EvalOptions {
+        runs: RunSelection::All,
+        ..EvalOptions::default()
+    };
+    ndt_data::oxford::prepare(&options)?;
+    let n_first = ndt_data::oxford::Prepared::open(prepared)?
+        .training_set()?
+        .len();
+    let n_second = ndt_data::oxford::Prepared::open(&second)?
+        .training_set()?
+        .len();
+    assert!(
+        n_second > 0 && n_second < n_first,
+        "{n_second} vs {n_first}"
+    );
+
+    let config = dir.path().join("run.toml");
+    std::fs::write(&config, tiny_run_config())?;
+    let run_dir = dir.path().join("run");
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--data",
+        s(&second)?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&run_dir)?,
+    ])?;
+    assert_ok(&out);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!(
+            "training set: {} clouds from 2 prepared benchmark(s)",
+            n_first + n_second
+        )),
+        "{stderr}"
+    );
+    assert!(run_dir.join("weights.safetensors").is_file());
+
+    let again = dir.path().join("again");
+    let twice = dir.path().join("twice");
+    std::fs::create_dir(&twice)?;
+    std::os::unix::fs::symlink(prepared, twice.join("same"))?;
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--data",
+        s(&twice.join("same"))?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&again)?,
+    ])?;
+    assert_one_error(&out, &["are the same prepared benchmark"]);
+    assert!(!again.exists());
+    Ok(())
+}

@@ -40,6 +40,15 @@ fn file_id(_path: &Path) -> Option<FileId> {
     None
 }
 
+/// Whether `a` and `b` name the same file or directory (same device and inode where both
+/// exist on Unix, else equal [`resolve`]d paths).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (file_id(a), file_id(b)) {
+        (Some(x), Some(y)) => x == y,
+        _ => resolve(a) == resolve(b),
+    }
+}
+
 /// `path` made absolute and canonical as far as it exists: the longest existing ancestor is
 /// canonicalised (symbolic links resolved) and the remaining components are appended, `.`
 /// dropped and `..` applied lexically.
@@ -265,4 +274,29 @@ pub fn refuse_overwrite(outputs: &[Output<'_>], inputs: &[(&str, &Path)]) -> Res
         guard.add_as(label, path);
     }
     guard.check_all(outputs.iter().copied())
+}
+
+#[cfg(test)]
+mod same_file_tests {
+    use super::same_file;
+
+    #[test]
+    fn same_file_sees_through_spellings_and_links() -> std::io::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let a = dir.path().join("a");
+        std::fs::create_dir(&a)?;
+        std::fs::create_dir(dir.path().join("b"))?;
+        assert!(same_file(&a, &dir.path().join("b/../a/.")));
+        assert!(!same_file(&a, &dir.path().join("b")));
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::symlink(&a, dir.path().join("link"))?;
+            assert!(same_file(&a, &dir.path().join("link")));
+        }
+        assert!(same_file(
+            &dir.path().join("missing"),
+            &dir.path().join("a/../missing")
+        ));
+        Ok(())
+    }
 }

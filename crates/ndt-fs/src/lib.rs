@@ -47,5 +47,5 @@ pub use atomic::{
 };
 pub use batch::{SYNC_THREADS, SyncBatch};
 pub use error::FsError;
-pub use guard::{InputGuard, Output, refuse_overwrite, resolve};
+pub use guard::{InputGuard, Output, refuse_overwrite, resolve, same_file};
 pub use stale::{sweep_stale_temps, temp_owner};

@@ -643,3 +643,48 @@ fn dropped_cells_are_replaced_by_kept_ones() -> TestResult {
     assert!(err.contains("drop_max_fraction"), "{err}");
     Ok(())
 }
+
+/// Two training sets as one: global indices, positives within a part, every cloud of the other
+/// part a negative, the part's own negatives kept; checked against the brute-force relation
+/// of each pair.
+#[test]
+fn concatenated_training_sets_keep_positives_within_a_part() -> TestResult {
+    use ndt_net::train::{CloudSource, ConcatTraining, InMemorySource};
+    let part = |n: usize, shift: f32| -> Result<InMemorySource, ndt_net::train::TrainError> {
+        let clouds = (0..n).map(|i| vec![shift + i as f32; 12]).collect();
+        // Places 20 m apart in one line: neighbours within 10 m none, 30 m -> not negative.
+        let pos: Vec<[f64; 2]> = (0..n).map(|i| [5.0 * (i / 2) as f64 * 4.0, 0.0]).collect();
+        InMemorySource::from_positions(1, clouds, &pos, 10.0, 50.0)
+    };
+    let (a, b) = (part(6, 0.0)?, part(4, 100.0)?);
+    let both = ConcatTraining::new(vec![&a, &b])?;
+    assert_eq!((both.len(), both.n_cells(), both.parts()), (10, 1, 2));
+    assert_eq!(both.load_cells(7)?, b.load_cells(1)?);
+    assert!(both.load_cells(10).is_err());
+    let local = |g: usize| -> (&InMemorySource, usize, usize) {
+        if g < 6 { (&a, g, 0) } else { (&b, g - 6, 6) }
+    };
+    for i in 0..10 {
+        let (pi, li, oi) = local(i);
+        let want_pos: Vec<usize> = pi.positives(li).iter().map(|&p| p + oi).collect();
+        assert_eq!(both.positives(i), want_pos.as_slice(), "positives of {i}");
+        let negatives = both.negatives(i);
+        assert_eq!(negatives.len(), both.negative_count(i));
+        for j in 0..10 {
+            let (pj, lj, _) = local(j);
+            let want = if std::ptr::eq(pi, pj) {
+                pi.negatives(li).contains(&lj)
+            } else {
+                true
+            };
+            assert_eq!(both.is_negative(i, j), want, "({i}, {j})");
+            assert_eq!(negatives.contains(&j), want, "negatives of {i} has {j}");
+        }
+    }
+    let other_cells = InMemorySource {
+        n_cells: 2,
+        ..InMemorySource::default()
+    };
+    assert!(ConcatTraining::new(vec![&a, &other_cells]).is_err());
+    Ok(())
+}

@@ -287,7 +287,7 @@ fn stage_train(out: &Path, prepared: &Path) -> anyhow::Result<PathBuf> {
         config.display()
     );
     train::run(train::Args {
-        data: Some(prepared.to_path_buf()),
+        data: vec![prepared.to_path_buf()],
         config: Some(config),
         out: Some(run_dir),
         resume,

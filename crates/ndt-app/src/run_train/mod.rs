@@ -3,8 +3,8 @@
 //! each epoch on the evaluation sets.
 //!
 //! ```text
-//! ndt train --data PREPARED --config CONFIG.toml --out RUN_DIR [--resume] [--init W]
-//!           [--no-validation]
+//! ndt train --data PREPARED [--data PREPARED2 ...] --config CONFIG.toml --out RUN_DIR
+//!           [--resume] [--init W] [--no-validation]
 //! ndt train --config CONFIG.toml --time-steps 3     # time training steps, no data
 //! ```
 //!
@@ -23,7 +23,10 @@
 //!
 //! RUN_DIR receives `net.toml` (the network config) and what `ndt_net::train::train` writes:
 //! `config.toml`, `checkpoints/`, `metrics.jsonl`, `plot.png`, `summary.json` and the final
-//! `weights.safetensors`. Everything that can be checked before training (the config, the
+//! `weights.safetensors`. Several `--data` train on all of them as one set
+//! (`ndt_net::train::ConcatTraining`: positives within each prepared benchmark, every cloud of
+//! another one a negative, so cities that share a coordinate frame stay different places);
+//! validation uses the first one's evaluation sets. Everything that can be checked before training (the config, the
 //! prepared data and its cell count, the `--init` weights, the run directory's state) is checked
 //! before RUN_DIR is created or touched, so such an error leaves nothing behind. RUN_DIR may
 //! lie inside PREPARED but must not be it or hold it, and none of its files may be the
@@ -43,7 +46,9 @@ use std::path::PathBuf;
 use anyhow::{Context, bail};
 use candle_core::Device;
 use ndt_data::oxford::Prepared;
-use ndt_net::train::{Descriptors, RunOptions, RunPaths, TrainConfig, Validation, train};
+use ndt_net::train::{
+    ConcatTraining, Descriptors, RunOptions, RunPaths, TrainConfig, Validation, train,
+};
 use ndt_net::{NdtTransformer, NetConfig};
 
 pub use config::{parse_run_config, read_run_config};
@@ -58,8 +63,10 @@ pub const NET_FILE: &str = "net.toml";
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct Args {
     /// The prepared benchmark directory (holds manifest.json, training.json, evaluation.json).
+    /// Repeat to train on several (e.g. cities of different seeds, lidars, seasons); the first
+    /// one's evaluation sets validate.
     #[arg(long)]
-    pub data: Option<PathBuf>,
+    pub data: Vec<PathBuf>,
     /// The training config (TOML); defaults (the paper's, small network) without it.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -90,22 +97,51 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(steps) = args.time_steps {
         return time_steps::time_steps(&config, net_cfg, steps);
     }
-    let (Some(data), Some(out)) = (&args.data, &args.out) else {
+    let (Some(first), Some(out)) = (args.data.first(), &args.out) else {
         bail!("--data PREPARED and --out RUN_DIR are required (or --time-steps N)");
     };
     let device = Device::Cpu;
-    refuse_input_overwrites(&args, data, out)?;
+    for (i, data) in args.data.iter().enumerate() {
+        refuse_input_overwrites(&args, data, out)?;
+        for earlier in &args.data[..i] {
+            if ndt_fs::same_file(earlier, data) {
+                bail!(
+                    "--data {} and --data {} are the same prepared benchmark (each --data is \
+                     its own map: give it once)",
+                    earlier.display(),
+                    data.display()
+                );
+            }
+        }
+    }
 
     // Checks before anything is written: the data, the network and --init, the run directory.
-    let prepared = Prepared::open(data)
-        .with_context(|| format!("opening prepared benchmark {}", data.display()))?;
-    let set = prepared.training_set()?;
-    let training = PreparedTraining::new(&prepared, set, net_cfg.n_cells)?;
+    let prepared: Vec<Prepared> = args
+        .data
+        .iter()
+        .map(|data| {
+            Prepared::open(data)
+                .with_context(|| format!("opening prepared benchmark {}", data.display()))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let parts: Vec<PreparedTraining<'_>> = prepared
+        .iter()
+        .map(|p| PreparedTraining::new(p, p.training_set()?, net_cfg.n_cells))
+        .collect::<anyhow::Result<_>>()?;
+    let training = ConcatTraining::new(
+        parts
+            .iter()
+            .map(|p| p as &dyn ndt_net::train::TrainingSource)
+            .collect(),
+    )
+    .with_context(|| format!("combining the training sets of {} --data", parts.len()))?;
     let eval = if args.no_validation {
         None
     } else {
-        let sets = prepared.eval_sets()?;
-        Some(EvalClouds::new(&prepared, sets, net_cfg.n_cells))
+        let sets = prepared[0]
+            .eval_sets()
+            .with_context(|| format!("validation sets of {}", first.display()))?;
+        Some(EvalClouds::new(&prepared[0], sets, net_cfg.n_cells))
     };
     let net = NdtTransformer::new(net_cfg.clone(), &device)?;
     if let Some(init) = &args.init {
@@ -119,8 +155,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let net_text = toml::to_string(&net_cfg).context("serialising the network config")?;
     ndt_net::train::write_atomic(&out.join(NET_FILE), net_text.as_bytes())?;
     eprintln!(
-        "training set: {} clouds, {} cells each; network: {} trainable parameters",
+        "training set: {} clouds from {} prepared benchmark(s), {} cells each; network: {} \
+         trainable parameters",
         ndt_net::train::CloudSource::len(&training),
+        training.parts(),
         net_cfg.n_cells,
         net.num_trainable()
     );

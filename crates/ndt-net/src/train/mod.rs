@@ -66,7 +66,7 @@ pub use multi_stage::multi_staged_backward;
 pub use optim::{Optimizer, OptimizerState, StepReport};
 pub use plot::{FONT_CANDIDATES, plot_metrics};
 pub use smooth_ap::{PairMasks, Similarity, SmoothApConfig, truncated_smooth_ap};
-pub use source::{CloudSource, InMemorySource, TrainingSource};
+pub use source::{CloudSource, ConcatTraining, InMemorySource, TrainingSource};
 pub use step::{MAX_CHUNKS_PER_STEP, chunk_key, step_gradients};
 pub use trainer::{
     NoObserver, RunOptions, RunPaths, ScoreFn, TrainObserver, TrainSummary, Validation,

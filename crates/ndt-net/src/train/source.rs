@@ -137,3 +137,115 @@ impl TrainingSource for InMemorySource {
         Cow::Borrowed(self.negatives.get(item).map_or(&[], Vec::as_slice))
     }
 }
+
+/// Several training sets as one (e.g. prepared benchmarks of several synthetic cities, lidar
+/// models or seasons): item `i` of part `k` is item `offset[k] + i`. Positives stay within a
+/// part; every cloud of another part is a negative (each part is its own map: two cities that
+/// share a coordinate frame are still different places). Every part has the same cell count.
+pub struct ConcatTraining<'a> {
+    parts: Vec<&'a dyn TrainingSource>,
+    /// `offsets[k]`: the first item of part `k`; `offsets[parts.len()]` = total.
+    offsets: Vec<usize>,
+    /// Positives in global indices.
+    positives: Vec<Vec<usize>>,
+    n_cells: usize,
+}
+
+impl<'a> ConcatTraining<'a> {
+    /// The concatenation of `parts` (at least one, all with the same cell count).
+    pub fn new(parts: Vec<&'a dyn TrainingSource>) -> Result<Self> {
+        let Some(first) = parts.first() else {
+            return Err(TrainError::Dataset("no training set to concatenate".into()));
+        };
+        let n_cells = first.n_cells();
+        let mut offsets = vec![0];
+        let mut positives = Vec::new();
+        for (k, part) in parts.iter().enumerate() {
+            if part.n_cells() != n_cells {
+                return Err(TrainError::Dataset(format!(
+                    "training set {k} has {} cells per cloud, set 0 has {n_cells}",
+                    part.n_cells()
+                )));
+            }
+            let base = offsets[k];
+            for item in 0..part.len() {
+                positives.push(part.positives(item).iter().map(|&p| base + p).collect());
+            }
+            offsets.push(base + part.len());
+        }
+        Ok(Self {
+            parts,
+            offsets,
+            positives,
+            n_cells,
+        })
+    }
+
+    /// The part holding global item `item` and the item's index in it.
+    pub fn locate(&self, item: usize) -> Option<(usize, usize)> {
+        if item >= self.len() {
+            return None;
+        }
+        // offsets is ascending; the part is the last offset <= item.
+        let k = self.offsets.partition_point(|&o| o <= item) - 1;
+        Some((k, item - self.offsets[k]))
+    }
+
+    /// Number of parts.
+    pub fn parts(&self) -> usize {
+        self.parts.len()
+    }
+}
+
+impl CloudSource for ConcatTraining<'_> {
+    fn len(&self) -> usize {
+        self.offsets.last().copied().unwrap_or(0)
+    }
+
+    fn n_cells(&self) -> usize {
+        self.n_cells
+    }
+
+    fn load_cells(&self, item: usize) -> Result<Vec<f32>> {
+        let (k, local) = self.locate(item).ok_or_else(|| TrainError::Source {
+            item,
+            message: format!("out of range ({} clouds)", self.len()),
+        })?;
+        self.parts[k].load_cells(local)
+    }
+}
+
+impl TrainingSource for ConcatTraining<'_> {
+    fn positives(&self, item: usize) -> &[usize] {
+        self.positives.get(item).map_or(&[], Vec::as_slice)
+    }
+
+    fn negatives(&self, item: usize) -> Cow<'_, [usize]> {
+        let Some((k, local)) = self.locate(item) else {
+            return Cow::Owned(Vec::new());
+        };
+        let (start, end) = (self.offsets[k], self.offsets[k + 1]);
+        let mut out: Vec<usize> = (0..start).collect();
+        out.extend(self.parts[k].negatives(local).iter().map(|&n| start + n));
+        out.extend(end..self.len());
+        Cow::Owned(out)
+    }
+
+    fn negative_count(&self, item: usize) -> usize {
+        match self.locate(item) {
+            Some((k, local)) => {
+                let own = self.offsets[k + 1] - self.offsets[k];
+                self.parts[k].negative_count(local) + self.len() - own
+            }
+            None => 0,
+        }
+    }
+
+    fn is_negative(&self, item: usize, other: usize) -> bool {
+        match (self.locate(item), self.locate(other)) {
+            (Some((k, a)), Some((m, b))) if k == m => self.parts[k].is_negative(a, b),
+            (Some(_), Some(_)) => true,
+            _ => false,
+        }
+    }
+}

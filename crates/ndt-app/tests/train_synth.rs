@@ -92,14 +92,21 @@ fn make_fixture() -> Result<(PathBuf, PathBuf)> {
     ])?;
     assert_ok(&out);
     let prepared = root.join("prepared");
-    let mut options = PrepareOptions::new(synthetic.join("benchmark_datasets"), &prepared);
+    prepare_tiny(&synthetic, &prepared, RunSelection::All)?;
+    Ok((synthetic, prepared))
+}
+
+/// Prepares the synthetic benchmark's cells (64 per submap, PointNetVLAD sampler preset) into
+/// `out`, training on `training_runs`, evaluating on every run.
+fn prepare_tiny(synthetic: &Path, out: &Path, training_runs: RunSelection) -> Result<()> {
+    let mut options = PrepareOptions::new(synthetic.join("benchmark_datasets"), out);
     options.cells = CellsMode::Benchmark;
     options.sampler = Some(SamplerConfig {
         n_cells: tiny_net().n_cells,
         ..SamplerConfig::pointnetvlad()
     });
     options.training = TrainingOptions {
-        runs: RunSelection::All,
+        runs: training_runs,
         ..TrainingOptions::default()
     };
     options.eval = EvalOptions {
@@ -107,7 +114,7 @@ fn make_fixture() -> Result<(PathBuf, PathBuf)> {
         ..EvalOptions::default()
     };
     ndt_data::oxford::prepare(&options)?;
-    Ok((synthetic, prepared))
+    Ok(())
 }
 
 /// `ndt synth` writes the benchmark layout: one folder per run with both CSVs, a `.bin` per CSV
@@ -608,21 +615,7 @@ fn train_on_two_prepared_benchmarks() -> Result<()> {
     let (synthetic, prepared) = fixture()?;
     let dir = tempfile::tempdir()?;
     let second = dir.path().join("second");
-    let mut options = PrepareOptions::new(synthetic.join("benchmark_datasets"), &second);
-    options.cells = CellsMode::Benchmark;
-    options.sampler = Some(SamplerConfig {
-        n_cells: tiny_net().n_cells,
-        ..SamplerConfig::pointnetvlad()
-    });
-    options.training = TrainingOptions {
-        runs: RunSelection::Indices(vec![0]),
-        ..TrainingOptions::default()
-    };
-    options.eval = EvalOptions {
-        runs: RunSelection::All,
-        ..EvalOptions::default()
-    };
-    ndt_data::oxford::prepare(&options)?;
+    prepare_tiny(synthetic, &second, RunSelection::Indices(vec![0]))?;
     let n_first = ndt_data::oxford::Prepared::open(prepared)?
         .training_set()?
         .len();

@@ -434,6 +434,27 @@ fn hard_negatives_are_the_nearest_in_descriptor_space() -> TestResult {
     Ok(())
 }
 
+/// The NDT cell `[mu | C]` of points: sample mean and unbiased sample covariance (the
+/// independent reference of the augmentation tests).
+fn cell_of(p: &[[f64; 3]]) -> Vec<f32> {
+    let n = p.len() as f64;
+    let mu: Vec<f64> = (0..3)
+        .map(|k| p.iter().map(|x| x[k]).sum::<f64>() / n)
+        .collect();
+    let mut out: Vec<f32> = mu.iter().map(|&x| x as f32).collect();
+    for i in 0..3 {
+        for j in 0..3 {
+            out.push(
+                (p.iter()
+                    .map(|x| (x[i] - mu[i]) * (x[j] - mu[j]))
+                    .sum::<f64>()
+                    / (n - 1.0)) as f32,
+            );
+        }
+    }
+    out
+}
+
 #[test]
 fn rotation_rotates_means_and_covariances() -> TestResult {
     // A cell built from points: rotating the points and recomputing the cell equals rotating the
@@ -448,24 +469,6 @@ fn rotation_rotates_means_and_covariances() -> TestResult {
             ]
         })
         .collect();
-    let cell_of = |p: &[[f64; 3]]| -> Vec<f32> {
-        let n = p.len() as f64;
-        let mu: Vec<f64> = (0..3)
-            .map(|k| p.iter().map(|x| x[k]).sum::<f64>() / n)
-            .collect();
-        let mut out: Vec<f32> = mu.iter().map(|&x| x as f32).collect();
-        for i in 0..3 {
-            for j in 0..3 {
-                out.push(
-                    (p.iter()
-                        .map(|x| (x[i] - mu[i]) * (x[j] - mu[j]))
-                        .sum::<f64>()
-                        / (n - 1.0)) as f32,
-                );
-            }
-        }
-        out
-    };
     let yaw = 0.7f64;
     let rotated: Vec<[f64; 3]> = pts
         .iter()
@@ -562,24 +565,6 @@ fn flips_are_the_cells_of_the_mirrored_points() -> TestResult {
             ]
         })
         .collect();
-    let cell_of = |p: &[[f64; 3]]| -> Vec<f32> {
-        let n = p.len() as f64;
-        let mu: Vec<f64> = (0..3)
-            .map(|i| p.iter().map(|x| x[i]).sum::<f64>() / n)
-            .collect();
-        let mut out: Vec<f32> = mu.iter().map(|&m| m as f32).collect();
-        for i in 0..3 {
-            for j in 0..3 {
-                out.push(
-                    (p.iter()
-                        .map(|x| (x[i] - mu[i]) * (x[j] - mu[j]))
-                        .sum::<f64>()
-                        / (n - 1.0)) as f32,
-                );
-            }
-        }
-        out
-    };
     let original = cell_of(&pts);
     for (fx, fy) in [(true, false), (false, true), (true, true)] {
         let mirrored: Vec<[f64; 3]> = pts

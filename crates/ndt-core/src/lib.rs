@@ -2,7 +2,8 @@
 //!
 //! Owns: [`Cloud`] (a validated point cloud), [`NdtCell`] (paper eq. 1: mean, unbiased covariance,
 //! point count) and its estimation ([`NdtCell::from_points`], [`MomentAccumulator`]), covariance
-//! regularisation ([`Regularisation`]), the (symmetric) KL divergence between cells
+//! regularisation ([`Regularisation`]), the check that a matrix read from a file is a covariance
+//! ([`check_covariance`]: finite, symmetric, positive semi-definite within tolerance), the (symmetric) KL divergence between cells
 //! ([`GaussianCell`], [`symmetric_kl`]), covariance propagation under a 3x3 transform (paper eq. 4,
 //! [`NdtCell::transform_row_vector`]) and rigid transforms, and the classic voxel-grid NDT
 //! ([`voxel_ndt`]). No IO, no candle, no files.
@@ -27,12 +28,14 @@ pub use nalgebra;
 
 mod cell;
 mod cloud;
+mod cov_check;
 mod error;
 mod gaussian;
 mod voxel;
 
 pub use cell::{DEFAULT_MIN_POINTS_PER_CELL, MomentAccumulator, NdtCell};
 pub use cloud::Cloud;
+pub use cov_check::{CovarianceDefect, PSD_TOLERANCE, SYMMETRY_TOLERANCE, check_covariance};
 pub use error::CoreError;
 pub use gaussian::{
     GaussianCell, Regularisation, cholesky_inverse, kl_divergence, symmetric_eigenvalues,

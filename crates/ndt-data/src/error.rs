@@ -45,6 +45,24 @@ pub enum DataError {
         /// Why `ndt_core::Cloud` refused the points.
         source: ndt_core::CoreError,
     },
+    /// A cloud point with a NaN or infinite coordinate, where such points are not dropped
+    /// (`cloud_io::NonFinite`).
+    #[error(
+        "{path}: point {index} is not finite: ({x}, {y}, {z}); to drop such points pass \
+         --drop-non-finite (NonFinite::Drop)"
+    )]
+    NonFinitePoint {
+        /// The file.
+        path: PathBuf,
+        /// Index of the point in the file (0-based).
+        index: usize,
+        /// x coordinate.
+        x: f64,
+        /// y coordinate.
+        y: f64,
+        /// z coordinate.
+        z: f64,
+    },
     /// A cell file with a NaN or infinite value.
     #[error("{path}: cell {index} has a non-finite value")]
     NonFiniteCell {
@@ -52,6 +70,16 @@ pub enum DataError {
         path: PathBuf,
         /// Index of the offending cell (0-based row).
         index: usize,
+    },
+    /// A cell whose covariance is not a covariance (asymmetric, not positive semi-definite).
+    #[error("{path}: cell {index}: {defect}")]
+    BadCovariance {
+        /// The file.
+        path: PathBuf,
+        /// Index of the offending cell (0-based row).
+        index: usize,
+        /// What is wrong (part of the message).
+        defect: ndt_core::CovarianceDefect,
     },
     /// A file whose format cannot be told from its name.
     #[error("{path}: unknown point cloud format (extension {extension:?}); name one explicitly")]

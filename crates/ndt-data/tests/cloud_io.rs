@@ -466,7 +466,7 @@ fn every_reader_rejects_nan_points() -> Result<()> {
         if format != CloudFormat::Las {
             // The LAS crate may refuse the NaN scale itself; the others reach Cloud::new.
             assert!(
-                matches!(err, DataError::InvalidCloud { .. }),
+                matches!(err, DataError::NonFinitePoint { index: 1, .. }),
                 "{format}: {msg}"
             );
             assert!(msg.contains("point 1"), "{format}: {msg}");

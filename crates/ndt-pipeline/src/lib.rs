@@ -32,8 +32,9 @@ mod localiser;
 
 pub use benchmark::{EvalOptions, Evaluation, describe_eval_sets, evaluate_prepared};
 pub use error::{PipelineError, Result};
-pub use files::{load_map, read_cloud};
+pub use files::{load_map, read_cloud, read_cloud_with};
 pub use localiser::{DEFAULT_BATCH, Localiser, Match, Prior};
+pub use ndt_data::cloud_io::{CloudHygiene, CropBox, HygieneReport, NonFinite};
 
 pub use ndt_core as core;
 pub use ndt_data as data;

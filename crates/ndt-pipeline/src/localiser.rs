@@ -8,7 +8,7 @@ use std::path::Path;
 use ndt_core::{Cloud, NdtCell};
 use ndt_index::{Backend, DescriptorDb, Descriptors, Neighbour, PlaceMeta, Position};
 use ndt_net::{CellBatch, FrozenNet, NetConfig};
-use ndt_sample::{SamplerConfig, sample_cells};
+use ndt_sample::{SamplerConfig, check_not_degenerate, sample_cells};
 
 use crate::{PipelineError, Result};
 
@@ -111,9 +111,13 @@ impl Localiser {
         self.net.config().output_dim
     }
 
-    /// The network's `n_cells` NDT cells of `cloud`.
+    /// The network's `n_cells` NDT cells of `cloud`; an error when they are all one Gaussian
+    /// ([`ndt_sample::check_not_degenerate`]: a cloud in other units than the sampler's radius),
+    /// whose descriptor would mean nothing.
     pub fn cells(&self, cloud: &Cloud) -> Result<Vec<NdtCell>> {
-        Ok(sample_cells(cloud, &self.sampler)?.cells)
+        let sampled = sample_cells(cloud, &self.sampler)?;
+        check_not_degenerate(&sampled, &self.sampler)?;
+        Ok(sampled.cells)
     }
 
     /// The descriptor `[dim]` of one cloud.

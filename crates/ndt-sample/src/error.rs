@@ -71,6 +71,42 @@ pub enum SampleError {
         /// What ndt-core said.
         source: ndt_core::CoreError,
     },
+    /// The cloud's bounding box is too large for a voxel grid in f64 (a side, or twice it, is
+    /// infinite: a point near 1.7e308).
+    #[error(
+        "the cloud's bounding box ({:e}, {:e}, {:e}) is too large for a voxel grid",
+        .extent[0], .extent[1], .extent[2]
+    )]
+    ExtentOverflow {
+        /// Bounding-box side per axis.
+        extent: [f64; 3],
+    },
+    /// The sampler failed and a few points lie far outside the bulk of the cloud: the failure,
+    /// then the outliers (index and value) and how to drop them.
+    #[error("{cause}; {outliers}")]
+    FarOutliers {
+        /// What failed (part of this message).
+        cause: Box<SampleError>,
+        /// The outlying points.
+        outliers: crate::FarOutliers,
+    },
+    /// The cells are one Gaussian (all means in one spot, or every covariance zero): the cloud
+    /// is in other units than the sampler's radius ([`crate::check_not_degenerate`]).
+    #[error(
+        "all {cells} cells are the same Gaussian (their means span {mean_spread:e}, largest \
+         covariance entry {largest_cov:e}, radius {radius}): the cloud's units do not fit the \
+         sampler (wrong units or --preset?)"
+    )]
+    DegenerateCells {
+        /// Cells made.
+        cells: usize,
+        /// Largest per-axis spread of the cell means.
+        mean_spread: f64,
+        /// Largest covariance entry of any cell.
+        largest_cov: f64,
+        /// The sampler's radius.
+        radius: f64,
+    },
     /// A preset name that is not `paper` or `pointnetvlad`.
     #[error("unknown sampler preset {given:?}: expected one of paper, pointnetvlad")]
     UnknownPreset {

@@ -6,6 +6,11 @@
 //! see [`RadiusSearch`]), then KL-divergence pruning of the most redundant cells until `k` remain
 //! (priority queue with lazy deletion, no rescans).
 //!
+//! Plausibility (module `plausible`): [`check_extent`] warns when a cloud's extent does not fit
+//! the radius (wrong units or preset), [`check_not_degenerate`] refuses cells that are all one
+//! Gaussian, and a failed voxel size search names the points far outside the bulk of the cloud
+//! ([`SampleError::FarOutliers`]); none of them changes any cell.
+//!
 //! Start reading at [`sample_cells`] (module `sampler`); each step is a private module
 //! (`downsample`, `estimate` with `grid`, `prune`) whose doc states its choices. A [`Sampler`]
 //! keeps the scratch buffers of one run for the next (as [`sample_cells`] does per thread), so a
@@ -41,6 +46,7 @@ mod downsample;
 mod error;
 mod estimate;
 mod grid;
+mod plausible;
 mod preset;
 mod prune;
 mod sampler;
@@ -49,5 +55,9 @@ pub use config::{RadiusSearch, SamplerConfig};
 pub use error::SampleError;
 /// The SIMD level type of [`Sampler::with_isa`] (re-exported from `ndt-cpu`).
 pub use ndt_cpu::Isa;
+pub use plausible::{
+    DEGENERATE_SPREAD_RADII, EXTENT_MAX_RADII, EXTENT_MIN_RADII, ExtentWarning, FarOutliers,
+    check_extent, check_not_degenerate,
+};
 pub use preset::SamplerPreset;
 pub use sampler::{Sampled, Sampler, StageTimes, sample_cells, sample_cells_timed, sample_many};

@@ -202,6 +202,16 @@ fn run(
         });
     }
     let frame = GridFrame::of(points);
+    // A side (or the search's upper bound, twice it) that overflows would make voxel sizes
+    // infinite: an error naming the outliers instead.
+    if !frame.extent.iter().all(|e| (2.0 * e).is_finite()) {
+        return Err(with_outliers(
+            SampleError::ExtentOverflow {
+                extent: frame.extent,
+            },
+            points,
+        ));
+    }
     let grid_cell = 0.5 * config.radius;
     let grid = match config.radius_search {
         RadiusSearch::Auto => {
@@ -254,11 +264,14 @@ fn run(
             &known,
             isa,
         )
-        .map_err(|e| SampleError::TooFewSeeds {
-            seeds: e.max_seeds,
-            voxel_size_m: e.voxel_size,
-            points: points.len(),
-            needed: k,
+        .map_err(|e| {
+            let cause = SampleError::TooFewSeeds {
+                seeds: e.max_seeds,
+                voxel_size_m: e.voxel_size,
+                points: points.len(),
+                needed: k,
+            };
+            with_outliers(cause, points)
         })?;
         iterations += seeds.iterations;
         lap(&mut times.downsample);
@@ -289,14 +302,15 @@ fn run(
                 target = more;
                 continue;
             }
-            return Err(SampleError::TooFewCells {
+            let cause = SampleError::TooFewCells {
                 usable: n_usable,
                 seeds: seeds.centroids.len(),
                 min_points: config.min_points_per_cell,
                 radius: config.radius,
                 points: points.len(),
                 needed: k,
-            });
+            };
+            return Err(with_outliers(cause, points));
         }
         let prepare = |(index, c): (usize, &NdtCell)| {
             GaussianCell::new(c, &reg)
@@ -334,6 +348,18 @@ fn run(
             voxel_iterations: iterations,
         };
         return Ok((sampled, times));
+    }
+}
+
+/// `cause`, with the points far outside the bulk of the cloud when there are any (the error
+/// path only: this sorts a copy of each axis).
+fn with_outliers(cause: SampleError, points: &[Point3<f64>]) -> SampleError {
+    match crate::plausible::far_outliers(points) {
+        Some(outliers) => SampleError::FarOutliers {
+            cause: Box::new(cause),
+            outliers,
+        },
+        None => cause,
     }
 }
 

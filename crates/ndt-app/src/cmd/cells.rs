@@ -4,6 +4,8 @@
 //! ndt cells INPUT... --output DIR|FILE [--cells 2000 | --weights W [--net-config PRESET|JSON]]
 //!           [--radius 0.8] [--preset paper|pointnetvlad] [--format official|ndt]
 //!           [--input-format auto|pointnetvlad-bin|kitti-bin|pcd|ply|las|npy] [--threads N]
+//!           [--drop-non-finite[=false]] [--max-range M] [--crop XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX]
+//!           [--allow-degenerate]
 //! ```
 //!
 //! - INPUT: cloud files and/or directories; a directory contributes the cloud files directly in
@@ -26,6 +28,16 @@
 //!   `ndt describe` reads W), so the cells fit the model that describes them; only the config is
 //!   read, not the tensors.
 //! - `.bin` is PointNetVLAD float64 x,y,z unless `--input-format kitti-bin`.
+//! - Cloud hygiene ([`CloudArgs`], `ndt_data::cloud_io::CloudHygiene`): points with a NaN or
+//!   infinite coordinate are dropped from organised PCDs (HEIGHT > 1) and are an error naming the
+//!   point elsewhere (`--drop-non-finite[=false]` forces either way); `--max-range M` drops
+//!   points farther than M from the frame's origin (the sensor), `--crop` points outside a box.
+//!   Every drop is counted in a `note:` line on stderr per cloud (and a total after the summary);
+//!   a cloud left empty fails, naming the file.
+//! - Units check: a `warning:` line on stderr names a cloud whose extent is outside 5 to 500
+//!   radii (wrong units, or `--preset paper` on normalised clouds and the reverse); cells that
+//!   are all one Gaussian (every mean in one spot, or every covariance zero) are an error unless
+//!   `--allow-degenerate`.
 //! - Clouds are processed in parallel (rayon, `--threads` or all cores) with a progress bar on
 //!   stderr (drawn only on a terminal). Every output is written atomically: complete under a
 //!   temporary name, then renamed, so a killed run never leaves a half-written file under a final
@@ -44,11 +56,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndt_data::cell_io::{CellFile, write_cell_file_in, write_official_cells_in};
-use ndt_data::cloud_io::{CloudFormat, read_cloud, read_cloud_as};
+use ndt_data::cloud_io::{CloudFormat, CloudHygiene};
 use ndt_fs::{InputGuard, Output, SyncBatch};
-use ndt_sample::{SamplerConfig, SamplerPreset, sample_cells};
+use ndt_sample::{SamplerConfig, SamplerPreset, check_not_degenerate, sample_cells};
 use rayon::prelude::*;
 
+use super::cloud_args::{CloudArgs, read_cloud_checked};
 use super::dir_inputs::{Entry, list_dir, name_ends_with};
 
 /// Arguments of `ndt cells`.
@@ -88,6 +101,13 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// Cloud hygiene: non-finite points, range, crop.
+    #[command(flatten)]
+    cloud: CloudArgs,
+    /// Write the cells even when they are all one Gaussian (all means in one spot or every
+    /// covariance zero: a cloud in other units than the radius), which is an error otherwise.
+    #[arg(long)]
+    allow_degenerate: bool,
     /// Sync every cell file to disk as it is written (slower), instead of syncing the whole
     /// batch once at the end (the default; either way no file is ever seen half-written).
     #[arg(long)]
@@ -146,6 +166,8 @@ struct Job {
 /// What a finished cloud reports.
 struct Done {
     cells: usize,
+    /// Points dropped by hygiene.
+    dropped: usize,
     /// Seconds spent reading, sampling and writing (wall time of the worker thread).
     stages_s: [f64; 3],
 }
@@ -153,6 +175,7 @@ struct Done {
 /// Runs `ndt cells`.
 pub fn run(args: Args) -> Result<()> {
     let config = sampler_config(&args)?;
+    let hygiene = args.cloud.hygiene()?;
     let jobs = plan(&args)?;
     let pool = {
         let mut builder = rayon::ThreadPoolBuilder::new();
@@ -182,7 +205,8 @@ pub fn run(args: Args) -> Result<()> {
         jobs.par_iter()
             .map(|job| {
                 // Read and write errors name their file; sampling errors get the input's.
-                let result = convert(job, &config, args.input_format, args.format, &batch);
+                let note = |line: &str| progress.suspend(|| eprintln!("{line}"));
+                let result = convert(job, &config, &hygiene, &args, &batch, &note);
                 if let Err(err) = &result
                     && !single
                 {
@@ -203,11 +227,13 @@ pub fn run(args: Args) -> Result<()> {
 
     let mut failures = Vec::new();
     let (mut n_ok, mut n_cells, mut stages_s) = (0usize, 0usize, [0.0f64; 3]);
+    let mut dropped = 0usize;
     for result in results {
         match result {
             Ok(done) => {
                 n_ok += 1;
                 n_cells += done.cells;
+                dropped += done.dropped;
                 for (total, s) in stages_s.iter_mut().zip(done.stages_s) {
                     *total += s;
                 }
@@ -229,6 +255,9 @@ pub fn run(args: Args) -> Result<()> {
         per_ok_ms[1],
         per_ok_ms[2],
     );
+    if dropped > 0 {
+        eprintln!("ndt cells: cloud hygiene dropped {dropped} points in all (per cloud above)");
+    }
     match failures.len() {
         0 => Ok(()),
         _ if single => Err(failures.remove(0)),
@@ -236,24 +265,31 @@ pub fn run(args: Args) -> Result<()> {
     }
 }
 
-/// Reads, samples and writes one cloud (synced later, with the whole `batch`).
+/// Reads, samples and writes one cloud (synced later, with the whole `batch`); the read's notes
+/// (hygiene counts, units warning) go to `note` as soon as the cloud is read.
 fn convert(
     job: &Job,
     config: &SamplerConfig,
-    input_format: InputFormat,
-    format: OutputFormat,
+    hygiene: &CloudHygiene,
+    args: &Args,
     batch: &SyncBatch,
+    note: &dyn Fn(&str),
 ) -> Result<Done> {
     let t0 = Instant::now();
-    let cloud = match input_format.cloud_format() {
-        Some(f) => read_cloud_as(&job.input, f)?,
-        None => read_cloud(&job.input)?,
-    };
+    let read = read_cloud_checked(&job.input, args.input_format, hygiene, config)?;
+    for line in &read.notes {
+        note(line);
+    }
     let t1 = Instant::now();
-    let sampled = sample_cells(&cloud, config).with_context(|| job.input.display().to_string())?;
+    let at = || job.input.display().to_string();
+    let sampled = sample_cells(&read.cloud, config).with_context(at)?;
+    if !args.allow_degenerate {
+        check_not_degenerate(&sampled, config)
+            .map_err(|e| anyhow::anyhow!("{}: {e}; --allow-degenerate writes them anyway", at()))?;
+    }
     let cells = sampled.cells.len();
     let t2 = Instant::now();
-    match format {
+    match args.format {
         OutputFormat::Official => write_official_cells_in(batch, &job.output, &sampled.cells)?,
         OutputFormat::Ndt => {
             let source = Some(job.input.display().to_string());
@@ -266,7 +302,11 @@ fn convert(
     }
     let t3 = Instant::now();
     let stages_s = [t1 - t0, t2 - t1, t3 - t2].map(|d| d.as_secs_f64());
-    Ok(Done { cells, stages_s })
+    Ok(Done {
+        cells,
+        dropped: read.report.dropped(),
+        stages_s,
+    })
 }
 
 /// The preset with the overrides, validated.

@@ -4,7 +4,12 @@
 //! ndt locate --weights W --index DB CLOUD... [--top-k 5] [--radius-m R --near N,E]
 //!            [--preset paper|pointnetvlad] [--cell-radius R] [--input-format FORMAT]
 //!            [--net-config PRESET|JSON] [--timings]
+//!            [--drop-non-finite[=false]] [--max-range M] [--crop XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX]
 //! ```
+//!
+//! Cloud hygiene and the units check as in `ndt cells` (notes and warnings on stderr); a cloud
+//! that lost points gets `"dropped": {"non_finite", "beyond_range", "outside_crop"}` in its JSON
+//! line, and cells that are all one Gaussian are an error (`Localiser::cells`).
 //!
 //! Per cloud (an `ndt_pipeline::Localiser`): read (any format of `ndt_data::cloud_io`), sample
 //! the network's `n_cells` NDT cells (`--preset` sampler, `--cell-radius` overriding its
@@ -28,12 +33,12 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use ndt_data::cloud_io::{read_cloud, read_cloud_as};
 use ndt_index::DescriptorDb;
 use ndt_pipeline::{Localiser, Prior};
 use ndt_sample::{SamplerConfig, SamplerPreset};
 use serde_json::json;
 
+use super::cloud_args::{CloudArgs, read_cloud_checked};
 use super::net_args::NetArgs;
 
 /// Arguments of `ndt locate`.
@@ -67,6 +72,9 @@ pub struct Args {
     /// Point cloud format (`auto`: from the extension, `.bin` = PointNetVLAD float64).
     #[arg(long, value_enum, default_value_t = InputFormat::Auto)]
     pub input_format: InputFormat,
+    /// Cloud hygiene: non-finite points, range, crop.
+    #[command(flatten)]
+    pub cloud: CloudArgs,
     /// Add per-stage timings to every JSON line and print start-up costs on stderr.
     #[arg(long)]
     pub timings: bool,
@@ -88,6 +96,7 @@ fn ms(t: Instant) -> f64 {
 
 /// Runs `ndt locate`.
 pub fn run(args: Args) -> Result<()> {
+    let hygiene = args.cloud.hygiene()?;
     if args.top_k == 0 {
         bail!("--top-k must be at least 1");
     }
@@ -141,10 +150,11 @@ pub fn run(args: Args) -> Result<()> {
     let locate_one = |path: &PathBuf| -> Result<serde_json::Value> {
         let t_total = Instant::now();
         let t = Instant::now();
-        let cloud = match args.input_format.cloud_format() {
-            Some(f) => read_cloud_as(path, f)?,
-            None => read_cloud(path)?,
-        };
+        let read = read_cloud_checked(path, args.input_format, &hygiene, localiser.sampler())?;
+        for note in &read.notes {
+            eprintln!("{note}");
+        }
+        let cloud = read.cloud;
         let read_ms = ms(t);
         let t = Instant::now();
         let cells = localiser
@@ -185,6 +195,13 @@ pub fn run(args: Args) -> Result<()> {
             "points": cloud.len(),
             "matches": matches,
         });
+        if read.report.dropped() > 0 {
+            line["dropped"] = json!({
+                "non_finite": read.report.non_finite,
+                "beyond_range": read.report.beyond_range,
+                "outside_crop": read.report.outside_crop,
+            });
+        }
         if args.timings {
             line["timings_ms"] = json!({
                 "read": read_ms,

@@ -1,6 +1,7 @@
 //! One module per `ndt` subcommand.
 
 pub mod cells;
+pub mod cloud_args;
 pub mod describe;
 pub mod dir_inputs;
 pub mod export;

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use ndt_core::NdtCell;
-use ndt_data::cell_io::{read_cell_file, read_official_cells};
+use ndt_data::cell_io::read_cells_checked;
 use ndt_net::{FrozenNet, parse_net_config};
 
 /// `--weights FILE [--net-config paper|small|official-small|JSON]`.
@@ -51,13 +51,10 @@ impl NetArgs {
     }
 }
 
-/// Reads a cell file: `.ndt` (own format), anything else as an official `[N, 12]` float64 file.
+/// Reads a cell file: `.ndt` (own format), anything else as an official `[N, 12]` float64 file;
+/// every covariance must be symmetric and positive semi-definite ([`read_cells_checked`]).
 pub fn read_cells(path: &Path) -> Result<Vec<NdtCell>> {
-    if path.extension().is_some_and(|e| e == "ndt") {
-        Ok(read_cell_file(path)?.cells)
-    } else {
-        Ok(read_official_cells(path)?)
-    }
+    Ok(read_cells_checked(path)?)
 }
 
 /// Reads a cell file ([`read_cells`]) for a network of `n_cells` cells: an error naming `path`

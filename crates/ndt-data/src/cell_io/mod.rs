@@ -23,6 +23,14 @@
 //! Readers reject an empty or truncated file, a wrong magic or version, a bad header, a checksum
 //! mismatch and any non-finite value, naming the file; writers refuse non-finite cells and write
 //! atomically.
+//!
+//! **Cells for the network.** The two readers check the format only (any finite rows round-trip).
+//! [`read_cells_checked`], the reader of every path that feeds cells to the network (`ndt
+//! describe`, `ndt recall` / eval over a prepared benchmark, training, the pipeline), also
+//! checks every covariance with [`ndt_core::check_covariance`]: symmetric within 1e-6 of its
+//! largest entry, smallest eigenvalue at least -1e-6 of the largest, else
+//! [`DataError::BadCovariance`] naming the file, the cell and the defect. A zero covariance
+//! passes (a cell of identical points; the official files may hold such cells).
 
 mod ndt_format;
 mod official;
@@ -34,8 +42,12 @@ pub use official::{
     OFFICIAL_ROW_BYTES, read_official_cells, write_official_cells, write_official_cells_in,
 };
 
+use std::path::Path;
+
 use ndt_core::NdtCell;
 use ndt_sample::{Sampled, SamplerConfig};
+
+use crate::DataError;
 
 /// The content of an own-format `.ndt` cell file.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -68,6 +80,31 @@ impl CellFile {
             voxel_size_m: Some(sampled.voxel_size_m),
         }
     }
+}
+
+/// Reads a cell file by its name (`.ndt`: own format, anything else: official `[N, 12]`) and
+/// checks every covariance ([`check_cells`]): the reader for cells that go to the network.
+pub fn read_cells_checked(path: &Path) -> Result<Vec<NdtCell>, DataError> {
+    let cells = if path.extension().is_some_and(|e| e == "ndt") {
+        read_cell_file(path)?.cells
+    } else {
+        read_official_cells(path)?
+    };
+    check_cells(path, &cells)?;
+    Ok(cells)
+}
+
+/// An error naming `path`, the first bad cell and its defect unless every covariance passes
+/// [`ndt_core::check_covariance`].
+pub fn check_cells(path: &Path, cells: &[NdtCell]) -> Result<(), DataError> {
+    for (index, cell) in cells.iter().enumerate() {
+        ndt_core::check_covariance(&cell.cov).map_err(|defect| DataError::BadCovariance {
+            path: path.to_path_buf(),
+            index,
+            defect,
+        })?;
+    }
+    Ok(())
 }
 
 /// The index of the first cell with a non-finite mean or covariance.

@@ -11,7 +11,7 @@ use std::path::Path;
 use nalgebra::Point3;
 use ndt_core::Cloud;
 
-use super::{finish, format_err, le_f32, le_f64, read_nonempty, truncated};
+use super::{RawPoints, finish, format_err, le_f32, le_f64, read_nonempty, truncated};
 use crate::DataError;
 use crate::atomic::write_atomic_with;
 
@@ -21,7 +21,15 @@ const PNV_POINT_BYTES: usize = 24;
 const KITTI_POINT_BYTES: usize = 16;
 
 /// Reads a PointNetVLAD `.bin`: raw little-endian float64 `[N, 3]`, no header.
+///
+/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
+/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
 pub fn read_pointnetvlad_bin(path: &Path) -> Result<Cloud, DataError> {
+    super::read_cloud_as(path, super::CloudFormat::PointNetVladBin)
+}
+
+/// The points of [`read_pointnetvlad_bin`], before hygiene.
+pub(super) fn load_pointnetvlad_bin(path: &Path) -> Result<RawPoints, DataError> {
     let bytes = read_nonempty(path)?;
     if !bytes.len().is_multiple_of(PNV_POINT_BYTES) {
         let hint = if bytes.len().is_multiple_of(KITTI_POINT_BYTES) {
@@ -77,7 +85,15 @@ fn looks_like_kitti(bytes: &[u8]) -> bool {
 
 /// Reads a KITTI/velodyne `.bin`: raw little-endian float32 `[N, 4]` (`x y z intensity`), no
 /// header. The intensity is dropped.
+///
+/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
+/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
 pub fn read_kitti_bin(path: &Path) -> Result<Cloud, DataError> {
+    super::read_cloud_as(path, super::CloudFormat::KittiBin)
+}
+
+/// The points of [`read_kitti_bin`], before hygiene.
+pub(super) fn load_kitti_bin(path: &Path) -> Result<RawPoints, DataError> {
     let bytes = read_nonempty(path)?;
     if !bytes.len().is_multiple_of(KITTI_POINT_BYTES) {
         return Err(truncated(

@@ -18,7 +18,7 @@ use las::{Builder, Reader, Writer};
 use nalgebra::Point3;
 use ndt_core::Cloud;
 
-use super::{finish, format_err, read_nonempty, truncated};
+use super::{RawPoints, finish, format_err, read_nonempty, truncated};
 use crate::DataError;
 use crate::atomic::write_atomic;
 
@@ -32,7 +32,15 @@ fn las_err(path: &Path, e: las::Error) -> DataError {
 }
 
 /// Reads a `.las` file's points (x, y, z after scale and offset).
+///
+/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
+/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
 pub fn read_las(path: &Path) -> Result<Cloud, DataError> {
+    super::read_cloud_as(path, super::CloudFormat::Las)
+}
+
+/// The points of [`read_las`], before hygiene.
+pub(super) fn load_las(path: &Path) -> Result<RawPoints, DataError> {
     let bytes = read_nonempty(path)?;
     check_sizes(path, &bytes)?;
     let file_len = bytes.len();

@@ -19,9 +19,17 @@
 //! line). A `.bin` whose size is not a multiple of 24 is reported as truncated, with a hint when
 //! its size would fit the KITTI layout.
 //!
-//! **Errors.** Every reader rejects an empty file, a file with no point, a truncated file (fewer
-//! bytes, rows or lines than its header or layout says) and a NaN or infinite coordinate with a
-//! [`DataError`] whose message starts with the path. For the text formats (ASCII PCD and PLY) a
+//! **Errors.** Every reader rejects an empty file, a file with no point and a truncated file (fewer
+//! bytes, rows or lines than its header or layout says) with a [`DataError`] whose message starts
+//! with the path.
+//!
+//! **Hygiene** ([`CloudHygiene`], [`read_cloud_with`]; every other reader uses the default). A
+//! point with a NaN or infinite coordinate is dropped from an organised PCD (`HEIGHT > 1`, where
+//! PCL / ROS write NaN for "no return") and is an error naming the point index everywhere else
+//! ([`DataError::NonFinitePoint`]); [`NonFinite::Drop`] / [`NonFinite::Reject`] force either way.
+//! Then optionally points beyond `max_range_m` from the frame's origin and points outside a
+//! [`CropBox`] are dropped; every drop is counted in a [`HygieneReport`], and a cloud left empty
+//! is an error naming the file. For the text formats (ASCII PCD and PLY) a
 //! truncation is detected by counting rows against the header; a cut inside the last number of
 //! the last row cannot be told from a shorter number.
 //!
@@ -30,6 +38,7 @@
 //! unit, finer when the extent allows) and the round trip is exact to half that scale.
 
 mod bin;
+mod hygiene;
 mod las;
 mod lzf;
 mod npy;
@@ -46,6 +55,8 @@ use crate::DataError;
 pub use bin::{
     read_kitti_bin, read_pointnetvlad_bin, write_f64_bin, write_kitti_bin, write_pointnetvlad_bin,
 };
+use hygiene::RawPoints;
+pub use hygiene::{CloudHygiene, CropBox, HygieneReport, NonFinite};
 pub use las::{read_las, write_las};
 pub use npy::{read_npy, write_npy};
 pub use pcd::{read_pcd, write_pcd, write_pcd_compressed};
@@ -152,28 +163,43 @@ pub enum Encoding {
 }
 
 /// Reads a point cloud, choosing the format from the extension ([`CloudFormat::from_path`]; `.bin`
-/// is PointNetVLAD float64, see the [module docs](self)).
+/// is PointNetVLAD float64, see the [module docs](self)), with the default [`CloudHygiene`].
 pub fn read_cloud(path: &Path) -> Result<Cloud, DataError> {
-    let format = CloudFormat::from_path(path).ok_or_else(|| DataError::UnknownFormat {
-        path: path.to_path_buf(),
-        extension: path
-            .extension()
-            .map(|e| e.to_string_lossy().into_owned())
-            .unwrap_or_default(),
-    })?;
-    read_cloud_as(path, format)
+    read_cloud_with(path, None, &CloudHygiene::default()).map(|(cloud, _)| cloud)
 }
 
-/// Reads a point cloud in the given format, whatever its extension.
+/// Reads a point cloud in the given format, whatever its extension, with the default
+/// [`CloudHygiene`].
 pub fn read_cloud_as(path: &Path, format: CloudFormat) -> Result<Cloud, DataError> {
-    match format {
-        CloudFormat::PointNetVladBin => read_pointnetvlad_bin(path),
-        CloudFormat::KittiBin => read_kitti_bin(path),
-        CloudFormat::Pcd => read_pcd(path),
-        CloudFormat::Ply => read_ply(path),
-        CloudFormat::Las => read_las(path),
-        CloudFormat::Npy => read_npy(path),
-    }
+    read_cloud_with(path, Some(format), &CloudHygiene::default()).map(|(cloud, _)| cloud)
+}
+
+/// Reads a point cloud in `format` (`None`: from the extension, as [`read_cloud`]), then applies
+/// `hygiene` (non-finite points, range, crop); returns the cloud and what was dropped.
+pub fn read_cloud_with(
+    path: &Path,
+    format: Option<CloudFormat>,
+    hygiene: &CloudHygiene,
+) -> Result<(Cloud, HygieneReport), DataError> {
+    let format = match format {
+        Some(f) => f,
+        None => CloudFormat::from_path(path).ok_or_else(|| DataError::UnknownFormat {
+            path: path.to_path_buf(),
+            extension: path
+                .extension()
+                .map(|e| e.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        })?,
+    };
+    let raw = match format {
+        CloudFormat::PointNetVladBin => bin::load_pointnetvlad_bin(path)?,
+        CloudFormat::KittiBin => bin::load_kitti_bin(path)?,
+        CloudFormat::Pcd => pcd::load_pcd(path)?,
+        CloudFormat::Ply => ply::load_ply(path)?,
+        CloudFormat::Las => las::load_las(path)?,
+        CloudFormat::Npy => npy::load_npy(path)?,
+    };
+    hygiene.apply(path, raw)
 }
 
 /// Writes a point cloud in the given format, atomically. PCD and PLY are written binary; use
@@ -229,14 +255,15 @@ fn format_err(path: &Path, message: impl Into<String>) -> DataError {
     }
 }
 
-/// Builds the cloud, rejecting a cloud with no point and any non-finite coordinate.
-fn finish(path: &Path, points: Vec<Point3<f64>>) -> Result<Cloud, DataError> {
+/// The points a reader found (not organised; [`RawPoints::organised`] says otherwise), or an
+/// error for a file with no point. [`CloudHygiene`] turns them into a cloud.
+fn finish(path: &Path, points: Vec<Point3<f64>>) -> Result<RawPoints, DataError> {
     if points.is_empty() {
         return Err(empty(path, "no points"));
     }
-    Cloud::new(points).map_err(|source| DataError::InvalidCloud {
-        path: path.to_path_buf(),
-        source,
+    Ok(RawPoints {
+        points,
+        organised: false,
     })
 }
 

@@ -10,12 +10,20 @@ use nalgebra::Point3;
 use ndt_core::Cloud;
 use npyz::{DType, NpyFile, Order, TypeChar, WriterBuilder};
 
-use super::{finish, format_err, read_nonempty, truncated};
+use super::{RawPoints, finish, format_err, read_nonempty, truncated};
 use crate::DataError;
 use crate::atomic::write_atomic;
 
 /// Reads a `.npy` cloud `[N, >=3]` (f32 or f64).
+///
+/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
+/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
 pub fn read_npy(path: &Path) -> Result<Cloud, DataError> {
+    super::read_cloud_as(path, super::CloudFormat::Npy)
+}
+
+/// The points of [`read_npy`], before hygiene.
+pub(super) fn load_npy(path: &Path) -> Result<RawPoints, DataError> {
     let bytes = read_nonempty(path)?;
     let npy = NpyFile::new(&bytes[..]).map_err(|e| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {

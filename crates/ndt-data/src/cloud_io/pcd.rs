@@ -6,8 +6,10 @@
 //! little-endian, one record of all fields per point. `DATA binary_compressed` is PCL's layout:
 //! `u32` compressed size, `u32` uncompressed size, then LZF data that decompresses to the fields
 //! one after another (all x, then all y, ...; see [`super::lzf`]).
-//! A point with a NaN coordinate (PCL's marker of an invalid point in an organised cloud) makes
-//! the file invalid, as for every reader.
+//! A point with a NaN coordinate is PCL's marker of an invalid point in an organised cloud
+//! (`HEIGHT > 1`; PCL's in-memory `is_dense = false`, which the file does not store): by default
+//! ([`super::NonFinite::Auto`]) such points are dropped from an organised cloud and counted, and
+//! are an error naming the point in any other cloud (see [`super::CloudHygiene`]).
 //!
 //! Sizes: the point count (`POINTS`, else `WIDTH x HEIGHT`) must match the data exactly. Binary
 //! data shorter than the count needs is a truncation and data that holds more points is an error
@@ -23,7 +25,7 @@ use nalgebra::Point3;
 use ndt_core::Cloud;
 
 use super::lzf;
-use super::{Encoding, finish, format_err, le_f32, le_f64, read_nonempty, truncated};
+use super::{Encoding, RawPoints, finish, format_err, le_f32, le_f64, read_nonempty, truncated};
 use crate::DataError;
 use crate::atomic::write_atomic;
 
@@ -41,6 +43,8 @@ struct Field {
 struct Header {
     fields: Vec<Field>,
     n_points: usize,
+    /// `HEIGHT > 1`: an organised (image-like) cloud, where PCL marks invalid points with NaN.
+    organised: bool,
     data: String,
     /// Byte offset of the payload (just after the `DATA` line).
     data_offset: usize,
@@ -162,6 +166,7 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, DataError> {
                 return Ok(Header {
                     fields,
                     n_points,
+                    organised: height.is_some_and(|h| h > 1),
                     data,
                     data_offset: offset,
                 });
@@ -220,7 +225,15 @@ fn xyz_slots(path: &Path, fields: &[Field]) -> Result<[Slot; 3], DataError> {
 }
 
 /// Reads a `.pcd` file (ASCII or binary).
+///
+/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
+/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
 pub fn read_pcd(path: &Path) -> Result<Cloud, DataError> {
+    super::read_cloud_as(path, super::CloudFormat::Pcd)
+}
+
+/// The points of [`read_pcd`], before hygiene.
+pub(super) fn load_pcd(path: &Path) -> Result<RawPoints, DataError> {
     let bytes = read_nonempty(path)?;
     let header = parse_header(path, &bytes)?;
     let slots = xyz_slots(path, &header.fields)?;
@@ -276,7 +289,7 @@ pub fn read_pcd(path: &Path) -> Result<Cloud, DataError> {
         "binary_compressed" => read_compressed(path, payload, n, &header.fields, &slots)?,
         other => return Err(format_err(path, format!("unknown DATA kind {other:?}"))),
     };
-    finish(path, points)
+    Ok(finish(path, points)?.organised(header.organised))
 }
 
 fn read_ascii(

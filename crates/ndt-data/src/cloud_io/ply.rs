@@ -19,7 +19,7 @@ use ndt_core::Cloud;
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{Property, PropertyAccess, PropertyAccessResult, PropertyType, ScalarType};
 
-use super::{Encoding, finish, format_err, read_nonempty, truncated};
+use super::{Encoding, RawPoints, finish, format_err, read_nonempty, truncated};
 use crate::DataError;
 use crate::atomic::write_atomic_with;
 
@@ -54,7 +54,15 @@ impl PropertyAccess for Vertex {
 }
 
 /// Reads the `vertex` element of a `.ply` file.
+///
+/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
+/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
 pub fn read_ply(path: &Path) -> Result<Cloud, DataError> {
+    super::read_cloud_as(path, super::CloudFormat::Ply)
+}
+
+/// The points of [`read_ply`], before hygiene.
+pub(super) fn load_ply(path: &Path) -> Result<RawPoints, DataError> {
     let bytes = read_nonempty(path)?;
     let parser = Parser::<Vertex>::new();
     let mut reader = Reader::new(&bytes[..]);

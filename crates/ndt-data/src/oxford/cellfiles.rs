@@ -7,9 +7,7 @@ use ndt_core::NdtCell;
 use ndt_sample::{Sampled, SamplerConfig};
 
 use crate::DataError;
-use crate::cell_io::{
-    CellFile, OFFICIAL_ROW_BYTES, read_cell_file, read_official_cells, write_cell_file,
-};
+use crate::cell_io::{CellFile, OFFICIAL_ROW_BYTES, read_cells_checked, write_cell_file};
 
 /// Writes sampled cells atomically in the own `.ndt` format.
 pub(crate) fn write_sampled(
@@ -24,13 +22,10 @@ pub(crate) fn write_sampled(
     )
 }
 
-/// Reads a cell file: `.ndt` in the own format, anything else as an official `[N, 12]` file.
+/// Reads a cell file: `.ndt` in the own format, anything else as an official `[N, 12]` file;
+/// every covariance checked ([`read_cells_checked`]).
 pub(crate) fn read_cells(path: &Path) -> Result<Vec<NdtCell>, DataError> {
-    if path.extension().is_some_and(|e| e == "ndt") {
-        Ok(read_cell_file(path)?.cells)
-    } else {
-        read_official_cells(path)
-    }
+    read_cells_checked(path)
 }
 
 /// The number of cells of an official `[N, 12]` file from its size, or an error if the size is

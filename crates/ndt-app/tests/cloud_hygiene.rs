@@ -8,7 +8,7 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::{Result, assert_ok, assert_one_error, ndt};
-use nalgebra::{Matrix3, Point3};
+use ndt_core::nalgebra::{Matrix3, Point3};
 use ndt_core::{Cloud, NdtCell};
 use ndt_data::cell_io::{CellFile, read_cell_file, write_cell_file, write_official_cells};
 use ndt_data::cloud_io::write_pointnetvlad_bin;
@@ -190,7 +190,7 @@ fn crop_counts_and_an_emptied_cloud_fails_naming_the_file() -> Result<()> {
         "20,20,20,21,21,21",
     ])?;
     assert_one_error(&run, &[s(&bin), "no points left", "3000 outside --crop"]);
-    let run = ndt(&["cells", s(&bin), "-o", s(&out), "--max-range", "-3"])?;
+    let run = ndt(&["cells", s(&bin), "-o", s(&out), "--max-range", "0"])?;
     assert_one_error(&run, &["--max-range", "finite and > 0"]);
     Ok(())
 }

@@ -3,8 +3,9 @@
 //! Owns: [`Cloud`] (a validated point cloud), [`NdtCell`] (paper eq. 1: mean, unbiased covariance,
 //! point count) and its estimation ([`NdtCell::from_points`], [`MomentAccumulator`]), covariance
 //! regularisation ([`Regularisation`]), the check that a matrix read from a file is a covariance
-//! ([`check_covariance`]: finite, symmetric, positive semi-definite within tolerance), the (symmetric) KL divergence between cells
-//! ([`GaussianCell`], [`symmetric_kl`]), covariance propagation under a 3x3 transform (paper eq. 4,
+//! ([`check_covariance`]: finite, symmetric, positive semi-definite within tolerance), the
+//! (symmetric) KL divergence between cells ([`GaussianCell`], [`symmetric_kl`]), covariance
+//! propagation under a 3x3 transform (paper eq. 4,
 //! [`NdtCell::transform_row_vector`]) and rigid transforms, and the classic voxel-grid NDT
 //! ([`voxel_ndt`]). No IO, no candle, no files.
 //!

@@ -37,22 +37,26 @@ fn stderr(out: &std::process::Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
+/// `ndt cells INPUT -o OUT EXTRA...`.
+fn cells(input: &Path, out: &Path, extra: &[&str]) -> Result<std::process::Output> {
+    let mut args = vec!["cells", s(input), "-o", s(out)];
+    args.extend_from_slice(extra);
+    ndt(&args)
+}
+
+/// Asserts that `needle` is in the run's stderr.
+fn assert_stderr_has(run: &std::process::Output, needle: &str) {
+    let err = stderr(run);
+    assert!(err.contains(needle), "{needle:?} not in {err}");
+}
+
 #[test]
 fn an_organised_pcd_with_nan_rows_converts_and_counts_its_nan_points() -> Result<()> {
     let want = expected()?;
     assert!(count(&want, "rows_all_nan") >= 1);
     let dir = tempfile::tempdir()?;
     let out = dir.path().join("organised.ndt");
-    let run = ndt(&[
-        "cells",
-        s(&fixture()),
-        "-o",
-        s(&out),
-        "--cells",
-        "100",
-        "--format",
-        "ndt",
-    ])?;
+    let run = cells(&fixture(), &out, &["--cells", "100", "--format", "ndt"])?;
     assert_ok(&run);
     let err = stderr(&run);
     let note = format!(
@@ -67,15 +71,11 @@ fn an_organised_pcd_with_nan_rows_converts_and_counts_its_nan_points() -> Result
     assert_eq!(read_cell_file(&out)?.cells.len(), 100);
 
     // Forced off: the first NaN point is an error naming the file and its index.
-    let off = ndt(&[
-        "cells",
-        s(&fixture()),
-        "-o",
-        s(&out),
-        "--cells",
-        "100",
-        "--drop-non-finite=false",
-    ])?;
+    let off = cells(
+        &fixture(),
+        &out,
+        &["--cells", "100", "--drop-non-finite=false"],
+    )?;
     assert_one_error(
         &off,
         &[
@@ -86,27 +86,14 @@ fn an_organised_pcd_with_nan_rows_converts_and_counts_its_nan_points() -> Result
     );
 
     // --max-range 7 after the NaN drop: the numpy count beyond 7 m.
-    let ranged = ndt(&[
-        "cells",
-        s(&fixture()),
-        "-o",
-        s(&out),
-        "--cells",
-        "100",
-        "--max-range",
-        "7",
-    ])?;
+    let ranged = cells(&fixture(), &out, &["--cells", "100", "--max-range", "7"])?;
     assert_ok(&ranged);
     let note = format!(
         "dropped {} non-finite points, {} beyond --max-range, 0 outside --crop",
         count(&want, "non_finite"),
         count(&want, "beyond_7m")
     );
-    assert!(
-        stderr(&ranged).contains(&note),
-        "{note:?} not in {}",
-        stderr(&ranged)
-    );
+    assert_stderr_has(&ranged, &note);
     Ok(())
 }
 
@@ -130,26 +117,14 @@ fn a_nan_in_a_dense_cloud_is_an_error_unless_dropped() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let bin = scene_with(dir.path(), "nan.bin", [f64::NAN, 1.0, 2.0])?;
     let out = dir.path().join("nan_ndt.bin");
-    let run = ndt(&["cells", s(&bin), "-o", s(&out), "--cells", "50"])?;
+    let run = cells(&bin, &out, &["--cells", "50"])?;
     assert_one_error(
         &run,
         &[s(&bin), "point 5 is not finite", "--drop-non-finite"],
     );
-    let run = ndt(&[
-        "cells",
-        s(&bin),
-        "-o",
-        s(&out),
-        "--cells",
-        "50",
-        "--drop-non-finite",
-    ])?;
+    let run = cells(&bin, &out, &["--cells", "50", "--drop-non-finite"])?;
     assert_ok(&run);
-    assert!(
-        stderr(&run).contains("dropped 1 non-finite points"),
-        "{}",
-        stderr(&run)
-    );
+    assert_stderr_has(&run, "dropped 1 non-finite points");
     Ok(())
 }
 
@@ -162,35 +137,17 @@ fn crop_counts_and_an_emptied_cloud_fails_naming_the_file() -> Result<()> {
     // Independent count: the points with x > 5.
     let outside = cloud.points().iter().filter(|p| p.x > 5.0).count();
     let out = dir.path().join("scene_ndt.bin");
-    let run = ndt(&[
-        "cells",
-        s(&bin),
-        "-o",
-        s(&out),
-        "--cells",
-        "50",
-        "--crop",
-        "-1,-1,-1,5,11,11",
-    ])?;
+    let run = cells(&bin, &out, &["--cells", "50", "--crop", "-1,-1,-1,5,11,11"])?;
     assert_ok(&run);
     let note = format!("0 beyond --max-range, {outside} outside --crop");
-    assert!(
-        stderr(&run).contains(&note),
-        "{note:?} not in {}",
-        stderr(&run)
-    );
-    let run = ndt(&[
-        "cells",
-        s(&bin),
-        "-o",
-        s(&out),
-        "--cells",
-        "50",
-        "--crop",
-        "20,20,20,21,21,21",
-    ])?;
+    assert_stderr_has(&run, &note);
+    let run = cells(
+        &bin,
+        &out,
+        &["--cells", "50", "--crop", "20,20,20,21,21,21"],
+    )?;
     assert_one_error(&run, &[s(&bin), "no points left", "3000 outside --crop"]);
-    let run = ndt(&["cells", s(&bin), "-o", s(&out), "--max-range", "0"])?;
+    let run = cells(&bin, &out, &["--max-range", "0"])?;
     assert_one_error(&run, &["--max-range", "finite and > 0"]);
     Ok(())
 }
@@ -211,7 +168,7 @@ fn a_far_outlier_is_named_and_the_crop_suggested() -> Result<()> {
     for far in [1e5, 1.7e308] {
         let bin = example_with(dir.path(), "far.bin", [far, 2.0, 1.0])?;
         let out = dir.path().join("far_ndt.bin");
-        let run = ndt(&["cells", s(&bin), "-o", s(&out), "--preset", "pointnetvlad"])?;
+        let run = cells(&bin, &out, &["--preset", "pointnetvlad"])?;
         let err = stderr(&run);
         assert!(!run.status.success(), "{err}");
         let last = err.lines().last().unwrap_or_default();
@@ -225,22 +182,13 @@ fn a_far_outlier_is_named_and_the_crop_suggested() -> Result<()> {
         }
         assert!(!last.contains("voxel size inf"), "{last}");
         // The suggested fix works.
-        let run = ndt(&[
-            "cells",
-            s(&bin),
-            "-o",
-            s(&out),
-            "--preset",
-            "pointnetvlad",
-            "--max-range",
-            "50",
-        ])?;
+        let run = cells(
+            &bin,
+            &out,
+            &["--preset", "pointnetvlad", "--max-range", "50"],
+        )?;
         assert_ok(&run);
-        assert!(
-            stderr(&run).contains("1 beyond --max-range"),
-            "{}",
-            stderr(&run)
-        );
+        assert_stderr_has(&run, "1 beyond --max-range");
     }
     Ok(())
 }
@@ -256,16 +204,7 @@ fn wrong_units_warn_and_degenerate_cells_need_an_override() -> Result<()> {
         .collect();
     write_pointnetvlad_bin(&bin, &Cloud::new(points)?)?;
     let out = dir.path().join("tiny_units.ndt");
-    let run = ndt(&[
-        "cells",
-        s(&bin),
-        "-o",
-        s(&out),
-        "--cells",
-        "50",
-        "--format",
-        "ndt",
-    ])?;
+    let run = cells(&bin, &out, &["--cells", "50", "--format", "ndt"])?;
     let err = stderr(&run);
     assert!(!run.status.success(), "{err}");
     assert!(
@@ -281,19 +220,13 @@ fn wrong_units_warn_and_degenerate_cells_need_an_override() -> Result<()> {
         "{err}"
     );
     assert!(!out.exists());
-    let run = ndt(&[
-        "cells",
-        s(&bin),
-        "-o",
-        s(&out),
-        "--cells",
-        "50",
-        "--format",
-        "ndt",
-        "--allow-degenerate",
-    ])?;
+    let run = cells(
+        &bin,
+        &out,
+        &["--cells", "50", "--format", "ndt", "--allow-degenerate"],
+    )?;
     assert_ok(&run);
-    assert!(stderr(&run).contains("warning: "), "{}", stderr(&run));
+    assert_stderr_has(&run, "warning: ");
     assert_eq!(read_cell_file(&out)?.cells.len(), 50);
     Ok(())
 }

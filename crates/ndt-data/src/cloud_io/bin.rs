@@ -22,8 +22,9 @@ const KITTI_POINT_BYTES: usize = 16;
 
 /// Reads a PointNetVLAD `.bin`: raw little-endian float64 `[N, 3]`, no header.
 ///
-/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
-/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
+/// Reads with the default [`CloudHygiene`](super::CloudHygiene): a point with a NaN or
+/// infinite coordinate is an error naming it (dropped from an organised PCD only); see
+/// [`read_cloud_with`](super::read_cloud_with) for other choices.
 pub fn read_pointnetvlad_bin(path: &Path) -> Result<Cloud, DataError> {
     super::read_cloud_as(path, super::CloudFormat::PointNetVladBin)
 }
@@ -86,8 +87,9 @@ fn looks_like_kitti(bytes: &[u8]) -> bool {
 /// Reads a KITTI/velodyne `.bin`: raw little-endian float32 `[N, 4]` (`x y z intensity`), no
 /// header. The intensity is dropped.
 ///
-/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
-/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
+/// Reads with the default [`CloudHygiene`](super::CloudHygiene): a point with a NaN or
+/// infinite coordinate is an error naming it (dropped from an organised PCD only); see
+/// [`read_cloud_with`](super::read_cloud_with) for other choices.
 pub fn read_kitti_bin(path: &Path) -> Result<Cloud, DataError> {
     super::read_cloud_as(path, super::CloudFormat::KittiBin)
 }

@@ -33,8 +33,9 @@ fn las_err(path: &Path, e: las::Error) -> DataError {
 
 /// Reads a `.las` file's points (x, y, z after scale and offset).
 ///
-/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
-/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
+/// Reads with the default [`CloudHygiene`](super::CloudHygiene): a point with a NaN or
+/// infinite coordinate is an error naming it (dropped from an organised PCD only); see
+/// [`read_cloud_with`](super::read_cloud_with) for other choices.
 pub fn read_las(path: &Path) -> Result<Cloud, DataError> {
     super::read_cloud_as(path, super::CloudFormat::Las)
 }

@@ -16,8 +16,9 @@ use crate::atomic::write_atomic;
 
 /// Reads a `.npy` cloud `[N, >=3]` (f32 or f64).
 ///
-/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
-/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
+/// Reads with the default [`CloudHygiene`](super::CloudHygiene): a point with a NaN or
+/// infinite coordinate is an error naming it (dropped from an organised PCD only); see
+/// [`read_cloud_with`](super::read_cloud_with) for other choices.
 pub fn read_npy(path: &Path) -> Result<Cloud, DataError> {
     super::read_cloud_as(path, super::CloudFormat::Npy)
 }

@@ -226,8 +226,9 @@ fn xyz_slots(path: &Path, fields: &[Field]) -> Result<[Slot; 3], DataError> {
 
 /// Reads a `.pcd` file (ASCII or binary).
 ///
-/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
-/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
+/// Reads with the default [`CloudHygiene`](super::CloudHygiene): a point with a NaN or
+/// infinite coordinate is an error naming it (dropped from an organised PCD only); see
+/// [`read_cloud_with`](super::read_cloud_with) for other choices.
 pub fn read_pcd(path: &Path) -> Result<Cloud, DataError> {
     super::read_cloud_as(path, super::CloudFormat::Pcd)
 }

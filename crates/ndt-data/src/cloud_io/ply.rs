@@ -55,8 +55,9 @@ impl PropertyAccess for Vertex {
 
 /// Reads the `vertex` element of a `.ply` file.
 ///
-/// Non-finite points and cropping follow the default [`CloudHygiene`](super::CloudHygiene)
-/// (see [`read_cloud_with`](super::read_cloud_with) for other choices).
+/// Reads with the default [`CloudHygiene`](super::CloudHygiene): a point with a NaN or
+/// infinite coordinate is an error naming it (dropped from an organised PCD only); see
+/// [`read_cloud_with`](super::read_cloud_with) for other choices.
 pub fn read_ply(path: &Path) -> Result<Cloud, DataError> {
     super::read_cloud_as(path, super::CloudFormat::Ply)
 }

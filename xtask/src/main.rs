@@ -2,6 +2,10 @@
 
 mod tasks;
 
+/// Counts live allocation, so `cargo xtask fuzz` can hold each input to its memory cap.
+#[global_allocator]
+static ALLOC: ndt_fuzz::CountingAlloc = ndt_fuzz::CountingAlloc;
+
 use clap::{Parser, Subcommand};
 
 /// Project tasks: data preparation, training, evaluation, benchmarks and the demo.
@@ -28,6 +32,8 @@ enum Command {
     Demo(tasks::demo::Args),
     /// Check that every publishable crate packages and builds alone (`cargo package`).
     PublishCheck(tasks::publish_check::Args),
+    /// Fuzz every reader of user files (seeded mutation, memory and time caps).
+    Fuzz(tasks::fuzz::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -42,6 +48,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(a) => tasks::bench::run(a),
         Command::Demo(a) => tasks::demo::run(a),
         Command::PublishCheck(a) => tasks::publish_check::run(a),
+        Command::Fuzz(a) => tasks::fuzz::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -71,16 +71,10 @@ pub enum DataError {
         /// What is wrong.
         message: String,
     },
-    /// A Python pickle that cannot be decoded: unknown opcode, truncation, bad argument.
-    #[error("{path}: pickle byte {offset}: {message}")]
-    Pickle {
-        /// The file.
-        path: PathBuf,
-        /// Byte offset of the opcode (or argument) at fault.
-        offset: usize,
-        /// What is wrong.
-        message: String,
-    },
+    /// A Python pickle that cannot be read or decoded: unknown opcode, truncation, bad
+    /// argument, a pickle bomb (`ndt-pickle`'s error, naming the file).
+    #[error(transparent)]
+    Pickle(#[from] ndt_pickle::PickleError),
     /// A pickle that decodes but does not have the shape of the official benchmark pickle
     /// (`oxford.md` section 3); `location` says where in it (e.g. `run 2, key 17, "northing"`).
     #[error("{path}: {location}: {message}")]

@@ -17,10 +17,11 @@ mod error;
 pub mod ground;
 pub mod kitti_odometry;
 pub mod oxford;
-pub mod pickle;
 pub mod sets;
 pub mod sets_pickle;
 
 pub use error::DataError;
+/// The pickle reader and writer (`ndt-pickle`), under its old path.
+pub use ndt_pickle as pickle;
 /// The places, positions, timestamps and evaluation sets this crate reads and writes.
 pub use ndt_places;

@@ -113,7 +113,7 @@ fn repeated_dict_keys_keep_the_first_position_and_the_last_value() -> Result<(),
 
 fn assert_pickle_error(bytes: &[u8], offset: usize, needle: &str) {
     match pickle::parse(bytes, Path::new("bad.pickle")) {
-        Err(e @ DataError::Pickle { .. }) => {
+        Err(e @ pickle::PickleError::Decode { .. }) => {
             let msg = e.to_string();
             assert!(msg.starts_with("bad.pickle: pickle byte "), "{msg}");
             assert!(msg.contains(&format!("byte {offset}:")), "{msg}");

@@ -95,7 +95,7 @@ fn pickle_bombs_are_refused_within_a_memory_bound() -> Result<(), DataError> {
         let bound = 3 * pickle::expansion_limit(len) + 1024 * len;
         let (result, peak) = peak_of(|| pickle::read(&path));
         let err = result.expect_err("a bomb must be refused");
-        assert_refused(name, err);
+        assert_refused(name, err.into());
         assert!(peak <= bound, "{name}: peak heap {peak} bytes > {bound}");
         // The set readers (what `ndt recall` and training call) refuse it the same way.
         let (result, peak) = peak_of(|| EvalSets::read_official(&path, &path));

@@ -31,6 +31,7 @@ mod mha;
 mod model;
 mod params;
 mod pth;
+mod pth_check;
 pub mod train;
 mod train_ops;
 mod weights;

@@ -7,8 +7,9 @@
 //! Sizes: a safetensors header length is checked against the file size before it is read (and
 //! capped at 100 MB); tensor data is bounded by the file (the `safetensors` crate checks every
 //! offset). A file without our config metadata is read with the config the caller gives, else
-//! the paper's; broken config metadata is an error. Not bounded here: the pickle inside a
-//! `.pth.tar` is decoded by candle's reader.
+//! the paper's; broken config metadata is an error. A `.pth.tar` is checked by `pth_check`
+//! (entry sizes, the pickle decoded by `ndt-pickle` within its expansion budget, tensor extents
+//! against their storages) before candle's reader, which is not bounded, sees it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
@@ -82,6 +83,8 @@ fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>, NetError> {
             });
         }
         Format::TorchZip => {
+            // Bounded first: candle's reader is not (memo copies, declared lengths, shapes).
+            crate::pth_check::check_torch_zip(path)?;
             let mut t = candle_core::pickle::read_all_with_key(path, Some("state_dict"));
             // A bare state_dict (torch.save(model.state_dict())) has no "state_dict" key.
             if (t.is_err() || matches!(&t, Ok(v) if v.is_empty()))

@@ -16,7 +16,11 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use super::Value;
-use crate::DataError;
+use crate::PickleError;
+
+/// The callable of a persistent id (`BINPERSID` / `PERSID`): the reader keeps the id as a
+/// [`Value::Object`] whose callable is `pickle.persistent_load` and whose args are the id.
+pub const PERSISTENT_LOAD: (&str, &str) = ("pickle", "persistent_load");
 
 /// Deepest nesting converted to a [`Value`] (also stops self-referencing structures).
 pub const MAX_DEPTH: usize = 256;
@@ -53,8 +57,8 @@ impl Budget {
 }
 
 /// Reads and parses the pickle file at `path`.
-pub fn read(path: &Path) -> Result<Value, DataError> {
-    let bytes = std::fs::read(path).map_err(|source| DataError::Io {
+pub fn read(path: &Path) -> Result<Value, PickleError> {
+    let bytes = std::fs::read(path).map_err(|source| PickleError::Io {
         path: path.to_path_buf(),
         source,
     })?;
@@ -62,7 +66,7 @@ pub fn read(path: &Path) -> Result<Value, DataError> {
 }
 
 /// Parses pickle `bytes`; `path` only names the source in errors.
-pub fn parse(bytes: &[u8], path: &Path) -> Result<Value, DataError> {
+pub fn parse(bytes: &[u8], path: &Path) -> Result<Value, PickleError> {
     let mut vm = Vm {
         bytes,
         pos: 0,
@@ -119,15 +123,15 @@ struct Vm<'a> {
 }
 
 impl<'a> Vm<'a> {
-    fn err_at(&self, offset: usize, message: impl Into<String>) -> DataError {
-        DataError::Pickle {
+    fn err_at(&self, offset: usize, message: impl Into<String>) -> PickleError {
+        PickleError::Decode {
             path: self.path.to_path_buf(),
             offset,
             message: message.into(),
         }
     }
 
-    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], DataError> {
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], PickleError> {
         let end = self.pos.checked_add(n).filter(|&e| e <= self.bytes.len());
         match end {
             Some(end) => {
@@ -145,33 +149,33 @@ impl<'a> Vm<'a> {
         }
     }
 
-    fn u8(&mut self) -> Result<u8, DataError> {
+    fn u8(&mut self) -> Result<u8, PickleError> {
         Ok(self.take(1, "argument")?[0])
     }
 
-    fn u16(&mut self) -> Result<u16, DataError> {
+    fn u16(&mut self) -> Result<u16, PickleError> {
         let b = self.take(2, "argument")?;
         Ok(u16::from_le_bytes([b[0], b[1]]))
     }
 
-    fn u32(&mut self) -> Result<u32, DataError> {
+    fn u32(&mut self) -> Result<u32, PickleError> {
         let b = self.take(4, "argument")?;
         Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
     }
 
-    fn u64(&mut self) -> Result<u64, DataError> {
+    fn u64(&mut self) -> Result<u64, PickleError> {
         let b = self.take(8, "argument")?;
         let mut a = [0u8; 8];
         a.copy_from_slice(b);
         Ok(u64::from_le_bytes(a))
     }
 
-    fn len(&mut self, n: u64) -> Result<usize, DataError> {
+    fn len(&mut self, n: u64) -> Result<usize, PickleError> {
         usize::try_from(n).map_err(|_| self.err_at(self.pos, format!("length {n} too large")))
     }
 
     /// A text line argument (protocol 0), without its trailing newline, as bytes.
-    fn line_bytes(&mut self) -> Result<&'a [u8], DataError> {
+    fn line_bytes(&mut self) -> Result<&'a [u8], PickleError> {
         let start = self.pos;
         let rest = &self.bytes[self.pos..];
         let Some(nl) = rest.iter().position(|&b| b == b'\n') else {
@@ -182,7 +186,7 @@ impl<'a> Vm<'a> {
     }
 
     /// A text line argument (protocol 0), without its trailing newline.
-    fn line(&mut self) -> Result<&'a str, DataError> {
+    fn line(&mut self) -> Result<&'a str, PickleError> {
         let start = self.pos;
         let line = self.line_bytes()?;
         std::str::from_utf8(line).map_err(|_| self.err_at(start, "text argument is not UTF-8"))
@@ -190,7 +194,7 @@ impl<'a> Vm<'a> {
 
     /// The `UNICODE` argument of protocol 0: `raw-unicode-escape` text (latin-1 bytes, and
     /// `\uXXXX` / `\UXXXXXXXX` for everything else, backslashes included).
-    fn raw_unicode_line(&mut self) -> Result<String, DataError> {
+    fn raw_unicode_line(&mut self) -> Result<String, PickleError> {
         let start = self.pos;
         let line = self.line_bytes()?;
         let mut out = String::with_capacity(line.len());
@@ -221,7 +225,7 @@ impl<'a> Vm<'a> {
         Ok(out)
     }
 
-    fn utf8(&mut self, n: usize) -> Result<String, DataError> {
+    fn utf8(&mut self, n: usize) -> Result<String, PickleError> {
         let start = self.pos;
         let b = self.take(n, "string")?;
         String::from_utf8(b.to_vec()).map_err(|_| self.err_at(start, "string is not valid UTF-8"))
@@ -232,7 +236,7 @@ impl<'a> Vm<'a> {
         self.stack.push(Item::Ref(self.nodes.len() - 1));
     }
 
-    fn pop(&mut self, op_pos: usize) -> Result<Item, DataError> {
+    fn pop(&mut self, op_pos: usize) -> Result<Item, PickleError> {
         let floor = self.marks.last().copied().unwrap_or(0);
         if self.stack.len() <= floor {
             return Err(self.err_at(op_pos, "stack underflow"));
@@ -242,7 +246,7 @@ impl<'a> Vm<'a> {
             .ok_or_else(|| self.err_at(op_pos, "stack underflow"))
     }
 
-    fn top(&self, op_pos: usize) -> Result<Item, DataError> {
+    fn top(&self, op_pos: usize) -> Result<Item, PickleError> {
         self.stack
             .last()
             .copied()
@@ -250,21 +254,21 @@ impl<'a> Vm<'a> {
     }
 
     /// Pops everything down to the last MARK (and the mark).
-    fn pop_mark(&mut self, op_pos: usize) -> Result<Vec<Item>, DataError> {
+    fn pop_mark(&mut self, op_pos: usize) -> Result<Vec<Item>, PickleError> {
         let Some(mark) = self.marks.pop() else {
             return Err(self.err_at(op_pos, "no MARK on the stack"));
         };
         Ok(self.stack.split_off(mark))
     }
 
-    fn node_mut(&mut self, item: Item, op_pos: usize, what: &str) -> Result<&mut Node, DataError> {
+    fn node_mut(&mut self, item: Item, op_pos: usize, what: &str) -> Result<&mut Node, PickleError> {
         match item {
             Item::Ref(i) if i < self.nodes.len() => Ok(&mut self.nodes[i]),
             _ => Err(self.err_at(op_pos, format!("{what}: target is not a container"))),
         }
     }
 
-    fn append(&mut self, target: Item, items: Vec<Item>, op_pos: usize) -> Result<(), DataError> {
+    fn append(&mut self, target: Item, items: Vec<Item>, op_pos: usize) -> Result<(), PickleError> {
         match self.node_mut(target, op_pos, "APPEND")? {
             Node::List(v) | Node::Set(v) => {
                 v.extend(items);
@@ -279,7 +283,7 @@ impl<'a> Vm<'a> {
         target: Item,
         items: Vec<Item>,
         op_pos: usize,
-    ) -> Result<(), DataError> {
+    ) -> Result<(), PickleError> {
         if !items.len().is_multiple_of(2) {
             return Err(self.err_at(op_pos, "SETITEMS: odd number of items"));
         }
@@ -322,7 +326,7 @@ impl<'a> Vm<'a> {
     }
 
     /// Decodes `numpy.core.multiarray.scalar(dtype, raw_bytes)` to a number.
-    fn numpy_scalar(&self, args: Item, op_pos: usize) -> Result<Item, DataError> {
+    fn numpy_scalar(&self, args: Item, op_pos: usize) -> Result<Item, PickleError> {
         let bad = |m: &str| self.err_at(op_pos, format!("numpy scalar: {m}"));
         let t = self
             .tuple_of(args)
@@ -402,7 +406,7 @@ impl<'a> Vm<'a> {
         })
     }
 
-    fn reduce(&mut self, callable: Item, args: Item, op_pos: usize) -> Result<(), DataError> {
+    fn reduce(&mut self, callable: Item, args: Item, op_pos: usize) -> Result<(), PickleError> {
         let is_scalar = matches!(
             self.global(callable),
             Some(("numpy.core.multiarray" | "numpy._core.multiarray", "scalar"))
@@ -425,7 +429,7 @@ impl<'a> Vm<'a> {
                 .map(|c| {
                     u8::try_from(c).map_err(|_| self.err_at(op_pos, "latin1 text above U+00FF"))
                 })
-                .collect::<Result<Vec<u8>, DataError>>()?;
+                .collect::<Result<Vec<u8>, PickleError>>()?;
             self.push_node(Node::Bytes(bytes));
         } else {
             self.push_node(Node::Object {
@@ -437,7 +441,7 @@ impl<'a> Vm<'a> {
         Ok(())
     }
 
-    fn int_from_le(&self, b: &[u8], op_pos: usize) -> Result<i64, DataError> {
+    fn int_from_le(&self, b: &[u8], op_pos: usize) -> Result<i64, PickleError> {
         if b.is_empty() {
             return Ok(0);
         }
@@ -458,13 +462,13 @@ impl<'a> Vm<'a> {
         Ok(v)
     }
 
-    fn memo_put(&mut self, key: u64, op_pos: usize) -> Result<(), DataError> {
+    fn memo_put(&mut self, key: u64, op_pos: usize) -> Result<(), PickleError> {
         let top = self.top(op_pos)?;
         self.memo.insert(key, top);
         Ok(())
     }
 
-    fn memo_get(&mut self, key: u64, op_pos: usize) -> Result<(), DataError> {
+    fn memo_get(&mut self, key: u64, op_pos: usize) -> Result<(), PickleError> {
         match self.memo.get(&key) {
             Some(&item) => {
                 self.stack.push(item);
@@ -474,7 +478,16 @@ impl<'a> Vm<'a> {
         }
     }
 
-    fn run(&mut self) -> Result<Item, DataError> {
+    /// A `Global` node, not pushed on the stack.
+    fn push_global(&mut self, module: &str, name: &str) -> Item {
+        self.nodes.push(Node::Global {
+            module: module.to_string(),
+            name: name.to_string(),
+        });
+        Item::Ref(self.nodes.len() - 1)
+    }
+
+    fn run(&mut self) -> Result<Item, PickleError> {
         loop {
             let op_pos = self.pos;
             if self.pos >= self.bytes.len() {
@@ -744,6 +757,22 @@ impl<'a> Vm<'a> {
                         .map_err(|_| self.err_at(op_pos, format!("bad GET key {line:?}")))?;
                     self.memo_get(key, op_pos)?;
                 }
+                b'Q' | b'P' => {
+                    // A persistent id (e.g. a `torch.save` storage): kept, never loaded.
+                    let pid = if op == b'Q' {
+                        self.pop(op_pos)?
+                    } else {
+                        let id = self.line()?.to_string();
+                        self.push_node(Node::Str(id));
+                        self.pop(op_pos)?
+                    };
+                    let callable = self.push_global(PERSISTENT_LOAD.0, PERSISTENT_LOAD.1);
+                    self.push_node(Node::Object {
+                        callable,
+                        args: pid,
+                        state: None,
+                    });
+                }
                 other => {
                     return Err(
                         self.err_at(op_pos, format!("unsupported pickle opcode 0x{other:02x}"))
@@ -753,7 +782,7 @@ impl<'a> Vm<'a> {
         }
     }
 
-    fn to_value(&self, item: Item, depth: usize, budget: &mut Budget) -> Result<Value, DataError> {
+    fn to_value(&self, item: Item, depth: usize, budget: &mut Budget) -> Result<Value, PickleError> {
         if depth > MAX_DEPTH {
             return Err(self.err_at(
                 self.pos,
@@ -780,7 +809,7 @@ impl<'a> Vm<'a> {
                 ),
             ));
         }
-        let seq = |v: &[Item], budget: &mut Budget| -> Result<Vec<Value>, DataError> {
+        let seq = |v: &[Item], budget: &mut Budget| -> Result<Vec<Value>, PickleError> {
             v.iter()
                 .map(|&i| self.to_value(i, depth + 1, budget))
                 .collect()
@@ -805,7 +834,7 @@ impl<'a> Vm<'a> {
                                 self.to_value(v, depth + 1, budget)?,
                             ))
                         })
-                        .collect::<Result<_, DataError>>()?,
+                        .collect::<Result<_, PickleError>>()?,
                 )),
                 Node::Global { module, name } => Value::Global {
                     module: module.clone(),

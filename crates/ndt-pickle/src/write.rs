@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use super::Value;
-use crate::DataError;
+use crate::PickleError;
 
 /// How many items go in one `APPENDS` / `SETITEMS` batch (as Python's pickler).
 const BATCH: usize = 1000;
@@ -17,38 +17,44 @@ pub fn to_bytes(value: &Value) -> Vec<u8> {
 }
 
 /// Writes `value` as a pickle to `path` atomically.
-pub fn write(path: &Path, value: &Value) -> Result<(), DataError> {
-    crate::atomic::write_atomic(path, &to_bytes(value))
+pub fn write(path: &Path, value: &Value) -> Result<(), PickleError> {
+    ndt_fs::write(path, &to_bytes(value)).map_err(|e| PickleError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }
 
 /// A streaming pickle encoder over a byte buffer, for writers that do not want to build a
 /// [`Value`] tree first (e.g. large training sets).
-pub(crate) struct Encoder {
+pub struct Encoder {
     out: Vec<u8>,
 }
 
 impl Encoder {
     /// Starts a pickle (writes `PROTO 4`).
-    pub(crate) fn new(mut out: Vec<u8>) -> Self {
+    pub fn new(mut out: Vec<u8>) -> Self {
         out.extend_from_slice(&[0x80, 4]);
         Encoder { out }
     }
 
     /// Ends the pickle (`STOP`) and returns the bytes.
-    pub(crate) fn finish(mut self) -> Vec<u8> {
+    pub fn finish(mut self) -> Vec<u8> {
         self.out.push(b'.');
         self.out
     }
 
-    pub(crate) fn none(&mut self) {
+    /// `None`.
+    pub fn none(&mut self) {
         self.out.push(b'N');
     }
 
-    pub(crate) fn bool(&mut self, b: bool) {
+    /// A `bool`.
+    pub fn bool(&mut self, b: bool) {
         self.out.push(if b { 0x88 } else { 0x89 });
     }
 
-    pub(crate) fn int(&mut self, i: i64) {
+    /// An `int`.
+    pub fn int(&mut self, i: i64) {
         if (0..=0xff).contains(&i) {
             self.out.extend_from_slice(&[b'K', i as u8]);
         } else if (0..=0xffff).contains(&i) {
@@ -75,12 +81,14 @@ impl Encoder {
         }
     }
 
-    pub(crate) fn float(&mut self, x: f64) {
+    /// A `float`.
+    pub fn float(&mut self, x: f64) {
         self.out.push(b'G');
         self.out.extend_from_slice(&x.to_be_bytes());
     }
 
-    pub(crate) fn str(&mut self, s: &str) {
+    /// A `str`.
+    pub fn str(&mut self, s: &str) {
         let b = s.as_bytes();
         if b.len() < 256 {
             self.out.extend_from_slice(&[0x8c, b.len() as u8]);
@@ -94,7 +102,8 @@ impl Encoder {
         self.out.extend_from_slice(b);
     }
 
-    pub(crate) fn bytes(&mut self, b: &[u8]) {
+    /// A `bytes`.
+    pub fn bytes(&mut self, b: &[u8]) {
         if b.len() < 256 {
             self.out.extend_from_slice(&[b'C', b.len() as u8]);
         } else if let Ok(n) = u32::try_from(b.len()) {
@@ -108,7 +117,7 @@ impl Encoder {
     }
 
     /// Writes a list whose items `item` writes, `n` of them.
-    pub(crate) fn list(&mut self, n: usize, mut item: impl FnMut(&mut Self, usize)) {
+    pub fn list(&mut self, n: usize, mut item: impl FnMut(&mut Self, usize)) {
         self.out.push(b']');
         let mut i = 0;
         while i < n {
@@ -123,12 +132,12 @@ impl Encoder {
     }
 
     /// Writes a list of ints.
-    pub(crate) fn int_list(&mut self, items: &[usize]) {
+    pub fn int_list(&mut self, items: &[usize]) {
         self.list(items.len(), |e, k| e.int(items[k] as i64));
     }
 
     /// Writes a dict with `n` entries; `entry(enc, k)` writes the k-th key then its value.
-    pub(crate) fn dict(&mut self, n: usize, mut entry: impl FnMut(&mut Self, usize)) {
+    pub fn dict(&mut self, n: usize, mut entry: impl FnMut(&mut Self, usize)) {
         self.out.push(b'}');
         let mut i = 0;
         while i < n {
@@ -162,7 +171,7 @@ impl Encoder {
     }
 
     /// Writes any [`Value`].
-    pub(crate) fn value(&mut self, v: &Value) {
+    pub fn value(&mut self, v: &Value) {
         match v {
             Value::None => self.none(),
             Value::Bool(b) => self.bool(*b),

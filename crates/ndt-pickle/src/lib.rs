@@ -1,6 +1,8 @@
-//! A small Python pickle reader and writer: enough of the pickle VM (protocols 0-5) to read the
-//! benchmark's pickles (dicts, lists, tuples, ints, floats, strings, bytes, `numpy.float64` and
-//! `numpy.int64` scalars) into a [`Value`] tree, and to write plain Python values that Python's
+//! `ndt-pickle`: a small Python pickle reader and writer, used by `ndt-data` for the benchmark
+//! pickles and by `ndt-net` to check a `.pth.tar` checkpoint before candle reads it. Enough of
+//! the pickle VM (protocols 0-5) to read the benchmark's pickles (dicts, lists, tuples, ints,
+//! floats, strings, bytes, `numpy.float64` and `numpy.int64` scalars) and `torch.save`'s
+//! persistent ids into a [`Value`] tree, and to write plain Python values that Python's
 //! `pickle.load` reads back.
 //!
 //! Limits: a pickle is read whole into memory; its decoded tree may hold at most
@@ -10,14 +12,22 @@
 //! Objects the reader does not know (other `REDUCE`/`NEWOBJ`/`BUILD` results) are kept as
 //! [`Value::Object`] so a caller can inspect them; nothing is ever executed.
 
+// The README's example runs as a doc test, so it cannot rot.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctest;
+
+mod error;
 mod read;
 mod value;
 mod write;
 
-pub use read::{EXPANSION_FLOOR, EXPANSION_PER_BYTE, MAX_DEPTH, expansion_limit, parse, read};
+pub use read::{
+    EXPANSION_FLOOR, EXPANSION_PER_BYTE, MAX_DEPTH, PERSISTENT_LOAD, expansion_limit, parse, read,
+};
+pub use error::PickleError;
 pub use value::Value;
-pub(crate) use write::Encoder;
-pub use write::{to_bytes, write};
+pub use write::{Encoder, to_bytes, write};
 
 /// Whether a file that starts with `head` is a pickle (any protocol 0-5) rather than JSON.
 ///

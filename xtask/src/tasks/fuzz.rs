@@ -1,0 +1,80 @@
+//! `cargo xtask fuzz`: the fuzzing harness of every reader (`ndt_fuzz`), on stable Rust.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+
+/// Feeds seeded structure-aware mutations of valid files to every parser (or one) under a
+/// memory cap and a time cap; exits non-zero if anything panicked, broke a cap or hung.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// One parser (pcd, lzf, ply, las, pointnetvlad-bin, kitti-bin, npy-cloud, cells-ndt,
+    /// cells-official, npy-descriptors, pickle-eval, pickle-training, safetensors, pth,
+    /// places-csv, ins-csv, net-config, train-config, sampler-spec, manifest, eval-sets-json,
+    /// places-json); repeat for several; default: all.
+    #[arg(long = "parser", value_name = "P")]
+    parsers: Vec<ndt_fuzz::Parser>,
+    /// Executions per parser.
+    #[arg(long, default_value_t = 10_000)]
+    iters: u64,
+    /// Wall-clock limit per parser, seconds (whichever of --iters and this comes first).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Seed of every random choice: the same seed makes the same inputs.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// An input slower than this is a finding, seconds.
+    #[arg(long, default_value_t = 1.0)]
+    time_cap_s: f64,
+    /// Folder of the findings (`<parser>/<hash>.bin`) and the scratch inputs.
+    #[arg(long, default_value = "target")]
+    target_dir: PathBuf,
+    /// Print the reports as JSON on stdout (the table goes to stderr).
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut cfg = ndt_fuzz::FuzzConfig::new(&args.target_dir, args.iters);
+    if !args.parsers.is_empty() {
+        cfg.parsers = args.parsers;
+    }
+    cfg.seconds = args.seconds;
+    cfg.seed = args.seed;
+    cfg.time_cap = Duration::try_from_secs_f64(args.time_cap_s)
+        .with_context(|| format!("--time-cap-s {}", args.time_cap_s))?;
+    eprintln!(
+        "fuzz: seed {}, {} parser(s), {} executions each{}, caps: {:?} per input, {} MiB + {} B per input byte (hard {} MiB)",
+        cfg.seed,
+        cfg.parsers.len(),
+        cfg.iters,
+        cfg.seconds.map_or(String::new(), |s| format!(" or {s} s")),
+        cfg.time_cap,
+        cfg.memory.floor_bytes >> 20,
+        cfg.memory.per_input_byte,
+        cfg.memory.hard_bytes >> 20,
+    );
+    let reports = ndt_fuzz::run(&cfg, |r| {
+        eprintln!(
+            "{:<18} {:>10} execs {:>8.1} s {:>8.0}/s  findings {}",
+            r.parser,
+            r.execs,
+            r.wall_s,
+            r.execs_per_s,
+            r.findings.len()
+        );
+    })?;
+    eprint!("{}", ndt_fuzz::table(&reports));
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+    }
+    let findings: Vec<_> = reports.iter().flat_map(|r| &r.findings).collect();
+    for f in &findings {
+        eprintln!("finding: {} {} ({} bytes): {}", f.kind, f.input.display(), f.bytes, f.detail);
+    }
+    if !findings.is_empty() {
+        bail!("{} finding(s), saved under {}", findings.len(), cfg.findings_dir.display());
+    }
+    Ok(())
+}

@@ -150,6 +150,31 @@ impl NetConfig {
         2.0 * (tnet + conv1 + self.layers as f64 * layer + conv2 + vlad)
     }
 
+    /// A lower bound of the parameter count (the quadratic terms: attention projections and
+    /// feed-forward of every layer, conv2, NetVLAD's cluster and hidden weights, the gating),
+    /// saturating. Every other tensor is at most linear in one of these sizes or of fixed size,
+    /// so the network [`crate::NdtTransformer::new`] builds is within a small factor of it
+    /// (plus the T-Net's fixed 0.8 M): a weight file must hold at least this many parameters.
+    pub fn min_parameters(&self) -> u128 {
+        let (d, ff, emb) = (
+            self.d_model as u128,
+            self.feed_forward as u128,
+            self.emb_dims as u128,
+        );
+        let (k, out, layers) = (
+            self.clusters as u128,
+            self.output_dim as u128,
+            self.layers as u128,
+        );
+        let layer = (3 * d).saturating_mul(d).saturating_add((2 * d).saturating_mul(ff));
+        layers
+            .saturating_mul(layer)
+            .saturating_add(emb.saturating_mul(d))
+            .saturating_add(k.saturating_mul(emb).saturating_mul(out))
+            .saturating_add(emb.saturating_mul(k))
+            .saturating_add(out.saturating_mul(out))
+    }
+
     /// Head dimension `d_model / heads`.
     pub fn head_dim(&self) -> usize {
         self.d_model / self.heads.max(1)

@@ -117,6 +117,7 @@ impl NdtTransformer {
         cfg: NetConfig,
         device: &Device,
     ) -> Result<Self, NetError> {
+        check_file_holds(path.as_ref(), &cfg)?;
         let net = Self::new(cfg, device)?;
         net.import_weights(path)?;
         Ok(net)
@@ -167,6 +168,7 @@ impl NdtTransformer {
     pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<Self, NetError> {
         let path = path.as_ref();
         let cfg = read_config(path)?;
+        check_file_holds(path, &cfg)?;
         let net = Self::new(cfg, device)?;
         net.import_weights(path)?;
         Ok(net)
@@ -235,6 +237,35 @@ pub(crate) fn stored_config_of(path: &Path) -> Result<Option<NetConfig>, NetErro
     let cfg: NetConfig = serde_json::from_str(text).map_err(|e| broken(e.to_string()))?;
     cfg.validate().map_err(|e| broken(e.to_string()))?;
     Ok(Some(cfg))
+}
+
+/// Refuses, before a network is built, a config whose parameters (at least
+/// [`NetConfig::min_parameters`], of 2 bytes each at the least) cannot be in the file at
+/// `path`: a config of a few bytes (e.g. in a file's metadata) must not allocate gigabytes.
+fn check_file_holds(path: &Path, cfg: &NetConfig) -> Result<(), NetError> {
+    let len = std::fs::metadata(path)
+        .map_err(|source| NetError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?
+        .len();
+    let need = cfg.min_parameters().saturating_mul(2);
+    if need > u128::from(len) {
+        return Err(NetError::BadWeightFile {
+            path: path.to_path_buf(),
+            reason: format!(
+                "the network config (d_model {}, feed_forward {}, layers {}, emb_dims {},                  clusters {}, output_dim {}) has at least {} parameters, more than the file's                  {len} bytes hold; check the config (--net-config)",
+                cfg.d_model,
+                cfg.feed_forward,
+                cfg.layers,
+                cfg.emb_dims,
+                cfg.clusters,
+                cfg.output_dim,
+                cfg.min_parameters()
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Writes `bytes` to `path` atomically ([`ndt_fs::write`]).

@@ -1,11 +1,14 @@
 """Makes `memo_bomb_30.pth.tar`: a `torch.save`-style zip (stored entries `archive/data.pkl`,
-`archive/version`) whose protocol-2 `data.pkl` is `{'epoch': 0, 'state_dict': {}, 'bomb': L30}`
-with L0 = [] and L(k+1) = [Lk, Lk]: 30 levels of memo-shared lists, a few hundred bytes.
+`archive/version`) whose protocol-2 `data.pkl` is `{'epoch': 0, 'state_dict': {}, 'bomb': T30}`
+with T0 = () and T(k+1) = (Tk, Tk): 30 levels of memo-shared tuples, a few hundred bytes.
 
-Python's pickle accepts it (the memo shares each list, so loading takes microseconds and no
-memory); a reader that copies an object at every memo reference builds 2^31 lists. The script
-checks both that `pickle.loads` reads it back with the sharing intact and that `zipfile` lists the
-entries. Usage: python3 make_pth_bomb.py [LEVELS] [OUT] (defaults 30, memo_bomb_30.pth.tar).
+Python's pickle accepts it (the memo shares each tuple, so loading takes microseconds and no
+memory); a reader that copies an object at every memo reference builds 2^31 tuples. Tuples, not
+lists: candle memoizes a list while it is still empty (its later appends do not reach the memo
+copy), but a tuple is complete when memoized, so candle copies the whole tree at every `BINGET`.
+The script checks that `pickle.loads` reads it back with the sharing intact and that `zipfile`
+lists the entries. Usage: python3 make_pth_bomb.py [LEVELS] [OUT] (defaults 30,
+memo_bomb_30.pth.tar).
 """
 
 import io
@@ -15,10 +18,10 @@ import zipfile
 
 
 def bomb(levels):
-    lst = []
+    t = ()
     for _ in range(levels):
-        lst = [lst, lst]
-    return lst
+        t = (t, t)
+    return t
 
 
 def main():
@@ -31,7 +34,7 @@ def main():
     for _ in range(levels):
         assert node[0] is node[1], "the memo must share the two references"
         node = node[0]
-    assert node == []
+    assert node == ()
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED) as z:
         # A fixed date: the same bytes on every run.

@@ -100,7 +100,10 @@ impl CountingAlloc {
     #[inline]
     fn freed(&self, size: usize) {
         if ENABLED.load(Ordering::Relaxed) {
-            LIVE.fetch_sub(isize::try_from(size).unwrap_or(isize::MAX), Ordering::Relaxed);
+            LIVE.fetch_sub(
+                isize::try_from(size).unwrap_or(isize::MAX),
+                Ordering::Relaxed,
+            );
         }
     }
 }

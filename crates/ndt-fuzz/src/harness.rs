@@ -74,19 +74,32 @@ pub struct FuzzConfig {
 }
 
 impl FuzzConfig {
-    /// Every parser, `iters` executions each, seed 0, default caps, folders under `target`.
+    /// Every parser, `iters` executions each, seed 0, default caps, findings under
+    /// `target_dir/fuzz-findings`, scratch in [`default_work_dir`].
     pub fn new(target_dir: &Path, iters: u64) -> Self {
         FuzzConfig {
             parsers: Parser::ALL.to_vec(),
             iters,
             seconds: None,
             seed: 0,
-            work_dir: target_dir.join("fuzz-work"),
+            work_dir: default_work_dir(target_dir),
             findings_dir: target_dir.join("fuzz-findings"),
             time_cap: Duration::from_secs(1),
             hang_cap: Duration::from_secs(30),
             memory: MemoryCap::default(),
         }
+    }
+}
+
+/// The scratch folder of a run: `/dev/shm/ndt-fuzz-<pid>` where `/dev/shm` exists (each input
+/// is written to a file, and a disk can make that 50 times slower than the read), else
+/// `target_dir/fuzz-work`. The caller removes it when done.
+pub fn default_work_dir(target_dir: &Path) -> PathBuf {
+    let shm = Path::new("/dev/shm");
+    if shm.is_dir() {
+        shm.join(format!("ndt-fuzz-{}", std::process::id()))
+    } else {
+        target_dir.join("fuzz-work")
     }
 }
 
@@ -244,7 +257,10 @@ fn run_parser(
             )?;
         }
         if took > cfg.time_cap {
-            found("time", format!("{:.3} s > {:?}", took.as_secs_f64(), cfg.time_cap))?;
+            found(
+                "time",
+                format!("{:.3} s > {:?}", took.as_secs_f64(), cfg.time_cap),
+            )?;
         }
     }
     alloc::set_hard_cap(usize::MAX, "");
@@ -442,7 +458,15 @@ pub fn table(reports: &[ParserReport]) -> String {
     let mib = |b: f64| b / f64::from(1 << 20);
     let mut out = format!(
         "{:<18} {:>10} {:>9} {:>9} {:>10} {:>10} {:>9} {:>9} {:>8}\n",
-        "parser", "execs", "wall_s", "execs/s", "peak_MiB", "VmHWM_MiB", "slow_ms", "accepted", "findings"
+        "parser",
+        "execs",
+        "wall_s",
+        "execs/s",
+        "peak_MiB",
+        "VmHWM_MiB",
+        "slow_ms",
+        "accepted",
+        "findings"
     );
     for r in reports {
         out.push_str(&format!(

@@ -31,5 +31,7 @@ pub use alloc::{
     peak_bytes, reset_peak, vm_hwm_bytes,
 };
 pub use error::FuzzError;
-pub use harness::{Finding, FuzzConfig, MemoryCap, ParserReport, fnv1a, replay, run, table};
+pub use harness::{
+    Finding, FuzzConfig, MemoryCap, ParserReport, default_work_dir, fnv1a, replay, run, table,
+};
 pub use targets::{Parser, tiny_config};

@@ -288,9 +288,17 @@ fn binary_field(rng: &mut ChaCha8Rng, data: &mut [u8], from: usize) {
     let bytes: [u8; 8] = if rng.random_bool(0.25) {
         // Floats: non-finite, huge, tiny, negative zero.
         if width == 8 {
-            let v = *[f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e308, -1e308, -0.0, 5e-324]
-                .choose(rng)
-                .unwrap_or(&f64::NAN);
+            let v = *[
+                f64::NAN,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                1e308,
+                -1e308,
+                -0.0,
+                5e-324,
+            ]
+            .choose(rng)
+            .unwrap_or(&f64::NAN);
             v.to_le_bytes()
         } else {
             let v = *[f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 3e38, -0.0]
@@ -316,26 +324,27 @@ fn binary_field(rng: &mut ChaCha8Rng, data: &mut [u8], from: usize) {
 /// `end_header` (PLY); npy's and safetensors' length-prefixed headers; `.ndt`'s JSON header;
 /// else the first 256 bytes or the whole input.
 fn text_header_len(data: &[u8]) -> usize {
+    if data.starts_with(b"\x93NUMPY") && data.len() >= 10 {
+        return (10 + u16::from_le_bytes([data[8], data[9]]) as usize).min(data.len());
+    }
+    if data.len() >= 8 && data.get(8) == Some(&b'{') {
+        let n = u64::from_le_bytes(data[..8].try_into().unwrap_or([0; 8]));
+        return (8 + n.min(data.len() as u64) as usize).min(data.len());
+    }
+    // Text headers are short: look in the first 4 KiB only.
+    let probe = &data[..data.len().min(4096)];
     let after_line = |key: &[u8]| {
-        find(data, key).map(|i| {
+        find(probe, key).map(|i| {
             data[i..]
                 .iter()
                 .position(|&b| b == b'\n')
                 .map_or(data.len(), |j| i + j + 1)
         })
     };
-    if data.starts_with(b"\x93NUMPY") && data.len() >= 10 {
-        return (10 + u16::from_le_bytes([data[8], data[9]]) as usize).min(data.len());
-    }
     if let Some(end) = after_line(b"\nDATA ").or_else(|| after_line(b"end_header")) {
         return end;
     }
-    if data.len() >= 8 && data.get(8) == Some(&b'{') {
-        let n = u64::from_le_bytes(data[..8].try_into().unwrap_or([0; 8]));
-        return (8 + n.min(data.len() as u64) as usize).min(data.len());
-    }
     // `.ndt`: the JSON header ends at the last `}` of the first 4 KiB.
-    let probe = &data[..data.len().min(4096)];
     probe
         .iter()
         .rposition(|&b| b == b'}')
@@ -367,10 +376,17 @@ fn text_edit(rng: &mut ChaCha8Rng, data: &mut Vec<u8>, tokens: &[&[u8]]) {
         5 => cell_edit(rng, data),
         _ => {
             // A UTF-8 BOM, a NUL, CR or invalid UTF-8 somewhere.
-            let snippet: &[u8] = [&b"\xEF\xBB\xBF"[..], b"\0", b"\r", b"\xff\xfe", b"\"", b"\\"]
-                .choose(rng)
-                .copied()
-                .unwrap_or(b"\0");
+            let snippet: &[u8] = [
+                &b"\xEF\xBB\xBF"[..],
+                b"\0",
+                b"\r",
+                b"\xff\xfe",
+                b"\"",
+                b"\\",
+            ]
+            .choose(rng)
+            .copied()
+            .unwrap_or(b"\0");
             let at = if rng.random_bool(0.3) {
                 0
             } else {
@@ -554,8 +570,8 @@ pub fn unzip(data: &[u8]) -> Result<Vec<(String, Vec<u8>)>, zip::result::ZipErro
 pub fn rezip(entries: &[(String, Vec<u8>)]) -> Result<Vec<u8>, zip::result::ZipError> {
     use std::io::Write;
     let mut zip = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
-    let opts = zip::write::SimpleFileOptions::default()
-        .compression_method(zip::CompressionMethod::Stored);
+    let opts =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
     for (name, content) in entries {
         zip.start_file(name.as_str(), opts)?;
         zip.write_all(content)?;

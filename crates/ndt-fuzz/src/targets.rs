@@ -11,7 +11,7 @@ use ndt_data::cloud_io::{self, Encoding};
 use ndt_data::oxford;
 use ndt_data::sets::{TrainingQueries, TrainingTuple};
 use ndt_data::sets_pickle::OfficialEvalSets;
-use ndt_index::{Descriptors, DescriptorDb, PlaceMeta};
+use ndt_index::{DescriptorDb, Descriptors, PlaceMeta};
 use ndt_net::{NdtTransformer, NetConfig};
 use ndt_places::{EvalQuery, EvalSets, Place, Position, Timestamp};
 use rand::{Rng, SeedableRng};
@@ -43,9 +43,12 @@ pub enum Parser {
     CellsOfficial,
     /// `.npy` descriptor matrices (`ndt_index::Descriptors::read_npy`).
     NpyDescriptors,
-    /// The official evaluation pickles (`EvalSets::read_official`, the input as database and as
-    /// query pickle).
-    PickleEval,
+    /// The official evaluation database pickle (`EvalSets::read_official`, with a valid query
+    /// pickle).
+    PickleEvalDatabase,
+    /// The official evaluation query pickle (`EvalSets::read_official`, with a valid database
+    /// pickle).
+    PickleEvalQuery,
     /// The official training pickle (`TrainingQueries::read_official`).
     PickleTraining,
     /// Our safetensors weights with their config (`ndt_net::open_weights`).
@@ -72,7 +75,7 @@ pub enum Parser {
 
 impl Parser {
     /// Every parser, in report order.
-    pub const ALL: [Parser; 22] = [
+    pub const ALL: [Parser; 23] = [
         Parser::Pcd,
         Parser::Lzf,
         Parser::Ply,
@@ -83,7 +86,8 @@ impl Parser {
         Parser::CellsNdt,
         Parser::CellsOfficial,
         Parser::NpyDescriptors,
-        Parser::PickleEval,
+        Parser::PickleEvalDatabase,
+        Parser::PickleEvalQuery,
         Parser::PickleTraining,
         Parser::Safetensors,
         Parser::Pth,
@@ -110,7 +114,8 @@ impl Parser {
             Parser::CellsNdt => "cells-ndt",
             Parser::CellsOfficial => "cells-official",
             Parser::NpyDescriptors => "npy-descriptors",
-            Parser::PickleEval => "pickle-eval",
+            Parser::PickleEvalDatabase => "pickle-eval-database",
+            Parser::PickleEvalQuery => "pickle-eval-query",
             Parser::PickleTraining => "pickle-training",
             Parser::Safetensors => "safetensors",
             Parser::Pth => "pth",
@@ -134,7 +139,9 @@ impl Parser {
             Parser::PointNetVladBin | Parser::KittiBin | Parser::CellsOfficial => "input.bin",
             Parser::NpyCloud | Parser::NpyDescriptors => "input.npy",
             Parser::CellsNdt => "input.ndt",
-            Parser::PickleEval | Parser::PickleTraining => "input.pickle",
+            Parser::PickleEvalDatabase | Parser::PickleEvalQuery | Parser::PickleTraining => {
+                "input.pickle"
+            }
             Parser::Safetensors => "input.safetensors",
             Parser::Pth => "input.pth.tar",
             Parser::PlacesCsv | Parser::InsCsv => "input.csv",
@@ -155,7 +162,9 @@ impl Parser {
             Parser::Las | Parser::PointNetVladBin | Parser::KittiBin | Parser::CellsOfficial => {
                 Structure::Binary
             }
-            Parser::PickleEval | Parser::PickleTraining => Structure::Pickle,
+            Parser::PickleEvalDatabase | Parser::PickleEvalQuery | Parser::PickleTraining => {
+                Structure::Pickle
+            }
             Parser::Pth => Structure::Zip,
             _ => Structure::Text,
         }
@@ -280,10 +289,8 @@ impl Parser {
                 b"\"",
             ],
             Parser::Pth => &[b"FloatStorage", b"LongStorage", b"state_dict", b"cpu"],
-            Parser::Las | Parser::PointNetVladBin | Parser::KittiBin | Parser::CellsOfficial => {
-                &[]
-            }
-            Parser::PickleEval | Parser::PickleTraining => &[],
+            Parser::Las | Parser::PointNetVladBin | Parser::KittiBin | Parser::CellsOfficial => &[],
+            Parser::PickleEvalDatabase | Parser::PickleEvalQuery | Parser::PickleTraining => &[],
         }
     }
 
@@ -310,7 +317,10 @@ impl Parser {
             Parser::Lzf => {
                 for (name, n) in [("a.pcd", 20), ("b.pcd", 3)] {
                     let p = file(name);
-                    w("pcd", cloud_io::write_pcd_compressed(&p, &cloud(n)).map_err(s))?;
+                    w(
+                        "pcd",
+                        cloud_io::write_pcd_compressed(&p, &cloud(n)).map_err(s),
+                    )?;
                     paths.push(p);
                 }
             }
@@ -328,7 +338,10 @@ impl Parser {
             }
             Parser::PointNetVladBin => {
                 let p = file("a.bin");
-                w("bin", cloud_io::write_pointnetvlad_bin(&p, &cloud(20)).map_err(s))?;
+                w(
+                    "bin",
+                    cloud_io::write_pointnetvlad_bin(&p, &cloud(20)).map_err(s),
+                )?;
                 paths.push(p);
             }
             Parser::KittiBin => {
@@ -352,20 +365,28 @@ impl Parser {
             }
             Parser::CellsOfficial => {
                 let p = file("a.bin");
-                w("cells", cell_io::write_official_cells(&p, &cells(4)).map_err(s))?;
+                w(
+                    "cells",
+                    cell_io::write_official_cells(&p, &cells(4)).map_err(s),
+                )?;
                 paths.push(p);
             }
             Parser::NpyDescriptors => {
                 let p = file("a.npy");
-                let d = Descriptors::from_vec((0..24).map(|i| i as f32 * 0.25).collect(), 8, "seed")
-                    .map_err(|e| FuzzError::seed(self, e))?;
+                let d =
+                    Descriptors::from_vec((0..24).map(|i| i as f32 * 0.25).collect(), 8, "seed")
+                        .map_err(|e| FuzzError::seed(self, e))?;
                 w("npy", d.write_npy(&p).map_err(s))?;
                 paths.push(p);
             }
-            Parser::PickleEval => {
+            Parser::PickleEvalDatabase | Parser::PickleEvalQuery => {
                 let (db, q) = (file("database.pickle"), file("query.pickle"));
                 w("pickles", eval_sets().write_official(&db, &q).map_err(s))?;
-                paths.extend([db, q]);
+                paths.push(if self == Parser::PickleEvalDatabase {
+                    db
+                } else {
+                    q
+                });
             }
             Parser::PickleTraining => {
                 let p = file("training.pickle");
@@ -384,7 +405,10 @@ impl Parser {
             }
             Parser::PlacesCsv => {
                 let p = file("a.csv");
-                let rows = [(1_400_000_000_000_000, 5_735_000.5, 620_000.25), (1_400_000_000_100_000, 5_735_010.0, 620_001.0)];
+                let rows = [
+                    (1_400_000_000_000_000, 5_735_000.5, 620_000.25),
+                    (1_400_000_000_100_000, 5_735_010.0, 620_001.0),
+                ];
                 w("csv", oxford::write_locations_csv(&p, &rows).map_err(s))?;
                 paths.push(p);
             }
@@ -413,7 +437,8 @@ impl Parser {
             }
             Parser::SamplerSpec => {
                 let p = file("sampler.json");
-                let json = serde_json::to_string_pretty(&ndt_sample::SamplerConfig::paper()).map_err(s);
+                let json =
+                    serde_json::to_string_pretty(&ndt_sample::SamplerConfig::paper()).map_err(s);
                 w("json", json.and_then(|j| std::fs::write(&p, j).map_err(s)))?;
                 paths.push(p);
             }
@@ -443,10 +468,10 @@ impl Parser {
     /// Files the reader needs beside its input (copied into the input's folder once).
     pub fn companions(self, seed_dir: &Path) -> Vec<(PathBuf, &'static str)> {
         match self {
-            Parser::PickleEval => vec![
-                (seed_dir.join("database.pickle"), "database.pickle"),
-                (seed_dir.join("query.pickle"), "query.pickle"),
-            ],
+            Parser::PickleEvalDatabase => vec![(seed_dir.join("query.pickle"), "query.pickle")],
+            Parser::PickleEvalQuery => {
+                vec![(seed_dir.join("database.pickle"), "database.pickle")]
+            }
             Parser::PlacesJson => vec![(seed_dir.join("db/descriptors.npy"), "descriptors.npy")],
             _ => Vec::new(),
         }
@@ -466,11 +491,12 @@ impl Parser {
             Parser::CellsNdt => cell_io::read_cell_file(input).map(drop).map_err(s),
             Parser::CellsOfficial => cell_io::read_official_cells(input).map(drop).map_err(s),
             Parser::NpyDescriptors => Descriptors::read_npy(input).map(drop).map_err(s),
-            Parser::PickleEval => {
-                let as_db = EvalSets::read_official(input, &dir.join("query.pickle"));
-                let as_query = EvalSets::read_official(&dir.join("database.pickle"), input);
-                as_db.and(as_query).map(drop).map_err(s)
-            }
+            Parser::PickleEvalDatabase => EvalSets::read_official(input, &dir.join("query.pickle"))
+                .map(drop)
+                .map_err(s),
+            Parser::PickleEvalQuery => EvalSets::read_official(&dir.join("database.pickle"), input)
+                .map(drop)
+                .map_err(s),
             Parser::PickleTraining => TrainingQueries::read_official(input).map(drop).map_err(s),
             Parser::Safetensors => ndt_net::open_weights(input, None, &Device::Cpu)
                 .map(drop)
@@ -485,9 +511,9 @@ impl Parser {
                     .map_err(s)
             }
             Parser::InsCsv => oxford::raw::read_ins_csv(input).map(drop).map_err(s),
-            Parser::NetConfig => {
-                ndt_net::parse_net_config(&input.to_string_lossy()).map(drop).map_err(s)
-            }
+            Parser::NetConfig => ndt_net::parse_net_config(&input.to_string_lossy())
+                .map(drop)
+                .map_err(s),
             Parser::TrainConfig => ndt_net::train::TrainConfig::from_toml_file(input)
                 .map(drop)
                 .map_err(s),
@@ -550,9 +576,11 @@ fn cells(n: usize) -> Vec<NdtCell> {
         .collect()
 }
 
-/// The tiny network of the weight seeds (one layer, `d_model` 8, 8 cells).
+/// The tiny network of the weight seeds (one layer, `d_model` 8, 8 cells, no T-Net: its fixed
+/// 0.8 M parameters would make every seed 3 MB).
 pub fn tiny_config() -> NetConfig {
     NetConfig {
+        tnet: false,
         n_cells: 8,
         d_model: 8,
         heads: 2,
@@ -575,7 +603,10 @@ fn tiny_net() -> Result<NdtTransformer, FuzzError> {
 
 fn place(i: usize) -> Place {
     Place::new(
-        format!("run/pointcloud_20m/{}.bin", 1_400_000_000_000_000u64 + i as u64),
+        format!(
+            "run/pointcloud_20m/{}.bin",
+            1_400_000_000_000_000u64 + i as u64
+        ),
         Position::new(5_735_000.0 + i as f64 * 7.5, 620_000.0 - i as f64 * 2.25),
     )
 }

@@ -16,7 +16,9 @@ use ndt_fuzz::{CountingAlloc, FuzzConfig, Parser};
 static ALLOC: CountingAlloc = CountingAlloc;
 
 fn data(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(rel)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(rel)
 }
 
 /// Peak live bytes (above what was live before) of `f`.
@@ -24,7 +26,10 @@ fn peak_of<T>(f: impl FnOnce() -> T) -> (T, usize) {
     let before = ndt_fuzz::live_bytes();
     ndt_fuzz::reset_peak();
     let out = f();
-    (out, usize::try_from(ndt_fuzz::peak_bytes() - before).unwrap_or(0))
+    (
+        out,
+        usize::try_from(ndt_fuzz::peak_bytes() - before).unwrap_or(0),
+    )
 }
 
 /// The `.pth.tar` whose `data.pkl` is 30 levels of memo-shared lists (2^31 lists for a copying
@@ -35,7 +40,11 @@ fn pth_memo_bomb_is_refused() {
     let len = std::fs::metadata(&path).map_or(0, |m| m.len() as usize);
     assert!(len > 0, "{} is missing", path.display());
     let (result, peak) = peak_of(|| {
-        ndt_net::open_weights(&path, Some(ndt_fuzz::tiny_config()), &candle_core::Device::Cpu)
+        ndt_net::open_weights(
+            &path,
+            Some(ndt_fuzz::tiny_config()),
+            &candle_core::Device::Cpu,
+        )
     });
     let msg = match result {
         Ok(_) => panic!("the memo bomb was loaded"),
@@ -64,7 +73,8 @@ fn regressions_stay_fixed(target: &Path) {
             .collect();
         files.sort();
         for file in files {
-            let cfg = FuzzConfig::new(target, 0);
+            let mut cfg = FuzzConfig::new(target, 0);
+            cfg.work_dir = target.join("work");
             let report = ndt_fuzz::replay(&cfg, parser, &file)
                 .unwrap_or_else(|e| panic!("{}: {e}", file.display()));
             assert!(report.is_none(), "{}: {report:?}", file.display());
@@ -83,12 +93,23 @@ fn short_fuzz_run_finds_nothing() {
     let target = tempfile::tempdir().unwrap_or_else(|e| panic!("temp dir: {e}"));
     regressions_stay_fixed(target.path());
     let mut cfg = FuzzConfig::new(target.path(), u64::MAX);
+    // The scratch inputs on a tmpfs where there is one, removed with the findings.
+    if cfg.work_dir.starts_with("/dev/shm") {
+        cfg.work_dir = cfg
+            .work_dir
+            .with_file_name(format!("ndt-fuzz-test-{}", std::process::id()));
+    } else {
+        cfg.work_dir = target.path().join("work");
+    }
+    let scratch = cfg.work_dir.clone();
     cfg.seed = 15;
     // About 30 s in all.
     cfg.seconds = Some(30.0 / Parser::ALL.len() as f64);
     // Debug builds are slower: a time finding here means several seconds.
     cfg.time_cap = Duration::from_secs(5);
-    let reports = ndt_fuzz::run(&cfg, |_| {}).unwrap_or_else(|e| panic!("{e}"));
+    let reports = ndt_fuzz::run(&cfg, |_| {});
+    let _ = std::fs::remove_dir_all(&scratch);
+    let reports = reports.unwrap_or_else(|e| panic!("{e}"));
     eprint!("{}", ndt_fuzz::table(&reports));
     for r in &reports {
         assert!(r.execs >= 20, "{}: only {} inputs", r.parser, r.execs);

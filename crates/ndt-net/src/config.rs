@@ -166,7 +166,9 @@ impl NetConfig {
             self.output_dim as u128,
             self.layers as u128,
         );
-        let layer = (3 * d).saturating_mul(d).saturating_add((2 * d).saturating_mul(ff));
+        let layer = (3 * d)
+            .saturating_mul(d)
+            .saturating_add((2 * d).saturating_mul(ff));
         layers
             .saturating_mul(layer)
             .saturating_add(emb.saturating_mul(d))

@@ -135,8 +135,10 @@ fn check_tensor(args: &Value, prefix: &str, sizes: &BTreeMap<String, u64>) -> Re
     let Some([_, class, key, _, numel]) = pid.as_seq().filter(|_| is_pid) else {
         return Err("a tensor storage that is no ('storage', class, key, location, numel)".into());
     };
-    let (Some(key), Some(numel)) = (key.as_str(), numel.as_i64().and_then(|n| u64::try_from(n).ok()))
-    else {
+    let (Some(key), Some(numel)) = (
+        key.as_str(),
+        numel.as_i64().and_then(|n| u64::try_from(n).ok()),
+    ) else {
         return Err("a tensor storage without a key and an element count".into());
     };
     let entry = format!("{prefix}data/{key}");

@@ -42,7 +42,10 @@ fn min_parameters_bounds_the_state_dict() -> Result<()> {
         let (lower, actual) = (cfg.min_parameters(), parameters(&cfg)?);
         assert!(lower <= actual, "{cfg:?}: bound {lower} > {actual}");
         // Tight: at most twice the bound plus the T-Net's fixed 0.8 M and the linear terms.
-        assert!(actual <= 2 * lower + 1_000_000, "{cfg:?}: {actual} vs bound {lower}");
+        assert!(
+            actual <= 2 * lower + 1_000_000,
+            "{cfg:?}: {actual} vs bound {lower}"
+        );
     }
     Ok(())
 }

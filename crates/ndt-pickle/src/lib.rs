@@ -22,10 +22,10 @@ mod read;
 mod value;
 mod write;
 
+pub use error::PickleError;
 pub use read::{
     EXPANSION_FLOOR, EXPANSION_PER_BYTE, MAX_DEPTH, PERSISTENT_LOAD, expansion_limit, parse, read,
 };
-pub use error::PickleError;
 pub use value::Value;
 pub use write::{Encoder, to_bytes, write};
 

@@ -261,7 +261,12 @@ impl<'a> Vm<'a> {
         Ok(self.stack.split_off(mark))
     }
 
-    fn node_mut(&mut self, item: Item, op_pos: usize, what: &str) -> Result<&mut Node, PickleError> {
+    fn node_mut(
+        &mut self,
+        item: Item,
+        op_pos: usize,
+        what: &str,
+    ) -> Result<&mut Node, PickleError> {
         match item {
             Item::Ref(i) if i < self.nodes.len() => Ok(&mut self.nodes[i]),
             _ => Err(self.err_at(op_pos, format!("{what}: target is not a container"))),
@@ -419,7 +424,13 @@ impl<'a> Vm<'a> {
                 _ => None,
             })
             .map(|text| text.chars().map(|c| c as u32).collect::<Vec<u32>>());
-        if is_scalar {
+        let ordered_dict = self.global(callable) == Some(("collections", "OrderedDict"))
+            && self.tuple_of(args).is_some_and(<[Item]>::is_empty);
+        if ordered_dict {
+            // `OrderedDict()` (torch's state_dict), filled by SETITEMS: a dict in insertion
+            // order, which a `Value::Dict` is.
+            self.push_node(Node::Dict(Vec::new()));
+        } else if is_scalar {
             let item = self.numpy_scalar(args, op_pos)?;
             self.stack.push(item);
         } else if let Some(code_points) = latin1 {
@@ -782,7 +793,12 @@ impl<'a> Vm<'a> {
         }
     }
 
-    fn to_value(&self, item: Item, depth: usize, budget: &mut Budget) -> Result<Value, PickleError> {
+    fn to_value(
+        &self,
+        item: Item,
+        depth: usize,
+        budget: &mut Budget,
+    ) -> Result<Value, PickleError> {
         if depth > MAX_DEPTH {
             return Err(self.err_at(
                 self.pos,

@@ -10,9 +10,9 @@ use anyhow::{Context, Result, bail};
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// One parser (pcd, lzf, ply, las, pointnetvlad-bin, kitti-bin, npy-cloud, cells-ndt,
-    /// cells-official, npy-descriptors, pickle-eval, pickle-training, safetensors, pth,
-    /// places-csv, ins-csv, net-config, train-config, sampler-spec, manifest, eval-sets-json,
-    /// places-json); repeat for several; default: all.
+    /// cells-official, npy-descriptors, pickle-eval-database, pickle-eval-query,
+    /// pickle-training, safetensors, pth, places-csv, ins-csv, net-config, train-config,
+    /// sampler-spec, manifest, eval-sets-json, places-json); repeat for several; default: all.
     #[arg(long = "parser", value_name = "P")]
     parsers: Vec<ndt_fuzz::Parser>,
     /// Executions per parser.
@@ -33,6 +33,10 @@ pub struct Args {
     /// Print the reports as JSON on stdout (the table goes to stderr).
     #[arg(long)]
     json: bool,
+    /// Read these saved inputs (findings) with the one --parser under the caps instead of
+    /// fuzzing, and say what each still breaks.
+    #[arg(long, value_name = "FILE")]
+    replay: Vec<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -44,6 +48,29 @@ pub fn run(args: Args) -> Result<()> {
     cfg.seed = args.seed;
     cfg.time_cap = Duration::try_from_secs_f64(args.time_cap_s)
         .with_context(|| format!("--time-cap-s {}", args.time_cap_s))?;
+    if !args.replay.is_empty() {
+        let [parser] = cfg.parsers[..] else {
+            bail!("--replay needs exactly one --parser");
+        };
+        let mut broken = 0;
+        for file in &args.replay {
+            match ndt_fuzz::replay(&cfg, parser, file)? {
+                Some(f) => {
+                    broken += 1;
+                    eprintln!("{}: {} {}", file.display(), f.kind, f.detail);
+                }
+                None => eprintln!("{}: fine", file.display()),
+            }
+        }
+        let _ = std::fs::remove_dir_all(&cfg.work_dir);
+        if broken > 0 {
+            bail!(
+                "{broken} of {} inputs still break {parser}",
+                args.replay.len()
+            );
+        }
+        return Ok(());
+    }
     eprintln!(
         "fuzz: seed {}, {} parser(s), {} executions each{}, caps: {:?} per input, {} MiB + {} B per input byte (hard {} MiB)",
         cfg.seed,
@@ -55,7 +82,7 @@ pub fn run(args: Args) -> Result<()> {
         cfg.memory.per_input_byte,
         cfg.memory.hard_bytes >> 20,
     );
-    let reports = ndt_fuzz::run(&cfg, |r| {
+    let result = ndt_fuzz::run(&cfg, |r| {
         eprintln!(
             "{:<18} {:>10} execs {:>8.1} s {:>8.0}/s  findings {}",
             r.parser,
@@ -64,17 +91,30 @@ pub fn run(args: Args) -> Result<()> {
             r.execs_per_s,
             r.findings.len()
         );
-    })?;
+    });
+    // The scratch inputs are this process's own; a finding is saved elsewhere.
+    let _ = std::fs::remove_dir_all(&cfg.work_dir);
+    let reports = result?;
     eprint!("{}", ndt_fuzz::table(&reports));
     if args.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);
     }
     let findings: Vec<_> = reports.iter().flat_map(|r| &r.findings).collect();
     for f in &findings {
-        eprintln!("finding: {} {} ({} bytes): {}", f.kind, f.input.display(), f.bytes, f.detail);
+        eprintln!(
+            "finding: {} {} ({} bytes): {}",
+            f.kind,
+            f.input.display(),
+            f.bytes,
+            f.detail
+        );
     }
     if !findings.is_empty() {
-        bail!("{} finding(s), saved under {}", findings.len(), cfg.findings_dir.display());
+        bail!(
+            "{} finding(s), saved under {}",
+            findings.len(),
+            cfg.findings_dir.display()
+        );
     }
     Ok(())
 }

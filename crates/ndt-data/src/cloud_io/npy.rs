@@ -1,8 +1,8 @@
 //! numpy `.npy` clouds through `npyz`: a 2-D array `[N, C]` with `C >= 3` of `f4` or `f8` (either
 //! byte order, C or Fortran order); the first three columns are `x y z`, the rest is ignored.
 //!
-//! Sizes: the header's shape times the item size must fit in 64 bits and in the file's data bytes,
-//! checked before anything sized by the header is allocated. Limits: the file is read whole.
+//! Sizes: the header's length must fit in the file, and its shape times the item size in 64 bits
+//! and in the file's data bytes, checked before anything sized by the header is allocated. Limits: the file is read whole.
 
 use std::path::Path;
 
@@ -17,6 +17,7 @@ use crate::atomic::write_atomic;
 /// Reads a `.npy` cloud `[N, >=3]` (f32 or f64).
 pub fn read_npy(path: &Path) -> Result<Cloud, DataError> {
     let bytes = read_nonempty(path)?;
+    check_header_len(path, &bytes)?;
     let npy = NpyFile::new(&bytes[..]).map_err(|e| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
             truncated(path, format!("npy header: {e}"))
@@ -84,6 +85,26 @@ pub fn read_npy(path: &Path) -> Result<Cloud, DataError> {
             .map(|i| Point3::new(at(i, 0), at(i, 1), at(i, 2)))
             .collect(),
     )
+}
+
+/// Checks the header length the preamble declares (2 bytes in version 1, 4 in versions 2 and
+/// 3) against the file before `npyz` allocates a buffer of that size (a 4-byte length of a few
+/// hundred MB in a 1 KB file was found by `cargo xtask fuzz`).
+fn check_header_len(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
+    let (len, start) = match (bytes.get(6), bytes.get(8..12)) {
+        (Some(1), Some(b)) => (u64::from(u16::from_le_bytes([b[0], b[1]])), 10u64),
+        (Some(2 | 3), Some(b)) => (u64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])), 12),
+        // Anything else is npyz's to refuse (bad magic, unknown version, too short).
+        _ => return Ok(()),
+    };
+    let have = bytes.len() as u64;
+    if start + len > have {
+        return Err(truncated(
+            path,
+            format!("npy header declares {len} bytes, the file holds {have} in all"),
+        ));
+    }
+    Ok(())
 }
 
 /// Writes a `.npy` cloud `[N, 3]` of little-endian f64 in C order, atomically.

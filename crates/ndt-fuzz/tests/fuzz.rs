@@ -39,15 +39,13 @@ fn pth_memo_bomb_is_refused() {
     let path = data("pth_bomb/memo_bomb_30.pth.tar");
     let len = std::fs::metadata(&path).map_or(0, |m| m.len() as usize);
     assert!(len > 0, "{} is missing", path.display());
-    let (result, peak) = peak_of(|| {
-        ndt_net::open_weights(
-            &path,
-            Some(ndt_fuzz::tiny_config()),
-            &candle_core::Device::Cpu,
-        )
-    });
+    // A network to import into (a file this small cannot hold any config's parameters, so
+    // `open_weights` would refuse it for that before reading the archive).
+    let net = ndt_net::NdtTransformer::new(ndt_fuzz::tiny_config(), &candle_core::Device::Cpu)
+        .unwrap_or_else(|e| panic!("tiny net: {e}"));
+    let (result, peak) = peak_of(|| net.import_weights(&path));
     let msg = match result {
-        Ok(_) => panic!("the memo bomb was loaded"),
+        Ok(()) => panic!("the memo bomb was loaded"),
         Err(e) => e.to_string(),
     };
     assert!(msg.contains("memo_bomb_30.pth.tar"), "{msg}");

@@ -89,7 +89,8 @@ pub fn read_npy(path: &Path) -> Result<Cloud, DataError> {
 
 /// Checks the header length the preamble declares (2 bytes in version 1, 4 in versions 2 and
 /// 3) against the file before `npyz` allocates a buffer of that size (a 4-byte length of a few
-/// hundred MB in a 1 KB file was found by `cargo xtask fuzz`).
+/// hundred MB in a 1 KB file was found by `cargo xtask fuzz`), and that the shape's element
+/// count fits in 64 bits (an overflow in `npyz`, found the same way).
 fn check_header_len(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     let (len, start) = match (bytes.get(6), bytes.get(8..12)) {
         (Some(1), Some(b)) => (u64::from(u16::from_le_bytes([b[0], b[1]])), 10u64),
@@ -104,7 +105,35 @@ fn check_header_len(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
             format!("npy header declares {len} bytes, the file holds {have} in all"),
         ));
     }
+    // npyz multiplies the shape's dimensions unchecked (a panic in a debug build, a wrapped
+    // count in a release build): refuse a shape whose element count overflows 64 bits first.
+    let header = &bytes[start as usize..(start + len) as usize];
+    if let Some(dims) = shape_dims(header)
+        && dims
+            .iter()
+            .try_fold(1u64, |acc, &d| acc.checked_mul(d))
+            .is_none()
+    {
+        return Err(format_err(
+            path,
+            format!("npy shape {dims:?} has more than 2^64 elements"),
+        ));
+    }
     Ok(())
+}
+
+/// The integers of the header's `'shape': (...)` tuple, if it has that form.
+fn shape_dims(header: &[u8]) -> Option<Vec<u64>> {
+    let text = std::str::from_utf8(header).ok()?;
+    let after = &text[text.find("'shape'")? + "'shape'".len()..];
+    let open = after.find('(')?;
+    let close = after[open..].find(')')? + open;
+    after[open + 1..close]
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+        .map(|d| d.trim_end_matches('L').parse::<u64>().ok())
+        .collect()
 }
 
 /// Writes a `.npy` cloud `[N, 3]` of little-endian f64 in C order, atomically.

@@ -254,9 +254,10 @@ fn check_file_holds(path: &Path, cfg: &NetConfig) -> Result<(), NetError> {
         return Err(NetError::BadWeightFile {
             path: path.to_path_buf(),
             reason: format!(
-                "the network config (d_model {}, feed_forward {}, layers {}, emb_dims {}, \
-                 clusters {}, output_dim {}) has at least {} parameters, more than the file's \
-                 {len} bytes hold; check the config (--net-config)",
+                "the weights do not match the network config (d_model {}, feed_forward {}, \
+                 layers {}, emb_dims {}, clusters {}, output_dim {}): it has at least {} \
+                 parameters, more than the file's {len} bytes hold; pass the network config \
+                 (--net-config)",
                 cfg.d_model,
                 cfg.feed_forward,
                 cfg.layers,

@@ -56,13 +56,13 @@ fn a_config_larger_than_the_file_is_refused_before_building() -> Result<()> {
     let path = dir.path().join("small.safetensors");
     NdtTransformer::new(NetConfig::official_small(), &Device::Cpu)?.save(&path)?;
     let huge = NetConfig {
-        d_model: 1 << 20,
+        d_model: 1 << 14,
         heads: 1,
-        feed_forward: 1 << 20,
+        feed_forward: 1 << 14,
         ..NetConfig::paper()
     };
     let err = match NdtTransformer::from_official(&path, huge, &Device::Cpu) {
-        Ok(_) => panic!("a 4 TB network was built"),
+        Ok(_) => panic!("a 10 GB network was built"),
         Err(e) => e.to_string(),
     };
     assert!(err.contains("small.safetensors"), "{err}");

@@ -75,6 +75,7 @@ pub fn parse(bytes: &[u8], path: &Path) -> Result<Value, PickleError> {
         stack: Vec::new(),
         marks: Vec::new(),
         memo: HashMap::new(),
+        dict_states: HashMap::new(),
     };
     let root = vm.run()?;
     let limit = expansion_limit(bytes.len());
@@ -120,6 +121,9 @@ struct Vm<'a> {
     stack: Vec<Item>,
     marks: Vec<usize>,
     memo: HashMap<u64, Item>,
+    /// `BUILD` states of dicts (torch's `state_dict` is an `OrderedDict` with `_metadata`), by
+    /// arena index: such a dict becomes `OrderedDict(dict)` with the state.
+    dict_states: HashMap<usize, Item>,
 }
 
 impl<'a> Vm<'a> {
@@ -729,9 +733,17 @@ impl<'a> Vm<'a> {
                 b'b' => {
                     let new_state = self.pop(op_pos)?;
                     let target = self.top(op_pos)?;
-                    match self.node_mut(target, op_pos, "BUILD")? {
-                        Node::Object { state, .. } => *state = Some(new_state),
-                        _ => return Err(self.err_at(op_pos, "BUILD: target is not an object")),
+                    if let Item::Ref(i) = target
+                        && matches!(self.nodes.get(i), Some(Node::Dict(_)))
+                    {
+                        self.dict_states.insert(i, new_state);
+                    } else {
+                        match self.node_mut(target, op_pos, "BUILD")? {
+                            Node::Object { state, .. } => *state = Some(new_state),
+                            _ => {
+                                return Err(self.err_at(op_pos, "BUILD: target is not an object"));
+                            }
+                        }
                     }
                 }
                 0x94 => {
@@ -841,17 +853,30 @@ impl<'a> Vm<'a> {
                 Node::List(v) => Value::List(seq(v, budget)?),
                 Node::Tuple(v) => Value::Tuple(seq(v, budget)?),
                 Node::Set(v) => Value::Set(seq(v, budget)?),
-                Node::Dict(entries) => Value::Dict(dedup_keys(
-                    entries
-                        .iter()
-                        .map(|&(k, v)| {
-                            Ok((
-                                self.to_value(k, depth + 1, budget)?,
-                                self.to_value(v, depth + 1, budget)?,
-                            ))
-                        })
-                        .collect::<Result<_, PickleError>>()?,
-                )),
+                Node::Dict(entries) => {
+                    let dict = Value::Dict(dedup_keys(
+                        entries
+                            .iter()
+                            .map(|&(k, v)| {
+                                Ok((
+                                    self.to_value(k, depth + 1, budget)?,
+                                    self.to_value(v, depth + 1, budget)?,
+                                ))
+                            })
+                            .collect::<Result<_, PickleError>>()?,
+                    ));
+                    match self.dict_states.get(&i) {
+                        None => dict,
+                        Some(&s) => Value::Object {
+                            callable: Box::new(Value::Global {
+                                module: "collections".into(),
+                                name: "OrderedDict".into(),
+                            }),
+                            args: Box::new(Value::Tuple(vec![dict])),
+                            state: Some(Box::new(self.to_value(s, depth + 1, budget)?)),
+                        },
+                    }
+                }
                 Node::Global { module, name } => Value::Global {
                     module: module.clone(),
                     name: name.clone(),

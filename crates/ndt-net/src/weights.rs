@@ -117,7 +117,6 @@ impl NdtTransformer {
         cfg: NetConfig,
         device: &Device,
     ) -> Result<Self, NetError> {
-        check_file_holds(path.as_ref(), &cfg)?;
         let net = Self::new(cfg, device)?;
         net.import_weights(path)?;
         Ok(net)

@@ -54,14 +54,22 @@ fn min_parameters_bounds_the_state_dict() -> Result<()> {
 fn a_config_larger_than_the_file_is_refused_before_building() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("small.safetensors");
-    NdtTransformer::new(NetConfig::official_small(), &Device::Cpu)?.save(&path)?;
+    // The official-small tensors under a config in the metadata that needs 10 GB.
+    let net = NdtTransformer::new(NetConfig::official_small(), &Device::Cpu)?;
     let huge = NetConfig {
         d_model: 1 << 14,
         heads: 1,
         feed_forward: 1 << 14,
         ..NetConfig::paper()
     };
-    let err = match NdtTransformer::from_official(&path, huge, &Device::Cpu) {
+    let meta = std::collections::HashMap::from([(
+        ndt_net::CONFIG_METADATA_KEY.to_string(),
+        serde_json::to_string(&huge)?,
+    )]);
+    let tensors = net.state_dict()?;
+    let bytes = safetensors::serialize(tensors.iter().map(|(k, t)| (k.as_str(), t)), Some(meta))?;
+    std::fs::write(&path, bytes)?;
+    let err = match NdtTransformer::load(&path, &Device::Cpu) {
         Ok(_) => panic!("a 10 GB network was built"),
         Err(e) => e.to_string(),
     };

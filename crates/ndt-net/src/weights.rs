@@ -7,8 +7,9 @@
 //! Sizes: a safetensors header length is checked against the file size before it is read (and
 //! capped at 100 MB); tensor data is bounded by the file (the `safetensors` crate checks every
 //! offset). A file without our config metadata is read with the config the caller gives, else
-//! the paper's; broken config metadata is an error. Not bounded here: the pickle inside a
-//! `.pth.tar` is decoded by candle's reader.
+//! the paper's; broken config metadata is an error. A `.pth.tar` is checked by `pth_check`
+//! (entry sizes, the pickle decoded by `ndt-pickle` within its expansion budget, tensor extents
+//! against their storages) before candle's reader, which is not bounded, sees it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
@@ -82,6 +83,8 @@ fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>, NetError> {
             });
         }
         Format::TorchZip => {
+            // Bounded first: candle's reader is not (memo copies, declared lengths, shapes).
+            crate::pth_check::check_torch_zip(path)?;
             let mut t = candle_core::pickle::read_all_with_key(path, Some("state_dict"));
             // A bare state_dict (torch.save(model.state_dict())) has no "state_dict" key.
             if (t.is_err() || matches!(&t, Ok(v) if v.is_empty()))
@@ -164,6 +167,7 @@ impl NdtTransformer {
     pub fn load(path: impl AsRef<Path>, device: &Device) -> Result<Self, NetError> {
         let path = path.as_ref();
         let cfg = read_config(path)?;
+        check_file_holds(path, &cfg)?;
         let net = Self::new(cfg, device)?;
         net.import_weights(path)?;
         Ok(net)
@@ -232,6 +236,38 @@ pub(crate) fn stored_config_of(path: &Path) -> Result<Option<NetConfig>, NetErro
     let cfg: NetConfig = serde_json::from_str(text).map_err(|e| broken(e.to_string()))?;
     cfg.validate().map_err(|e| broken(e.to_string()))?;
     Ok(Some(cfg))
+}
+
+/// Refuses, before a network is built, a config whose parameters (at least
+/// [`NetConfig::min_parameters`], of 2 bytes each at the least) cannot be in the file at
+/// `path`: a config of a few bytes (e.g. in a file's metadata) must not allocate gigabytes.
+fn check_file_holds(path: &Path, cfg: &NetConfig) -> Result<(), NetError> {
+    let len = std::fs::metadata(path)
+        .map_err(|source| NetError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?
+        .len();
+    let need = cfg.min_parameters().saturating_mul(2);
+    if need > u128::from(len) {
+        return Err(NetError::BadWeightFile {
+            path: path.to_path_buf(),
+            reason: format!(
+                "the weights do not match the network config (d_model {}, feed_forward {}, \
+                 layers {}, emb_dims {}, clusters {}, output_dim {}): it has at least {} \
+                 parameters, more than the file's {len} bytes hold; pass the network config \
+                 (--net-config)",
+                cfg.d_model,
+                cfg.feed_forward,
+                cfg.layers,
+                cfg.emb_dims,
+                cfg.clusters,
+                cfg.output_dim,
+                cfg.min_parameters()
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Writes `bytes` to `path` atomically ([`ndt_fs::write`]).

@@ -117,37 +117,31 @@ pub(crate) struct EvalClouds<'a> {
     n_cells: usize,
     /// Cloud `i` is `places[i]`: `DistinctPlaces::of(&sets).places`.
     places: Vec<Place>,
-    /// `slot_to_place` of the distinct places: cloud of each evaluation slot.
-    slot_to_place: Vec<usize>,
 }
 
 impl<'a> EvalClouds<'a> {
     pub(crate) fn new(prepared: &'a Prepared, sets: EvalSets, n_cells: usize) -> Self {
-        let distinct = ndt_eval::DistinctPlaces::of(&sets);
-        let places = distinct.places.into_iter().cloned().collect();
-        let slot_to_place = distinct.slot_to_place;
+        let places = ndt_eval::DistinctPlaces::of(&sets)
+            .places
+            .into_iter()
+            .cloned()
+            .collect();
         Self {
             prepared,
             sets,
             n_cells,
             places,
-            slot_to_place,
         }
     }
 
-    /// Average Recall@1 and Recall@1% of descriptors of every cloud in this source's order.
+    /// Average Recall@1 and Recall@1% of descriptors of every cloud in this source's order
+    /// (laid out per evaluation slot by `DistinctPlaces::expand`).
     pub(crate) fn score(&self, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {
-        let mut rows = Vec::with_capacity(self.slot_to_place.len() * d.dim);
-        for &i in &self.slot_to_place {
-            rows.extend_from_slice(d.rows.get(i * d.dim..(i + 1) * d.dim).ok_or_else(|| {
-                ndt_net::train::TrainError::Validation(format!(
-                    "{} descriptor rows for {} clouds",
-                    d.rows.len() / d.dim.max(1),
-                    self.places.len()
-                ))
-            })?);
-        }
-        recall(&self.sets, &Descriptors { dim: d.dim, rows })
+        let rows = index_descriptors(d)?;
+        let all = ndt_eval::DistinctPlaces::of(&self.sets)
+            .expand(&rows)
+            .map_err(validation_error)?;
+        recall_of_slots(&self.sets, &all)
     }
 }
 
@@ -167,13 +161,28 @@ impl CloudSource for EvalClouds<'_> {
 
 /// Average Recall@1 and Recall@1% (%) of descriptors in the evaluation's order
 /// (`ndt_eval::places_in_eval_order`), with the official protocol of `ndt_eval`.
+#[cfg(test)]
 fn recall(sets: &EvalSets, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {
-    let err = |e: String| ndt_net::train::TrainError::Validation(e);
-    let all = ndt_index::Descriptors::from_vec(d.rows.clone(), d.dim, "validation descriptors")
-        .map_err(|e| err(format!("{e:#}")))?;
-    let runs =
-        ndt_eval::RunDescriptors::from_flat(sets, &all).map_err(|e| err(format!("{e:#}")))?;
-    let results = ndt_eval::evaluate(sets, &runs).map_err(|e| err(format!("{e:#}")))?;
+    recall_of_slots(sets, &index_descriptors(d)?)
+}
+
+fn validation_error(e: impl std::fmt::Display) -> ndt_net::train::TrainError {
+    ndt_net::train::TrainError::Validation(format!("{e:#}"))
+}
+
+/// Training descriptors as an `ndt_index` matrix.
+fn index_descriptors(d: &Descriptors) -> ndt_net::train::Result<ndt_index::Descriptors> {
+    ndt_index::Descriptors::from_vec(d.rows.clone(), d.dim, "validation descriptors")
+        .map_err(validation_error)
+}
+
+/// [`recall`] of a matrix already in the evaluation's slot order.
+fn recall_of_slots(
+    sets: &EvalSets,
+    all: &ndt_index::Descriptors,
+) -> ndt_net::train::Result<ValidationScore> {
+    let runs = ndt_eval::RunDescriptors::from_flat(sets, all).map_err(validation_error)?;
+    let results = ndt_eval::evaluate(sets, &runs).map_err(validation_error)?;
     Ok(ValidationScore {
         recall_at_1: results.average_recall_at_1(),
         recall_at_1_percent: results.average_recall_at_1_percent,

@@ -68,17 +68,36 @@ pub(crate) fn time_steps(
             );
             times.push(total);
         }
-    }
-    let one_pass_steps = if config.batch.split_size.is_none() {
-        steps
     } else {
-        0
-    };
-    for step in 0..one_pass_steps {
+        time_one_pass_steps(
+            config,
+            &net,
+            &mut optimizer,
+            &x,
+            relations.as_ref(),
+            steps,
+            &mut times,
+        )?;
+    }
+    report(&times);
+    Ok(())
+}
+
+/// One-pass steps, timed per phase (forward, backward, optimiser, freeing the graph).
+fn time_one_pass_steps(
+    config: &TrainConfig,
+    net: &NdtTransformer,
+    optimizer: &mut Optimizer,
+    x: &Tensor,
+    relations: Option<&PairRelations>,
+    steps: usize,
+    times: &mut Vec<f64>,
+) -> anyhow::Result<()> {
+    for step in 0..steps {
         let t = Instant::now();
-        let d = TrainableModel::forward_train(&net, &x, step as u64)?;
+        let d = TrainableModel::forward_train(net, x, step as u64)?;
         let t_fwd = t.elapsed().as_secs_f64();
-        let loss = step_loss(&d, relations.as_ref(), &config.batch, &config.loss)?;
+        let loss = step_loss(&d, relations, &config.batch, &config.loss)?;
         let value = loss.to_scalar::<f32>()?;
         let grads = loss.backward()?;
         let t_bwd = t.elapsed().as_secs_f64() - t_fwd;
@@ -95,6 +114,11 @@ pub(crate) fn time_steps(
         );
         times.push(total);
     }
+    Ok(())
+}
+
+/// Prints the mean and minimum of the steps after the first, and the peak memory.
+fn report(times: &[f64]) {
     if times.len() > 1 {
         let rest = &times[1..];
         println!(
@@ -106,5 +130,4 @@ pub(crate) fn time_steps(
     if let Some(mib) = peak_rss_mib() {
         println!("peak resident memory: {mib:.0} MiB");
     }
-    Ok(())
 }

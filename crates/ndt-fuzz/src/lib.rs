@@ -21,6 +21,7 @@
 //! ```
 
 mod alloc;
+mod backtraces;
 mod error;
 mod harness;
 pub mod mutate;
@@ -30,6 +31,7 @@ pub use alloc::{
     CountingAlloc, enable as enable_counting, installed as allocator_installed, live_bytes,
     peak_bytes, reset_peak, vm_hwm_bytes,
 };
+pub use backtraces::{library_backtraces_on, quiet_library_backtraces};
 pub use error::FuzzError;
 pub use harness::{
     Finding, FuzzConfig, MemoryCap, ParserReport, default_work_dir, fnv1a, replay, run, table,

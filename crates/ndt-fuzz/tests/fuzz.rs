@@ -84,6 +84,12 @@ fn regressions_stay_fixed(target: &Path) {
 
 #[test]
 fn short_fuzz_run_finds_nothing() {
+    // SAFETY: the binary's only test; the harness thread waits for it.
+    let backtraces = unsafe { ndt_fuzz::quiet_library_backtraces() };
+    eprintln!(
+        "library backtraces {}",
+        if backtraces { "on" } else { "off" }
+    );
     ndt_fuzz::enable_counting();
     drop(std::hint::black_box(vec![0u8; 16]));
     assert!(ndt_fuzz::allocator_installed());

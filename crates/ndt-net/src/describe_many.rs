@@ -145,7 +145,8 @@ fn is_safetensors(path: &Path) -> Result<bool, NetError> {
 ///   unless `config` is given, which then must match the file's tensors;
 /// - anything else (official `.pth.tar`, safetensors with the official names and no config):
 ///   `config`, or [`NetConfig::paper`] when `None`; weights that do not fit the paper config then
-///   fail with [`NetError::NoStoredConfig`], which says to pass the config;
+///   fail with [`NetError::NoStoredConfig`], which says to pass the config (a file too small
+///   for the paper network fails so before that network is built);
 /// - safetensors whose config metadata is broken: an error (pass `config` to override).
 ///
 /// Every tensor is checked by name and shape ([`NdtTransformer::import_weights`]).
@@ -165,11 +166,13 @@ pub fn open_weights(
         (None, Some(_)) => NdtTransformer::load(path, device),
         (None, None) => {
             NdtTransformer::from_official(path, NetConfig::paper(), device).map_err(|e| match e {
-                NetError::WeightMismatch { .. } => NetError::NoStoredConfig {
-                    path: path.to_path_buf(),
-                    tried: "paper".into(),
-                    mismatch: Box::new(e),
-                },
+                NetError::WeightMismatch { .. } | NetError::TooSmallForConfig { .. } => {
+                    NetError::NoStoredConfig {
+                        path: path.to_path_buf(),
+                        tried: "paper".into(),
+                        mismatch: Box::new(e),
+                    }
+                }
                 other => other,
             })
         }

@@ -60,8 +60,27 @@ pub enum NetError {
         path: PathBuf,
         /// The config tried (a preset name).
         tried: String,
-        /// The [`NetError::WeightMismatch`] against that config.
+        /// Why the weights do not fit that config: a [`NetError::WeightMismatch`], or a
+        /// [`NetError::TooSmallForConfig`] when the file is too small to be checked tensor by
+        /// tensor.
         mismatch: Box<NetError>,
+    },
+    /// A weight file too small to hold the parameters of the config it is loaded with (at 2
+    /// bytes each at the least): refused before the network is built, so a small file never
+    /// costs the allocation of a large network.
+    #[error(
+        "{path}: the file's {bytes} bytes cannot hold the weights of the network config ({config}), \
+         which has at least {min_parameters} parameters"
+    )]
+    TooSmallForConfig {
+        /// The weight file.
+        path: PathBuf,
+        /// The config's sizes, e.g. `d_model 256, feed_forward 1024, ...`.
+        config: String,
+        /// [`crate::NetConfig::min_parameters`] of that config.
+        min_parameters: u128,
+        /// The file's length.
+        bytes: u64,
     },
     /// A PyTorch file in the legacy (pre-1.6, non-zip) serialisation, which candle cannot read.
     #[error(

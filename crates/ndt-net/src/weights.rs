@@ -117,6 +117,15 @@ impl NdtTransformer {
         cfg: NetConfig,
         device: &Device,
     ) -> Result<Self, NetError> {
+        let path = path.as_ref();
+        if let Some(bytes) = file_shortfall(path, &cfg)? {
+            return Err(NetError::TooSmallForConfig {
+                path: path.to_path_buf(),
+                config: config_summary(&cfg),
+                min_parameters: cfg.min_parameters(),
+                bytes,
+            });
+        }
         let net = Self::new(cfg, device)?;
         net.import_weights(path)?;
         Ok(net)
@@ -242,6 +251,24 @@ pub(crate) fn stored_config_of(path: &Path) -> Result<Option<NetConfig>, NetErro
 /// [`NetConfig::min_parameters`], of 2 bytes each at the least) cannot be in the file at
 /// `path`: a config of a few bytes (e.g. in a file's metadata) must not allocate gigabytes.
 fn check_file_holds(path: &Path, cfg: &NetConfig) -> Result<(), NetError> {
+    match file_shortfall(path, cfg)? {
+        None => Ok(()),
+        Some(len) => Err(NetError::BadWeightFile {
+            path: path.to_path_buf(),
+            reason: format!(
+                "the weights do not match the network config ({}): it has at least {} \
+                 parameters, more than the file's {len} bytes hold; pass the network config \
+                 (--net-config)",
+                config_summary(cfg),
+                cfg.min_parameters()
+            ),
+        }),
+    }
+}
+
+/// The file's length when it is too small for `cfg`'s parameters at 2 bytes each (the
+/// smallest dtype a weight file can use), `None` when it could hold them.
+fn file_shortfall(path: &Path, cfg: &NetConfig) -> Result<Option<u64>, NetError> {
     let len = std::fs::metadata(path)
         .map_err(|source| NetError::Io {
             path: path.to_path_buf(),
@@ -249,25 +276,15 @@ fn check_file_holds(path: &Path, cfg: &NetConfig) -> Result<(), NetError> {
         })?
         .len();
     let need = cfg.min_parameters().saturating_mul(2);
-    if need > u128::from(len) {
-        return Err(NetError::BadWeightFile {
-            path: path.to_path_buf(),
-            reason: format!(
-                "the weights do not match the network config (d_model {}, feed_forward {}, \
-                 layers {}, emb_dims {}, clusters {}, output_dim {}): it has at least {} \
-                 parameters, more than the file's {len} bytes hold; pass the network config \
-                 (--net-config)",
-                cfg.d_model,
-                cfg.feed_forward,
-                cfg.layers,
-                cfg.emb_dims,
-                cfg.clusters,
-                cfg.output_dim,
-                cfg.min_parameters()
-            ),
-        });
-    }
-    Ok(())
+    Ok((need > u128::from(len)).then_some(len))
+}
+
+/// The sizes of `cfg` that set its parameter count, for messages.
+fn config_summary(cfg: &NetConfig) -> String {
+    format!(
+        "d_model {}, feed_forward {}, layers {}, emb_dims {}, clusters {}, output_dim {}",
+        cfg.d_model, cfg.feed_forward, cfg.layers, cfg.emb_dims, cfg.clusters, cfg.output_dim
+    )
 }
 
 /// Writes `bytes` to `path` atomically ([`ndt_fs::write`]).

@@ -237,13 +237,24 @@ fn mismatched_weights_are_listed_by_name() -> Result<()> {
         .to_vec2::<f32>()?;
     assert_eq!(before, after);
     // The official small checkpoint does not fit the paper sizes: mis-shaped tensors.
+    let paper = NdtTransformer::new(NetConfig::paper(), &dev)?;
+    match paper.import_weights(golden::official_small_checkpoint()) {
+        Err(NetError::WeightMismatch { mis_shaped, .. }) => assert!(!mis_shaped.is_empty()),
+        other => return Err(format!("expected WeightMismatch, got {other:?}").into()),
+    }
+    // `from_official` knows so from the file's size (9.96 MB for a network of at least 19.3M
+    // parameters) before it builds the paper network.
     match NdtTransformer::from_official(
         golden::official_small_checkpoint(),
         NetConfig::paper(),
         &dev,
     ) {
-        Err(NetError::WeightMismatch { mis_shaped, .. }) => assert!(!mis_shaped.is_empty()),
-        other => return Err(format!("expected WeightMismatch, got {other:?}").into()),
+        Err(NetError::TooSmallForConfig {
+            min_parameters,
+            bytes,
+            ..
+        }) => assert!(min_parameters * 2 > u128::from(bytes)),
+        other => return Err(format!("expected TooSmallForConfig, got {other:?}").into()),
     }
     Ok(())
 }
@@ -481,6 +492,29 @@ fn with_metadata(bytes: &[u8], metadata: Option<serde_json::Value>) -> Result<Ve
 }
 
 #[test]
+fn weights_without_config_large_enough_for_the_paper_network_list_the_mismatch() -> Result<()> {
+    // A file as large as the paper network's smallest encoding, whose one tensor is not one of
+    // the network's: the paper network is built and every tensor is checked by name.
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("other.safetensors");
+    let elems = usize::try_from(NetConfig::paper().min_parameters())?;
+    let other = Tensor::zeros(elems, DType::F16, &Device::Cpu)?;
+    safetensors::serialize_to_file([("other.weight", &other)], None, &path)?;
+    let err = ndt_net::open_weights(&path, None, &Device::Cpu).expect_err("not the paper network");
+    assert!(matches!(err, NetError::NoStoredConfig { .. }), "{err:?}");
+    let msg = err.to_string();
+    for needle in [
+        "other.safetensors: the file stores no network config",
+        "--net-config",
+        "unexpected: other.weight",
+        "missing: ",
+    ] {
+        assert!(msg.contains(needle), "{needle:?} not in {msg}");
+    }
+    Ok(())
+}
+
+#[test]
 fn weights_without_config_metadata_say_which_config_was_tried_and_to_pass_one() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let saved = dir.path().join("tiny.safetensors");
@@ -497,10 +531,16 @@ fn weights_without_config_metadata_say_which_config_was_tried_and_to_pass_one() 
         "bare.safetensors: the file stores no network config",
         "the paper config",
         "--net-config",
-        "mis-shaped",
+        // Far too small for the paper network: refused before that network is built.
+        "cannot hold the weights of the network config (d_model 256",
     ] {
         assert!(msg.contains(needle), "{needle:?} not in {msg}");
     }
+    // The config-less fallback is the only place the size check meets a user who gave no
+    // config; with the paper config given, the same small file is refused the same way.
+    let err = NdtTransformer::from_official(&bare, NetConfig::paper(), &Device::Cpu)
+        .expect_err("too small for the paper network");
+    assert!(matches!(err, NetError::TooSmallForConfig { .. }), "{err:?}");
     // With the config given, the same file loads.
     let net = ndt_net::open_weights(&bare, Some(tiny()), &Device::Cpu)?;
     assert_eq!(net.config(), &tiny());

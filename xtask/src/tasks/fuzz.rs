@@ -37,9 +37,21 @@ pub struct Args {
     /// fuzzing, and say what each still breaks.
     #[arg(long, value_name = "FILE")]
     replay: Vec<PathBuf>,
+    /// Keep library backtraces on where `RUST_BACKTRACE` asks for them. By default they are
+    /// off (`RUST_LIB_BACKTRACE=0`): candle captures and symbolises one per error, which costs
+    /// each refused weight file tenths of a second and the process 150 MB, the environment's
+    /// cost rather than the reader's.
+    #[arg(long)]
+    backtraces: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    let backtraces = if args.backtraces {
+        ndt_fuzz::library_backtraces_on()
+    } else {
+        // SAFETY: xtask runs one task on its main thread and has started no other thread.
+        unsafe { ndt_fuzz::quiet_library_backtraces() }
+    };
     let mut cfg = ndt_fuzz::FuzzConfig::new(&args.target_dir, args.iters);
     if !args.parsers.is_empty() {
         cfg.parsers = args.parsers;
@@ -72,7 +84,7 @@ pub fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     eprintln!(
-        "fuzz: seed {}, {} parser(s), {} executions each{}, caps: {:?} per input, {} MiB + {} B per input byte (hard {} MiB)",
+        "fuzz: seed {}, {} parser(s), {} executions each{}, caps: {:?} per input, {} MiB + {} B per input byte (hard {} MiB), library backtraces {}",
         cfg.seed,
         cfg.parsers.len(),
         cfg.iters,
@@ -81,6 +93,7 @@ pub fn run(args: Args) -> Result<()> {
         cfg.memory.floor_bytes >> 20,
         cfg.memory.per_input_byte,
         cfg.memory.hard_bytes >> 20,
+        if backtraces { "on" } else { "off" },
     );
     let result = ndt_fuzz::run(&cfg, |r| {
         eprintln!(

@@ -197,6 +197,45 @@ fn loop_closure_on_a_synthetic_sequence() -> Result<()> {
     assert_eq!(pairs_n.len(), pairs.len());
     assert_ne!(distances(&pairs_n), distances(&pairs));
 
+    // --max-range: each scan is cut at 20 m from its own lidar before the submap is built;
+    // the count on stderr is checked against the scan files read here (float32 x y z i).
+    let ranged = run(&["--max-range", "20"])?;
+    let stderr_r = String::from_utf8_lossy(&ranged.stderr);
+    assert!(ranged.status.success(), "{stderr_r}");
+    let mut scans: Vec<PathBuf> = std::fs::read_dir(seq.join("velodyne"))?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<std::result::Result<_, _>>()?;
+    scans.sort();
+    let beyond: Vec<usize> = scans
+        .iter()
+        .map(|p| -> Result<usize> {
+            let bytes = std::fs::read(p)?;
+            Ok(bytes
+                .chunks_exact(16)
+                .filter(|c| {
+                    let f = |i: usize| {
+                        f64::from(f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]))
+                    };
+                    (f(0).powi(2) + f(4).powi(2) + f(8).powi(2)).sqrt() > 20.0
+                })
+                .count())
+        })
+        .collect::<Result<_>>()?;
+    let expected: usize = (0..n_submaps)
+        .map(|i| beyond[i * stride..i * stride + 3].iter().sum::<usize>())
+        .sum();
+    assert!(expected > 0, "the synthetic scans reach beyond 20 m");
+    assert!(
+        stderr_r.contains(&format!(
+            "dropped 0 non-finite points, {expected} beyond --max-range, 0 outside --crop"
+        )),
+        "{stderr_r}"
+    );
+    let metrics_r = lines(&ranged)?.pop().ok_or("no metrics")?;
+    assert_eq!(metrics_r["submaps"], m["submaps"]);
+    let out = run(&["--max-range", "0"])?;
+    assert_one_line_error(&out, "--max-range")?;
+
     // Mismatched weights: a network of another cell count still describes (the sampler follows
     // the weights), but weights with a broken config must fail with one line.
     let bad = dir.path().join("bad.safetensors");

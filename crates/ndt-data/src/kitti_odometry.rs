@@ -14,7 +14,7 @@ use ndt_core::Cloud;
 use serde::{Deserialize, Serialize};
 
 use crate::DataError;
-use crate::cloud_io::read_kitti_bin;
+use crate::cloud_io::{CloudFormat, CloudHygiene, HygieneReport, read_cloud_with};
 
 /// A KITTI-odometry sequence on disk: scan files, one pose per scan, optional times.
 #[derive(Debug, Clone)]
@@ -280,18 +280,34 @@ impl KittiSequence {
     /// Reads the scans of `plan` and accumulates them in the anchor scan's frame
     /// (`submap_from_sensor = origin_from_submap^-1 * origin_from_sensor`).
     pub fn build_submap(&self, plan: &SubmapPlan) -> Result<Cloud, DataError> {
+        Ok(self.build_submap_with(plan, &CloudHygiene::default())?.0)
+    }
+
+    /// [`Self::build_submap`] with `hygiene` applied to each scan in its own sensor frame (so
+    /// `max_range_m` is the range from the lidar that took the point, and the crop box is in
+    /// sensor coordinates), and what it dropped over all the scans. A scan that hygiene leaves
+    /// empty is an error naming it.
+    pub fn build_submap_with(
+        &self,
+        plan: &SubmapPlan,
+        hygiene: &CloudHygiene,
+    ) -> Result<(Cloud, HygieneReport), DataError> {
         let submap_from_origin = plan.origin_from_submap.inverse();
         let mut points: Vec<Point3<f64>> = Vec::new();
+        let mut dropped = HygieneReport::default();
         for k in plan.start..plan.start + plan.len {
-            let scan = read_kitti_bin(&self.scans[k])?;
+            let (scan, report) =
+                read_cloud_with(&self.scans[k], Some(CloudFormat::KittiBin), hygiene)?;
+            dropped += report;
             let submap_from_sensor = submap_from_origin * self.poses[k];
             points.extend(scan.points().iter().map(|p| submap_from_sensor * p));
         }
         let path = &self.scans[plan.anchor];
-        Cloud::new(points).map_err(|source| DataError::InvalidCloud {
+        let cloud = Cloud::new(points).map_err(|source| DataError::InvalidCloud {
             path: path.clone(),
             source,
-        })
+        })?;
+        Ok((cloud, dropped))
     }
 }
 
@@ -369,6 +385,49 @@ mod tests {
                 );
             }
         }
+        Ok(())
+    }
+
+    #[test]
+    fn submap_hygiene_ranges_from_each_scans_own_sensor() -> Result<()> {
+        let dir = tempfile::tempdir()?;
+        // The sensor moves 10 m along x per scan; two world points.
+        let poses: Vec<Isometry3<f64>> = (0..3)
+            .map(|k| Isometry3::translation(10.0 * k as f64, 0.0, 0.0))
+            .collect();
+        let world = vec![Point3::new(1.0, 0.0, 0.0), Point3::new(21.0, 0.0, 0.0)];
+        write_seq(dir.path(), &poses, &world)?;
+        let seq = KittiSequence::open(dir.path())?;
+        let plan = &seq.submaps(&SequenceSubmapConfig {
+            scans_per_submap: 3,
+            stride: 3,
+            anchor: SubmapAnchor::First,
+        })?[0];
+        // Ranges from the sensors at x = 0, 10, 20: point 1 at 1, 9, 19; point 2 at 21, 11, 1.
+        // Within 15 m: scan 0 keeps point 1, scan 1 both, scan 2 point 2.
+        let hygiene = CloudHygiene {
+            max_range_m: Some(15.0),
+            ..CloudHygiene::default()
+        };
+        let (cloud, report) = seq.build_submap_with(plan, &hygiene)?;
+        assert_eq!(cloud.len(), 4);
+        assert_eq!(report.beyond_range, 2);
+        let mut xs: Vec<f64> = cloud.points().iter().map(|p| p.x).collect();
+        xs.sort_by(f64::total_cmp);
+        for (x, want) in xs.iter().zip([1.0, 1.0, 21.0, 21.0]) {
+            assert!((x - want).abs() < 1e-4, "{xs:?}");
+        }
+        // Without hygiene, the same six points as build_submap.
+        let (all, none) = seq.build_submap_with(plan, &CloudHygiene::default())?;
+        assert_eq!((all.len(), none.dropped()), (6, 0));
+        assert_eq!(all.points(), seq.build_submap(plan)?.points());
+        // A scan left empty is an error naming it.
+        let tight = CloudHygiene {
+            max_range_m: Some(0.5),
+            ..CloudHygiene::default()
+        };
+        let e = seq.build_submap_with(plan, &tight).unwrap_err().to_string();
+        assert!(e.contains("000000.bin"), "{e}");
         Ok(())
     }
 

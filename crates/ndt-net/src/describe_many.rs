@@ -87,31 +87,51 @@ pub fn preset(name: &str) -> Option<NetConfig> {
     }
 }
 
+/// The largest `--net-config` JSON file read (a config is a few hundred bytes).
+pub const MAX_NET_CONFIG_FILE_BYTES: u64 = 1 << 20;
+
 /// Parses a `--net-config` value: a preset name ([`preset`]), inline JSON (`{...}`, missing
-/// fields take the paper's values) or the path of a JSON file of a [`NetConfig`]. Validated.
+/// fields take the paper's values) or the path of a JSON file of a [`NetConfig`] (at most
+/// [`MAX_NET_CONFIG_FILE_BYTES`]). Validated; every error names the file (or says the JSON was
+/// inline).
 pub fn parse_net_config(spec: &str) -> Result<NetConfig, NetError> {
     if let Some(cfg) = preset(spec) {
         return Ok(cfg);
     }
     let bad = |m: String| NetError::InvalidConfig(m);
-    let text = if spec.trim_start().starts_with('{') {
-        spec.to_string()
+    let (text, source) = if spec.trim_start().starts_with('{') {
+        (spec.to_string(), "inline --net-config JSON".to_string())
     } else {
         let path = Path::new(spec);
-        if !path.exists() {
-            return Err(bad(format!(
-                "{spec:?} is neither a preset (paper, small, official-small), inline JSON nor an \
-                 existing JSON file"
-            )));
-        }
-        std::fs::read_to_string(path).map_err(|source| NetError::Io {
+        let io = |source| NetError::Io {
             path: path.to_path_buf(),
             source,
-        })?
+        };
+        let meta = match std::fs::metadata(path) {
+            Ok(m) => m,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(bad(format!(
+                    "{spec:?} is neither a preset (paper, small, official-small), inline JSON nor \
+                     an existing JSON file"
+                )));
+            }
+            Err(e) => return Err(io(e)),
+        };
+        if meta.len() > MAX_NET_CONFIG_FILE_BYTES {
+            return Err(bad(format!(
+                "{spec}: {} bytes is too large for a network config JSON (at most {} bytes)",
+                meta.len(),
+                MAX_NET_CONFIG_FILE_BYTES
+            )));
+        }
+        (std::fs::read_to_string(path).map_err(io)?, spec.to_string())
     };
     let cfg: NetConfig =
-        serde_json::from_str(&text).map_err(|e| bad(format!("{spec}: bad config JSON: {e}")))?;
-    cfg.validate()?;
+        serde_json::from_str(&text).map_err(|e| bad(format!("{source}: bad config JSON: {e}")))?;
+    cfg.validate().map_err(|e| match e {
+        NetError::InvalidConfig(m) => bad(format!("{source}: {m}")),
+        other => other,
+    })?;
     Ok(cfg)
 }
 

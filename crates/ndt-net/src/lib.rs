@@ -40,7 +40,10 @@ pub use alloc::tune_allocator_for_tensors;
 pub use cell_batch::CellBatch;
 pub use config::{InputMode, NetConfig};
 pub use cpu_eval::PackedLinear;
-pub use describe_many::{describe_many, open_weights, parse_net_config, preset, weights_config};
+pub use describe_many::{
+    MAX_NET_CONFIG_FILE_BYTES, describe_many, open_weights, parse_net_config, preset,
+    weights_config,
+};
 pub use error::{MisShaped, NetError};
 pub use frozen::{Describe, FrozenNet};
 pub use mha::AttentionImpl;

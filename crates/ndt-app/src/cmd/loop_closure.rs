@@ -4,6 +4,7 @@
 //! ndt loop-closure --weights W SEQUENCE [--scans-per-submap 10] [--stride 5] [--anchor middle]
 //!                  [--exclude-s 30 | --exclude-frames N] [--top-k 1] [--max-distance D]
 //!                  [--gt-radius-m 5] [--cell-radius R] [--normalise] [--net-config PRESET|JSON]
+//!                  [--drop-non-finite] [--max-range M] [--crop XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX]
 //! ```
 //!
 //! `SEQUENCE` holds `velodyne/*.bin` (float32 xyzi), `poses.txt` (3x4 per scan) and optionally
@@ -30,6 +31,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use ndt_core::{Cloud, NdtCell};
+use ndt_data::cloud_io::HygieneReport;
 use ndt_data::ground::remove_ground_with;
 use ndt_data::kitti_odometry::{KittiSequence, SequenceSubmapConfig, SubmapAnchor};
 use ndt_eval::loop_closure::{loop_candidates, loop_metrics};
@@ -40,6 +42,7 @@ use rand::SeedableRng;
 use rayon::prelude::*;
 use serde_json::json;
 
+use super::cloud_args::CloudArgs;
 use super::net_args::NetArgs;
 
 /// Arguments of `ndt loop-closure`.
@@ -85,6 +88,11 @@ pub struct Args {
     /// `data/models/small.safetensors`.
     #[arg(long)]
     pub normalise: bool,
+    /// Cloud hygiene of every scan, in its own sensor frame (`--max-range` is the range from
+    /// the lidar that took the point, `--crop` in sensor coordinates), before the submap is
+    /// built; what it drops is counted on stderr.
+    #[command(flatten)]
+    pub cloud: CloudArgs,
 }
 
 /// `--anchor`.
@@ -107,6 +115,7 @@ pub fn run(args: Args) -> Result<()> {
             args.gt_radius_m
         );
     }
+    let hygiene = args.cloud.hygiene()?;
     let t0 = Instant::now();
     let seq = KittiSequence::open(&args.sequence)?;
     let net = args.net.load()?;
@@ -158,12 +167,12 @@ pub fn run(args: Args) -> Result<()> {
     let benchmark = ndt_synth::SynthConfig::small(0).submaps;
     let ground = benchmark.ground();
     // Submaps -> cells in parallel (each reads its own scans), then batched forwards.
-    let cells: Vec<Vec<NdtCell>> = plans
+    let built: Vec<(Vec<NdtCell>, HygieneReport)> = plans
         .par_iter()
         .enumerate()
         .map(|(i, plan)| {
             let anchor = &seq.scans[plan.anchor];
-            let mut cloud = seq.build_submap(plan)?;
+            let (mut cloud, dropped) = seq.build_submap_with(plan, &hygiene)?;
             if args.normalise {
                 // Seeded per submap: the same sequence gives the same clouds on any thread count.
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
@@ -174,11 +183,27 @@ pub fn run(args: Args) -> Result<()> {
                 cloud = Cloud::new(normalise(&ground_free, &benchmark, &mut rng))
                     .with_context(|| format!("submap at {}", anchor.display()))?;
             }
-            localiser
+            let cells = localiser
                 .cells(&cloud)
-                .with_context(|| format!("submap at {}", anchor.display()))
+                .with_context(|| format!("submap at {}", anchor.display()))?;
+            Ok((cells, dropped))
         })
         .collect::<Result<_>>()?;
+    // Each scan is in several submaps (overlapping windows): the counts are per submap read.
+    let dropped = built
+        .iter()
+        .fold(HygieneReport::default(), |mut sum, (_, r)| {
+            sum += *r;
+            sum
+        });
+    if dropped.dropped() > 0 {
+        eprintln!(
+            "note: {}: over the {} submaps' scans (a scan counted once per submap), {dropped}",
+            args.sequence.display(),
+            plans.len()
+        );
+    }
+    let cells: Vec<Vec<NdtCell>> = built.into_iter().map(|(c, _)| c).collect();
     let cells_s = t0.elapsed().as_secs_f64();
     let t = Instant::now();
     let descriptors = localiser.describe_cells(&cells).context("network")?;

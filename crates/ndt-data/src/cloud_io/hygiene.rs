@@ -125,6 +125,15 @@ impl HygieneReport {
     }
 }
 
+impl std::ops::AddAssign for HygieneReport {
+    /// Adds the counts of another read (e.g. the scans of one submap).
+    fn add_assign(&mut self, other: Self) {
+        self.non_finite += other.non_finite;
+        self.beyond_range += other.beyond_range;
+        self.outside_crop += other.outside_crop;
+    }
+}
+
 impl fmt::Display for HygieneReport {
     /// `dropped 12 non-finite points, 3 beyond --max-range, 0 outside --crop`.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {

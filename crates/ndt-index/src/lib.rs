@@ -44,6 +44,7 @@ mod kdtree;
 mod kernels;
 mod npy;
 mod quant;
+mod results;
 mod screen;
 
 pub use db::{Backend, DescriptorDb, PlaceMeta};
@@ -54,6 +55,7 @@ pub use kdtree::{KD_TREE_DIMS, KdTreeIndex};
 /// The place types of [`PlaceMeta`], from `ndt-places`.
 pub use ndt_places::{Position, Timestamp};
 pub use quant::{MAX_DIM as MAX_SCREEN_DIM, MAX_NORM as MAX_SCREEN_NORM, QuantRows};
+pub use results::SearchResults;
 
 /// One search result: a database row and its squared Euclidean distance to the query
 /// (computed by [`squared_distance`], f64).

@@ -241,19 +241,48 @@ pub(crate) fn read_f32_matrix(path: &Path) -> Result<Matrix, IndexError> {
 
 /// The bytes of an npy v1.0 file holding `data` as a `<f4` [rows, cols] C-order matrix.
 pub(crate) fn f32_matrix_bytes(data: &[f32], rows: usize, cols: usize) -> Vec<u8> {
-    let dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
+    matrix_bytes("<f4", data, rows, cols, |x, out| {
+        out.extend_from_slice(&x.to_le_bytes())
+    })
+}
+
+/// The bytes of an npy v1.0 file holding `data` as a `<i8` [rows, cols] C-order matrix.
+pub(crate) fn i64_matrix_bytes(data: &[i64], rows: usize, cols: usize) -> Vec<u8> {
+    matrix_bytes("<i8", data, rows, cols, |x, out| {
+        out.extend_from_slice(&x.to_le_bytes())
+    })
+}
+
+/// The bytes of an npy v1.0 file holding `data` as a `<f8` [rows, cols] C-order matrix.
+pub(crate) fn f64_matrix_bytes(data: &[f64], rows: usize, cols: usize) -> Vec<u8> {
+    matrix_bytes("<f8", data, rows, cols, |x, out| {
+        out.extend_from_slice(&x.to_le_bytes())
+    })
+}
+
+/// An npy v1.0 file of a [rows, cols] C-order matrix of `descr` values, as numpy writes it:
+/// the header dict padded with spaces to a multiple of 64 bytes and ended by `\n`.
+fn matrix_bytes<T: Copy>(
+    descr: &str,
+    data: &[T],
+    rows: usize,
+    cols: usize,
+    mut put: impl FnMut(T, &mut Vec<u8>),
+) -> Vec<u8> {
+    let dict =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
     // magic(6) + version(2) + len(2) + dict + padding + '\n' = multiple of 64.
     let unpadded = 10 + dict.len() + 1;
     let pad = unpadded.next_multiple_of(64) - unpadded;
     let header_len = dict.len() + pad + 1;
-    let mut out = Vec::with_capacity(10 + header_len + data.len() * 4);
+    let mut out = Vec::with_capacity(10 + header_len + std::mem::size_of_val(data));
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&(header_len as u16).to_le_bytes());
     out.extend_from_slice(dict.as_bytes());
     out.extend(std::iter::repeat_n(b' ', pad));
     out.push(b'\n');
-    for x in data {
-        out.extend_from_slice(&x.to_le_bytes());
+    for &x in data {
+        put(x, &mut out);
     }
     out
 }

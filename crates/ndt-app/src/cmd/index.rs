@@ -3,7 +3,10 @@
 //! ```text
 //! ndt index build --descriptors FILE.npy --places FILE.csv|FILE.json --output DB [--force]
 //! ndt index info DB
+//! ndt index search --index DB --queries Q.npy [--top-k 25] [--output R.npz|R.json] [--json]
 //! ```
+//!
+//! `search` is in [`super::index_search`].
 //!
 //! - `--places` gives one place per descriptor row, in row order:
 //!   - CSV with a header naming its columns, any order: `northing` and `easting` (metres,
@@ -39,6 +42,8 @@ pub struct Args {
 pub enum Action {
     /// Descriptors plus positions -> a database directory.
     Build(BuildArgs),
+    /// The nearest places of a batch of query descriptors (npz or JSON out).
+    Search(super::index_search::SearchArgs),
     /// Print the size, dimension, runs and extent of a database.
     Info {
         /// The database directory.
@@ -187,6 +192,7 @@ fn check_replaceable(dir: &Path) -> Result<()> {
 pub fn run(args: Args) -> Result<()> {
     match args.action {
         Action::Build(b) => build(b),
+        Action::Search(s) => super::index_search::search(s),
         Action::Info { db } => info(&db),
     }
 }

@@ -95,7 +95,11 @@ fn the_own_lidar_chain_runs_as_written_with_the_committed_model() -> Result<()> 
         })
         .collect();
     let names: Vec<&str> = chain.iter().map(|a| a[1].as_str()).collect();
-    assert_eq!(names, ["cells", "describe", "index", "locate"], "{chain:?}");
+    assert_eq!(
+        names,
+        ["cells", "describe", "index", "locate", "index"],
+        "{chain:?}"
+    );
 
     // What the README's lines read: scans/, places.csv and query.pcd (a copy of scan 1).
     let dir = tempfile::tempdir()?;
@@ -116,8 +120,29 @@ fn the_own_lidar_chain_runs_as_written_with_the_committed_model() -> Result<()> 
 
     let mut stdout = String::new();
     for argv in &chain {
-        stdout = run_line(argv, dir.path())?;
+        if argv[1..3] == ["index", "search"] {
+            // q.npy: the descriptors of scans 2 and 0, as `ndt describe` wrote them.
+            let db = ndt_index::Descriptors::read_npy(&dir.path().join("db.npy"))?;
+            let q: Vec<f32> = [db.row(2), db.row(0)].concat();
+            ndt_index::Descriptors::from_vec(q, db.dim(), "q")?
+                .write_npy(&dir.path().join("q.npy"))?;
+            run_line(argv, dir.path())?;
+        } else {
+            stdout = run_line(argv, dir.path())?;
+        }
     }
+    // `ndt index search`: each query row finds itself first; 4 places, so -1 after rank 4.
+    let npz = std::fs::read(dir.path().join("r.npz"))?;
+    let mut zip = zip::ZipArchive::new(std::io::Cursor::new(npz))?;
+    let mut indices = Vec::new();
+    std::io::Read::read_to_end(&mut zip.by_name("indices.npy")?, &mut indices)?;
+    let data = &indices[indices.len() - 2 * 25 * 8..];
+    let index = |q: usize, rank: usize| {
+        let at = (q * 25 + rank) * 8;
+        i64::from_le_bytes(data[at..at + 8].try_into().unwrap_or_default())
+    };
+    assert_eq!((index(0, 0), index(1, 0)), (2, 0));
+    assert_eq!((index(0, 4), index(1, 24)), (-1, -1));
     // The committed model's cell count, in every file `ndt cells` wrote.
     for i in 0..4 {
         let cells = dir.path().join(format!("cells/scan_{i:03}_ndt.bin"));

@@ -2,7 +2,8 @@
 //! mutated inputs written to one file and fed to the reader, each under a memory cap (peak live
 //! bytes of [`crate::CountingAlloc`] during the read, at most [`MemoryCap::limit`] of the input
 //! length; beyond [`MemoryCap::hard_bytes`] the process aborts naming the input), a time cap
-//! (an input slower than [`FuzzConfig::time_cap`] is a finding; a watchdog aborts the process
+//! (an input that costs more than [`FuzzConfig::time_cap`] of CPU time, or of wall time where
+//! the CPU clock is unavailable, is a finding: [`crate::clock`]; a watchdog aborts the process
 //! after [`FuzzConfig::hang_cap`]) and `catch_unwind` (a panic is a finding). Findings are
 //! saved as `<findings_dir>/<parser>/<hash>.bin` (64-bit FNV-1a of the input, hex).
 
@@ -16,6 +17,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::alloc;
+use crate::clock::InputClock;
 use crate::mutate;
 use crate::{FuzzError, Parser};
 
@@ -65,7 +67,8 @@ pub struct FuzzConfig {
     pub work_dir: PathBuf,
     /// Where findings are saved (`<parser>/<hash>.bin`).
     pub findings_dir: PathBuf,
-    /// An input that takes longer is a finding (1 s by default).
+    /// An input that takes more CPU time (wall time where the CPU clock is unavailable) is a
+    /// finding (1 s by default).
     pub time_cap: Duration,
     /// An input that takes longer aborts the process (a hang; 30 s by default).
     pub hang_cap: Duration,
@@ -135,8 +138,10 @@ pub struct ParserReport {
     pub wall_s: f64,
     /// Executions per second.
     pub execs_per_s: f64,
-    /// The slowest input, seconds.
+    /// The costliest input, seconds of what the time cap measures (CPU time on Unix).
     pub slowest_input_s: f64,
+    /// The slowest input by wall time, seconds.
+    pub slowest_wall_s: f64,
     /// The largest peak of live allocation during one read, bytes (0 if not counted).
     pub peak_live_bytes: usize,
     /// The process's peak resident set after the parser (`VmHWM`), bytes.
@@ -187,6 +192,7 @@ fn run_parser(
         wall_s: 0.0,
         execs_per_s: 0.0,
         slowest_input_s: 0.0,
+        slowest_wall_s: 0.0,
         peak_live_bytes: 0,
         vm_hwm_bytes: None,
         memory_cap_enforced: false,
@@ -211,14 +217,15 @@ fn run_parser(
         let base = alloc::live_bytes();
         alloc::reset_peak();
         watchdog.begin(parser, &input);
-        let t0 = Instant::now();
+        let clock = InputClock::start();
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| parser.read(&input)));
-        let took = t0.elapsed();
+        let took = clock.stop();
         watchdog.end();
         let peak = usize::try_from(alloc::peak_bytes() - base).unwrap_or(0);
         report.execs += 1;
         report.peak_live_bytes = report.peak_live_bytes.max(peak);
-        report.slowest_input_s = report.slowest_input_s.max(took.as_secs_f64());
+        report.slowest_input_s = report.slowest_input_s.max(took.capped.as_secs_f64());
+        report.slowest_wall_s = report.slowest_wall_s.max(took.wall.as_secs_f64());
         let mut found = |kind: &'static str, detail: String| -> Result<(), FuzzError> {
             let saved = save_finding(&cfg.findings_dir, parser, &data)?;
             report.findings.push(Finding {
@@ -256,11 +263,8 @@ fn run_parser(
                 format!("peak live allocation {peak} bytes > cap {limit} bytes"),
             )?;
         }
-        if took > cfg.time_cap {
-            found(
-                "time",
-                format!("{:.3} s > {:?}", took.as_secs_f64(), cfg.time_cap),
-            )?;
+        if took.capped > cfg.time_cap {
+            found("time", took.over(cfg.time_cap))?;
         }
     }
     alloc::set_hard_cap(usize::MAX, "");
@@ -307,9 +311,9 @@ pub fn replay(cfg: &FuzzConfig, parser: Parser, file: &Path) -> Result<Option<Fi
     );
     let base = alloc::live_bytes();
     alloc::reset_peak();
-    let t0 = Instant::now();
+    let clock = InputClock::start();
     let result = std::panic::catch_unwind(AssertUnwindSafe(|| parser.read(&input)));
-    let took = t0.elapsed();
+    let took = clock.stop();
     let peak = usize::try_from(alloc::peak_bytes() - base).unwrap_or(0);
     alloc::set_hard_cap(usize::MAX, "");
     let finding = |kind, detail| Finding {
@@ -325,10 +329,7 @@ pub fn replay(cfg: &FuzzConfig, parser: Parser, file: &Path) -> Result<Option<Fi
             "memory",
             format!("peak live allocation {peak} bytes > cap {limit} bytes"),
         )),
-        Ok(_) if took > cfg.time_cap => Some(finding(
-            "time",
-            format!("{:.3} s > {:?}", took.as_secs_f64(), cfg.time_cap),
-        )),
+        Ok(_) if took.capped > cfg.time_cap => Some(finding("time", took.over(cfg.time_cap))),
         Ok(_) => None,
     })
 }
@@ -452,12 +453,13 @@ impl Drop for QuietPanics {
     }
 }
 
-/// The reports as a text table: parser, executions, wall, execs/s, peak live, VmHWM, slowest,
+/// The reports as a text table: parser, executions, wall, execs/s, peak live, VmHWM, costliest
+/// input (CPU ms), slowest input (wall ms), accepted,
 /// findings.
 pub fn table(reports: &[ParserReport]) -> String {
     let mib = |b: f64| b / f64::from(1 << 20);
     let mut out = format!(
-        "{:<18} {:>10} {:>9} {:>9} {:>10} {:>10} {:>9} {:>9} {:>8}\n",
+        "{:<18} {:>10} {:>9} {:>9} {:>10} {:>10} {:>9} {:>9} {:>9} {:>8}\n",
         "parser",
         "execs",
         "wall_s",
@@ -465,12 +467,13 @@ pub fn table(reports: &[ParserReport]) -> String {
         "peak_MiB",
         "VmHWM_MiB",
         "slow_ms",
+        "wall_ms",
         "accepted",
         "findings"
     );
     for r in reports {
         out.push_str(&format!(
-            "{:<18} {:>10} {:>9.1} {:>9.0} {:>10.1} {:>10.1} {:>9.1} {:>9} {:>8}\n",
+            "{:<18} {:>10} {:>9.1} {:>9.0} {:>10.1} {:>10.1} {:>9.1} {:>9.1} {:>9} {:>8}\n",
             r.parser,
             r.execs,
             r.wall_s,
@@ -478,6 +481,7 @@ pub fn table(reports: &[ParserReport]) -> String {
             mib(r.peak_live_bytes as f64),
             r.vm_hwm_bytes.map_or(f64::NAN, |b| mib(b as f64)),
             r.slowest_input_s * 1e3,
+            r.slowest_wall_s * 1e3,
             r.accepted,
             r.findings.len()
         ));

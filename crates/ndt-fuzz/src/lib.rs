@@ -22,6 +22,7 @@
 
 mod alloc;
 mod backtraces;
+mod clock;
 mod error;
 mod harness;
 pub mod mutate;

@@ -24,7 +24,8 @@ pub struct Args {
     /// Seed of every random choice: the same seed makes the same inputs.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// An input slower than this is a finding, seconds.
+    /// An input that costs more CPU time than this (the whole process's, during its read) is
+    /// a finding, seconds.
     #[arg(long, default_value_t = 1.0)]
     time_cap_s: f64,
     /// Folder of the findings (`<parser>/<hash>.bin`) and the scratch inputs.

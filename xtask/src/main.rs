@@ -34,6 +34,8 @@ enum Command {
     PublishCheck(tasks::publish_check::Args),
     /// Fuzz every reader of user files (seeded mutation, memory and time caps).
     Fuzz(tasks::fuzz::Args),
+    /// Grow real descriptors into a benchmark-sized set (10^6-10^7 rows) with their distances.
+    GrowDescriptors(tasks::grow_descriptors::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -49,6 +51,7 @@ fn main() -> std::process::ExitCode {
         Command::Demo(a) => tasks::demo::run(a),
         Command::PublishCheck(a) => tasks::publish_check::run(a),
         Command::Fuzz(a) => tasks::fuzz::run(a),
+        Command::GrowDescriptors(a) => tasks::grow_descriptors::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -40,6 +40,7 @@ mod descriptors;
 mod error;
 mod exact;
 mod gemm_search;
+mod grow;
 mod kdtree;
 mod kernels;
 mod npy;
@@ -51,6 +52,9 @@ pub use db::{Backend, DescriptorDb, PlaceMeta};
 pub use descriptors::Descriptors;
 pub use error::IndexError;
 pub use exact::{ExactIndex, brute_force, search as search_exact, squared_distance};
+pub use grow::{
+    GROW_CHUNK_ROWS, GrowConfig, GrowReport, deciles_10_50_90, grow_npy, nearest_other_distances,
+};
 pub use kdtree::{KD_TREE_DIMS, KdTreeIndex};
 /// The place types of [`PlaceMeta`], from `ndt-places`.
 pub use ndt_places::{Position, Timestamp};

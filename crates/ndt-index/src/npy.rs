@@ -260,8 +260,26 @@ pub(crate) fn f64_matrix_bytes(data: &[f64], rows: usize, cols: usize) -> Vec<u8
     })
 }
 
-/// An npy v1.0 file of a [rows, cols] C-order matrix of `descr` values, as numpy writes it:
-/// the header dict padded with spaces to a multiple of 64 bytes and ended by `\n`.
+/// The npy v1.0 header of a [rows, cols] C-order matrix of `descr` values, as numpy writes it:
+/// the dict padded with spaces to a multiple of 64 bytes and ended by `\n`; the data follows.
+pub(crate) fn header_bytes(descr: &str, rows: usize, cols: usize) -> Vec<u8> {
+    let dict =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
+    // magic(6) + version(2) + len(2) + dict + padding + '\n' = multiple of 64.
+    let unpadded = 10 + dict.len() + 1;
+    let pad = unpadded.next_multiple_of(64) - unpadded;
+    let header_len = dict.len() + pad + 1;
+    let mut out = Vec::with_capacity(10 + header_len);
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header_len as u16).to_le_bytes());
+    out.extend_from_slice(dict.as_bytes());
+    out.extend(std::iter::repeat_n(b' ', pad));
+    out.push(b'\n');
+    out
+}
+
+/// An npy v1.0 file of a [rows, cols] C-order matrix of `descr` values ([`header_bytes`], then
+/// each value as `put` writes it).
 fn matrix_bytes<T: Copy>(
     descr: &str,
     data: &[T],
@@ -269,18 +287,8 @@ fn matrix_bytes<T: Copy>(
     cols: usize,
     mut put: impl FnMut(T, &mut Vec<u8>),
 ) -> Vec<u8> {
-    let dict =
-        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
-    // magic(6) + version(2) + len(2) + dict + padding + '\n' = multiple of 64.
-    let unpadded = 10 + dict.len() + 1;
-    let pad = unpadded.next_multiple_of(64) - unpadded;
-    let header_len = dict.len() + pad + 1;
-    let mut out = Vec::with_capacity(10 + header_len + std::mem::size_of_val(data));
-    out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&(header_len as u16).to_le_bytes());
-    out.extend_from_slice(dict.as_bytes());
-    out.extend(std::iter::repeat_n(b' ', pad));
-    out.push(b'\n');
+    let mut out = header_bytes(descr, rows, cols);
+    out.reserve(std::mem::size_of_val(data));
     for &x in data {
         put(x, &mut out);
     }

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod demo;
 pub mod eval;
 pub mod fuzz;
+pub mod grow_descriptors;
 pub mod prepare_oxford;
 pub mod prepare_synthetic;
 pub mod publish_check;

@@ -124,7 +124,13 @@ pub fn grow_npy(
     // Duplicated base rows have no spread of their own: the median stands in.
     let nn: Vec<f64> = nn
         .iter()
-        .map(|&d| if d > 0.0 && d.is_finite() { d } else { quantiles[1] })
+        .map(|&d| {
+            if d > 0.0 && d.is_finite() {
+                d
+            } else {
+                quantiles[1]
+            }
+        })
         .collect();
     let noise_per_distance = 1.0 / (2.0 * dim as f64).sqrt();
     let unit_norm = (0..n).all(|i| {

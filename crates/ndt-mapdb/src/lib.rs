@@ -1,0 +1,512 @@
+//! `ndt-mapdb`: the map database on PostgreSQL + pgvector, shared by many robots: one table of
+//! places (run, file, timestamp, UTM position) with their descriptors as `vector(dim)`, pushed
+//! in batches by binary `COPY` (a re-push of the same places adds nothing), searched by
+//! pgvector's L2 distance (`<->`), with an HNSW index built after the bulk load and an optional
+//! position prior as a SQL filter.
+//!
+//! Schema (created by [`MapDb::create`], versioned in `ndt_mapdb_schema`):
+//!
+//! ```text
+//! CREATE TABLE <table> (id bigserial PRIMARY KEY, run text NOT NULL, file text NOT NULL,
+//!     timestamp_us bigint NOT NULL, northing_m double precision NOT NULL,
+//!     easting_m double precision NOT NULL, descriptor vector(<dim>) NOT NULL,
+//!     UNIQUE (run, file, timestamp_us))
+//! ```
+//!
+//! A place's identity is `(run, file, timestamp_us)`: pushing a place that is already there is a
+//! no-op, so an interrupted push is finished by pushing again.
+
+mod error;
+
+use ndt_index::{Descriptors, PlaceMeta};
+use ndt_places::{Position, Timestamp};
+use pgvector::Vector;
+use postgres::binary_copy::BinaryCopyInWriter;
+use postgres::types::Type;
+use postgres::{Client, NoTls};
+
+pub use error::MapDbError;
+
+/// The schema version this crate writes and reads.
+pub const SCHEMA_VERSION: i32 = 1;
+
+/// HNSW build parameters (pgvector's defaults).
+pub const HNSW_M: u32 = 16;
+/// HNSW `ef_construction` (pgvector's default).
+pub const HNSW_EF_CONSTRUCTION: u32 = 64;
+
+/// One place found by [`MapDb::search`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapMatch {
+    /// The place.
+    pub place: PlaceMeta,
+    /// L2 distance between the descriptors (pgvector's `<->`, computed in f32 by the server).
+    pub distance: f64,
+}
+
+/// A connection to the map database, on one places table.
+pub struct MapDb {
+    client: Client,
+    table: String,
+    dim: usize,
+}
+
+impl std::fmt::Debug for MapDb {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MapDb")
+            .field("table", &self.table)
+            .field("dim", &self.dim)
+            .finish()
+    }
+}
+
+/// The URL with any password removed, for messages.
+fn redact(url: &str) -> String {
+    match (url.find("://"), url.rfind('@')) {
+        (Some(s), Some(at)) if at > s => {
+            let creds = &url[s + 3..at];
+            let user = creds.split(':').next().unwrap_or("");
+            format!("{}{user}{}", &url[..s + 3], &url[at..])
+        }
+        _ => url.to_string(),
+    }
+}
+
+fn check_table_name(table: &str) -> Result<(), MapDbError> {
+    let ok = !table.is_empty()
+        && table.len() <= 63
+        && table.starts_with(|c: char| c.is_ascii_lowercase() || c == '_')
+        && table
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(MapDbError::Invalid {
+            table: table.to_string(),
+            message: "a table name is 1-63 characters of a-z, 0-9 and _, not starting with a digit"
+                .into(),
+        })
+    }
+}
+
+impl MapDb {
+    fn sql(&self, what: &str) -> impl FnOnce(postgres::Error) -> MapDbError + '_ {
+        let what = what.to_string();
+        move |source| MapDbError::Sql {
+            table: self.table.clone(),
+            what,
+            source,
+        }
+    }
+
+    fn connect_client(url: &str) -> Result<Client, MapDbError> {
+        Client::connect(url, NoTls).map_err(|source| MapDbError::Connect {
+            target: redact(url),
+            source,
+        })
+    }
+
+    /// Connects and creates (if missing) the extension, the schema table and the places table
+    /// for `dim`-dimensional descriptors. An existing table of another dimension or schema
+    /// version is an error naming it.
+    pub fn create(url: &str, table: &str, dim: usize) -> Result<Self, MapDbError> {
+        check_table_name(table)?;
+        if dim == 0 || dim > 16_000 {
+            return Err(MapDbError::Invalid {
+                table: table.into(),
+                message: format!("descriptor dimension {dim} (pgvector stores 1 to 16000)"),
+            });
+        }
+        let mut db = MapDb {
+            client: Self::connect_client(url)?,
+            table: table.to_string(),
+            dim,
+        };
+        db.client
+            .batch_execute("CREATE EXTENSION IF NOT EXISTS vector")
+            .map_err(|source| {
+                if source.code() == Some(&postgres::error::SqlState::UNDEFINED_FILE)
+                    || source.to_string().contains("extension \"vector\"")
+                {
+                    MapDbError::NoExtension {
+                        table: table.to_string(),
+                    }
+                } else {
+                    MapDbError::Sql {
+                        table: table.to_string(),
+                        what: "CREATE EXTENSION vector".into(),
+                        source,
+                    }
+                }
+            })?;
+        let ddl = format!(
+            "CREATE TABLE IF NOT EXISTS ndt_mapdb_schema (table_name text PRIMARY KEY, \
+                 version integer NOT NULL, dim integer NOT NULL);
+             CREATE TABLE IF NOT EXISTS {table} (id bigserial PRIMARY KEY, run text NOT NULL, \
+                 file text NOT NULL, timestamp_us bigint NOT NULL, \
+                 northing_m double precision NOT NULL, easting_m double precision NOT NULL, \
+                 descriptor vector({dim}) NOT NULL, UNIQUE (run, file, timestamp_us));
+             INSERT INTO ndt_mapdb_schema VALUES ('{table}', {SCHEMA_VERSION}, {dim}) \
+                 ON CONFLICT (table_name) DO NOTHING;"
+        );
+        db.client
+            .batch_execute(&ddl)
+            .map_err(db.sql("creating the schema"))?;
+        db.check_schema()?;
+        Ok(db)
+    }
+
+    /// Connects to an existing places table (made by [`MapDb::create`]).
+    pub fn open(url: &str, table: &str) -> Result<Self, MapDbError> {
+        check_table_name(table)?;
+        let mut client = Self::connect_client(url)?;
+        let row = client
+            .query_opt(
+                "SELECT version, dim FROM ndt_mapdb_schema WHERE table_name = $1",
+                &[&table],
+            )
+            .map_err(|source| {
+                if source.code() == Some(&postgres::error::SqlState::UNDEFINED_TABLE) {
+                    return MapDbError::Schema {
+                        table: table.to_string(),
+                        message: "no map database here (no ndt_mapdb_schema table); create it \
+                                  with `ndt index push`"
+                            .into(),
+                    };
+                }
+                MapDbError::Sql {
+                    table: table.to_string(),
+                    what: "reading the schema".into(),
+                    source,
+                }
+            })?;
+        let Some(row) = row else {
+            return Err(MapDbError::Schema {
+                table: table.to_string(),
+                message: "no such map table; create it with `ndt index push`".into(),
+            });
+        };
+        let (version, dim): (i32, i32) = (row.get(0), row.get(1));
+        let mut db = MapDb {
+            client,
+            table: table.to_string(),
+            dim: usize::try_from(dim).unwrap_or(0),
+        };
+        if version != SCHEMA_VERSION {
+            return Err(MapDbError::Schema {
+                table: db.table,
+                message: format!(
+                    "schema version {version}, this build reads version {SCHEMA_VERSION}"
+                ),
+            });
+        }
+        db.check_schema()?;
+        Ok(db)
+    }
+
+    /// The recorded version and dimension must be this crate's and `self.dim`.
+    fn check_schema(&mut self) -> Result<(), MapDbError> {
+        let row = self
+            .client
+            .query_one(
+                "SELECT version, dim FROM ndt_mapdb_schema WHERE table_name = $1",
+                &[&self.table],
+            )
+            .map_err(|source| MapDbError::Sql {
+                table: self.table.clone(),
+                what: "reading the schema".into(),
+                source,
+            })?;
+        let (version, dim): (i32, i32) = (row.get(0), row.get(1));
+        if version != SCHEMA_VERSION || usize::try_from(dim).ok() != Some(self.dim) {
+            return Err(MapDbError::Schema {
+                table: self.table.clone(),
+                message: format!(
+                    "holds schema version {version} of dimension {dim}; asked for version \
+                     {SCHEMA_VERSION} of dimension {}",
+                    self.dim
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// The places table.
+    pub fn table(&self) -> &str {
+        &self.table
+    }
+
+    /// The descriptor dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Places in the table.
+    pub fn len(&mut self) -> Result<u64, MapDbError> {
+        let q = format!("SELECT count(*) FROM {}", self.table);
+        let row = self
+            .client
+            .query_one(&q, &[])
+            .map_err(self.sql("counting"))?;
+        Ok(u64::try_from(row.get::<_, i64>(0)).unwrap_or(0))
+    }
+
+    /// Whether the table holds no place.
+    pub fn is_empty(&mut self) -> Result<bool, MapDbError> {
+        Ok(self.len()? == 0)
+    }
+
+    /// Pushes `places` (row order of `descriptors`) in batches of `batch_rows`: each batch is
+    /// copied (binary `COPY`) into a temporary staging table and inserted in one transaction,
+    /// skipping places already present. Returns how many places were new.
+    pub fn push(
+        &mut self,
+        descriptors: &Descriptors,
+        places: &[PlaceMeta],
+        batch_rows: usize,
+        progress: &mut dyn FnMut(usize),
+    ) -> Result<u64, MapDbError> {
+        if descriptors.rows() != places.len() {
+            return Err(MapDbError::Invalid {
+                table: self.table.clone(),
+                message: format!(
+                    "{} descriptors for {} places",
+                    descriptors.rows(),
+                    places.len()
+                ),
+            });
+        }
+        if descriptors.dim() != self.dim && !descriptors.is_empty() {
+            return Err(MapDbError::Invalid {
+                table: self.table.clone(),
+                message: format!(
+                    "descriptors of dimension {}, the table holds vector({})",
+                    descriptors.dim(),
+                    self.dim
+                ),
+            });
+        }
+        let batch_rows = batch_rows.max(1);
+        let vector_type = self.vector_type()?;
+        let mut added = 0u64;
+        for start in (0..places.len()).step_by(batch_rows) {
+            let end = (start + batch_rows).min(places.len());
+            added += self.push_batch(descriptors, places, start..end, &vector_type)?;
+            progress(end);
+        }
+        Ok(added)
+    }
+
+    fn vector_type(&mut self) -> Result<Type, MapDbError> {
+        let stmt = self
+            .client
+            .prepare("SELECT $1::vector")
+            .map_err(self.sql("looking up the vector type"))?;
+        Ok(stmt.params()[0].clone())
+    }
+
+    fn push_batch(
+        &mut self,
+        descriptors: &Descriptors,
+        places: &[PlaceMeta],
+        rows: std::ops::Range<usize>,
+        vector_type: &Type,
+    ) -> Result<u64, MapDbError> {
+        let table = self.table.clone();
+        let dim = self.dim;
+        let sql = |what: &str| {
+            let (table, what) = (table.clone(), what.to_string());
+            move |source| MapDbError::Sql {
+                table,
+                what,
+                source,
+            }
+        };
+        let mut tx = self.client.transaction().map_err(sql("starting a push"))?;
+        tx.batch_execute(&format!(
+            "CREATE TEMPORARY TABLE ndt_mapdb_stage (run text, file text, timestamp_us bigint, \
+                 northing_m double precision, easting_m double precision, \
+                 descriptor vector({dim})) ON COMMIT DROP"
+        ))
+        .map_err(sql("creating the staging table"))?;
+        {
+            let sink = tx
+                .copy_in(
+                    "COPY ndt_mapdb_stage (run, file, timestamp_us, northing_m, easting_m, \
+                     descriptor) FROM STDIN (FORMAT BINARY)",
+                )
+                .map_err(sql("COPY"))?;
+            let types = [
+                Type::TEXT,
+                Type::TEXT,
+                Type::INT8,
+                Type::FLOAT8,
+                Type::FLOAT8,
+                vector_type.clone(),
+            ];
+            let mut writer = BinaryCopyInWriter::new(sink, &types);
+            for i in rows {
+                let p = &places[i];
+                let v = Vector::from(descriptors.row(i).to_vec());
+                writer
+                    .write(&[
+                        &p.run,
+                        &p.file,
+                        &p.timestamp.as_micros(),
+                        &p.position.northing_m,
+                        &p.position.easting_m,
+                        &v,
+                    ])
+                    .map_err(sql("COPY"))?;
+            }
+            writer.finish().map_err(sql("COPY"))?;
+        }
+        let added = tx
+            .execute(
+                &format!(
+                    "INSERT INTO {table} (run, file, timestamp_us, northing_m, easting_m, \
+                     descriptor) SELECT run, file, timestamp_us, northing_m, easting_m, \
+                     descriptor FROM ndt_mapdb_stage ON CONFLICT (run, file, timestamp_us) \
+                     DO NOTHING"
+                ),
+                &[],
+            )
+            .map_err(sql("inserting the batch"))?;
+        tx.commit().map_err(sql("committing the batch"))?;
+        Ok(added)
+    }
+
+    /// Builds the HNSW index on the descriptors if there is none (after a bulk load; pgvector's
+    /// `m` 16, `ef_construction` 64).
+    pub fn build_index(&mut self) -> Result<(), MapDbError> {
+        let q = format!(
+            "CREATE INDEX IF NOT EXISTS {t}_hnsw ON {t} USING hnsw (descriptor vector_l2_ops) \
+             WITH (m = {HNSW_M}, ef_construction = {HNSW_EF_CONSTRUCTION})",
+            t = self.table
+        );
+        self.client
+            .batch_execute(&q)
+            .map_err(self.sql("building the HNSW index"))
+    }
+
+    /// The `k` places nearest to `query` by L2 distance, nearest first (ties by id), among all
+    /// places or those within `prior.1` metres of `prior.0`; `ef_search` sets the HNSW search
+    /// width (pgvector's `hnsw.ef_search`, default 40; at least `k` for `k` results).
+    pub fn search(
+        &mut self,
+        query: &[f32],
+        k: usize,
+        prior: Option<(Position, f64)>,
+        ef_search: Option<u32>,
+    ) -> Result<Vec<MapMatch>, MapDbError> {
+        if query.len() != self.dim {
+            return Err(MapDbError::Invalid {
+                table: self.table.clone(),
+                message: format!(
+                    "query of dimension {}, the table holds vector({})",
+                    query.len(),
+                    self.dim
+                ),
+            });
+        }
+        if k == 0 || k > 10_000 {
+            return Err(MapDbError::Invalid {
+                table: self.table.clone(),
+                message: format!("k = {k}: ask for 1 to 10000 places"),
+            });
+        }
+        let ef = ef_search
+            .unwrap_or(40)
+            .max(u32::try_from(k).unwrap_or(u32::MAX));
+        let v = Vector::from(query.to_vec());
+        let limit = i64::try_from(k).unwrap_or(i64::MAX);
+        let table = self.table.clone();
+        let mut tx = self
+            .client
+            .transaction()
+            .map_err(|source| MapDbError::Sql {
+                table: table.clone(),
+                what: "starting a search".into(),
+                source,
+            })?;
+        let sql = |what: &'static str| {
+            let table = table.clone();
+            move |source| MapDbError::Sql {
+                table,
+                what: what.into(),
+                source,
+            }
+        };
+        tx.batch_execute(&format!("SET LOCAL hnsw.ef_search = {ef}"))
+            .map_err(sql("setting hnsw.ef_search"))?;
+        let select = "SELECT run, file, timestamp_us, northing_m, easting_m, \
+                      (descriptor <-> $1)::double precision AS d";
+        let rows = match prior {
+            None => tx.query(
+                &format!("{select} FROM {table} ORDER BY descriptor <-> $1, id LIMIT $2"),
+                &[&v, &limit],
+            ),
+            Some((at, radius_m)) => tx.query(
+                &format!(
+                    "{select} FROM {table} WHERE (northing_m - $3::float8) ^ 2 + \
+                     (easting_m - $4::float8) ^ 2 <= $5::float8 ^ 2 \
+                     ORDER BY descriptor <-> $1, id LIMIT $2"
+                ),
+                &[&v, &limit, &at.northing_m, &at.easting_m, &radius_m],
+            ),
+        }
+        .map_err(sql("searching"))?;
+        tx.commit().map_err(sql("ending a search"))?;
+        Ok(rows
+            .iter()
+            .map(|r| MapMatch {
+                place: PlaceMeta {
+                    run: r.get(0),
+                    file: r.get(1),
+                    timestamp: Timestamp::from_micros(r.get(2)),
+                    position: Position::new(r.get(3), r.get(4)),
+                },
+                distance: r.get(5),
+            })
+            .collect())
+    }
+
+    /// Removes the places table and its schema row (tests, re-creation).
+    pub fn drop_table(mut self) -> Result<(), MapDbError> {
+        let q = format!(
+            "DROP TABLE IF EXISTS {t}; DELETE FROM ndt_mapdb_schema WHERE table_name = '{t}';",
+            t = self.table
+        );
+        self.client
+            .batch_execute(&q)
+            .map_err(|source| MapDbError::Sql {
+                table: self.table.clone(),
+                what: "dropping the table".into(),
+                source,
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn urls_lose_their_password_in_messages() {
+        assert_eq!(
+            super::redact("postgresql://robot:s3cret@db.example:5432/map"),
+            "postgresql://robot@db.example:5432/map"
+        );
+        assert_eq!(
+            super::redact("postgresql://postgres@127.0.0.1:5/postgres"),
+            "postgresql://postgres@127.0.0.1:5/postgres"
+        );
+    }
+
+    #[test]
+    fn table_names_are_plain_identifiers() {
+        assert!(super::check_table_name("ndt_places").is_ok());
+        for bad in ["", "1x", "Places", "a;drop table x", "a-b"] {
+            assert!(super::check_table_name(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -5,7 +5,6 @@
 //! the reason printed, only when the script says the server cannot be installed (exit 3).
 
 use std::path::PathBuf;
-use std::process::Command;
 use std::sync::Mutex;
 
 use ndt_index::{Descriptors, PlaceMeta, brute_force};
@@ -18,41 +17,16 @@ type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 /// The tests share one server; the restart test must not run beside the others.
 static SERVER: Mutex<()> = Mutex::new(());
 
-fn script() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../scripts/pgvector-server.sh")
-}
-
 fn server_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("pgvector")
 }
 
-fn run_script(action: &str) -> Result<(i32, String, String)> {
-    let out = Command::new("bash")
-        .arg(script())
-        .arg(action)
-        .arg(server_dir())
-        .output()?;
-    Ok((
-        out.status.code().unwrap_or(-1),
-        String::from_utf8(out.stdout)?.trim().to_string(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    ))
+fn server() -> Result<Option<String>> {
+    Ok(ndt_testkit::pgvector::server(&server_dir())?)
 }
 
-/// The server's URL, or `None` (printed) when it cannot be installed here.
-fn server() -> Result<Option<String>> {
-    if let Ok(url) = std::env::var("NDT_PG_URL") {
-        return Ok(Some(url));
-    }
-    let (code, url, err) = run_script("start")?;
-    match code {
-        0 => Ok(Some(url)),
-        3 => {
-            eprintln!("SKIPPED: no PostgreSQL + pgvector server can be installed here: {err}");
-            Ok(None)
-        }
-        _ => Err(format!("scripts/pgvector-server.sh start failed ({code}): {err}").into()),
-    }
+fn run_script(action: &str) -> Result<(i32, String, String)> {
+    Ok(ndt_testkit::pgvector::run_script(action, &server_dir())?)
 }
 
 fn rows(n: usize, dim: usize, seed: u64) -> Vec<f32> {

@@ -20,5 +20,6 @@ pub mod golden;
 mod lcg;
 #[cfg(feature = "net")]
 pub mod nets;
+pub mod pgvector;
 
 pub use lcg::Lcg;

@@ -4,9 +4,11 @@
 //! ndt index build --descriptors FILE.npy --places FILE.csv|FILE.json --output DB [--force]
 //! ndt index info DB
 //! ndt index search --index DB --queries Q.npy [--top-k 25] [--output R.npz|R.json] [--json]
+//! ndt index push --postgres URL --descriptors FILE.npy --places FILE.csv|FILE.json [--table T]
 //! ```
 //!
-//! `search` is in [`super::index_search`].
+//! `search` is in [`super::index_search`], `push` (the PostgreSQL + pgvector map database) in
+//! [`super::index_push`].
 //!
 //! - `--places` gives one place per descriptor row, in row order:
 //!   - CSV with a header naming its columns, any order: `northing` and `easting` (metres,
@@ -44,6 +46,8 @@ pub enum Action {
     Build(BuildArgs),
     /// The nearest places of a batch of query descriptors (npz or JSON out).
     Search(super::index_search::SearchArgs),
+    /// Descriptors and places into the map database on PostgreSQL + pgvector.
+    Push(super::index_push::PushArgs),
     /// Print the size, dimension, runs and extent of a database.
     Info {
         /// The database directory.
@@ -193,6 +197,7 @@ pub fn run(args: Args) -> Result<()> {
     match args.action {
         Action::Build(b) => build(b),
         Action::Search(s) => super::index_search::search(s),
+        Action::Push(p) => super::index_push::push(p),
         Action::Info { db } => info(&db),
     }
 }

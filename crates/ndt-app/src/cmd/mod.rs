@@ -6,6 +6,7 @@ pub mod describe;
 pub mod dir_inputs;
 pub mod export;
 pub mod index;
+pub mod index_push;
 pub mod index_search;
 pub mod locate;
 pub mod loop_closure;

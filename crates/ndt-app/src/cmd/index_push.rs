@@ -1,0 +1,83 @@
+//! `ndt index push`: descriptors and their places into the map database on PostgreSQL +
+//! pgvector ([`ndt_mapdb::MapDb`]), shared by every robot that can reach the server.
+//!
+//! ```text
+//! ndt index push --postgres URL --descriptors FILE.npy --places FILE.csv|FILE.json
+//!                [--table ndt_places] [--batch-rows 10000] [--no-index]
+//! ```
+//!
+//! The table (and the `vector` extension) is created when missing; places already in it
+//! (same run, file and timestamp) are skipped, so a push that was interrupted is finished by
+//! running it again. The HNSW index is built after the load unless `--no-index`. Progress and a
+//! summary go to stderr.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use ndt_index::Descriptors;
+use ndt_mapdb::MapDb;
+
+/// Arguments of `ndt index push`.
+#[derive(Debug, clap::Args)]
+pub struct PushArgs {
+    /// The server, e.g. `postgresql://postgres@127.0.0.1:5432/postgres`
+    /// (`scripts/pgvector-server.sh start` prints one).
+    #[arg(long, value_name = "URL")]
+    pub postgres: String,
+    /// Descriptor matrix, `[n, dim]` npy (float32 or float64).
+    #[arg(long, value_name = "FILE.npy")]
+    pub descriptors: PathBuf,
+    /// One place per descriptor row, as for `ndt index build`.
+    #[arg(long, value_name = "FILE.csv|FILE.json")]
+    pub places: PathBuf,
+    /// The places table.
+    #[arg(long, default_value = "ndt_places", value_name = "NAME")]
+    pub table: String,
+    /// Places per COPY batch (each batch is one transaction).
+    #[arg(long, default_value_t = 10_000, value_name = "N")]
+    pub batch_rows: usize,
+    /// Do not build the HNSW index after the load.
+    #[arg(long)]
+    pub no_index: bool,
+}
+
+/// Runs `ndt index push`.
+pub fn push(args: PushArgs) -> Result<()> {
+    if !args.descriptors.is_file() {
+        bail!("{}: no such file", args.descriptors.display());
+    }
+    let descriptors = Descriptors::read_npy(&args.descriptors)?;
+    let places = super::index::read_places(&args.places)?;
+    if places.len() != descriptors.rows() {
+        bail!(
+            "{} has {} rows but {} lists {} places",
+            args.descriptors.display(),
+            descriptors.rows(),
+            args.places.display(),
+            places.len()
+        );
+    }
+    let t = Instant::now();
+    let mut db = MapDb::create(&args.postgres, &args.table, descriptors.dim())?;
+    let total = places.len();
+    let added = db.push(&descriptors, &places, args.batch_rows, &mut |done| {
+        eprintln!("ndt index push: {done} / {total} places");
+    })?;
+    if !args.no_index {
+        db.build_index()?;
+    }
+    eprintln!(
+        "ndt index push: {added} new of {total} places -> table {} ({} in all, dim {}) in {:.1} s{}",
+        db.table(),
+        db.len()?,
+        db.dim(),
+        t.elapsed().as_secs_f64(),
+        if args.no_index {
+            ""
+        } else {
+            ", HNSW index built"
+        }
+    );
+    Ok(())
+}

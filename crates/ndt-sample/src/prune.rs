@@ -1,23 +1,22 @@
 //! Step 3 of G: greedy removal of the most redundant cells (lowest symmetric KL) until `k` remain.
 //!
 //! Candidate pairs: cells whose seeds lie in the same 3x3x3 block of voxels of step 1 (the voxel
-//! grid makes this a bounded, local neighbourhood of at most 26 cells). Each cell keeps its best
-//! (lowest-KL) alive partner; a binary min-heap holds each cell's best pair (one 16-byte key).
-//! Popping the global minimum pair removes one of its cells; only the cells whose best partner was
-//! the removed one recompute their best partner (a scan of their stored candidate KLs) and push a
-//! new entry; stale entries are skipped (lazy deletion): an entry is stale exactly when one of its
-//! two cells is dead (a cell's best changes only when its partner dies), so no version stamps are
-//! needed. Cost `O(E + removals * deg * log n)`, no rescans.
+//! grid makes this a bounded, local neighbourhood of at most 26 cells). The greedy repeatedly
+//! takes the alive pair of lowest key and removes one of its cells. A pair's key never changes
+//! and a dead cell never returns, so that is a single scan of the pairs in key order that skips
+//! every pair with a dead cell: the first alive pair in key order is always the global minimum.
+//! The pairs are put in order a batch at a time (the smallest `b` by selection, then sorted;
+//! `b` doubles while cells remain to remove), so only the prefix the scan reaches is sorted.
+//! Cost `O(E)` for the selections plus `O(m log m)` for the `m` pairs scanned.
 //!
 //! Removal rule: of the pair, the cell with fewer points goes; on equal counts the one with the
-//! larger index (later in voxel-key order). Pair order in the heap: `(kl, lower index, higher
-//! index)`, so ties are broken the same way on every run.
+//! larger index (later in voxel-key order). Pair order: `(kl, lower index, higher index)`, one
+//! `u128` key per pair (pairs are distinct, so keys are), so ties are broken the same way on
+//! every run.
 //!
 //! If every remaining pair is exhausted before `k` is reached (isolated cells), the candidate set
 //! is rebuilt from the `FALLBACK_NEIGHBOURS` nearest alive cells by mean (kiddo) and the greedy
 //! continues.
-
-use std::collections::BinaryHeap;
 
 use kiddo::SquaredEuclidean;
 use kiddo::immutable::float::kdtree::ImmutableKdTree;
@@ -28,114 +27,28 @@ use crate::downsample::{KEY_MAX, KeyTable, pack, unpack};
 /// Nearest cells used as candidates when the voxel neighbourhood runs dry.
 const FALLBACK_NEIGHBOURS: usize = 8;
 
-/// Candidate pairs in compressed sparse rows: `neighbours[offsets[i]..offsets[i + 1]]` with KL.
-#[derive(Default)]
-struct Candidates {
-    offsets: Vec<usize>,
-    neighbours: Vec<(u32, f64)>,
-}
-
-impl Candidates {
-    #[cfg(test)]
-    fn from_edges(n: usize, edges: &[(u32, u32, f64)]) -> Self {
-        let mut c = Self::default();
-        c.fill(n, edges);
-        c
-    }
-
-    /// Rebuilds the rows from `edges` (each row in edge order), reusing the buffers.
-    fn fill(&mut self, n: usize, edges: &[(u32, u32, f64)]) {
-        // Counts of row `i` at `offsets[i + 2]`; after the prefix sum `offsets[i + 1]` is the
-        // start of row `i`, which the scatter advances to its end (= the start of row `i + 1`).
-        let offsets = &mut self.offsets;
-        offsets.clear();
-        offsets.resize(n + 2, 0);
-        for &(i, j, _) in edges {
-            offsets[i as usize + 2] += 1;
-            offsets[j as usize + 2] += 1;
-        }
-        let mut sum = 0;
-        for v in &mut offsets[2..] {
-            sum += *v;
-            *v = sum;
-        }
-        self.neighbours.clear();
-        self.neighbours.resize(2 * edges.len(), (0u32, 0.0f64));
-        for &(i, j, kl) in edges {
-            let slot = &mut offsets[i as usize + 1];
-            self.neighbours[*slot] = (j, kl);
-            *slot += 1;
-            let slot = &mut offsets[j as usize + 1];
-            self.neighbours[*slot] = (i, kl);
-            *slot += 1;
-        }
-        offsets.truncate(n + 1);
-    }
-
-    fn of(&self, i: usize) -> &[(u32, f64)] {
-        &self.neighbours[self.offsets[i]..self.offsets[i + 1]]
-    }
-}
-
 /// Buffers of step 3, reused across calls.
 #[derive(Default)]
 pub(crate) struct PruneScratch {
     dense: Vec<u32>,
-    edges: Vec<(u32, u32, f64)>,
-    cands: Candidates,
-    greedy: GreedyScratch,
+    edges: Vec<PairKey>,
     alive: Vec<bool>,
 }
 
-/// A heap entry: a cell's best pair, ordered (as a min-heap) by the pair key packed in one
-/// `u128` (`kl bits, lower index, higher index`). Entries with equal keys are one pair (pushed by
-/// both of its cells): whichever pops first removes the victim and makes the other stale, so
-/// their relative order cannot change the result.
-#[derive(Clone, Copy, PartialEq, Eq)]
-struct HeapEntry {
-    key: u128,
-}
+/// A candidate pair as one key, ordered like `(kl, lower index, higher index)`:
+/// `kl bits << 64 | lower << 32 | higher` (kl >= 0, so its bits order like the value).
+type PairKey = u128;
 
-impl HeapEntry {
-    fn new((kl, a, b): PairKey) -> Self {
-        let key = (u128::from(kl) << 64) | (u128::from(a) << 32) | u128::from(b);
-        Self { key }
-    }
-
-    fn pair(&self) -> PairKey {
-        (
-            (self.key >> 64) as u64,
-            (self.key >> 32) as u32,
-            self.key as u32,
-        )
-    }
-}
-
-impl Ord for HeapEntry {
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        other.key.cmp(&self.key) // reversed: BinaryHeap pops the smallest key
-    }
-}
-
-impl PartialOrd for HeapEntry {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
-    }
-}
-
-/// Buffers of [`greedy`].
-#[derive(Default)]
-struct GreedyScratch {
-    best: Vec<Option<PairKey>>,
-    heap: BinaryHeap<HeapEntry>,
-}
-
-/// Pair key ordered by (kl, lower index, higher index); kl >= 0 so its bits order like the value.
-type PairKey = (u64, u32, u32);
-
-#[cfg(test)]
+/// The key of the pair `{a, b}` with symmetric KL `kl`.
+#[inline]
 fn pair_key(kl: f64, a: u32, b: u32) -> PairKey {
-    (kl.to_bits(), a.min(b), a.max(b))
+    (u128::from(kl.to_bits()) << 64) | (u128::from(a.min(b)) << 32) | u128::from(a.max(b))
+}
+
+/// The two cells `(lower, higher)` of a pair key.
+#[inline]
+fn pair_cells(key: PairKey) -> (usize, usize) {
+    ((key >> 32) as u32 as usize, key as u32 as usize)
 }
 
 /// Cell index by voxel: a dense array over the keys' bounding box when it is small, else a hash.
@@ -249,7 +162,7 @@ const FORWARD: [[i64; 3]; 13] = [
 fn voxel_edges(
     keys: &[u64],
     gauss: &[GaussianCell],
-    edges: &mut Vec<(u32, u32, f64)>,
+    edges: &mut Vec<PairKey>,
     dense: &mut Vec<u32>,
 ) {
     let index = VoxelIndex::new(keys, std::mem::take(dense));
@@ -279,7 +192,8 @@ fn voxel_edges(
                 }
                 let j = ids[(id + off) as usize];
                 if j != u32::MAX {
-                    edges.push((i as u32, j, symmetric_kl(&gauss[i], &gauss[j as usize])));
+                    let kl = symmetric_kl(&gauss[i], &gauss[j as usize]);
+                    edges.push(pair_key(kl, i as u32, j));
                 }
             }
         }
@@ -297,7 +211,8 @@ fn voxel_edges(
                 continue;
             };
             if let Some(j) = index.get([x, y, z]) {
-                edges.push((i as u32, j, symmetric_kl(&gauss[i], &gauss[j as usize])));
+                let kl = symmetric_kl(&gauss[i], &gauss[j as usize]);
+                edges.push(pair_key(kl, i as u32, j));
             }
         }
     }
@@ -305,7 +220,7 @@ fn voxel_edges(
 }
 
 /// Edges to the nearest alive cells by mean.
-fn nearest_edges(alive: &[bool], gauss: &[GaussianCell]) -> Vec<(u32, u32, f64)> {
+fn nearest_edges(alive: &[bool], gauss: &[GaussianCell], edges: &mut Vec<PairKey>) {
     let ids: Vec<u32> = (0..gauss.len() as u32)
         .filter(|&i| alive[i as usize])
         .collect();
@@ -319,91 +234,69 @@ fn nearest_edges(alive: &[bool], gauss: &[GaussianCell]) -> Vec<(u32, u32, f64)>
     let tree: ImmutableKdTree<f64, u32, 3, 32> = ImmutableKdTree::new_from_slice(&coords);
     let k =
         std::num::NonZero::new(FALLBACK_NEIGHBOURS + 1).unwrap_or(std::num::NonZero::<usize>::MIN);
-    let mut edges = Vec::new();
+    edges.clear();
     for (a, &i) in ids.iter().enumerate() {
         for nn in tree.nearest_n::<SquaredEuclidean>(&coords[a], k) {
             let j = ids[nn.item as usize];
             if j > i {
-                edges.push((i, j, symmetric_kl(&gauss[i as usize], &gauss[j as usize])));
+                edges.push(pair_key(
+                    symmetric_kl(&gauss[i as usize], &gauss[j as usize]),
+                    i,
+                    j,
+                ));
             }
         }
     }
-    edges.sort_unstable_by_key(|&(i, j, _)| (i, j));
-    edges.dedup_by_key(|e| (e.0, e.1));
-    edges
+    // A pair found from both of its cells has the same KL, hence the same key.
+    edges.sort_unstable();
+    edges.dedup();
 }
 
-/// Greedy pruning on one candidate set; returns when `alive_count == keep` or no pair is left.
+/// Pairs sorted by the first batch of [`greedy`], beyond the `2 (alive - keep)` that would do if
+/// every scanned pair removed a cell (about a third of the scanned pairs find a dead cell).
+const FIRST_BATCH_EXTRA: usize = 64;
+
+/// Greedy pruning on one candidate set (`edges`, distinct keys, any order; reordered): removes
+/// the victim of each pair of two alive cells in key order; returns when `alive_count == keep`
+/// or the pairs are exhausted.
 fn greedy(
-    cands: &Candidates,
+    edges: &mut [PairKey],
     n_points: &[u32],
     alive: &mut [bool],
     alive_count: &mut usize,
     keep: usize,
-    scratch: &mut GreedyScratch,
 ) {
-    let n = alive.len();
-    // For a fixed `i`, `pair_key(kl, i, j)` orders like `(kl bits, j)`: on equal KL, partners
-    // `j < i` give `(j, i)` and come first in `j` order, then partners `j > i` give `(i, j)`, again
-    // in `j` order. So the minimum is found on `(bits, j)` and turned into the pair key once.
-    let best_of = |i: usize, alive: &[bool]| -> Option<PairKey> {
-        let mut best: Option<(u64, u32)> = None;
-        for &(j, kl) in cands.of(i) {
-            if alive[j as usize] {
-                let key = (kl.to_bits(), j);
-                if best.is_none_or(|b| key < b) {
-                    best = Some(key);
-                }
+    let mut rest = edges;
+    let mut batch = 2 * alive_count.saturating_sub(keep) + FIRST_BATCH_EXTRA;
+    while *alive_count > keep && !rest.is_empty() {
+        let take = batch.min(rest.len());
+        if take < rest.len() {
+            // The `take` smallest keys first (keys are distinct, so exactly those), any order.
+            rest.select_nth_unstable(take);
+        }
+        let (head, tail) = rest.split_at_mut(take);
+        head.sort_unstable();
+        for &key in head.iter() {
+            let (a, b) = pair_cells(key);
+            // The first pair of two alive cells in key order is the alive pair of lowest key.
+            if !(alive[a] && alive[b]) {
+                continue;
+            }
+            let victim = if n_points[a] < n_points[b] {
+                a
+            } else if n_points[b] < n_points[a] {
+                b
+            } else {
+                a.max(b)
+            };
+            alive[victim] = false;
+            *alive_count -= 1;
+            if *alive_count == keep {
+                return;
             }
         }
-        best.map(|(bits, j)| (bits, (i as u32).min(j), (i as u32).max(j)))
-    };
-    let GreedyScratch { best, heap } = scratch;
-    best.clear();
-    best.resize(n, None);
-    // All first entries at once, heapified in O(n) (in the reused buffer).
-    let mut entries = std::mem::take(heap).into_vec();
-    entries.clear();
-    for i in 0..n {
-        if alive[i] {
-            best[i] = best_of(i, alive);
-            if let Some(key) = best[i] {
-                entries.push(HeapEntry::new(key));
-            }
-        }
-    }
-    *heap = BinaryHeap::from(entries);
-    while *alive_count > keep {
-        let Some(entry) = heap.pop() else {
-            return;
-        };
-        let (_, a, b) = entry.pair();
-        let (a, b) = (a as usize, b as usize);
-        // A pair with a dead cell is a stale entry; a pair of two alive cells is the best pair
-        // of both (their bests only change when a partner dies), hence the global minimum.
-        if !(alive[a] && alive[b]) {
-            continue;
-        }
-        let victim = if n_points[a] < n_points[b] {
-            a
-        } else if n_points[b] < n_points[a] {
-            b
-        } else {
-            a.max(b)
-        };
-        alive[victim] = false;
-        *alive_count -= 1;
-        for &(u, _) in cands.of(victim) {
-            let u = u as usize;
-            if alive[u]
-                && best[u].is_some_and(|(_, x, y)| x as usize == victim || y as usize == victim)
-            {
-                best[u] = best_of(u, alive);
-                if let Some(key) = best[u] {
-                    heap.push(HeapEntry::new(key));
-                }
-            }
-        }
+        rest = tail;
+        batch = batch.saturating_mul(2);
     }
 }
 
@@ -420,8 +313,6 @@ pub(crate) fn prune(
     let PruneScratch {
         dense,
         edges,
-        cands,
-        greedy: greedy_scratch,
         alive,
     } = scratch;
     alive.clear();
@@ -429,27 +320,12 @@ pub(crate) fn prune(
     let mut alive_count = n;
     if n > keep {
         voxel_edges(keys, gauss, edges, dense);
-        cands.fill(n, edges);
-        greedy(
-            cands,
-            n_points,
-            alive,
-            &mut alive_count,
-            keep,
-            greedy_scratch,
-        );
+        greedy(edges, n_points, alive, &mut alive_count, keep);
     }
     while alive_count > keep {
-        cands.fill(n, &nearest_edges(alive, gauss));
+        nearest_edges(alive, gauss, edges);
         let before = alive_count;
-        greedy(
-            cands,
-            n_points,
-            alive,
-            &mut alive_count,
-            keep,
-            greedy_scratch,
-        );
+        greedy(edges, n_points, alive, &mut alive_count, keep);
         if alive_count == before {
             break; // unreachable with keep >= 1: two alive cells always form a pair
         }
@@ -465,7 +341,9 @@ mod tests {
     use super::*;
     use crate::downsample::pack;
 
-    /// The definition: rescan every alive candidate pair after each removal.
+    /// The definition, with its own candidate pairs (every two cells whose voxels touch, by
+    /// brute force): rescan every alive pair after each removal and remove the victim of the
+    /// lowest `(kl, lower index, higher index)`.
     fn rescan_greedy(
         keys: &[u64],
         gauss: &[GaussianCell],
@@ -473,18 +351,20 @@ mod tests {
         keep: usize,
     ) -> Vec<usize> {
         let mut edges = Vec::new();
-        voxel_edges(keys, gauss, &mut edges, &mut Vec::new());
+        for i in 0..keys.len() {
+            for j in i + 1..keys.len() {
+                let (u, v) = (unpack(keys[i]), unpack(keys[j]));
+                if (0..3).all(|a| u[a].abs_diff(v[a]) <= 1) {
+                    edges.push((symmetric_kl(&gauss[i], &gauss[j]).to_bits(), i, j));
+                }
+            }
+        }
         let mut alive = vec![true; gauss.len()];
         let mut count = gauss.len();
         while count > keep {
-            let Some(&(a, b, _)) = edges
-                .iter()
-                .filter(|e| alive[e.0 as usize] && alive[e.1 as usize])
-                .min_by_key(|e| pair_key(e.2, e.0, e.1))
-            else {
+            let Some(&(_, a, b)) = edges.iter().filter(|e| alive[e.1] && alive[e.2]).min() else {
                 break;
             };
-            let (a, b) = (a as usize, b as usize);
             let victim = match n_points[a].cmp(&n_points[b]) {
                 std::cmp::Ordering::Less => a,
                 std::cmp::Ordering::Greater => b,
@@ -496,16 +376,19 @@ mod tests {
         (0..gauss.len()).filter(|&i| alive[i]).collect()
     }
 
-    #[test]
-    fn heap_greedy_equals_rescanning_greedy() {
-        let mut state = 0x9e37_79b9_u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        // A 12 x 12 x 2 block of voxels, ~70% occupied, random cells.
+    /// xorshift in [0, 1).
+    fn uniform(state: &mut u64) -> f64 {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        (*state >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// A 12 x 12 x 2 block of voxels, ~70% occupied; random cells, or with `ties` one
+    /// covariance for all and means on the voxel lattice (many pairs of exactly equal KL).
+    fn block(seed: u64, ties: bool) -> (Vec<u64>, Vec<GaussianCell>, Vec<u32>) {
+        let mut state = seed;
+        let mut next = || uniform(&mut state);
         let mut keys = Vec::new();
         let mut gauss = Vec::new();
         let mut n_points = Vec::new();
@@ -527,40 +410,74 @@ mod tests {
                         0.0,
                         next(),
                     );
-                    let cell = NdtCell {
-                        mean: Vector3::new(x as f64 + next(), y as f64 + next(), z as f64 + next()),
-                        cov: a * a.transpose() * 0.3,
-                        n_points: 5 + (next() * 4.0) as u32, // many ties
+                    let (x, y, z) = (x as f64, y as f64, z as f64);
+                    let cell = if ties {
+                        NdtCell {
+                            mean: Vector3::new(x, y, z),
+                            cov: Matrix3::new(0.3, 0.1, 0.0, 0.1, 0.2, 0.0, 0.0, 0.0, 0.1),
+                            n_points: 5 + (next() * 2.0) as u32,
+                        }
+                    } else {
+                        NdtCell {
+                            mean: Vector3::new(x + next(), y + next(), z + next()),
+                            cov: a * a.transpose() * 0.3,
+                            n_points: 5 + (next() * 4.0) as u32, // many ties
+                        }
                     };
                     n_points.push(cell.n_points);
                     gauss.push(GaussianCell::new(&cell, &Regularisation::default()).unwrap());
                 }
             }
         }
-        let n = gauss.len();
-        for keep in [n - 1, n * 2 / 3, n / 3, 5] {
-            let mut scratch = PruneScratch::default();
-            assert_eq!(
-                prune(&keys, &gauss, &n_points, keep, &mut scratch).len(),
-                keep
-            );
-            let fast: Vec<usize> = {
+        (keys, gauss, n_points)
+    }
+
+    #[test]
+    fn sorted_scan_greedy_equals_rescanning_greedy() {
+        for (seed, ties) in [
+            (0x9e37_79b9, false),
+            (7, false),
+            (0x9e37_79b9, true),
+            (11, true),
+        ] {
+            let (keys, gauss, n_points) = block(seed, ties);
+            let n = gauss.len();
+            // Down to 5 cells: the scan runs past several batches.
+            for keep in [n, n - 1, n * 2 / 3, n / 3, 5] {
+                let mut scratch = PruneScratch::default();
+                let kept = prune(&keys, &gauss, &n_points, keep, &mut scratch);
+                assert_eq!(kept.len(), keep);
+                let fast: Vec<usize> = {
+                    let mut edges = Vec::new();
+                    voxel_edges(&keys, &gauss, &mut edges, &mut Vec::new());
+                    let mut alive = vec![true; n];
+                    let mut count = n;
+                    greedy(&mut edges, &n_points, &mut alive, &mut count, keep);
+                    (0..n).filter(|&i| alive[i]).collect()
+                };
+                let reference = rescan_greedy(&keys, &gauss, &n_points, keep);
+                assert_eq!(fast, reference, "seed {seed} ties {ties} keep {keep}");
+                // No fallback was needed, so `prune` is the voxel greedy itself.
+                if reference.len() == keep {
+                    assert_eq!(kept, reference, "seed {seed} ties {ties} keep {keep}");
+                }
+            }
+            if ties {
                 let mut edges = Vec::new();
                 voxel_edges(&keys, &gauss, &mut edges, &mut Vec::new());
-                let cands = Candidates::from_edges(n, &edges);
-                let mut alive = vec![true; n];
-                let mut count = n;
-                let mut g = GreedyScratch::default();
-                greedy(&cands, &n_points, &mut alive, &mut count, keep, &mut g);
-                (0..n).filter(|&i| alive[i]).collect()
-            };
-            assert_eq!(
-                fast,
-                rescan_greedy(&keys, &gauss, &n_points, keep),
-                "keep {keep}"
-            );
+                let mut kls: Vec<u64> = edges.iter().map(|&k| (k >> 64) as u64).collect();
+                kls.sort_unstable();
+                kls.dedup();
+                assert!(
+                    kls.len() * 4 < edges.len(),
+                    "ties: {} KLs, {} pairs",
+                    kls.len(),
+                    edges.len()
+                );
+            }
         }
         // Sanity: KL is finite on these cells.
+        let (_, gauss, _) = block(1, false);
         assert!(symmetric_kl(&gauss[0], &gauss[1]).is_finite());
     }
 

@@ -6,7 +6,9 @@
 //! ball's chord: one contiguous slice per row, no allocation. The slice is scanned four points at a
 //! time without branches (masked sums in four lanes, reduced at the end). The SIMD queries first
 //! list the chunks of all rows of the ball and then scan them in one flat loop, so the short,
-//! irregular rows cost no loop-exit mispredictions. With cells of `radius / 2` about half of the
+//! irregular rows cost no loop-exit mispredictions; the rows to list are the set bits of one mask
+//! (rows inside the ball and, from a per-grid occupancy bitmap, holding a point), so empty rows
+//! cost neither a load nor a branch. With cells of `radius / 2` about half of the
 //! visited points are hits on surface-like data. Used when the dense index fits in
 //! `MAX_CELLS_PER_POINT * points + 2^20` cells; otherwise the sampler falls back to the kiddo
 //! KD-tree.
@@ -32,6 +34,10 @@ pub(crate) struct PointGrid {
     pub rel: Coords,
     /// Scratch: the cell id of every point in input order.
     ids: Vec<u32>,
+    /// Occupancy of the (y, z) rows: bit `iy + ny iz` (bit `b % 64` of word `b / 64`) is set
+    /// iff the row holds a point; one zero word past the last, so that a window of bits can
+    /// always be read from two consecutive words.
+    row_bits: Vec<u64>,
     /// Number of non-empty cells.
     pub occupied: usize,
     /// The level of the kernels (cell ids, radius query) that this grid runs, at most what the
@@ -149,6 +155,7 @@ impl PointGrid {
             starts: vec![0, 0],
             rel: Coords::default(),
             ids: Vec::new(),
+            row_bits: vec![0; 2],
             occupied: 0,
             isa: Isa::Portable,
         }
@@ -262,6 +269,12 @@ impl PointGrid {
             }
         }
         starts.truncate(n_cells + 1);
+        let rows = dims[1] * dims[2];
+        self.row_bits.clear();
+        self.row_bits.resize(rows.div_ceil(64) + 1, 0);
+        for (row, cells) in starts.windows(dims[0] + 1).step_by(dims[0]).enumerate() {
+            self.row_bits[row / 64] |= u64::from(cells[0] != cells[dims[0]]) << (row % 64);
+        }
         self.cell = cell;
         self.inv = inv;
         self.dims = dims;
@@ -408,11 +421,27 @@ impl PointGrid {
         }
     }
 
+    /// Bits `0..width` (`width <= 8`) are the occupancy of the rows `iy..iy + width` of slab `iz`
+    /// (rows inside the grid: `iy + width <= ny`).
+    #[inline(always)]
+    fn row_window(&self, iy: usize, iz: usize, width: usize) -> u64 {
+        let bit = iy + self.dims[1] * iz;
+        let (word, off) = (bit / 64, bit % 64);
+        let two = (u128::from(self.row_bits[word + 1]) << 64) | u128::from(self.row_bits[word]);
+        ((two >> off) as u64) & ((1u64 << width) - 1)
+    }
+
     /// The chunks of the row slices of [`Self::rows`], in the same order and split the same way
     /// (full chunks from the slice start, then the tail), into `list`; `false` if they do not
-    /// fit in it. Rows outside the ball or empty (two loads) are skipped; after that a row whose
-    /// chord misses the grid is not branched on: it lists no chunk, and a row's entries are
-    /// written `ROW_CHUNKS` at a time without a loop of data-dependent length.
+    /// fit in it.
+    ///
+    /// A ball of at most 8 x 8 rows (always, with cells of `radius / 2`: 5 x 5) is one bit mask,
+    /// bit `8 kz + ky` for row `(y0 + ky, z0 + kz)`: the rows inside the ball (the test of
+    /// [`Self::rows`], for eight rows of a slab at once) and holding a point (the grid's row
+    /// occupancy bits), visited in bit order, i.e. z-major then y as in [`Self::rows`]. So the
+    /// empty rows (most of them in 3-D) and the corners of the block cost no load and no branch;
+    /// the loop over the set bits ends with one branch per query. Wider balls take the row loop
+    /// of [`Self::rows`].
     #[inline(always)]
     fn ball_chunks(&self, q: [f64; 3], radius: f64, list: &mut ChunkList) -> bool {
         list.len = 0;
@@ -435,16 +464,41 @@ impl PointGrid {
             (lo - q[a]).max(q[a] - hi).max(0.0)
         };
         let (nx, ny) = (self.dims[0], self.dims[1]);
-        // `dims < 1e12` (`rebuild`), so `nx - 1` and `nx` are exact in f64.
-        let (top_x, nx_f) = ((nx - 1) as f64, nx as f64);
-        let starts = &self.starts[..];
-        let mut gy2 = [0.0f64; 8];
-        let short = y1 - y0 < gy2.len();
-        if short {
+        const W: usize = 8;
+        if y1 - y0 < W && z1 - z0 < W {
+            // Squared y gaps; rows past `y1` get +inf, hence `rem = -inf`: outside.
+            let mut gy2 = [f64::INFINITY; W];
             for (g, iy) in gy2.iter_mut().zip(y0..=y1) {
                 let gy = gap(1, iy);
                 *g = gy * gy;
             }
+            let width = y1 - y0 + 1;
+            let mut rz = [0.0f64; W];
+            let mut mask = 0u64;
+            for (kz, iz) in (z0..=z1).enumerate() {
+                let gz = gap(2, iz);
+                let r = r2 - gz * gz;
+                rz[kz] = r;
+                // `rows` skips a slab with `rz < 0`, then a row with `rz - gy^2 < 0` (NaN
+                // passes both tests, as there).
+                let mut inside = 0u64;
+                for (k, &g2) in gy2.iter().enumerate() {
+                    let rem = r - g2;
+                    inside |= u64::from(rem >= 0.0 || rem.is_nan()) << k;
+                }
+                let slab = if r < 0.0 { 0 } else { u64::MAX };
+                mask |= (inside & slab & self.row_window(y0, iz, width)) << (W * kz);
+            }
+            while mask != 0 {
+                let k = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let (kz, ky) = (k / W, k % W);
+                let base = nx * ((y0 + ky) + ny * (z0 + kz));
+                if !self.push_row(list, base, rz[kz] - gy2[ky], q[0]) {
+                    return false;
+                }
+            }
+            return true;
         }
         for iz in z0..=z1 {
             let gz = gap(2, iz);
@@ -452,60 +506,69 @@ impl PointGrid {
             if rz < 0.0 {
                 continue;
             }
-            let plane = ny * iz;
             for iy in y0..=y1 {
-                let base = nx * (iy + plane);
-                // The row's cell starts and its end (`base + nx <= cells` as `iy < ny`, `iz < nz`).
-                let row = &starts[base..=base + nx];
-                let g2 = if short {
-                    gy2[iy - y0]
-                } else {
-                    let gy = gap(1, iy);
-                    gy * gy
-                };
-                let rem = rz - g2;
-                // A row outside the ball (the corners of the block) or empty (most of them in
-                // 3-D) lists no chunk: skipped before its slice is computed.
-                if rem < 0.0 || row[0] == row[nx] {
+                let base = nx * (iy + ny * iz);
+                let gy = gap(1, iy);
+                let rem = rz - gy * gy;
+                // A row outside the ball or empty lists no chunk.
+                if rem < 0.0 || self.starts[base] == self.starts[base + nx] {
                     continue;
                 }
-                // `rem >= 0` here (`-0` gives `h = -0`, the same bounds as `+0`).
-                let h = rem.sqrt();
-                let lo = (q[0] - h) * self.inv;
-                let hi = (q[0] + h) * self.inv;
-                // The rows that `rows` skips give an empty slice.
-                let hit = !(hi < 0.0 || lo >= nx_f);
-                let (x0, x1) = (clamped_index(lo, top_x), clamped_index(hi, top_x));
-                let s = row[x0] as usize;
-                let e = if hit { row[x1 + 1] as usize } else { s };
-                let n_chunks = (e - s).div_ceil(LANES);
-                let at = list.len;
-                if at + n_chunks.max(ROW_CHUNKS) > LIST_CHUNKS + ROW_CHUNKS {
+                if !self.push_row(list, base, rem, q[0]) {
                     return false;
                 }
-                // Chunk `j` of the row starts at `s + LANES j` and holds `min(e - that, LANES)`
-                // points (`>= 1` for `j < n_chunks`).
-                let len = (e - s) as u32;
-                if n_chunks <= ROW_CHUNKS {
-                    let (st, lv) = (
-                        &mut list.start[at..at + ROW_CHUNKS],
-                        &mut list.live[at..at + ROW_CHUNKS],
-                    );
-                    for (j, (a, b)) in st.iter_mut().zip(lv.iter_mut()).enumerate() {
-                        // Entries past `n_chunks` are overwritten or never read.
-                        let off = (LANES * j) as u32;
-                        a.write((s as u32).wrapping_add(off));
-                        b.write(len.saturating_sub(off).min(LANES as u32));
-                    }
-                } else {
-                    for (j, c) in (s..e).step_by(LANES).enumerate() {
-                        list.start[at + j].write(c as u32);
-                        list.live[at + j].write((e - c).min(LANES) as u32);
-                    }
-                }
-                list.len = at + n_chunks;
             }
         }
+        true
+    }
+
+    /// Appends to `list` the chunks of the row at `base` (the id of its cell `ix = 0`) that a
+    /// ball with squared half-chord `rem` (not `< 0`) around x `qx` cuts, as [`Self::rows`]
+    /// slices it; `false` if they do not fit. A row whose chord misses the grid is not
+    /// branched on: it lists no chunk, and a row's entries are written `ROW_CHUNKS` at a time
+    /// without a loop of data-dependent length.
+    #[inline(always)]
+    fn push_row(&self, list: &mut ChunkList, base: usize, rem: f64, qx: f64) -> bool {
+        let nx = self.dims[0];
+        // `dims < 1e12` (`rebuild`), so `nx - 1` and `nx` are exact in f64.
+        let (top_x, nx_f) = ((nx - 1) as f64, nx as f64);
+        // The row's cell starts and its end (`base + nx <= cells` as `iy < ny`, `iz < nz`).
+        let row = &self.starts[base..=base + nx];
+        // `rem >= 0` or NaN here (`-0` gives `h = -0`, the same bounds as `+0`).
+        let h = rem.sqrt();
+        let lo = (qx - h) * self.inv;
+        let hi = (qx + h) * self.inv;
+        // The rows that `rows` skips give an empty slice.
+        let hit = !(hi < 0.0 || lo >= nx_f);
+        let (x0, x1) = (clamped_index(lo, top_x), clamped_index(hi, top_x));
+        let s = row[x0] as usize;
+        let e = if hit { row[x1 + 1] as usize } else { s };
+        let n_chunks = (e - s).div_ceil(LANES);
+        let at = list.len;
+        if at + n_chunks.max(ROW_CHUNKS) > LIST_CHUNKS + ROW_CHUNKS {
+            return false;
+        }
+        // Chunk `j` of the row starts at `s + LANES j` and holds `min(e - that, LANES)`
+        // points (`>= 1` for `j < n_chunks`).
+        let len = (e - s) as u32;
+        if n_chunks <= ROW_CHUNKS {
+            let (st, lv) = (
+                &mut list.start[at..at + ROW_CHUNKS],
+                &mut list.live[at..at + ROW_CHUNKS],
+            );
+            for (j, (a, b)) in st.iter_mut().zip(lv.iter_mut()).enumerate() {
+                // Entries past `n_chunks` are overwritten or never read.
+                let off = (LANES * j) as u32;
+                a.write((s as u32).wrapping_add(off));
+                b.write(len.saturating_sub(off).min(LANES as u32));
+            }
+        } else {
+            for (j, c) in (s..e).step_by(LANES).enumerate() {
+                list.start[at + j].write(c as u32);
+                list.live[at + j].write((e - c).min(LANES) as u32);
+            }
+        }
+        list.len = at + n_chunks;
         true
     }
 
@@ -906,6 +969,42 @@ mod tests {
     }
 
     #[test]
+    fn row_bits_mark_exactly_the_rows_with_points() {
+        let mut points = cloud(5_001);
+        // Rows above the plane whose only point is in the last or the first x cell.
+        let (x_lo, x_hi) = points.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+            (lo.min(p.x), hi.max(p.x))
+        });
+        points.extend([
+            Point3::new(x_hi, 1.0, 3.0),
+            Point3::new(x_hi, 7.0, 5.5),
+            Point3::new(x_lo, 2.0, 4.0),
+        ]);
+        let frame = GridFrame::of(&points);
+        let grid = PointGrid::build(&points, &frame, 0.4, Isa::Portable).expect("small grid");
+        let [_, ny, nz] = grid.dims;
+        let mut occupied = vec![false; ny * nz];
+        for p in &points {
+            let index =
+                |v: f64, a: usize| ((v * (1.0 / 0.4)).floor() as usize).min(grid.dims[a] - 1);
+            let (iy, iz) = (index(p.y - frame.min[1], 1), index(p.z - frame.min[2], 2));
+            occupied[iy + ny * iz] = true;
+        }
+        assert!(occupied.iter().any(|o| !o), "some rows are empty");
+        for iz in 0..nz {
+            for iy in 0..ny {
+                // Windows of every width that fits, starting at this row.
+                for width in 1..=(ny - iy).min(8) {
+                    let expected = (0..width)
+                        .map(|k| u64::from(occupied[iy + k + ny * iz]) << k)
+                        .sum::<u64>();
+                    assert_eq!(grid.row_window(iy, iz, width), expected, "row {iy} {iz}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn clamped_index_is_the_saturating_index() {
         let specials = [
             f64::NAN,
@@ -1016,13 +1115,15 @@ mod tests {
         let grid = PointGrid::build(&points, &frame, 0.4, ndt_cpu::detected()).expect("small grid");
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         let mut hits = 0;
-        for _ in 0..300 {
+        // 0.8: balls of 5 x 5 rows (the sampler's, one bit mask); 0.3: fewer rows; 1.7: 9 x 9
+        // rows, wider than the mask (the row loop).
+        for (i, radius) in (0..400).map(|i| (i, [0.8, 0.8, 0.3, 1.7][i % 4])) {
             let q = [
                 rng.random_range(-0.5..8.5),
                 rng.random_range(-0.5..8.5),
                 rng.random_range(-0.5..6.5),
             ];
-            let count = check_query(&grid, &levels, q, 0.8);
+            let count = check_query(&grid, &levels, q, radius);
             // And all equal the brute-force count (also near the far faces of the box, where a
             // chord starting inside the last cell must still be scanned).
             let n = grid
@@ -1033,10 +1134,10 @@ mod tests {
                 .zip(&grid.rel.z)
                 .filter(|((x, y), z)| {
                     let d = [*x - q[0], *y - q[1], *z - q[2]];
-                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= 0.64
+                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] <= radius * radius
                 })
                 .count();
-            assert_eq!(count, n as u64);
+            assert_eq!(count, n as u64, "query {i}");
             hits += n;
         }
         assert!(hits > 10_000, "{hits} hits: queries must mostly hit points");

@@ -108,6 +108,46 @@ impl ChunkList {
         }
     }
 
+    /// Appends the chunks of the points `s..e` (`s <= e`, one row's slice): full chunks
+    /// from `s`, then the tail; `false` if they do not fit. A row's entries are written
+    /// `ROW_CHUNKS` at a time without a loop of data-dependent length.
+    #[inline(always)]
+    fn push(&mut self, s: usize, e: usize) -> bool {
+        let n_chunks = (e - s).div_ceil(LANES);
+        let at = self.len;
+        if at + n_chunks.max(ROW_CHUNKS) > LIST_CHUNKS + ROW_CHUNKS {
+            return false;
+        }
+        // Chunk `j` of the row starts at `s + LANES j` and holds `min(e - that, LANES)`
+        // points (`>= 1` for `j < n_chunks`).
+        let len = (e - s) as u32;
+        if n_chunks <= ROW_CHUNKS {
+            // Built in registers (vectorised: one add, max, sub and min per 8 entries), then
+            // copied: entries past `n_chunks` are overwritten or never read.
+            let (mut st, mut lv) = ([0u32; ROW_CHUNKS], [0u32; ROW_CHUNKS]);
+            for (j, (a, b)) in st.iter_mut().zip(lv.iter_mut()).enumerate() {
+                let off = (LANES * j) as u32;
+                *a = (s as u32).wrapping_add(off);
+                *b = len.max(off).wrapping_sub(off).min(LANES as u32);
+            }
+            // SAFETY: `at + ROW_CHUNKS <= LIST_CHUNKS + ROW_CHUNKS`, the arrays' length (checked
+            // above); `MaybeUninit<u32>` has the layout of `u32`.
+            unsafe {
+                let dst = self.start.as_mut_ptr().add(at).cast::<u32>();
+                std::ptr::copy_nonoverlapping(st.as_ptr(), dst, ROW_CHUNKS);
+                let dst = self.live.as_mut_ptr().add(at).cast::<u32>();
+                std::ptr::copy_nonoverlapping(lv.as_ptr(), dst, ROW_CHUNKS);
+            }
+        } else {
+            for (j, c) in (s..e).step_by(LANES).enumerate() {
+                self.start[at + j].write(c as u32);
+                self.live[at + j].write((e - c).min(LANES) as u32);
+            }
+        }
+        self.len = at + n_chunks;
+        true
+    }
+
     /// `(start, live points)` of every chunk, in list order.
     #[inline(always)]
     fn chunks(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
@@ -481,11 +521,11 @@ impl PointGrid {
                 rz[kz] = r;
                 // `rows` skips a slab with `rz < 0`, then a row with `rz - gy^2 < 0` (NaN
                 // passes both tests, as there).
-                let mut inside = 0u64;
-                for (k, &g2) in gy2.iter().enumerate() {
-                    let rem = r - g2;
-                    inside |= u64::from(rem >= 0.0 || rem.is_nan()) << k;
-                }
+                let inside: [bool; W] = std::array::from_fn(|k| {
+                    let rem = r - gy2[k];
+                    rem >= 0.0 || rem.is_nan()
+                });
+                let inside = (0..W).fold(0u64, |m, k| m | (u64::from(inside[k]) << k));
                 let slab = if r < 0.0 { 0 } else { u64::MAX };
                 mask |= (inside & slab & self.row_window(y0, iz, width)) << (W * kz);
             }
@@ -494,7 +534,8 @@ impl PointGrid {
                 mask &= mask - 1;
                 let (kz, ky) = (k / W, k % W);
                 let base = nx * ((y0 + ky) + ny * (z0 + kz));
-                if !self.push_row(list, base, rz[kz] - gy2[ky], q[0]) {
+                let (s, e) = self.row_slice(base, rz[kz] - gy2[ky], q[0]);
+                if !list.push(s as usize, e as usize) {
                     return false;
                 }
             }
@@ -514,7 +555,8 @@ impl PointGrid {
                 if rem < 0.0 || self.starts[base] == self.starts[base + nx] {
                     continue;
                 }
-                if !self.push_row(list, base, rem, q[0]) {
+                let (s, e) = self.row_slice(base, rem, q[0]);
+                if !list.push(s as usize, e as usize) {
                     return false;
                 }
             }
@@ -522,13 +564,11 @@ impl PointGrid {
         true
     }
 
-    /// Appends to `list` the chunks of the row at `base` (the id of its cell `ix = 0`) that a
-    /// ball with squared half-chord `rem` (not `< 0`) around x `qx` cuts, as [`Self::rows`]
-    /// slices it; `false` if they do not fit. A row whose chord misses the grid is not
-    /// branched on: it lists no chunk, and a row's entries are written `ROW_CHUNKS` at a time
-    /// without a loop of data-dependent length.
+    /// The point range `s..e` of the row at `base` (the id of its cell `ix = 0`) that a ball
+    /// with squared half-chord `rem` (not `< 0`) around x `qx` cuts, as [`Self::rows`] slices
+    /// it; empty (`s == e`) for a chord that misses the grid, which is not branched on.
     #[inline(always)]
-    fn push_row(&self, list: &mut ChunkList, base: usize, rem: f64, qx: f64) -> bool {
+    fn row_slice(&self, base: usize, rem: f64, qx: f64) -> (u32, u32) {
         let nx = self.dims[0];
         // `dims < 1e12` (`rebuild`), so `nx - 1` and `nx` are exact in f64.
         let (top_x, nx_f) = ((nx - 1) as f64, nx as f64);
@@ -541,35 +581,8 @@ impl PointGrid {
         // The rows that `rows` skips give an empty slice.
         let hit = !(hi < 0.0 || lo >= nx_f);
         let (x0, x1) = (clamped_index(lo, top_x), clamped_index(hi, top_x));
-        let s = row[x0] as usize;
-        let e = if hit { row[x1 + 1] as usize } else { s };
-        let n_chunks = (e - s).div_ceil(LANES);
-        let at = list.len;
-        if at + n_chunks.max(ROW_CHUNKS) > LIST_CHUNKS + ROW_CHUNKS {
-            return false;
-        }
-        // Chunk `j` of the row starts at `s + LANES j` and holds `min(e - that, LANES)`
-        // points (`>= 1` for `j < n_chunks`).
-        let len = (e - s) as u32;
-        if n_chunks <= ROW_CHUNKS {
-            let (st, lv) = (
-                &mut list.start[at..at + ROW_CHUNKS],
-                &mut list.live[at..at + ROW_CHUNKS],
-            );
-            for (j, (a, b)) in st.iter_mut().zip(lv.iter_mut()).enumerate() {
-                // Entries past `n_chunks` are overwritten or never read.
-                let off = (LANES * j) as u32;
-                a.write((s as u32).wrapping_add(off));
-                b.write(len.saturating_sub(off).min(LANES as u32));
-            }
-        } else {
-            for (j, c) in (s..e).step_by(LANES).enumerate() {
-                list.start[at + j].write(c as u32);
-                list.live[at + j].write((e - c).min(LANES) as u32);
-            }
-        }
-        list.len = at + n_chunks;
-        true
+        let s = row[x0];
+        (s, if hit { row[x1 + 1] } else { s })
     }
 
     /// Branch-free masked sums over points `s..e`, `LANES` at a time (portable).

@@ -4,7 +4,7 @@
 //! ([`SamplerConfig::oversample`], safeguarded secant search on the voxel size), one cell per seed
 //! from the ORIGINAL points within `radius` (an exact bucket-grid search, or the kiddo KD-tree,
 //! see [`RadiusSearch`]), then KL-divergence pruning of the most redundant cells until `k` remain
-//! (priority queue with lazy deletion, no rescans).
+//! (one scan of the candidate pairs in KL order, sorted a batch at a time, no rescans).
 //!
 //! Plausibility (module `plausible`): [`check_extent`] warns when a cloud's extent does not fit
 //! the radius (wrong units or preset), [`check_not_degenerate`] refuses cells that are all one

@@ -181,6 +181,10 @@ fn voxel_edges(
             let r = [v[0] - min[0], v[1] - min[1], v[2] - min[2]];
             let id = offset([r[0] as i64, r[1] as i64, r[2] as i64]);
             let interior = (0..3).all(|a| r[a] >= 1 && r[a] + 2 <= dims[a]);
+            // The occupied neighbours first, compacted without a branch per neighbour (about
+            // half of them are empty, in no pattern a predictor learns), then their KL.
+            let mut partners = [0u32; FORWARD.len()];
+            let mut found = 0;
             for (d, off) in FORWARD.iter().zip(offsets) {
                 if !interior
                     && (0..3).any(|a| {
@@ -191,10 +195,12 @@ fn voxel_edges(
                     continue;
                 }
                 let j = ids[(id + off) as usize];
-                if j != u32::MAX {
-                    let kl = symmetric_kl(&gauss[i], &gauss[j as usize]);
-                    edges.push(pair_key(kl, i as u32, j));
-                }
+                partners[found] = j;
+                found += usize::from(j != u32::MAX);
+            }
+            for &j in &partners[..found] {
+                let kl = symmetric_kl(&gauss[i], &gauss[j as usize]);
+                edges.push(pair_key(kl, i as u32, j));
             }
         }
         *dense = index.into_buffer();
@@ -430,6 +436,52 @@ mod tests {
             }
         }
         (keys, gauss, n_points)
+    }
+
+    /// Every pair of cells whose voxels touch, with its KL, by brute force (sorted keys).
+    fn touching_pairs(keys: &[u64], gauss: &[GaussianCell]) -> Vec<PairKey> {
+        let mut pairs = Vec::new();
+        for i in 0..keys.len() {
+            for j in i + 1..keys.len() {
+                let (u, v) = (unpack(keys[i]), unpack(keys[j]));
+                if (0..3).all(|a| u[a].abs_diff(v[a]) <= 1) {
+                    let kl = symmetric_kl(&gauss[i], &gauss[j]);
+                    pairs.push(pair_key(kl, i as u32, j as u32));
+                }
+            }
+        }
+        pairs.sort_unstable();
+        pairs
+    }
+
+    #[test]
+    fn voxel_edges_are_the_touching_pairs() {
+        // The dense voxel index (a compact block, its faces included) and the hashed one (the
+        // same block spread out: every other voxel far apart along x, so the box is huge).
+        let (keys, gauss, _) = block(3, false);
+        let spread: Vec<u64> = keys
+            .iter()
+            .map(|&k| {
+                let [x, y, z] = unpack(k);
+                pack(x * 1000 + 5, y, z)
+            })
+            .collect();
+        // A 6 x 6 x 6 block, ~70 % occupied: cells inside the box, off its faces.
+        let mut state = 5u64;
+        let cube: Vec<u64> = (0..216u64)
+            .filter(|_| uniform(&mut state) >= 0.3)
+            .map(|i| pack(i / 36, (i / 6) % 6, i % 6))
+            .collect();
+        assert!(cube.len() <= gauss.len());
+        for keys in [keys, spread, cube] {
+            let gauss = &gauss[..keys.len()];
+            let mut edges = Vec::new();
+            voxel_edges(&keys, gauss, &mut edges, &mut Vec::new());
+            edges.sort_unstable();
+            let expected = touching_pairs(&keys, gauss);
+            assert!(expected.len() > keys.len());
+            assert_eq!(edges, expected);
+        }
     }
 
     #[test]

@@ -60,7 +60,7 @@ thread_local! {
 }
 
 /// A reusable sampler: a validated [`SamplerConfig`] and the scratch buffers of one run (bucket
-/// grid, voxel table, cells, pruning heap), kept between runs so that converting many clouds
+/// grid, voxel table, cells, candidate pairs), kept between runs so that converting many clouds
 /// allocates little. Gives exactly the cells of [`sample_cells`].
 pub struct Sampler {
     config: SamplerConfig,

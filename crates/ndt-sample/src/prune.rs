@@ -258,8 +258,9 @@ fn nearest_edges(alive: &[bool], gauss: &[GaussianCell], edges: &mut Vec<PairKey
     edges.dedup();
 }
 
-/// Pairs sorted by the first batch of [`greedy`], beyond the `2 (alive - keep)` that would do if
-/// every scanned pair removed a cell (about a third of the scanned pairs find a dead cell).
+/// Pairs sorted by the first batch of [`greedy`] beyond `2 (alive - keep)`, twice the pairs that
+/// would do if every scanned pair removed a cell (on the bench submaps, 966 removals among 15.7k
+/// pairs, the first batch is enough; later batches double).
 const FIRST_BATCH_EXTRA: usize = 64;
 
 /// Greedy pruning on one candidate set (`edges`, distinct keys, any order; reordered): removes

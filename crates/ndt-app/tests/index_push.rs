@@ -68,8 +68,19 @@ fn index_push_fills_the_map_database_once() -> Result<()> {
     assert_eq!(hit.place.timestamp.as_micros(), 1007);
 
     // Bad input: one line naming the problem, nothing pushed.
-    let bad_table = ["--table", "Bad-Name"];
-    assert_one_error(&push(&bad_table)?, &["Bad-Name", "table name"]);
+    let out = ndt(&[
+        "index",
+        "push",
+        "--postgres",
+        &url,
+        "--descriptors",
+        s(&npy),
+        "--places",
+        s(&places),
+        "--table",
+        "Bad-Name",
+    ])?;
+    assert_one_error(&out, &["Bad-Name", "table name"]);
     let out = ndt(&[
         "index",
         "push",

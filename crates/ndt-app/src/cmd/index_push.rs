@@ -67,10 +67,11 @@ pub fn push(args: PushArgs) -> Result<()> {
     if !args.no_index {
         db.build_index()?;
     }
+    let in_all = db.len()?;
     eprintln!(
-        "ndt index push: {added} new of {total} places -> table {} ({} in all, dim {}) in {:.1} s{}",
+        "ndt index push: {added} new of {total} places -> table {} ({in_all} in all, dim {}) in \
+         {:.1} s{}",
         db.table(),
-        db.len()?,
         db.dim(),
         t.elapsed().as_secs_f64(),
         if args.no_index {

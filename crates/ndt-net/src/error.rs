@@ -69,8 +69,8 @@ pub enum NetError {
     /// bytes each at the least): refused before the network is built, so a small file never
     /// costs the allocation of a large network.
     #[error(
-        "{path}: the file's {bytes} bytes cannot hold the weights of the network config ({config}), \
-         which has at least {min_parameters} parameters"
+        "{path}: the weights do not match the network config ({config}): it has at least \
+         {min_parameters} parameters, more than the file's {bytes} bytes hold"
     )]
     TooSmallForConfig {
         /// The weight file.

@@ -532,7 +532,8 @@ fn weights_without_config_metadata_say_which_config_was_tried_and_to_pass_one() 
         "the paper config",
         "--net-config",
         // Far too small for the paper network: refused before that network is built.
-        "cannot hold the weights of the network config (d_model 256",
+        "the weights do not match the network config (d_model 256",
+        "more than the file's",
     ] {
         assert!(msg.contains(needle), "{needle:?} not in {msg}");
     }

@@ -140,6 +140,28 @@ pub fn read_places_csv(path: &Path) -> Result<Vec<PlaceMeta>> {
     Ok(places)
 }
 
+/// Reads a descriptor npy and its places file (one place per row, checked).
+pub fn read_descriptors_with_places(
+    descriptors: &Path,
+    places: &Path,
+) -> Result<(Descriptors, Vec<PlaceMeta>)> {
+    if !descriptors.is_file() {
+        bail!("{}: no such file", descriptors.display());
+    }
+    let rows = Descriptors::read_npy(descriptors)?;
+    let list = read_places(places)?;
+    if list.len() != rows.rows() {
+        bail!(
+            "{} has {} rows but {} lists {} places",
+            descriptors.display(),
+            rows.rows(),
+            places.display(),
+            list.len()
+        );
+    }
+    Ok((rows, list))
+}
+
 /// Reads a places file, CSV or JSON by extension.
 pub fn read_places(path: &Path) -> Result<Vec<PlaceMeta>> {
     if !path.is_file() {
@@ -221,17 +243,7 @@ fn build(args: BuildArgs) -> Result<()> {
             args.output.display()
         );
     }
-    let descriptors = Descriptors::read_npy(&args.descriptors)?;
-    let places = read_places(&args.places)?;
-    if places.len() != descriptors.rows() {
-        bail!(
-            "{} has {} rows but {} lists {} places",
-            args.descriptors.display(),
-            descriptors.rows(),
-            args.places.display(),
-            places.len()
-        );
-    }
+    let (descriptors, places) = read_descriptors_with_places(&args.descriptors, &args.places)?;
     let db = DescriptorDb::from_parts(descriptors, places)?;
     if args.force {
         ndt_fs::replace_dir_via(&args.output, |tmp| {

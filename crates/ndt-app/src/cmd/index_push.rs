@@ -14,8 +14,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Result, bail};
-use ndt_index::Descriptors;
+use anyhow::Result;
 use ndt_mapdb::MapDb;
 
 /// Arguments of `ndt index push`.
@@ -44,20 +43,8 @@ pub struct PushArgs {
 
 /// Runs `ndt index push`.
 pub fn push(args: PushArgs) -> Result<()> {
-    if !args.descriptors.is_file() {
-        bail!("{}: no such file", args.descriptors.display());
-    }
-    let descriptors = Descriptors::read_npy(&args.descriptors)?;
-    let places = super::index::read_places(&args.places)?;
-    if places.len() != descriptors.rows() {
-        bail!(
-            "{} has {} rows but {} lists {} places",
-            args.descriptors.display(),
-            descriptors.rows(),
-            args.places.display(),
-            places.len()
-        );
-    }
+    let (descriptors, places) =
+        super::index::read_descriptors_with_places(&args.descriptors, &args.places)?;
     let t = Instant::now();
     let mut db = MapDb::create(&args.postgres, &args.table, descriptors.dim())?;
     let total = places.len();

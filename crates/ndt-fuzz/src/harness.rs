@@ -150,6 +150,13 @@ pub struct ParserReport {
     pub memory_cap_enforced: bool,
     /// Everything found.
     pub findings: Vec<Finding>,
+    /// The largest seed, bytes.
+    pub largest_seed_bytes: usize,
+    /// The largest input fed to the reader, bytes.
+    pub largest_input_bytes: usize,
+    /// The largest input admitted to the corpus, bytes (`mutate::size_limit` of the largest
+    /// seed); a mutation of the corpus is at most `size_limit` of this.
+    pub corpus_limit_bytes: usize,
 }
 
 /// Runs every parser of `cfg`; `progress` sees each report as it is done.
@@ -182,6 +189,11 @@ fn run_parser(
 
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let mut corpus = seeds.clone();
+    // Accepted inputs join the corpus only up to the size a mutation of a seed may reach: were
+    // grown inputs admitted, each generation could grow 4x again (`mutate::size_limit` is taken
+    // over the corpus), and 256 corpus entries of tens of megabytes would break the hard memory
+    // cap by the harness's own allocation, not the reader's.
+    let corpus_limit = mutate::size_limit(seeds.iter().map(Vec::len).max().unwrap_or(0));
     let mut report = ParserReport {
         parser: parser.name(),
         execs: 0,
@@ -197,6 +209,9 @@ fn run_parser(
         vm_hwm_bytes: None,
         memory_cap_enforced: false,
         findings: Vec::new(),
+        largest_seed_bytes: seeds.iter().map(Vec::len).max().unwrap_or(0),
+        largest_input_bytes: 0,
+        corpus_limit_bytes: corpus_limit,
     };
     let started = Instant::now();
     let budget = cfg.seconds.map(Duration::from_secs_f64);
@@ -223,6 +238,7 @@ fn run_parser(
         watchdog.end();
         let peak = usize::try_from(alloc::peak_bytes() - base).unwrap_or(0);
         report.execs += 1;
+        report.largest_input_bytes = report.largest_input_bytes.max(data.len());
         report.peak_live_bytes = report.peak_live_bytes.max(peak);
         report.slowest_input_s = report.slowest_input_s.max(took.capped.as_secs_f64());
         report.slowest_wall_s = report.slowest_wall_s.max(took.wall.as_secs_f64());
@@ -241,7 +257,9 @@ fn run_parser(
             Ok(Ok(())) => {
                 report.accepted += 1;
                 // Accepted inputs join the corpus: mutations of them reach further.
-                if corpus.len() < 256 {
+                if data.len() > corpus_limit {
+                    // Too large to join (see `corpus_limit`).
+                } else if corpus.len() < 256 {
                     corpus.push(data.clone());
                 } else {
                     let i = rand::Rng::random_range(&mut rng, seeds.len()..corpus.len());

@@ -121,5 +121,17 @@ fn short_fuzz_run_finds_nothing() {
         assert!(r.execs >= 5, "{}: only {} inputs", r.parser, r.execs);
         assert!(r.memory_cap_enforced, "{}", r.parser);
         assert!(r.findings.is_empty(), "{}: {:#?}", r.parser, r.findings);
+        // Inputs stay bounded by the seeds: a corpus entry is at most size_limit(seed), and a
+        // mutation of one at most size_limit of that (grown inputs used to compound 4x per
+        // generation into tens of megabytes, and the corpus broke the hard cap).
+        let corpus_limit = ndt_fuzz::mutate::size_limit(r.largest_seed_bytes);
+        assert_eq!(r.corpus_limit_bytes, corpus_limit, "{}", r.parser);
+        assert!(
+            r.largest_input_bytes <= ndt_fuzz::mutate::size_limit(corpus_limit),
+            "{}: an input of {} bytes from seeds of at most {}",
+            r.parser,
+            r.largest_input_bytes,
+            r.largest_seed_bytes
+        );
     }
 }

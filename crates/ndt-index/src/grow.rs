@@ -87,7 +87,7 @@ pub fn grow_npy(
     base: &Descriptors,
     cfg: &GrowConfig,
     path: &Path,
-    progress: &(dyn Fn(usize) + Sync),
+    progress: &mut dyn FnMut(usize),
 ) -> Result<GrowReport, IndexError> {
     let (n, dim) = (base.rows(), base.dim());
     if n < 2 || dim == 0 {
@@ -169,14 +169,13 @@ pub fn grow_npy(
         }
         out
     };
-    let written = std::sync::atomic::AtomicUsize::new(0);
     ndt_fs::write_with(path, |w| {
         w.write_all(&header_bytes("<f4", cfg.rows, dim))?;
         for x in base.as_slice() {
             w.write_all(&x.to_le_bytes())?;
         }
-        written.store(n, std::sync::atomic::Ordering::Relaxed);
-        progress(n);
+        let mut done = n;
+        progress(done);
         // A few chunks per thread at a time: bounded memory, written in chunk order.
         let batch = 4 * rayon::current_num_threads().max(1);
         for first in (0..chunks).step_by(batch) {
@@ -190,9 +189,7 @@ pub fn grow_npy(
                     bytes.extend_from_slice(&x.to_le_bytes());
                 }
                 w.write_all(&bytes)?;
-                let done = written
-                    .fetch_add(chunk.len() / dim, std::sync::atomic::Ordering::Relaxed)
-                    + chunk.len() / dim;
+                done += chunk.len() / dim;
                 progress(done);
             }
         }

@@ -38,7 +38,7 @@ fn grown_sets_keep_the_base_and_its_neighbour_distances() -> Result<()> {
     };
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("grown.npy");
-    let report = grow_npy(&base, &cfg, &path, &|_| {})?;
+    let report = grow_npy(&base, &cfg, &path, &mut |_| {})?;
     assert!(report.unit_norm);
     assert_eq!((report.rows, report.base_rows, report.dim), (rows, n, dim));
     let grown = Descriptors::read_npy(&path)?;
@@ -84,7 +84,7 @@ fn growing_is_deterministic_on_any_thread_count() -> Result<()> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()?;
-        pool.install(|| grow_npy(&base, &GrowConfig { seed, ..cfg }, &path, &|_| {}))?;
+        pool.install(|| grow_npy(&base, &GrowConfig { seed, ..cfg }, &path, &mut |_| {}))?;
         Ok(std::fs::read(&path)?)
     };
     let one = run(1, 11, "a.npy")?;
@@ -103,7 +103,7 @@ fn bad_requests_are_errors() -> Result<()> {
         neighbours: 2,
         seed: 0,
     };
-    let e = grow_npy(&base, &cfg, &path, &|_| {}).expect_err("fewer rows than the base");
+    let e = grow_npy(&base, &cfg, &path, &mut |_| {}).expect_err("fewer rows than the base");
     assert!(e.to_string().contains("fewer than the 10 base rows"), "{e}");
     let e = grow_npy(
         &base,
@@ -113,7 +113,7 @@ fn bad_requests_are_errors() -> Result<()> {
             ..cfg
         },
         &path,
-        &|_| {},
+        &mut |_| {},
     )
     .expect_err("no neighbours");
     assert!(e.to_string().contains("neighbours"), "{e}");

@@ -57,11 +57,10 @@ pub fn run(args: Args) -> Result<()> {
     };
     let t = Instant::now();
     let step = (args.rows / 10).max(1);
-    let last = std::sync::atomic::AtomicUsize::new(0);
-    let report = ndt_index::grow_npy(&base, &cfg, &args.out, &|done| {
-        let before = last.load(std::sync::atomic::Ordering::Relaxed);
-        if done / step > before / step || done == args.rows {
-            last.store(done, std::sync::atomic::Ordering::Relaxed);
+    let mut last = 0;
+    let report = ndt_index::grow_npy(&base, &cfg, &args.out, &mut |done| {
+        if done / step > last / step || done == args.rows {
+            last = done;
             eprintln!("grow-descriptors: {done} / {} rows", args.rows);
         }
     })?;

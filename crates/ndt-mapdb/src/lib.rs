@@ -72,6 +72,16 @@ fn redact(url: &str) -> String {
     }
 }
 
+/// The error of a failed statement on `table` while doing `what`.
+fn sql_error(table: &str, what: &str) -> impl FnOnce(postgres::Error) -> MapDbError + use<> {
+    let (table, what) = (table.to_string(), what.to_string());
+    move |source| MapDbError::Sql {
+        table,
+        what,
+        source,
+    }
+}
+
 fn check_table_name(table: &str) -> Result<(), MapDbError> {
     let ok = !table.is_empty()
         && table.len() <= 63
@@ -91,13 +101,8 @@ fn check_table_name(table: &str) -> Result<(), MapDbError> {
 }
 
 impl MapDb {
-    fn sql(&self, what: &str) -> impl FnOnce(postgres::Error) -> MapDbError + '_ {
-        let what = what.to_string();
-        move |source| MapDbError::Sql {
-            table: self.table.clone(),
-            what,
-            source,
-        }
+    fn sql(&self, what: &str) -> impl FnOnce(postgres::Error) -> MapDbError + use<> {
+        sql_error(&self.table, what)
     }
 
     fn connect_client(url: &str) -> Result<Client, MapDbError> {
@@ -213,11 +218,7 @@ impl MapDb {
                 "SELECT version, dim FROM ndt_mapdb_schema WHERE table_name = $1",
                 &[&self.table],
             )
-            .map_err(|source| MapDbError::Sql {
-                table: self.table.clone(),
-                what: "reading the schema".into(),
-                source,
-            })?;
+            .map_err(self.sql("reading the schema"))?;
         let (version, dim): (i32, i32) = (row.get(0), row.get(1));
         if version != SCHEMA_VERSION || usize::try_from(dim).ok() != Some(self.dim) {
             return Err(MapDbError::Schema {
@@ -315,14 +316,7 @@ impl MapDb {
     ) -> Result<u64, MapDbError> {
         let table = self.table.clone();
         let dim = self.dim;
-        let sql = |what: &str| {
-            let (table, what) = (table.clone(), what.to_string());
-            move |source| MapDbError::Sql {
-                table,
-                what,
-                source,
-            }
-        };
+        let sql = |what: &str| sql_error(&table, what);
         let mut tx = self.client.transaction().map_err(sql("starting a push"))?;
         tx.batch_execute(&format!(
             "CREATE TEMPORARY TABLE ndt_mapdb_stage (run text, file text, timestamp_us bigint, \
@@ -422,22 +416,11 @@ impl MapDb {
         let v = Vector::from(query.to_vec());
         let limit = i64::try_from(k).unwrap_or(i64::MAX);
         let table = self.table.clone();
+        let sql = |what: &str| sql_error(&table, what);
         let mut tx = self
             .client
             .transaction()
-            .map_err(|source| MapDbError::Sql {
-                table: table.clone(),
-                what: "starting a search".into(),
-                source,
-            })?;
-        let sql = |what: &'static str| {
-            let table = table.clone();
-            move |source| MapDbError::Sql {
-                table,
-                what: what.into(),
-                source,
-            }
-        };
+            .map_err(sql("starting a search"))?;
         tx.batch_execute(&format!("SET LOCAL hnsw.ef_search = {ef}"))
             .map_err(sql("setting hnsw.ef_search"))?;
         let select = "SELECT run, file, timestamp_us, northing_m, easting_m, \
@@ -480,11 +463,7 @@ impl MapDb {
         );
         self.client
             .batch_execute(&q)
-            .map_err(|source| MapDbError::Sql {
-                table: self.table.clone(),
-                what: "dropping the table".into(),
-                source,
-            })
+            .map_err(self.sql("dropping the table"))
     }
 }
 

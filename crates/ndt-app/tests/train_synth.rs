@@ -671,3 +671,106 @@ fn train_on_two_prepared_benchmarks() -> Result<()> {
     assert!(!again.exists());
     Ok(())
 }
+
+/// `--validate` scores the model on another prepared benchmark's evaluation sets, not the first
+/// `--data`'s: the validation benchmark here has a true-neighbour radius of 100 km, so every
+/// database place is a true neighbour and Recall@1 is 100 % for any model, while validating on
+/// the trained-on benchmark (25 m) gives less. Contradicting or missing `--validate` is one
+/// error line and writes nothing.
+#[test]
+fn train_validates_on_the_validate_benchmark() -> Result<()> {
+    let (synthetic, prepared) = fixture()?;
+    let dir = tempfile::tempdir()?;
+    let wide = dir.path().join("wide");
+    let mut options = PrepareOptions::new(synthetic.join("benchmark_datasets"), &wide);
+    options.cells = CellsMode::Benchmark;
+    options.sampler = Some(SamplerConfig {
+        n_cells: tiny_net().n_cells,
+        ..SamplerConfig::pointnetvlad()
+    });
+    options.eval = EvalOptions {
+        runs: RunSelection::All,
+        true_neighbour_radius_m: 100_000.0,
+    };
+    ndt_data::oxford::prepare(&options)?;
+
+    let config = dir.path().join("run.toml");
+    std::fs::write(&config, tiny_run_config())?;
+    let last_recall = |run_dir: &Path| -> Result<f64> {
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json"))?)?;
+        summary["last_validation"]["recall_at_1"]
+            .as_f64()
+            .ok_or_else(|| format!("no validation in {summary}").into())
+    };
+
+    let run_own = dir.path().join("own");
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&run_own)?,
+    ])?;
+    assert_ok(&out);
+    let own = last_recall(&run_own)?;
+
+    let run_wide = dir.path().join("wide_run");
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--validate",
+        s(&wide)?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&run_wide)?,
+    ])?;
+    assert_ok(&out);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("of the evaluation sets of {}", wide.display())),
+        "{stderr}"
+    );
+    let validated = last_recall(&run_wide)?;
+    assert_eq!(validated, 100.0, "every place is a true neighbour");
+    assert!(own < 100.0, "the 25 m sets give less: {own}");
+    // Training is the same either way: the same final weights.
+    assert_eq!(
+        std::fs::read(run_own.join("weights.safetensors"))?,
+        std::fs::read(run_wide.join("weights.safetensors"))?
+    );
+
+    let refused = dir.path().join("refused");
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--validate",
+        s(&wide)?,
+        "--no-validation",
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&refused)?,
+    ])?;
+    assert_one_error(&out, &["--validate and --no-validation"]);
+    let missing = dir.path().join("missing");
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--validate",
+        s(&missing)?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&refused)?,
+    ])?;
+    assert_one_error(&out, &["--validate", "missing"]);
+    assert!(!refused.exists());
+    Ok(())
+}

@@ -288,6 +288,7 @@ fn stage_train(out: &Path, prepared: &Path) -> anyhow::Result<PathBuf> {
     );
     train::run(train::Args {
         data: vec![prepared.to_path_buf()],
+        validate: None,
         config: Some(config),
         out: Some(run_dir),
         resume,

@@ -4,7 +4,7 @@
 //!
 //! ```text
 //! ndt train --data PREPARED [--data PREPARED2 ...] --config CONFIG.toml --out RUN_DIR
-//!           [--resume] [--init W] [--no-validation]
+//!           [--validate PREPARED_V] [--resume] [--init W] [--no-validation]
 //! ndt train --config CONFIG.toml --time-steps 3     # time training steps, no data
 //! ```
 //!
@@ -26,7 +26,8 @@
 //! `weights.safetensors`. Several `--data` train on all of them as one set
 //! (`ndt_net::train::ConcatTraining`: positives within each prepared benchmark, every cloud of
 //! another one a negative, so cities that share a coordinate frame stay different places);
-//! validation uses the first one's evaluation sets. Everything that can be checked before training (the config, the
+//! validation uses the first one's evaluation sets, or those of `--validate` (a benchmark that
+//! is not trained on, e.g. a city of another seed, so validation never sees a trained-on city). Everything that can be checked before training (the config, the
 //! prepared data and its cell count, the `--init` weights, the run directory's state) is checked
 //! before RUN_DIR is created or touched, so such an error leaves nothing behind. RUN_DIR may
 //! lie inside PREPARED but must not be it or hold it, and none of its files may be the
@@ -67,6 +68,11 @@ pub struct Args {
     /// one's evaluation sets validate.
     #[arg(long)]
     pub data: Vec<PathBuf>,
+    /// Validate on this prepared benchmark's evaluation sets instead of the first --data's:
+    /// one the model does not train on (another city, other runs), so the figures that pick
+    /// the checkpoint never come from a trained-on city.
+    #[arg(long)]
+    pub validate: Option<PathBuf>,
     /// The training config (TOML); defaults (the paper's, small network) without it.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -101,6 +107,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--data PREPARED and --out RUN_DIR are required (or --time-steps N)");
     };
     let device = Device::Cpu;
+    if let Some(v) = &args.validate {
+        ndt_fs::refuse_overwrite(&[ndt_fs::Output::NestedDir(out)], &[("--validate", v)])?;
+    }
     for (i, data) in args.data.iter().enumerate() {
         refuse_input_overwrites(&args, data, out)?;
         for earlier in &args.data[..i] {
@@ -135,13 +144,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .collect(),
     )
     .with_context(|| format!("combining the training sets of {} --data", parts.len()))?;
+    if args.no_validation && args.validate.is_some() {
+        bail!("--validate and --no-validation contradict each other: give one");
+    }
+    let validate_dir = args.validate.as_deref().unwrap_or(first);
+    let validate_prepared = match &args.validate {
+        Some(dir) if !args.data.iter().any(|d| ndt_fs::same_file(d, dir)) => Some(
+            Prepared::open(dir)
+                .with_context(|| format!("opening --validate benchmark {}", dir.display()))?,
+        ),
+        _ => None,
+    };
     let eval = if args.no_validation {
         None
     } else {
-        let sets = prepared[0]
+        let source = match &validate_prepared {
+            Some(p) => p,
+            None => {
+                let i = args
+                    .data
+                    .iter()
+                    .position(|d| ndt_fs::same_file(d, validate_dir))
+                    .unwrap_or(0);
+                &prepared[i]
+            }
+        };
+        let sets = source
             .eval_sets()
-            .with_context(|| format!("validation sets of {}", first.display()))?;
-        Some(EvalClouds::new(&prepared[0], sets, net_cfg.n_cells))
+            .with_context(|| format!("validation sets of {}", validate_dir.display()))?;
+        let clouds = EvalClouds::new(source, sets, net_cfg.n_cells);
+        clouds.check_cells(net_cfg.n_cells)?;
+        Some(clouds)
     };
     let net = NdtTransformer::new(net_cfg.clone(), &device)?;
     if let Some(init) = &args.init {
@@ -162,6 +195,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         net_cfg.n_cells,
         net.num_trainable()
     );
+    if let Some(e) = &eval {
+        eprintln!(
+            "validation: {} distinct clouds of the evaluation sets of {}",
+            ndt_net::train::CloudSource::len(e),
+            validate_dir.display()
+        );
+    }
     let validation = eval.as_ref().map(|e| Validation {
         clouds: e,
         score: Box::new(move |d: &Descriptors| e.score(d)),

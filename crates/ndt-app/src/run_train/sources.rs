@@ -134,6 +134,27 @@ impl<'a> EvalClouds<'a> {
         }
     }
 
+    /// Checks, before training, that there is a cloud to validate on and that the first one's
+    /// cell file holds `n_cells` cells (a `--validate` benchmark prepared with another sampler
+    /// is an error naming its file, not a failure at the first validation).
+    pub(crate) fn check_cells(&self, n_cells: usize) -> anyhow::Result<()> {
+        let Some(first) = self.places.first() else {
+            anyhow::bail!(
+                "{}: the evaluation sets hold no cloud to validate on",
+                self.prepared.dir().display()
+            );
+        };
+        let found = self.prepared.load_cells(first)?.len();
+        if found != n_cells {
+            anyhow::bail!(
+                "{}: {found} cells per submap, the network expects {n_cells} (validate on a \
+                 benchmark prepared with {n_cells} cells)",
+                self.prepared.cells_path(first).display()
+            );
+        }
+        Ok(())
+    }
+
     /// Average Recall@1 and Recall@1% of descriptors of every cloud in this source's order
     /// (laid out per evaluation slot by `DistinctPlaces::expand`).
     pub(crate) fn score(&self, d: &Descriptors) -> ndt_net::train::Result<ValidationScore> {

@@ -63,6 +63,17 @@ pub enum IndexError {
         /// The compiled dimensions.
         supported: &'static [usize],
     },
+    /// An approximate index that does not belong to the database it is used with (built
+    /// from other rows, or rows were added since).
+    #[error(
+        "{context}: the approximate index is stale: {message}; rebuild it (ndt index build --approximate)"
+    )]
+    StaleIndex {
+        /// The index file or the search.
+        context: String,
+        /// What differs.
+        message: String,
+    },
     /// Bad search arguments (k = 0, a negative radius...).
     #[error("invalid search: {0}")]
     InvalidSearch(String),

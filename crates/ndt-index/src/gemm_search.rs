@@ -50,7 +50,7 @@ impl RowNorms {
 }
 
 /// `out[i * n + j] = q_i . x_j` for `q`: `[m, dim]`, `x`: `[n, dim]`, `out`: `[m, n]`.
-fn gram(q: &[f32], x: &[f32], dim: usize, out: &mut [f32]) {
+pub(crate) fn gram(q: &[f32], x: &[f32], dim: usize, out: &mut [f32]) {
     let m = q.len() / dim;
     let n = x.len() / dim;
     debug_assert_eq!(out.len(), m * n);

@@ -9,13 +9,16 @@
 //!   with a rigorous error bound, then exact f64 distances of the survivors) or
 //!   [`Backend::KdTree`] (kiddo) give results identical to [`brute_force`].
 //!   [`DescriptorDb::search_near`] restricts to places within a radius in metres of a position.
+//! - Approximate search for large databases ([`IvfIndex`]): an inverted file of k-means lists
+//!   over the same 8-bit screen, exact distances within the `nprobe` lists it scans; saved as
+//!   `approximate.ivf` beside the database and memory-mapped, refused when stale.
 //! - SIMD: the screen's kernels (AVX-512, AVX2 + FMA, portable) are chosen by [`ndt_cpu::isa`]
 //!   (`NDT_ISA` lowers it); every level gives the same results.
 //!
 //! Modules: `descriptors` and `npy` (the matrix and its file), `db` (the database), `exact`
 //! (the distance, the reference scan, [`ExactIndex`]), `quant` (the 8-bit copy and its error
 //! bound), `kernels` (integer dot products per level), `screen` (the search driver),
-//! `kdtree` (the KD-tree backend).
+//! `kdtree` (the KD-tree backend), `ivf` (the approximate index, its k-means and its file).
 //!
 //! ```
 //! use ndt_index::{Backend, DescriptorDb, Descriptors, PlaceMeta, Position, Timestamp};
@@ -41,6 +44,7 @@ mod error;
 mod exact;
 mod gemm_search;
 mod grow;
+mod ivf;
 mod kdtree;
 mod kernels;
 mod npy;
@@ -55,6 +59,7 @@ pub use exact::{ExactIndex, brute_force, search as search_exact, squared_distanc
 pub use grow::{
     GROW_CHUNK_ROWS, GrowConfig, GrowReport, deciles_10_50_90, grow_npy, nearest_other_distances,
 };
+pub use ivf::{IVF_FILE, IvfConfig, IvfIndex, IvfParams, IvfStage, fingerprint};
 pub use kdtree::{KD_TREE_DIMS, KdTreeIndex};
 /// The place types of [`PlaceMeta`], from `ndt-places`.
 pub use ndt_places::{Position, Timestamp};

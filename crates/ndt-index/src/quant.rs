@@ -56,7 +56,7 @@ const SLACK_UNITS: f32 = 64.0;
 const SLACK_ABS: f32 = 7.888_609e-31;
 
 /// One block of row codes: 16 rows x 2 dims.
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C, align(32))]
 pub(crate) struct Block(pub(crate) [i8; BLOCK_BYTES]);
 
@@ -68,7 +68,7 @@ fn query_levels(dim: usize) -> f64 {
 
 /// Per-row terms of one group, `[GROUP]` each. Rows past the end of the matrix are never
 /// reported (`valid` counts the real ones).
-#[derive(Clone, Copy)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C, align(64))]
 pub(crate) struct GroupMeta {
     /// `||x||^2`, f32.
@@ -83,7 +83,12 @@ pub(crate) struct GroupMeta {
     pub(crate) max_norm: f32,
     /// Real rows in the group.
     pub(crate) valid: u32,
+    /// Explicit padding to the 64-byte alignment (no implicit padding, so the struct is plain
+    /// bytes and can be saved and memory-mapped: [`crate::ivf`]).
+    pub(crate) _pad: [u32; 14],
 }
+
+const _: () = assert!(std::mem::size_of::<GroupMeta>() == 320);
 
 impl GroupMeta {
     const EMPTY: GroupMeta = GroupMeta {
@@ -93,7 +98,80 @@ impl GroupMeta {
         hat: [0.0; GROUP],
         max_norm: 0.0,
         valid: 0,
+        _pad: [0; 14],
     };
+}
+
+/// A slice of plain values, owned or memory-mapped from a file (the approximate index's
+/// saved screening copy, [`crate::ivf`]).
+#[derive(Clone)]
+pub(crate) enum Store<T: bytemuck::Pod> {
+    /// In memory.
+    Owned(Vec<T>),
+    /// `len` values at byte `offset` of a read-only map (aligned for `T`: checked when the
+    /// store is made, [`Store::mapped`]).
+    Mapped {
+        /// The mapped file.
+        map: std::sync::Arc<memmap2::Mmap>,
+        /// Byte offset of the first value.
+        offset: usize,
+        /// Number of values.
+        len: usize,
+    },
+}
+
+impl<T: bytemuck::Pod> Store<T> {
+    /// `len` values at byte `offset` of `map`, or why not (out of bounds, misaligned).
+    pub(crate) fn mapped(
+        map: std::sync::Arc<memmap2::Mmap>,
+        offset: usize,
+        len: usize,
+    ) -> Result<Self, String> {
+        let fits = len
+            .checked_mul(std::mem::size_of::<T>())
+            .and_then(|b| b.checked_add(offset))
+            .is_some_and(|end| end <= map.len());
+        if !fits {
+            return Err(format!(
+                "{len} values of {} bytes at byte {offset} run past the end of the file ({} \
+                 bytes)",
+                std::mem::size_of::<T>(),
+                map.len()
+            ));
+        }
+        if !(map.as_ptr() as usize + offset).is_multiple_of(std::mem::align_of::<T>()) {
+            return Err(format!(
+                "byte {offset} is not aligned to {}",
+                std::mem::align_of::<T>()
+            ));
+        }
+        Ok(Store::Mapped { map, offset, len })
+    }
+
+    /// The values as an owned vector (copied out of a map once).
+    fn make_owned(&mut self) -> &mut Vec<T> {
+        if let Store::Mapped { .. } = self {
+            *self = Store::Owned(self.to_vec());
+        }
+        match self {
+            Store::Owned(v) => v,
+            Store::Mapped { .. } => unreachable!("converted to owned just above"),
+        }
+    }
+}
+
+impl<T: bytemuck::Pod> std::ops::Deref for Store<T> {
+    type Target = [T];
+
+    fn deref(&self) -> &[T] {
+        match self {
+            Store::Owned(v) => v,
+            // In bounds and aligned: checked by `Store::mapped`.
+            Store::Mapped { map, offset, len } => {
+                bytemuck::cast_slice(&map[*offset..*offset + *len * std::mem::size_of::<T>()])
+            }
+        }
+    }
 }
 
 /// The screening copy of a `[rows, dim]` matrix: codes, per-row norms and bound terms. Built
@@ -103,8 +181,8 @@ pub struct QuantRows {
     dim: usize,
     rows: usize,
     chunks: usize,
-    codes: Vec<Block>,
-    meta: Vec<GroupMeta>,
+    codes: Store<Block>,
+    meta: Store<GroupMeta>,
     usable: bool,
 }
 
@@ -175,16 +253,97 @@ impl QuantRows {
     /// The screening copy of `data` (`[rows, dim]`, C order; trailing values that are not a
     /// whole row are ignored).
     pub fn build(data: &[f32], dim: usize) -> Self {
-        let mut q = QuantRows {
+        let mut q = QuantRows::empty(dim);
+        q.extend(data);
+        q
+    }
+
+    fn empty(dim: usize) -> Self {
+        QuantRows {
             dim,
             rows: 0,
             chunks: dim.div_ceil(LANE_DIMS),
-            codes: Vec::new(),
-            meta: Vec::new(),
+            codes: Store::Owned(Vec::new()),
+            meta: Store::Owned(Vec::new()),
             usable: dim > 0 && dim <= MAX_DIM,
-        };
-        q.extend(data);
+        }
+    }
+
+    /// The screening copy of the rows of `data` (`[n, dim]`) taken in `order`: row `i` of the
+    /// copy is row `order[i]` of `data` (every `order[i] < n`), so a permuted copy is built
+    /// without a permuted f32 matrix (one group of rows gathered at a time).
+    pub(crate) fn build_gathered(data: &[f32], dim: usize, order: &[u32]) -> Self {
+        let mut q = QuantRows::empty(dim);
+        let rows = order.len();
+        if rows > u32::MAX as usize || !q.usable {
+            q.rows = rows;
+            q.usable = false;
+            return q;
+        }
+        let chunks = q.chunks;
+        let groups = rows.div_ceil(GROUP);
+        let mut codes = vec![Block([0; BLOCK_BYTES]); groups * chunks];
+        let mut meta = vec![GroupMeta::EMPTY; groups];
+        let ok = codes
+            .par_chunks_mut(chunks.max(1))
+            .zip(meta.par_iter_mut())
+            .zip(order.par_chunks(GROUP))
+            .map_init(
+                || Vec::with_capacity(GROUP * dim),
+                |xs, ((blocks, meta), ids)| {
+                    xs.clear();
+                    for &i in ids {
+                        let i = i as usize;
+                        xs.extend_from_slice(&data[i * dim..(i + 1) * dim]);
+                    }
+                    quantise_group(xs, dim, blocks, meta)
+                },
+            )
+            .reduce(|| true, |a, b| a && b);
+        q.codes = Store::Owned(codes);
+        q.meta = Store::Owned(meta);
+        q.rows = rows;
+        q.usable = ok;
         q
+    }
+
+    /// A copy from its saved parts (the approximate index's file): checks that the part sizes
+    /// are those of `rows` rows of `dim`, and every group's count of real rows.
+    pub(crate) fn from_parts(
+        dim: usize,
+        rows: usize,
+        codes: Store<Block>,
+        meta: Store<GroupMeta>,
+    ) -> Result<Self, String> {
+        let mut q = QuantRows::empty(dim);
+        if !q.usable || rows > u32::MAX as usize {
+            return Err(format!("dimension {dim} or {rows} rows cannot be screened"));
+        }
+        let groups = rows.div_ceil(GROUP);
+        if codes.len() != groups * q.chunks || meta.len() != groups {
+            return Err(format!(
+                "{} code blocks and {} groups, expected {} and {groups} for {rows} rows of \
+                 dimension {dim}",
+                codes.len(),
+                meta.len(),
+                groups * q.chunks
+            ));
+        }
+        for (g, m) in meta.iter().enumerate() {
+            let want = (rows - g * GROUP).min(GROUP) as u32;
+            if m.valid != want {
+                return Err(format!("group {g} holds {} rows, expected {want}", m.valid));
+            }
+        }
+        q.rows = rows;
+        q.codes = codes;
+        q.meta = meta;
+        Ok(q)
+    }
+
+    /// The saved parts: code blocks and group terms.
+    pub(crate) fn parts(&self) -> (&[Block], &[GroupMeta]) {
+        (&self.codes, &self.meta)
     }
 
     /// Brings the copy up to date with `data`, the whole matrix, whose first `self.rows()` rows
@@ -198,21 +357,22 @@ impl QuantRows {
         }
         if !self.usable {
             self.rows = rows;
-            self.codes.clear();
-            self.meta.clear();
+            self.codes = Store::Owned(Vec::new());
+            self.meta = Store::Owned(Vec::new());
             return;
         }
         let keep = self.rows / GROUP;
         let groups = rows.div_ceil(GROUP);
-        self.codes.truncate(keep * self.chunks);
-        self.meta.truncate(keep);
-        self.codes
-            .resize(groups * self.chunks, Block([0; BLOCK_BYTES]));
-        self.meta.resize(groups.max(keep), GroupMeta::EMPTY);
         let chunks = self.chunks;
-        let ok = self.codes[keep * chunks..]
+        let codes = self.codes.make_owned();
+        codes.truncate(keep * chunks);
+        codes.resize(groups * chunks, Block([0; BLOCK_BYTES]));
+        let meta = self.meta.make_owned();
+        meta.truncate(keep);
+        meta.resize(groups.max(keep), GroupMeta::EMPTY);
+        let ok = codes[keep * chunks..]
             .par_chunks_mut(chunks.max(1))
-            .zip(self.meta[keep..].par_iter_mut())
+            .zip(meta[keep..].par_iter_mut())
             .zip(data[keep * GROUP * dim..rows * dim].par_chunks(GROUP * dim))
             .map(|((blocks, meta), xs)| quantise_group(xs, dim, blocks, meta))
             .reduce(|| true, |a, b| a && b);

@@ -130,6 +130,95 @@ pub(crate) fn search(
         .collect()
 }
 
+/// Exact top-`k` of one query `q` (`[dim]`) among the rows of the group ranges `ranges` of
+/// `quant`, a screening copy of rows taken in an order: copy row `p` is row `ids[p]` of `data`
+/// (`[n, dim]`). One running `tau` over every range, so the survivors are every row that can be
+/// in the top `k` of the scanned rows; their distances are recomputed exactly against `data`
+/// and sorted by (distance, row index). The approximate index ([`crate::ivf`]) calls it with
+/// the ranges of the lists it probes. Ranges may overlap or touch: they are merged first, so
+/// each group is scanned once (a row counted twice would tighten `tau` wrongly).
+pub(crate) fn search_groups(
+    quant: &QuantRows,
+    ids: &[u32],
+    data: &[f32],
+    q: &[f32],
+    ranges: &[Range<usize>],
+    k: usize,
+    kernel: Kernel,
+) -> Vec<Neighbour> {
+    let dim = quant.dim();
+    let code = QueryCode::new(q, quant.chunks());
+    if k == 0 {
+        return Vec::new();
+    }
+    let ranges = &merge_ranges(ranges);
+    if !quant.usable() || !code.usable {
+        let rows = ranges
+            .iter()
+            .flat_map(|g| g.start * GROUP..(g.end * GROUP).min(quant.rows()))
+            .map(|p| ids[p] as usize);
+        let all: Vec<Neighbour> = rows
+            .map(|index| Neighbour {
+                index,
+                squared_distance: crate::squared_distance(q, &data[index * dim..(index + 1) * dim]),
+            })
+            .collect();
+        return finish(all, k);
+    }
+    let mut c = match kernel {
+        Kernel::Portable => scan_ranges::<Portable>(quant, &code, ranges, k),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Kernel::Avx2` is only chosen for a CPU that runs AVX2 + FMA.
+        Kernel::Avx2 => unsafe { x86::scan_ranges_avx2(quant, &code, ranges, k) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Kernel::Avx512` is only chosen for a CPU that runs AVX-512 F/VL/DQ/BW.
+        Kernel::Avx512 => unsafe { x86::scan_ranges_avx512(quant, &code, ranges, k) },
+    };
+    for x in &mut c {
+        x.index = ids[x.index as usize];
+    }
+    let exact = rerank(kernel, data, dim, q, &mut c);
+    finish(exact, k)
+}
+
+/// `ranges` sorted and merged: disjoint, increasing, none empty.
+fn merge_ranges(ranges: &[Range<usize>]) -> Vec<Range<usize>> {
+    let mut r: Vec<Range<usize>> = ranges.iter().filter(|g| !g.is_empty()).cloned().collect();
+    r.sort_unstable_by_key(|g| g.start);
+    let mut out: Vec<Range<usize>> = Vec::with_capacity(r.len());
+    for g in r {
+        match out.last_mut() {
+            Some(last) if g.start <= last.end => last.end = last.end.max(g.end),
+            _ => out.push(g),
+        }
+    }
+    out
+}
+
+/// The candidates of one query among the groups of `ranges` with kernel `K`, pruned to `k`.
+#[inline(always)]
+fn scan_ranges<K: Dots>(
+    quant: &QuantRows,
+    q: &QueryCode,
+    ranges: &[Range<usize>],
+    k: usize,
+) -> Vec<Cand> {
+    let mut cands = Vec::new();
+    let mut tau = f32::INFINITY;
+    let mut limit = PRUNE_AT * k.max(4);
+    let mut one = [Acc([0; GROUP]); 1];
+    for groups in ranges {
+        for g in groups.clone() {
+            // SAFETY: `K` runs on this CPU (the caller's dispatch); codes have `2 * chunks`
+            // entries.
+            unsafe { K::dots::<1>(quant.group_codes(g), [&q.codes], &mut one) };
+            collect(quant, g, q, &one[0], &mut tau, &mut cands, &mut limit, k);
+        }
+    }
+    prune(&mut cands, k);
+    cands
+}
+
 /// The exact distances of the candidates `c` to `q` (sorted by index first, so the rows are read
 /// in memory order, each prefetched a few candidates ahead).
 fn rerank(kernel: Kernel, data: &[f32], dim: usize, q: &[f32], c: &mut [Cand]) -> Vec<Neighbour> {
@@ -227,6 +316,30 @@ mod x86 {
         k: usize,
     ) -> Vec<Vec<Cand>> {
         scan_tiles::<Avx512, 8>(quant, qs, groups, k)
+    }
+
+    /// # Safety
+    /// The CPU must run AVX2 + FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn scan_ranges_avx2(
+        quant: &QuantRows,
+        q: &QueryCode,
+        ranges: &[Range<usize>],
+        k: usize,
+    ) -> Vec<Cand> {
+        scan_ranges::<Avx2>(quant, q, ranges, k)
+    }
+
+    /// # Safety
+    /// The CPU must run AVX-512 F/VL/DQ/BW (and AVX2, FMA, BMI2).
+    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma,bmi2")]
+    pub(super) unsafe fn scan_ranges_avx512(
+        quant: &QuantRows,
+        q: &QueryCode,
+        ranges: &[Range<usize>],
+        k: usize,
+    ) -> Vec<Cand> {
+        scan_ranges::<Avx512>(quant, q, ranges, k)
     }
 
     /// # Safety

@@ -69,7 +69,7 @@ fn index_search_writes_brute_force_neighbours() -> Result<()> {
     assert_ok(&out);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("9 queries x top 25 over 300 places (dim 16)"),
+        stderr.contains("9 queries x top 25 over 300 places (dim 16, exact)"),
         "{stderr}"
     );
     let bytes = std::fs::read(&npz)?;
@@ -201,5 +201,121 @@ fn index_search_refuses_bad_requests_before_writing() -> Result<()> {
     let (_, indices) = member(&std::fs::read(&out_npz)?, "indices.npy")?;
     assert_eq!(indices.len(), 90);
     assert!(indices[20..30].iter().all(|b| i64::from_le_bytes(*b) == -1));
+    Ok(())
+}
+
+/// `ndt index build --approximate` writes `approximate.ivf`; `ndt index search --approximate`
+/// probing every list gives the exact results byte for byte, a single probe still gives exact
+/// distances of real rows; a database without the index, `--nprobe 0` and `--exact` with
+/// `--approximate` are one-line errors.
+#[test]
+fn index_search_approximate_probing_every_list_equals_exact() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let n = 400;
+    let db_rows = rows(n, DIM, 3);
+    let npy = dir.path().join("db.npy");
+    Descriptors::from_vec(db_rows.clone(), DIM, "db")?.write_npy(&npy)?;
+    let mut csv = String::from("northing,easting\n");
+    for i in 0..n {
+        csv.push_str(&format!("{i}.0,0.0\n"));
+    }
+    let places = dir.path().join("places.csv");
+    std::fs::write(&places, csv)?;
+    let db = dir.path().join("db");
+    let out = ndt(&[
+        "index",
+        "build",
+        "--descriptors",
+        s(&npy),
+        "--places",
+        s(&places),
+        "-o",
+        s(&db),
+        "--approximate",
+        "--lists",
+        "8",
+    ])?;
+    assert_ok(&out);
+    assert!(db.join(ndt_index::IVF_FILE).is_file());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("approximate index: 8 lists over 400 places"),
+        "{stderr}"
+    );
+    let queries = dir.path().join("q.npy");
+    let q_rows = rows(7, DIM, 4);
+    Descriptors::from_vec(q_rows.clone(), DIM, "q")?.write_npy(&queries)?;
+    let search = |extra: &[&str], out_name: &str| -> Result<Vec<u8>> {
+        let path = dir.path().join(out_name);
+        let mut a = vec![
+            "index",
+            "search",
+            "--index",
+            s(&db),
+            "--queries",
+            s(&queries),
+        ];
+        a.extend_from_slice(&["--top-k", "5", "-o", s(&path)]);
+        a.extend_from_slice(extra);
+        let out = ndt(&a)?;
+        assert_ok(&out);
+        Ok(std::fs::read(&path)?)
+    };
+    let exact = search(&["--exact"], "exact.npz")?;
+    // 400 places < 10^6: exact by default even with an index.
+    assert_eq!(search(&[], "default.npz")?, exact);
+    assert_eq!(
+        search(&["--approximate", "--nprobe", "8"], "all.npz")?,
+        exact
+    );
+    let one = search(&["--nprobe", "1"], "one.npz")?;
+    let (_, idx) = member(&one, "indices.npy")?;
+    let (_, dist) = member(&one, "distances.npy")?;
+    for (i, q) in q_rows.chunks_exact(DIM).enumerate() {
+        let want = brute_force(&db_rows, DIM, q, 1)[0];
+        let first = i64::from_le_bytes(idx[i * 5]) as usize;
+        let d = f64::from_le_bytes(dist[i * 5]);
+        let row = &db_rows[first * DIM..(first + 1) * DIM];
+        assert_eq!(d, ndt_index::squared_distance(q, row).sqrt());
+        assert!(d >= want.distance(), "never nearer than the true nearest");
+    }
+
+    let plain = dir.path().join("plain");
+    assert_ok(&index_build(&npy, &places, &plain, false)?);
+    let out = ndt(&[
+        "index",
+        "search",
+        "--index",
+        s(&plain),
+        "--queries",
+        s(&queries),
+        "--json",
+        "--approximate",
+    ])?;
+    assert_one_error(&out, &["no approximate index", "--approximate"]);
+    let out = ndt(&[
+        "index",
+        "search",
+        "--index",
+        s(&db),
+        "--queries",
+        s(&queries),
+        "--json",
+        "--nprobe",
+        "0",
+    ])?;
+    assert_one_error(&out, &["--nprobe must be at least 1"]);
+    let out = ndt(&[
+        "index",
+        "search",
+        "--index",
+        s(&db),
+        "--queries",
+        s(&queries),
+        "--json",
+        "--exact",
+        "--approximate",
+    ])?;
+    assert!(!out.status.success());
     Ok(())
 }

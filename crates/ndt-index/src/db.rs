@@ -14,6 +14,13 @@
 //! row norms, error-bound terms), built on the first exact search (so loading a memory-mapped
 //! matrix reads nothing until it is searched) and extended by every later `add`, so no search
 //! after the first recomputes them. The copy is not saved: it is a pure function of the matrix.
+//!
+//! A database may also hold an approximate index ([`IvfIndex`], built by
+//! [`DescriptorDb::build_approximate`]), saved as `approximate.ivf` beside the matrix and opened
+//! (memory-mapped, checked against the matrix's fingerprint) by `load`. Adding rows drops it, and
+//! the next `save` removes the stale file, so an approximate search never runs on an index that
+//! does not match the rows. [`DescriptorDb::default_backend`] picks it for databases of at least
+//! [`APPROXIMATE_DEFAULT_MIN_ROWS`] rows; below that the exact search stays the default.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -25,7 +32,15 @@ use ndt_places::{Position, Timestamp};
 use crate::exact::{self, finish, squared_distance};
 use crate::gemm_search::RowNorms;
 use crate::quant::QuantRows;
-use crate::{Descriptors, IndexError, KdTreeIndex, Neighbour};
+use crate::{
+    Descriptors, IndexError, IvfConfig, IvfIndex, IvfParams, IvfStage, KdTreeIndex, Neighbour,
+};
+
+/// The size from which [`DescriptorDb::default_backend`] uses the approximate index when the
+/// database has one: at 10^6 rows an exact single query takes about 20 ms on a 2-core AVX2
+/// machine against well under 1 ms approximate (issue #17's table); below it the exact search
+/// answers in a few milliseconds and stays the default.
+pub const APPROXIMATE_DEFAULT_MIN_ROWS: usize = 1_000_000;
 
 /// Where a descriptor comes from. Serialized flat, as `places.json` always held it:
 /// `{"run", "file", "timestamp", "northing_m", "easting_m"}`.
@@ -84,6 +99,9 @@ pub enum Backend {
     Exact,
     /// kiddo KD-tree (dimensions in [`crate::KD_TREE_DIMS`] only).
     KdTree,
+    /// The database's approximate index ([`IvfIndex`]): exact distances, but only among the
+    /// `nprobe` lists each query probes (an error when the database has none).
+    Approximate(IvfParams),
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -106,6 +124,8 @@ pub struct DescriptorDb {
     /// The rows' norms of the portable level's search, built on first use.
     norms: OnceLock<RowNorms>,
     kd_tree: OnceLock<Result<KdTreeIndex, String>>,
+    /// The approximate index: none, ready, or why the saved one could not be used.
+    approximate: Option<Result<IvfIndex, String>>,
 }
 
 fn check_query(q: &Descriptors, dim: usize) -> Result<(), IndexError> {
@@ -128,6 +148,7 @@ impl DescriptorDb {
             quant: OnceLock::new(),
             norms: OnceLock::new(),
             kd_tree: OnceLock::new(),
+            approximate: None,
         }
     }
 
@@ -143,6 +164,7 @@ impl DescriptorDb {
             quant: OnceLock::new(),
             norms: OnceLock::new(),
             kd_tree: OnceLock::new(),
+            approximate: None,
         })
     }
 
@@ -178,7 +200,48 @@ impl DescriptorDb {
             n.extend(self.descriptors.as_slice(), dim);
         }
         self.kd_tree = OnceLock::new();
+        self.approximate = None;
         Ok(())
+    }
+
+    /// Builds the approximate index of the rows (kept in memory; [`DescriptorDb::save`] writes
+    /// it), reporting progress through `progress`.
+    pub fn build_approximate(
+        &mut self,
+        config: &IvfConfig,
+        progress: &mut dyn FnMut(IvfStage),
+    ) -> Result<&IvfIndex, IndexError> {
+        let index = IvfIndex::build(&self.descriptors, config, progress)?;
+        Ok(self
+            .approximate
+            .insert(Ok(index))
+            .as_ref()
+            .expect("just built"))
+    }
+
+    /// The approximate index, when the database has a usable one.
+    pub fn approximate(&self) -> Option<&IvfIndex> {
+        self.approximate.as_ref().and_then(|a| a.as_ref().ok())
+    }
+
+    /// Why the saved approximate index could not be used (damaged or stale), if it could not.
+    pub fn approximate_error(&self) -> Option<&str> {
+        self.approximate
+            .as_ref()
+            .and_then(|a| a.as_ref().err())
+            .map(String::as_str)
+    }
+
+    /// The backend a search should use when the caller does not choose: the approximate
+    /// index (default parameters) when there is one and the database has at least
+    /// [`APPROXIMATE_DEFAULT_MIN_ROWS`] rows, else the exact search.
+    pub fn default_backend(&self) -> Backend {
+        match self.approximate() {
+            Some(_) if self.len() >= APPROXIMATE_DEFAULT_MIN_ROWS => {
+                Backend::Approximate(IvfParams::default())
+            }
+            _ => Backend::Exact,
+        }
     }
 
     /// Number of rows.
@@ -214,8 +277,16 @@ impl DescriptorDb {
     }
 
     /// Saves to directory `dir` (created if needed): `descriptors.npy` then `places.json`,
-    /// each atomically.
+    /// each atomically, then the approximate index (`approximate.ivf`) when the database holds
+    /// one; otherwise an `approximate.ivf` left in `dir` (now stale) is removed.
     pub fn save(&self, dir: &Path) -> Result<(), IndexError> {
+        let ivf = dir.join(crate::IVF_FILE);
+        if self.approximate().is_none() && ivf.exists() {
+            std::fs::remove_file(&ivf).map_err(|source| IndexError::Io {
+                path: ivf.clone(),
+                source,
+            })?;
+        }
         self.descriptors.write_npy(&dir.join("descriptors.npy"))?;
         let file = PlacesFile {
             format: FORMAT.into(),
@@ -227,7 +298,11 @@ impl DescriptorDb {
             path: dir.join("places.json"),
             message: e.to_string(),
         })?;
-        Ok(ndt_fs::write(&dir.join("places.json"), &json)?)
+        ndt_fs::write(&dir.join("places.json"), &json)?;
+        if let Some(index) = self.approximate() {
+            index.save(&ivf)?;
+        }
+        Ok(())
     }
 
     /// Loads a database saved by [`DescriptorDb::save`]; the matrix is memory-mapped.
@@ -268,12 +343,17 @@ impl DescriptorDb {
         } else {
             descriptors
         };
+        let ivf = dir.join(crate::IVF_FILE);
+        let approximate = ivf
+            .exists()
+            .then(|| IvfIndex::open(&ivf, &descriptors).map_err(|e| e.to_string()));
         Ok(DescriptorDb {
             descriptors,
             places: file.places,
             quant: OnceLock::new(),
             norms: OnceLock::new(),
             kd_tree: OnceLock::new(),
+            approximate,
         })
     }
 
@@ -319,6 +399,15 @@ impl DescriptorDb {
                     .map(|q| tree.search(db, q, k))
                     .collect())
             }
+            Backend::Approximate(params) => match &self.approximate {
+                Some(Ok(index)) => index.search(&self.descriptors, queries, k, params),
+                Some(Err(why)) => Err(IndexError::NoApproximateIndex(why.clone())),
+                None => Err(IndexError::NoApproximateIndex(
+                    "the database has no approximate index: build one (ndt index build \
+                     --approximate)"
+                        .into(),
+                )),
+            },
         }
     }
 

@@ -74,6 +74,10 @@ pub enum IndexError {
         /// What differs.
         message: String,
     },
+    /// An approximate search of a database without a usable approximate index (none built,
+    /// or the saved one damaged or stale: the message says which).
+    #[error("{0}")]
+    NoApproximateIndex(String),
     /// Bad search arguments (k = 0, a negative radius...).
     #[error("invalid search: {0}")]
     InvalidSearch(String),

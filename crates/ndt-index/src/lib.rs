@@ -52,7 +52,7 @@ mod quant;
 mod results;
 mod screen;
 
-pub use db::{Backend, DescriptorDb, PlaceMeta};
+pub use db::{APPROXIMATE_DEFAULT_MIN_ROWS, Backend, DescriptorDb, PlaceMeta};
 pub use descriptors::Descriptors;
 pub use error::IndexError;
 pub use exact::{ExactIndex, brute_force, search as search_exact, squared_distance};

@@ -194,13 +194,27 @@ impl Localiser {
     }
 
     /// The `k` places of `db` nearest to `descriptor` (all places, or those inside `prior`),
-    /// nearest first (ties to the lower row).
+    /// nearest first (ties to the lower row), with the database's default backend
+    /// ([`DescriptorDb::default_backend`]: exact, or its approximate index from 10^6 places).
     pub fn search(
         &self,
         db: &DescriptorDb,
         descriptor: &[f32],
         k: usize,
         prior: Option<Prior>,
+    ) -> Result<Vec<Match>> {
+        self.search_with(db, descriptor, k, prior, db.default_backend())
+    }
+
+    /// [`Localiser::search`] with the backend chosen by the caller (a prior always filters
+    /// exactly: the places inside it are few).
+    pub fn search_with(
+        &self,
+        db: &DescriptorDb,
+        descriptor: &[f32],
+        k: usize,
+        prior: Option<Prior>,
+        backend: Backend,
     ) -> Result<Vec<Match>> {
         self.check_database(db)?;
         if k == 0 {
@@ -210,7 +224,7 @@ impl Localiser {
             Some(p) => db.search_near(descriptor, k, p.at, p.radius_m)?,
             None => {
                 let q = Descriptors::from_vec(descriptor.to_vec(), self.dim(), "query")?;
-                db.search(&q, k, Backend::Exact)?.pop().unwrap_or_default()
+                db.search(&q, k, backend)?.pop().unwrap_or_default()
             }
         };
         Ok(hits

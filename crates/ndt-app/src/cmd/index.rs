@@ -2,8 +2,10 @@
 //!
 //! ```text
 //! ndt index build --descriptors FILE.npy --places FILE.csv|FILE.json --output DB [--force]
+//!                 [--approximate [--lists N] [--approximate-seed S]]
 //! ndt index info DB
 //! ndt index search --index DB --queries Q.npy [--top-k 25] [--output R.npz|R.json] [--json]
+//!                  [--exact | --approximate [--nprobe N]]
 //! ndt index push --postgres URL --descriptors FILE.npy --places FILE.csv|FILE.json [--table T]
 //! ```
 //!
@@ -77,6 +79,9 @@ pub struct BuildArgs {
     /// one is removed.
     #[arg(long)]
     pub force: bool,
+    /// The approximate index.
+    #[command(flatten)]
+    pub approximate: super::backend_args::ApproximateBuildArgs,
 }
 
 /// One place as given in a places file (JSON form).
@@ -244,7 +249,8 @@ fn build(args: BuildArgs) -> Result<()> {
         );
     }
     let (descriptors, places) = read_descriptors_with_places(&args.descriptors, &args.places)?;
-    let db = DescriptorDb::from_parts(descriptors, places)?;
+    let mut db = DescriptorDb::from_parts(descriptors, places)?;
+    args.approximate.build_into(&mut db)?;
     if args.force {
         ndt_fs::replace_dir_via(&args.output, |tmp| {
             db.save(tmp).map_err(anyhow::Error::from)

@@ -1,6 +1,7 @@
 //! `ndt index search`: the nearest database places of a batch of descriptors from any model
-//! (ours, or PyTorch's saved with `np.save`), exact, through the same search as `ndt locate`
-//! (`DescriptorDb::search` with the exact backend).
+//! (ours, or PyTorch's saved with `np.save`), through the same search as `ndt locate`
+//! (`DescriptorDb::search`): exact, or the database's approximate index with `--approximate`
+//! (the default for databases of 10^6 places and more that have one).
 //!
 //! ```text
 //! ndt index search --index DB --queries Q.npy [--top-k 25] [--output R.npz|R.json] [--json] [--force]
@@ -41,6 +42,9 @@ pub struct SearchArgs {
     /// Replace an existing --output file.
     #[arg(long)]
     pub force: bool,
+    /// Exact or approximate search.
+    #[command(flatten)]
+    pub backend: super::backend_args::BackendArgs,
 }
 
 /// What `--output` holds.
@@ -105,8 +109,9 @@ pub fn search(args: SearchArgs) -> Result<()> {
             db.dim()
         );
     }
+    let backend = args.backend.backend(&db)?;
     let t = Instant::now();
-    let rows = db.search(&queries, args.top_k, Backend::Exact)?;
+    let rows = db.search(&queries, args.top_k, backend)?;
     let search_ms = t.elapsed().as_secs_f64() * 1e3;
     let results = SearchResults::new(rows, args.top_k)?;
     match output {
@@ -122,11 +127,15 @@ pub fn search(args: SearchArgs) -> Result<()> {
         );
     }
     eprintln!(
-        "ndt index search: {} queries x top {} over {} places (dim {}) in {search_ms:.1} ms{}",
+        "ndt index search: {} queries x top {} over {} places (dim {}, {}) in {search_ms:.1} ms{}",
         queries.rows(),
         args.top_k,
         db.len(),
         db.dim(),
+        match backend {
+            Backend::Approximate(p) => format!("approximate, nprobe {}", p.nprobe),
+            _ => "exact".to_string(),
+        },
         args.output
             .as_ref()
             .map_or(String::new(), |p| format!(" -> {}", p.display()))

@@ -3,7 +3,7 @@
 //! ```text
 //! ndt locate --weights W --index DB CLOUD... [--top-k 5] [--radius-m R --near N,E]
 //!            [--preset paper|pointnetvlad] [--cell-radius R] [--input-format FORMAT]
-//!            [--net-config PRESET|JSON] [--timings]
+//!            [--net-config PRESET|JSON] [--timings] [--exact | --approximate [--nprobe N]]
 //!            [--drop-non-finite[=false]] [--max-range M] [--crop XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX]
 //! ```
 //!
@@ -13,8 +13,9 @@
 //!
 //! Per cloud (an `ndt_pipeline::Localiser`): read (any format of `ndt_data::cloud_io`), sample
 //! the network's `n_cells` NDT cells (`--preset` sampler, `--cell-radius` overriding its
-//! radius), one eval forward, exact top-k search (all places, or only those within `--radius-m` metres of `--near
-//! NORTHING,EASTING`). One JSON line per cloud on stdout:
+//! radius), one eval forward, top-k search (all places, or only those within `--radius-m` metres of `--near
+//! NORTHING,EASTING`): exact, or the database's approximate index (`--approximate`, the
+//! default from 10^6 places when the database has one; `--exact` forces exact). One JSON line per cloud on stdout:
 //!
 //! ```text
 //! {"cloud":"a.pcd","matches":[{"rank":1,"index":7,"run":"r","file":"f","timestamp":0,
@@ -56,6 +57,9 @@ pub struct Args {
     /// Number of places returned per cloud.
     #[arg(long, default_value_t = 5, value_name = "K")]
     pub top_k: usize,
+    /// Exact or approximate search.
+    #[command(flatten)]
+    pub backend: super::backend_args::BackendArgs,
     /// Search only places within this many metres of `--near`.
     #[arg(long, value_name = "R", requires = "near")]
     pub radius_m: Option<f64>,
@@ -124,6 +128,10 @@ pub fn run(args: Args) -> Result<()> {
     }
     let db = DescriptorDb::load(&args.index)
         .with_context(|| format!("loading the index {}", args.index.display()))?;
+    let backend = args
+        .backend
+        .backend(&db)
+        .with_context(|| format!("index {}", args.index.display()))?;
     let index_ms = ms(t);
     let t = Instant::now();
     let net = args.net.load()?;
@@ -171,7 +179,7 @@ pub fn run(args: Args) -> Result<()> {
         })?;
         let network_ms = ms(t);
         let t = Instant::now();
-        let hits = localiser.search(&db, &descriptor, args.top_k, near)?;
+        let hits = localiser.search_with(&db, &descriptor, args.top_k, near, backend)?;
         let search_ms = ms(t);
         let total_ms = ms(t_total);
         let matches: Vec<_> = hits

@@ -1,5 +1,6 @@
 //! One module per `ndt` subcommand.
 
+pub mod backend_args;
 pub mod cells;
 pub mod cloud_args;
 pub mod describe;

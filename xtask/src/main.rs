@@ -36,6 +36,8 @@ enum Command {
     Fuzz(tasks::fuzz::Args),
     /// Grow real descriptors into a benchmark-sized set (10^6-10^7 rows) with their distances.
     GrowDescriptors(tasks::grow_descriptors::Args),
+    /// Recall / latency / memory / build time of the exact and approximate indexes over a set.
+    BenchApproximate(tasks::bench_approximate::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -52,6 +54,7 @@ fn main() -> std::process::ExitCode {
         Command::PublishCheck(a) => tasks::publish_check::run(a),
         Command::Fuzz(a) => tasks::fuzz::run(a),
         Command::GrowDescriptors(a) => tasks::grow_descriptors::run(a),
+        Command::BenchApproximate(a) => tasks::bench_approximate::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -285,14 +285,14 @@ fn index_build_round_trips_and_refuses_bad_input() -> Result<()> {
     Ok(())
 }
 
-#[test]
-fn locate_finds_the_place_whose_cells_match() -> Result<()> {
-    let dir = tempfile::tempdir()?;
-    let (weights, _) = tiny_weights(dir.path())?;
-    let cloud_path = dir.path().join("query.bin");
+/// Tiny weights, a cloud, and a 6-place database whose row 4 is the cloud's own descriptor
+/// (through `ndt cells` + `ndt describe`): `(weights, cloud, descriptors npy, places csv)`.
+fn locate_fixture(dir: &Path) -> Result<(PathBuf, PathBuf, PathBuf, PathBuf)> {
+    let (weights, _) = tiny_weights(dir)?;
+    let cloud_path = dir.join("query.bin");
     write_pointnetvlad_bin(&cloud_path, &common::scene(2000, 3)?)?;
     // The same cloud through `ndt cells` + `ndt describe` gives the database row it must find.
-    let cells = dir.path().join("query_ndt.bin");
+    let cells = dir.join("query_ndt.bin");
     assert_ok(&ndt(&[
         "cells",
         s(&cloud_path),
@@ -301,7 +301,7 @@ fn locate_finds_the_place_whose_cells_match() -> Result<()> {
         "-o",
         s(&cells),
     ])?);
-    let own = dir.path().join("own.npy");
+    let own = dir.join("own.npy");
     assert_ok(&ndt(&[
         "describe",
         "--weights",
@@ -315,14 +315,21 @@ fn locate_finds_the_place_whose_cells_match() -> Result<()> {
     let mut r = lcg(9);
     let mut data: Vec<f32> = (0..6 * DIM).map(|_| (r() * 2.0 - 1.0) as f32).collect();
     data[4 * DIM..5 * DIM].copy_from_slice(own.row(0));
-    let npy = dir.path().join("db.npy");
+    let npy = dir.join("db.npy");
     Descriptors::from_vec(data, DIM, "test")?.write_npy(&npy)?;
-    let places = dir.path().join("places.csv");
+    let places = dir.join("places.csv");
     let mut csv = String::from("file,northing,easting\n");
     for i in 0..6 {
         csv.push_str(&format!("p{i},{}.0,0.0\n", 100 * i));
     }
     std::fs::write(&places, csv)?;
+    Ok((weights, cloud_path, npy, places))
+}
+
+#[test]
+fn locate_finds_the_place_whose_cells_match() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (weights, cloud_path, npy, places) = locate_fixture(dir.path())?;
     let db = dir.path().join("db");
     assert_ok(&common::index_build(&npy, &places, &db, false)?);
 
@@ -430,5 +437,149 @@ fn export_refuses_to_overwrite_its_weights() -> Result<()> {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("is the --weights file itself"), "{stderr}");
     assert_eq!(std::fs::read(&weights)?, before);
+    Ok(())
+}
+
+/// `ndt locate --postgres`: the same place found through the map database on the tests'
+/// PostgreSQL + pgvector server (pushed by `ndt index push`), the prior as a SQL filter, the
+/// table's ids; `--approximate` with `--postgres` and a table of another dimension are one-line
+/// errors. Also `ndt locate --approximate` over an index built with `--approximate`: the same
+/// matches as exact (6 places, every list probed). Skipped, saying why, only when the server
+/// cannot be installed here.
+#[test]
+fn locate_through_postgres_and_the_approximate_index() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let (weights, cloud_path, npy, places) = locate_fixture(dir.path())?;
+    let db = dir.path().join("db");
+    assert_ok(&ndt(&[
+        "index",
+        "build",
+        "--descriptors",
+        s(&npy),
+        "--places",
+        s(&places),
+        "-o",
+        s(&db),
+        "--approximate",
+    ])?);
+    let locate = |extra: &[&str]| -> Result<serde_json::Value> {
+        let mut a = vec![
+            "locate",
+            "--weights",
+            s(&weights),
+            s(&cloud_path),
+            "--top-k",
+            "3",
+        ];
+        a.extend_from_slice(extra);
+        let out = ndt(&a)?;
+        assert_ok(&out);
+        Ok(serde_json::from_str(String::from_utf8(out.stdout)?.trim())?)
+    };
+    let exact = locate(&["--index", s(&db), "--exact"])?;
+    assert_eq!(exact["matches"][0]["index"], 4);
+    assert_eq!(locate(&["--index", s(&db), "--approximate"])?, exact);
+
+    let dir_pg = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("pgvector");
+    let Some(url) = ndt_testkit::pgvector::server(&dir_pg)? else {
+        return Ok(());
+    };
+    let table = format!("t_locate_{}", std::process::id());
+    assert_ok(&ndt(&[
+        "index",
+        "push",
+        "--postgres",
+        &url,
+        "--descriptors",
+        s(&npy),
+        "--places",
+        s(&places),
+        "--table",
+        &table,
+    ])?);
+    let pg = locate(&["--postgres", &url, "--table", &table, "--ef-search", "40"])?;
+    let files = |v: &serde_json::Value| -> Vec<String> {
+        v["matches"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|m| m["file"].as_str().unwrap_or("?").to_string())
+            .collect()
+    };
+    assert_eq!(files(&pg), files(&exact));
+    for (a, b) in pg["matches"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .zip(exact["matches"].as_array().into_iter().flatten())
+    {
+        let (da, db) = (
+            a["distance"].as_f64().unwrap_or(-1.0),
+            b["distance"].as_f64().unwrap_or(-2.0),
+        );
+        assert!(
+            (da - db).abs() < 1e-4,
+            "pgvector computes in f32: {da} vs {db}"
+        );
+        assert!(a["id"].as_i64().is_some(), "{a}");
+        assert_eq!(a["northing_m"], b["northing_m"]);
+    }
+    let near = locate(&[
+        "--postgres",
+        &url,
+        "--table",
+        &table,
+        "--radius-m",
+        "150",
+        "--near",
+        "0,0",
+    ])?;
+    let mut f = files(&near);
+    f.sort();
+    assert_eq!(f, vec!["p0", "p1"]);
+
+    let out = ndt(&[
+        "locate",
+        "--weights",
+        s(&weights),
+        s(&cloud_path),
+        "--postgres",
+        &url,
+        "--table",
+        &table,
+        "--approximate",
+    ])?;
+    assert_one_error(&out, &["--postgres", "--approximate"]);
+    let other = format!("t_locate4_{}", std::process::id());
+    let npy4 = dir.path().join("d4.npy");
+    Descriptors::from_vec(vec![0.0; 4], 4, "t")?.write_npy(&npy4)?;
+    let p4 = dir.path().join("p4.csv");
+    std::fs::write(&p4, "northing,easting\n0,0\n")?;
+    assert_ok(&ndt(&[
+        "index",
+        "push",
+        "--postgres",
+        &url,
+        "--descriptors",
+        s(&npy4),
+        "--places",
+        s(&p4),
+        "--table",
+        &other,
+    ])?);
+    let out = ndt(&[
+        "locate",
+        "--weights",
+        s(&weights),
+        s(&cloud_path),
+        "--postgres",
+        &url,
+        "--table",
+        &other,
+    ])?;
+    assert_one_error(&out, &[&other, "8-d", "vector(4)"]);
+    for t in [&table, &other] {
+        ndt_mapdb::MapDb::open(&url, t)?.drop_table()?;
+    }
     Ok(())
 }

@@ -38,6 +38,8 @@ pub const HNSW_EF_CONSTRUCTION: u32 = 64;
 /// One place found by [`MapDb::search`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapMatch {
+    /// The place's row id in the table.
+    pub id: i64,
     /// The place.
     pub place: PlaceMeta,
     /// L2 distance between the descriptors (pgvector's `<->`, computed in f32 by the server).
@@ -424,7 +426,7 @@ impl MapDb {
         tx.batch_execute(&format!("SET LOCAL hnsw.ef_search = {ef}"))
             .map_err(sql("setting hnsw.ef_search"))?;
         let select = "SELECT run, file, timestamp_us, northing_m, easting_m, \
-                      (descriptor <-> $1)::double precision AS d";
+                      (descriptor <-> $1)::double precision AS d, id";
         let rows = match prior {
             None => tx.query(
                 &format!("{select} FROM {table} ORDER BY descriptor <-> $1, id LIMIT $2"),
@@ -444,6 +446,7 @@ impl MapDb {
         Ok(rows
             .iter()
             .map(|r| MapMatch {
+                id: r.get(6),
                 place: PlaceMeta {
                     run: r.get(0),
                     file: r.get(1),

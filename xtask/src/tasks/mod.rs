@@ -1,6 +1,7 @@
 //! One module per xtask subcommand.
 
 pub mod bench;
+pub mod bench_approximate;
 pub mod demo;
 pub mod eval;
 pub mod fuzz;

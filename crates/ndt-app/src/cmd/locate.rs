@@ -1,7 +1,8 @@
 //! `ndt locate`: point clouds to their nearest places in a descriptor database.
 //!
 //! ```text
-//! ndt locate --weights W --index DB CLOUD... [--top-k 5] [--radius-m R --near N,E]
+//! ndt locate --weights W (--index DB | --postgres URL [--table T] [--ef-search N]) CLOUD...
+//!            [--top-k 5] [--radius-m R --near N,E]
 //!            [--preset paper|pointnetvlad] [--cell-radius R] [--input-format FORMAT]
 //!            [--net-config PRESET|JSON] [--timings] [--exact | --approximate [--nprobe N]]
 //!            [--drop-non-finite[=false]] [--max-range M] [--crop XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX]
@@ -15,7 +16,11 @@
 //! the network's `n_cells` NDT cells (`--preset` sampler, `--cell-radius` overriding its
 //! radius), one eval forward, top-k search (all places, or only those within `--radius-m` metres of `--near
 //! NORTHING,EASTING`): exact, or the database's approximate index (`--approximate`, the
-//! default from 10^6 places when the database has one; `--exact` forces exact). One JSON line per cloud on stdout:
+//! default from 10^6 places when the database has one; `--exact` forces exact). With
+//! `--postgres URL` the places come from the map database on PostgreSQL + pgvector instead
+//! (`ndt index push`; `ndt_mapdb::MapDb::search`: pgvector's HNSW index, the prior as a SQL
+//! filter), and each match carries the table's `id` in place of the row `index`. One JSON
+//! line per cloud on stdout:
 //!
 //! ```text
 //! {"cloud":"a.pcd","matches":[{"rank":1,"index":7,"run":"r","file":"f","timestamp":0,
@@ -49,8 +54,24 @@ pub struct Args {
     #[command(flatten)]
     pub net: NetArgs,
     /// The database directory (`ndt index build`).
-    #[arg(long, value_name = "DB")]
-    pub index: PathBuf,
+    #[arg(
+        long,
+        value_name = "DB",
+        required_unless_present = "postgres",
+        conflicts_with = "postgres"
+    )]
+    pub index: Option<PathBuf>,
+    /// Search the map database on PostgreSQL + pgvector instead of --index: a connection URL
+    /// (`postgresql://USER@HOST:PORT/DB`, as `ndt index push` took).
+    #[arg(long, value_name = "URL")]
+    pub postgres: Option<String>,
+    /// The places table of --postgres.
+    #[arg(long, value_name = "T", default_value = "ndt_places")]
+    pub table: String,
+    /// HNSW search width of --postgres (pgvector's hnsw.ef_search; default 40, at least
+    /// --top-k).
+    #[arg(long, value_name = "N", requires = "postgres")]
+    pub ef_search: Option<u32>,
     /// Point clouds to locate.
     #[arg(required = true, value_name = "CLOUD")]
     pub clouds: Vec<PathBuf>,
@@ -123,15 +144,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     let t = Instant::now();
-    if !args.index.is_dir() {
-        bail!("{}: no such database directory", args.index.display());
-    }
-    let db = DescriptorDb::load(&args.index)
-        .with_context(|| format!("loading the index {}", args.index.display()))?;
-    let backend = args
-        .backend
-        .backend(&db)
-        .with_context(|| format!("index {}", args.index.display()))?;
+    let places = open_places(&args)?;
     let index_ms = ms(t);
     let t = Instant::now();
     let net = args.net.load()?;
@@ -142,17 +155,37 @@ pub fn run(args: Args) -> Result<()> {
         None => base,
     };
     let localiser = Localiser::with_base_sampler(net, base).context("invalid --cell-radius")?;
-    localiser.check_database(&db).with_context(|| {
-        format!(
-            "weights {} and index {}",
-            args.net.weights.display(),
-            args.index.display()
-        )
-    })?;
+    let places_name = places.name(&args);
+    match &places {
+        Places::Local { db, .. } => localiser.check_database(db).with_context(|| {
+            format!(
+                "weights {} and index {places_name}",
+                args.net.weights.display()
+            )
+        })?,
+        Places::Postgres(map) => {
+            let dim = map.borrow().dim();
+            if dim != localiser.dim() {
+                bail!(
+                    "weights {} and {places_name}: the network gives {}-d descriptors, the \
+                     table holds vector({dim})",
+                    args.net.weights.display(),
+                    localiser.dim()
+                );
+            }
+        }
+    }
     if args.timings {
+        let count = match &places {
+            Places::Local { db, .. } => db.len().to_string(),
+            Places::Postgres(map) => map
+                .borrow_mut()
+                .len()
+                .map_or_else(|_| "?".into(), |n| n.to_string()),
+        };
         eprintln!(
-            "ndt locate: index {} places loaded in {index_ms:.1} ms, weights in {weights_ms:.1} ms",
-            db.len()
+            "ndt locate: {places_name}: {count} places opened in {index_ms:.1} ms, weights in \
+             {weights_ms:.1} ms"
         );
     }
     let locate_one = |path: &PathBuf| -> Result<serde_json::Value> {
@@ -179,25 +212,9 @@ pub fn run(args: Args) -> Result<()> {
         })?;
         let network_ms = ms(t);
         let t = Instant::now();
-        let hits = localiser.search_with(&db, &descriptor, args.top_k, near, backend)?;
+        let matches = places.search(&localiser, &descriptor, args.top_k, near, &args)?;
         let search_ms = ms(t);
         let total_ms = ms(t_total);
-        let matches: Vec<_> = hits
-            .iter()
-            .map(|h| {
-                let p = &h.place;
-                json!({
-                    "rank": h.rank,
-                    "index": h.index,
-                    "run": p.run,
-                    "file": p.file,
-                    "timestamp": p.timestamp,
-                    "northing_m": p.position.northing_m,
-                    "easting_m": p.position.easting_m,
-                    "distance": h.distance,
-                })
-            })
-            .collect();
         let mut line = json!({
             "cloud": path.display().to_string(),
             "points": cloud.len(),
@@ -242,4 +259,114 @@ pub fn run(args: Args) -> Result<()> {
         bail!("{failed} of {n} clouds failed (listed above)");
     }
     Ok(())
+}
+
+/// Where the places come from: a descriptor database directory (with its search backend) or
+/// the map database on PostgreSQL + pgvector.
+enum Places {
+    Local {
+        db: Box<DescriptorDb>,
+        backend: ndt_index::Backend,
+    },
+    Postgres(Box<std::cell::RefCell<ndt_mapdb::MapDb>>),
+}
+
+/// Opens `--index` or `--postgres`.
+fn open_places(args: &Args) -> Result<Places> {
+    if let Some(url) = &args.postgres {
+        let b = &args.backend;
+        if b.exact || b.approximate || b.nprobe.is_some() {
+            bail!(
+                "--exact, --approximate and --nprobe choose the search of --index; --postgres \
+                 searches with pgvector (--ef-search)"
+            );
+        }
+        let map = ndt_mapdb::MapDb::open(url, &args.table)?;
+        return Ok(Places::Postgres(Box::new(std::cell::RefCell::new(map))));
+    }
+    let Some(dir) = &args.index else {
+        bail!("give --index DB or --postgres URL");
+    };
+    if !dir.is_dir() {
+        bail!("{}: no such database directory", dir.display());
+    }
+    let db =
+        DescriptorDb::load(dir).with_context(|| format!("loading the index {}", dir.display()))?;
+    let backend = args
+        .backend
+        .backend(&db)
+        .with_context(|| format!("index {}", dir.display()))?;
+    Ok(Places::Local {
+        db: Box::new(db),
+        backend,
+    })
+}
+
+impl Places {
+    /// The places' name in messages.
+    fn name(&self, args: &Args) -> String {
+        match self {
+            Places::Local { .. } => args
+                .index
+                .as_ref()
+                .map_or_else(String::new, |d| d.display().to_string()),
+            Places::Postgres(map) => format!("table {}", map.borrow().table()),
+        }
+    }
+
+    /// The `k` nearest places of `descriptor` as JSON matches, nearest first.
+    fn search(
+        &self,
+        localiser: &Localiser,
+        descriptor: &[f32],
+        k: usize,
+        near: Option<Prior>,
+        args: &Args,
+    ) -> Result<Vec<serde_json::Value>> {
+        let place_json = |p: &ndt_index::PlaceMeta| {
+            json!({
+                "run": p.run,
+                "file": p.file,
+                "timestamp": p.timestamp,
+                "northing_m": p.position.northing_m,
+                "easting_m": p.position.easting_m,
+            })
+        };
+        let with = |mut v: serde_json::Value, extra: serde_json::Value| {
+            if let (Some(o), Some(e)) = (v.as_object_mut(), extra.as_object()) {
+                for (key, value) in e {
+                    o.insert(key.clone(), value.clone());
+                }
+            }
+            v
+        };
+        match self {
+            Places::Local { db, backend } => Ok(localiser
+                .search_with(db, descriptor, k, near, *backend)?
+                .iter()
+                .map(|h| {
+                    with(
+                        json!({"rank": h.rank, "index": h.index}),
+                        with(place_json(&h.place), json!({"distance": h.distance})),
+                    )
+                })
+                .collect()),
+            Places::Postgres(map) => {
+                let prior = near.map(|p| (p.at, p.radius_m));
+                let found = map
+                    .borrow_mut()
+                    .search(descriptor, k, prior, args.ef_search)?;
+                Ok(found
+                    .iter()
+                    .enumerate()
+                    .map(|(i, m)| {
+                        with(
+                            json!({"rank": i + 1, "id": m.id}),
+                            with(place_json(&m.place), json!({"distance": m.distance})),
+                        )
+                    })
+                    .collect())
+            }
+        }
+    }
 }

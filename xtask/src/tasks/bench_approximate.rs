@@ -1,0 +1,261 @@
+//! `cargo xtask bench-approximate`: recall, latency, memory and build time of the exact search
+//! and the approximate index ([`ndt_index::IvfIndex`]) over one descriptor set, for issue #17's
+//! table (10^5-10^7 rows grown by `cargo xtask grow-descriptors`).
+//!
+//! ```text
+//! cargo xtask bench-approximate --db BIG.npy --queries Q.npy [--skip-queries 2489] [--top-k 25]
+//!     [--nprobe 8,16,32,64] [--lists N] [--single 200] --out DIR [--reuse-index]
+//! ```
+//!
+//! - Queries: rows of Q.npy after the first `--skip-queries` (a set grown with another seed
+//!   starts with the same base rows; the rows after them are new descriptors near the base).
+//! - Ground truth: the exact search's top k, written to `DIR/exact.npz` (`indices`,
+//!   `distances`) so that the faiss and pgvector scripts (`benches/approximate_faiss.py`,
+//!   `benches/approximate_pgvector.py`) score themselves against the same neighbours.
+//! - Recall@1: the approximate first neighbour is at the exact first neighbour's distance
+//!   (ties count as found); recall@k: the share of the returned k within the exact k-th
+//!   distance (the distances are exact on both sides, so that is the share of the exact top k
+//!   found, ties counted as found).
+//! - Latency: the whole batch (all queries at once, both cores), and single queries one at a
+//!   time (median and 90th percentile over `--single` queries).
+//! - Memory: the index's own bytes (the exact search's 8-bit copy, or the lists), and the
+//!   process's peak RSS (`VmHWM`; the descriptor file is memory-mapped, so its touched pages
+//!   count there too) and anonymous RSS (`RssAnon`) at the end.
+//!
+//! The report goes to `DIR/report.json` and a markdown table to stdout.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use ndt_index::{
+    Descriptors, ExactIndex, IvfConfig, IvfIndex, IvfParams, Neighbour, SearchResults,
+};
+use serde_json::json;
+
+/// Arguments of `cargo xtask bench-approximate`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The database rows, `[n, dim]` npy.
+    #[arg(long, value_name = "BIG.npy")]
+    db: PathBuf,
+    /// Query rows, `[m, dim]` npy (see --skip-queries).
+    #[arg(long, value_name = "Q.npy")]
+    queries: PathBuf,
+    /// Leading rows of --queries that are not queries (the base rows of a grown set).
+    #[arg(long, default_value_t = 0)]
+    skip_queries: usize,
+    /// At most this many queries.
+    #[arg(long, default_value_t = 1000)]
+    max_queries: usize,
+    /// Neighbours per query.
+    #[arg(long, default_value_t = 25)]
+    top_k: usize,
+    /// Lists probed, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![8usize, 16, 32, 64])]
+    nprobe: Vec<usize>,
+    /// Lists of the index (default: 2 sqrt(rows)).
+    #[arg(long)]
+    lists: Option<usize>,
+    /// Single queries timed one at a time.
+    #[arg(long, default_value_t = 200)]
+    single: usize,
+    /// Output directory (exact.npz, approximate.ivf, report.json).
+    #[arg(long)]
+    out: PathBuf,
+    /// Reuse DIR/approximate.ivf when it matches the rows (skips the build).
+    #[arg(long)]
+    reuse_index: bool,
+    /// Skip the exact batch search (reuse DIR/exact.npz as ground truth).
+    #[arg(long)]
+    reuse_exact: bool,
+}
+
+/// `(VmHWM, RssAnon)` of this process in MiB.
+fn memory_mib() -> (f64, f64) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |name: &str| {
+        status
+            .lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse::<f64>().ok())
+            .map_or(f64::NAN, |kb| kb / 1024.0)
+    };
+    (field("VmHWM:"), field("RssAnon:"))
+}
+
+/// Median and 90th percentile of `v` (sorted here).
+fn p50_p90(v: &mut [f64]) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    (at(0.5), at(0.9))
+}
+
+/// Recall@1 and recall@k of `got` against the exact `truth`.
+fn recall(got: &[Vec<Neighbour>], truth: &[Vec<Neighbour>]) -> (f64, f64) {
+    let (mut one, mut found, mut total) = (0usize, 0usize, 0usize);
+    for (g, t) in got.iter().zip(truth) {
+        if let (Some(a), Some(b)) = (g.first(), t.first()) {
+            one += usize::from(a.squared_distance <= b.squared_distance);
+        }
+        // A returned row within the exact k-th distance is one of the exact top k (or tied
+        // with its last): the distances are exact on both sides.
+        let kth = t.last().map_or(f64::INFINITY, |n| n.squared_distance);
+        found += g.iter().filter(|n| n.squared_distance <= kth).count();
+        total += t.len();
+    }
+    let m = truth.len().max(1) as f64;
+    (one as f64 / m, found as f64 / total.max(1) as f64)
+}
+
+pub fn run(args: Args) -> Result<()> {
+    for (name, p) in [("--db", &args.db), ("--queries", &args.queries)] {
+        if !p.is_file() {
+            bail!("{name} {}: no such file", p.display());
+        }
+    }
+    std::fs::create_dir_all(&args.out)?;
+    let db = Descriptors::read_npy(&args.db)?;
+    let all_q = Descriptors::read_npy(&args.queries)?;
+    if all_q.dim() != db.dim() {
+        bail!("queries of dimension {} vs db {}", all_q.dim(), db.dim());
+    }
+    let dim = db.dim();
+    let end = (args.skip_queries + args.max_queries).min(all_q.rows());
+    if end <= args.skip_queries {
+        bail!("no query rows after --skip-queries {}", args.skip_queries);
+    }
+    let q = Descriptors::from_vec(
+        all_q.as_slice()[args.skip_queries * dim..end * dim].to_vec(),
+        dim,
+        "queries",
+    )?;
+    let m = q.rows();
+    let k = args.top_k;
+    let cpu = ndt_cpu::describe();
+    eprintln!(
+        "bench-approximate: {} rows x {dim}, {m} queries, top {k}; {cpu}",
+        db.rows()
+    );
+
+    // Exact: build (the 8-bit copy), batch, single queries.
+    let t = Instant::now();
+    let exact = ExactIndex::new(db.as_slice(), dim)?;
+    let exact_build_s = t.elapsed().as_secs_f64();
+    let exact_bytes = db.rows() * (dim.div_ceil(2) * 2 + 17);
+    let truth_path = args.out.join("exact.npz");
+    let t = Instant::now();
+    let truth = exact.search(q.as_slice(), k)?;
+    let exact_batch_s = t.elapsed().as_secs_f64();
+    SearchResults::new(truth.clone(), k)?.write_npz(&truth_path)?;
+    let singles = args.single.min(m);
+    let mut lat = Vec::with_capacity(singles);
+    for i in 0..singles {
+        let t = Instant::now();
+        let _ = exact.search(q.row(i), k)?;
+        lat.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let (e50, e90) = p50_p90(&mut lat);
+    drop(exact);
+    let mut rows = vec![json!({
+        "method": "exact", "build_s": exact_build_s, "index_mb": exact_bytes as f64 / 1e6,
+        "recall_at_1": 1.0, "recall_at_k": 1.0, "batch_ms_per_query": exact_batch_s * 1e3 / m as f64,
+        "single_ms_p50": e50, "single_ms_p90": e90,
+    })];
+    eprintln!(
+        "exact: batch {:.3} ms/query, single p50 {e50:.2} ms",
+        exact_batch_s * 1e3 / m as f64
+    );
+
+    // Approximate.
+    let ivf_path = args.out.join(ndt_index::IVF_FILE);
+    let config = IvfConfig {
+        lists: args.lists,
+        ..IvfConfig::default()
+    };
+    let reused = args.reuse_index && ivf_path.is_file();
+    let t = Instant::now();
+    let index = if reused {
+        IvfIndex::open(&ivf_path, &db)?
+    } else {
+        let mut last = Instant::now();
+        let built = IvfIndex::build(&db, &config, &mut |stage| {
+            if last.elapsed().as_secs_f64() > 10.0 {
+                last = Instant::now();
+                eprintln!("build: {stage:?} ({:.0} s)", t.elapsed().as_secs_f64());
+            }
+        })?;
+        built.save(&ivf_path)?;
+        built
+    };
+    let build_s = t.elapsed().as_secs_f64();
+    let (hwm_build, _) = memory_mib();
+    eprintln!(
+        "approximate: {} lists, {:.1} MB, {} in {build_s:.1} s (VmHWM {hwm_build:.0} MiB)",
+        index.lists(),
+        index.bytes() as f64 / 1e6,
+        if reused { "opened" } else { "built" }
+    );
+    for &nprobe in &args.nprobe {
+        let p = IvfParams { nprobe };
+        let t = Instant::now();
+        let got = index.search(&db, &q, k, p)?;
+        let batch_s = t.elapsed().as_secs_f64();
+        let (r1, rk) = recall(&got, &truth);
+        let mut lat = Vec::with_capacity(singles);
+        for i in 0..singles {
+            let one = Descriptors::from_vec(q.row(i).to_vec(), dim, "query")?;
+            let t = Instant::now();
+            let _ = index.search(&db, &one, k, p)?;
+            lat.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        let (a50, a90) = p50_p90(&mut lat);
+        eprintln!(
+            "nprobe {nprobe}: recall@1 {r1:.4}, recall@{k} {rk:.4}, batch {:.3} ms/query, single p50 {a50:.2} ms",
+            batch_s * 1e3 / m as f64
+        );
+        rows.push(json!({
+            "method": "ours IVF", "lists": index.lists(), "nprobe": nprobe,
+            "build_s": if reused { serde_json::Value::Null } else { json!(build_s) },
+            "index_mb": index.bytes() as f64 / 1e6, "recall_at_1": r1, "recall_at_k": rk,
+            "batch_ms_per_query": batch_s * 1e3 / m as f64, "single_ms_p50": a50, "single_ms_p90": a90,
+        }));
+    }
+    let (hwm, anon) = memory_mib();
+    let report = json!({
+        "rows": db.rows(), "dim": dim, "queries": m, "top_k": k, "cpu": cpu,
+        "threads": rayon::current_num_threads(), "vm_hwm_mib": hwm, "rss_anon_mib": anon,
+        "results": rows,
+    });
+    ndt_fs::write(
+        &args.out.join("report.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    println!(
+        "| method | lists | nprobe | recall@1 | recall@{k} | single p50 / p90 ms | batch ms/query | index MB | build s |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for r in report["results"].as_array().into_iter().flatten() {
+        let f = |key: &str, d: usize| {
+            r[key]
+                .as_f64()
+                .map_or("-".to_string(), |v| format!("{v:.d$}"))
+        };
+        println!(
+            "| {} | {} | {} | {} | {} | {} / {} | {} | {} | {} |",
+            r["method"].as_str().unwrap_or("?"),
+            r["lists"].as_u64().map_or("-".into(), |v| v.to_string()),
+            r["nprobe"].as_u64().map_or("-".into(), |v| v.to_string()),
+            f("recall_at_1", 4),
+            f("recall_at_k", 4),
+            f("single_ms_p50", 2),
+            f("single_ms_p90", 2),
+            f("batch_ms_per_query", 3),
+            f("index_mb", 0),
+            f("build_s", 1),
+        );
+    }
+    eprintln!("peak RSS {hwm:.0} MiB, anonymous RSS {anon:.0} MiB at the end");
+    Ok(())
+}

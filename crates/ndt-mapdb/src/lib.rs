@@ -255,6 +255,21 @@ impl MapDb {
         Ok(u64::try_from(row.get::<_, i64>(0)).unwrap_or(0))
     }
 
+    /// Bytes on disk of the places table (with its TOAST and unique index) and of its HNSW
+    /// index (0 without one): PostgreSQL's `pg_total_relation_size` / `pg_relation_size`.
+    pub fn disk_bytes(&mut self) -> Result<(u64, u64), MapDbError> {
+        let row = self
+            .client
+            .query_one(
+                "SELECT pg_total_relation_size($1::regclass)::bigint, \
+                 COALESCE(pg_relation_size(to_regclass($2)), 0)::bigint",
+                &[&self.table, &format!("{}_hnsw", self.table)],
+            )
+            .map_err(self.sql("measuring the table"))?;
+        let (total, index): (i64, i64) = (row.get(0), row.get(1));
+        Ok(((total - index).max(0) as u64, index.max(0) as u64))
+    }
+
     /// Whether the table holds no place.
     pub fn is_empty(&mut self) -> Result<bool, MapDbError> {
         Ok(self.len()? == 0)
@@ -376,14 +391,26 @@ impl MapDb {
     /// Builds the HNSW index on the descriptors if there is none (after a bulk load; pgvector's
     /// `m` 16, `ef_construction` 64).
     pub fn build_index(&mut self) -> Result<(), MapDbError> {
+        // pgvector builds much faster while the graph fits in `maintenance_work_mem` (it warns
+        // and slows down once it does not): give this transaction the table's vectors plus
+        // the graph's links with some headroom, between the server's 64 MB default and 8 GB.
+        let rows = self.len()?;
+        let per_row = (self.dim as u64) * 4 + u64::from(HNSW_M) * 2 * 8 + 96;
+        let mb = (rows * per_row * 5 / 4 / (1 << 20)).clamp(64, 8192);
         let q = format!(
-            "CREATE INDEX IF NOT EXISTS {t}_hnsw ON {t} USING hnsw (descriptor vector_l2_ops) \
+            "SET LOCAL maintenance_work_mem = '{mb}MB'; \
+             CREATE INDEX IF NOT EXISTS {t}_hnsw ON {t} USING hnsw (descriptor vector_l2_ops) \
              WITH (m = {HNSW_M}, ef_construction = {HNSW_EF_CONSTRUCTION})",
             t = self.table
         );
-        self.client
-            .batch_execute(&q)
-            .map_err(self.sql("building the HNSW index"))
+        let mut tx = self
+            .client
+            .transaction()
+            .map_err(sql_error(&self.table, "starting the index build"))?;
+        tx.batch_execute(&q)
+            .map_err(sql_error(&self.table, "building the HNSW index"))?;
+        tx.commit()
+            .map_err(sql_error(&self.table, "committing the HNSW index"))
     }
 
     /// The `k` places nearest to `query` by L2 distance, nearest first (ties by id), among all

@@ -5,7 +5,12 @@
 //! ```text
 //! cargo xtask bench-approximate --db BIG.npy --queries Q.npy [--skip-queries 2489] [--top-k 25]
 //!     [--nprobe 8,16,32,64] [--lists N] [--single 200] --out DIR [--reuse-index]
+//!     [--pgvector URL [--pg-table T] [--ef-search 40,100,200] [--pg-clients 8 --pg-seconds 60]]
 //! ```
+//!
+//! With `--pgvector`, the same rows go into a places table of the map database (PostgreSQL +
+//! pgvector, [`super::bench_pgvector`]) and its HNSW index is measured beside ours, with a
+//! load test of `--pg-clients` concurrent clients.
 //!
 //! - Queries: rows of Q.npy after the first `--skip-queries` (a set grown with another seed
 //!   starts with the same base rows; the rows after them are new descriptors near the base).
@@ -66,9 +71,24 @@ pub struct Args {
     /// Reuse DIR/approximate.ivf when it matches the rows (skips the build).
     #[arg(long)]
     reuse_index: bool,
-    /// Skip the exact batch search (reuse DIR/exact.npz as ground truth).
+    /// Skip our approximate index (e.g. a run for pgvector only).
     #[arg(long)]
-    reuse_exact: bool,
+    no_ivf: bool,
+    /// Also measure pgvector: a PostgreSQL URL (`scripts/pgvector-server.sh url`).
+    #[arg(long, value_name = "URL")]
+    pgvector: Option<String>,
+    /// The places table of --pgvector (created; replaced when it holds another row count).
+    #[arg(long, default_value = "bench_places")]
+    pg_table: String,
+    /// pgvector's hnsw.ef_search values, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = vec![40u32, 100, 200])]
+    ef_search: Vec<u32>,
+    /// Concurrent clients of the pgvector load test (0: none).
+    #[arg(long, default_value_t = 8)]
+    pg_clients: usize,
+    /// Seconds of the pgvector load test.
+    #[arg(long, default_value_t = 60.0)]
+    pg_seconds: f64,
 }
 
 /// `(VmHWM, RssAnon)` of this process in MiB.
@@ -174,6 +194,9 @@ pub fn run(args: Args) -> Result<()> {
         lists: args.lists,
         ..IvfConfig::default()
     };
+    if args.no_ivf {
+        return finish(&args, &db, &q, &truth, rows, m, k, &cpu);
+    }
     let reused = args.reuse_index && ivf_path.is_file();
     let t = Instant::now();
     let index = if reused {
@@ -222,6 +245,33 @@ pub fn run(args: Args) -> Result<()> {
             "batch_ms_per_query": batch_s * 1e3 / m as f64, "single_ms_p50": a50, "single_ms_p90": a90,
         }));
     }
+    drop(index);
+    finish(&args, &db, &q, &truth, rows, m, k, &cpu)
+}
+
+/// The pgvector rows (with `--pgvector`), then the report and the table.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    args: &Args,
+    db: &Descriptors,
+    q: &Descriptors,
+    truth: &[Vec<Neighbour>],
+    mut rows: Vec<serde_json::Value>,
+    m: usize,
+    k: usize,
+    cpu: &str,
+) -> Result<()> {
+    let dim = db.dim();
+    if let Some(url) = &args.pgvector {
+        let bench = super::bench_pgvector::PgBench {
+            url,
+            table: &args.pg_table,
+            ef_search: &args.ef_search,
+            clients: args.pg_clients,
+            seconds: args.pg_seconds,
+        };
+        rows.extend(super::bench_pgvector::run(&bench, db, q, truth, k)?);
+    }
     let (hwm, anon) = memory_mib();
     let report = json!({
         "rows": db.rows(), "dim": dim, "queries": m, "top_k": k, "cpu": cpu,
@@ -233,7 +283,7 @@ pub fn run(args: Args) -> Result<()> {
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
     println!(
-        "| method | lists | nprobe | recall@1 | recall@{k} | single p50 / p90 ms | batch ms/query | index MB | build s |"
+        "| method | lists | nprobe / ef_search | recall@1 | recall@{k} | single p50 / p90 ms | batch ms/query | index MB | build s |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     for r in report["results"].as_array().into_iter().flatten() {
@@ -246,7 +296,10 @@ pub fn run(args: Args) -> Result<()> {
             "| {} | {} | {} | {} | {} | {} / {} | {} | {} | {} |",
             r["method"].as_str().unwrap_or("?"),
             r["lists"].as_u64().map_or("-".into(), |v| v.to_string()),
-            r["nprobe"].as_u64().map_or("-".into(), |v| v.to_string()),
+            r["nprobe"]
+                .as_u64()
+                .or(r["ef_search"].as_u64())
+                .map_or("-".into(), |v| v.to_string()),
             f("recall_at_1", 4),
             f("recall_at_k", 4),
             f("single_ms_p50", 2),

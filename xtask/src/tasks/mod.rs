@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod bench_approximate;
+pub mod bench_pgvector;
 pub mod demo;
 pub mod eval;
 pub mod fuzz;

@@ -1,0 +1,179 @@
+//! The PostgreSQL + pgvector rows of `cargo xtask bench-approximate --pgvector URL`: the rows
+//! pushed into a fresh places table (`ndt_mapdb::MapDb`, binary COPY), the HNSW index built
+//! (m 16, ef_construction 64), then per `ef_search` the recall against the exact top k and the
+//! latency of one query at a time, and a load test of N concurrent clients for S seconds.
+
+use std::time::{Duration, Instant};
+
+use anyhow::Result;
+use ndt_index::{Descriptors, Neighbour, PlaceMeta, Position, Timestamp, squared_distance};
+use ndt_mapdb::MapDb;
+use serde_json::{Value, json};
+
+/// What to measure.
+pub struct PgBench<'a> {
+    pub url: &'a str,
+    pub table: &'a str,
+    pub ef_search: &'a [u32],
+    pub clients: usize,
+    pub seconds: f64,
+}
+
+/// Row `i` of the database as a place: file `"{i}"` (the search maps matches back to rows by
+/// it), a unique timestamp.
+fn place(i: usize) -> PlaceMeta {
+    PlaceMeta {
+        run: "bench".into(),
+        file: i.to_string(),
+        timestamp: Timestamp::from_micros(i as i64 + 1),
+        position: Position::new(i as f64, 0.0),
+    }
+}
+
+fn p50_p(v: &mut [f64], p: f64) -> (f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    (at(0.5), at(p))
+}
+
+/// The pgvector rows of the report.
+pub fn run(
+    bench: &PgBench<'_>,
+    db: &Descriptors,
+    q: &Descriptors,
+    truth: &[Vec<Neighbour>],
+    k: usize,
+) -> Result<Vec<Value>> {
+    let (n, dim) = (db.rows(), db.dim());
+    let mut map = MapDb::create(bench.url, bench.table, dim)?;
+    let mut push_s = None;
+    if map.len()? != n as u64 {
+        map.drop_table()?;
+        map = MapDb::create(bench.url, bench.table, dim)?;
+        let places: Vec<PlaceMeta> = (0..n).map(place).collect();
+        let t = Instant::now();
+        let step = (n / 10).max(1);
+        map.push(db, &places, 10_000, &mut |done| {
+            if done % step < 10_000 {
+                eprintln!("pgvector: pushed {done} / {n}");
+            }
+        })?;
+        push_s = Some(t.elapsed().as_secs_f64());
+    }
+    let t = Instant::now();
+    map.build_index()?;
+    let index_s = t.elapsed().as_secs_f64();
+    let (table_bytes, index_bytes) = map.disk_bytes()?;
+    eprintln!(
+        "pgvector: {n} rows, push {push_s:?} s, HNSW build {index_s:.1} s, table {:.0} MB, index {:.0} MB",
+        table_bytes as f64 / 1e6,
+        index_bytes as f64 / 1e6
+    );
+    let mut rows = Vec::new();
+    let m = q.rows();
+    let mut best_ef = bench.ef_search.last().copied().unwrap_or(40);
+    for &ef in bench.ef_search {
+        let (mut one, mut found) = (0usize, 0usize);
+        let mut lat = Vec::with_capacity(m);
+        for (i, t) in truth.iter().enumerate().take(m) {
+            let start = Instant::now();
+            let got = map.search(q.row(i), k, None, Some(ef))?;
+            lat.push(start.elapsed().as_secs_f64() * 1e3);
+            let d: Vec<f64> = got
+                .iter()
+                .map(|g| {
+                    let row: usize = g.place.file.parse().unwrap_or(usize::MAX);
+                    if row < n {
+                        squared_distance(q.row(i), db.row(row))
+                    } else {
+                        f64::INFINITY
+                    }
+                })
+                .collect();
+            if let (Some(a), Some(b)) = (d.first(), t.first()) {
+                one += usize::from(*a <= b.squared_distance);
+            }
+            let kth = t.last().map_or(f64::INFINITY, |x| x.squared_distance);
+            found += d.iter().filter(|&&x| x <= kth).count();
+        }
+        let r1 = one as f64 / m as f64;
+        let rk = found as f64 / (m * k.min(n)) as f64;
+        let mean = lat.iter().sum::<f64>() / m as f64;
+        let (p50, p90) = p50_p(&mut lat, 0.9);
+        eprintln!("pgvector ef_search {ef}: recall@1 {r1:.4}, recall@{k} {rk:.4}, p50 {p50:.2} ms");
+        if r1 >= 0.99 && best_ef == bench.ef_search.last().copied().unwrap_or(40) {
+            best_ef = ef;
+        }
+        rows.push(json!({
+            "method": "pgvector HNSW", "ef_search": ef, "recall_at_1": r1, "recall_at_k": rk,
+            "single_ms_p50": p50, "single_ms_p90": p90, "batch_ms_per_query": mean,
+            "build_s": index_s, "push_s": push_s,
+            "index_mb": index_bytes as f64 / 1e6, "table_mb": table_bytes as f64 / 1e6,
+        }));
+    }
+    if bench.clients > 0 && bench.seconds > 0.0 {
+        rows.push(load_test(bench, q, k, best_ef)?);
+    }
+    Ok(rows)
+}
+
+/// `clients` threads, each on its own connection, searching queries in turn for `seconds`.
+fn load_test(bench: &PgBench<'_>, q: &Descriptors, k: usize, ef: u32) -> Result<Value> {
+    let until = Instant::now() + Duration::from_secs_f64(bench.seconds);
+    let results: Vec<(usize, usize, Vec<f64>, Option<String>)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..bench.clients)
+            .map(|c| {
+                s.spawn(move || {
+                    let mut map = match MapDb::open(bench.url, bench.table) {
+                        Ok(m) => m,
+                        Err(e) => return (0, 1, Vec::new(), Some(e.to_string())),
+                    };
+                    let (mut done, mut errors, mut lat, mut first) = (0, 0, Vec::new(), None);
+                    let mut i = c * 37;
+                    while Instant::now() < until {
+                        let t = Instant::now();
+                        match map.search(q.row(i % q.rows()), k, None, Some(ef)) {
+                            Ok(_) => {
+                                done += 1;
+                                lat.push(t.elapsed().as_secs_f64() * 1e3);
+                            }
+                            Err(e) => {
+                                errors += 1;
+                                first.get_or_insert(e.to_string());
+                            }
+                        }
+                        i += 1;
+                    }
+                    (done, errors, lat, first)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or((0, 1, Vec::new(), Some("client panicked".into())))
+            })
+            .collect()
+    });
+    let done: usize = results.iter().map(|r| r.0).sum();
+    let errors: usize = results.iter().map(|r| r.1).sum();
+    let first_error = results.iter().find_map(|r| r.3.clone());
+    let mut lat: Vec<f64> = results.into_iter().flat_map(|r| r.2).collect();
+    let (p50, p99) = if lat.is_empty() {
+        (f64::NAN, f64::NAN)
+    } else {
+        p50_p(&mut lat, 0.99)
+    };
+    eprintln!(
+        "pgvector load: {} clients x {:.0} s at ef_search {ef}: {done} queries ({:.0}/s), {errors} errors, p50 {p50:.2} ms, p99 {p99:.2} ms",
+        bench.clients,
+        bench.seconds,
+        done as f64 / bench.seconds
+    );
+    Ok(json!({
+        "method": "pgvector load test", "clients": bench.clients, "seconds": bench.seconds,
+        "ef_search": ef, "queries": done, "errors": errors, "first_error": first_error,
+        "queries_per_s": done as f64 / bench.seconds, "latency_ms_p50": p50, "latency_ms_p99": p99,
+    }))
+}

@@ -242,6 +242,13 @@ fn index_search_approximate_probing_every_list_equals_exact() -> Result<()> {
         stderr.contains("approximate index: 8 lists over 400 places"),
         "{stderr}"
     );
+    let info = ndt(&["index", "info", s(&db)])?;
+    assert_ok(&info);
+    let text = String::from_utf8_lossy(&info.stdout);
+    assert!(
+        text.contains("approximate index: 8 lists") && text.contains("default search: exact"),
+        "{text}"
+    );
     let queries = dir.path().join("q.npy");
     let q_rows = rows(7, DIM, 4);
     Descriptors::from_vec(q_rows.clone(), DIM, "q")?.write_npy(&queries)?;

@@ -295,5 +295,27 @@ fn info(dir: &Path) -> Result<()> {
         }
         println!("  northing {n0:.1} .. {n1:.1} m, easting {e0:.1} .. {e1:.1} m");
     }
+    match (db.approximate(), db.approximate_error()) {
+        (Some(a), _) => {
+            let sizes = a.list_sizes();
+            println!(
+                "  approximate index: {} lists ({} .. {} places each), {:.1} MB; default search: {}",
+                a.lists(),
+                sizes.iter().min().unwrap_or(&0),
+                sizes.iter().max().unwrap_or(&0),
+                a.bytes() as f64 / 1e6,
+                match db.default_backend() {
+                    ndt_index::Backend::Approximate(p) =>
+                        format!("approximate, nprobe {}", p.nprobe),
+                    _ => format!(
+                        "exact (below {} places)",
+                        ndt_index::APPROXIMATE_DEFAULT_MIN_ROWS
+                    ),
+                }
+            );
+        }
+        (None, Some(why)) => println!("  approximate index not usable: {}", ndt_app::one_line(why)),
+        (None, None) => println!("  no approximate index (exact search)"),
+    }
     Ok(())
 }

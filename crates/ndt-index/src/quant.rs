@@ -539,6 +539,44 @@ mod tests {
         }
     }
 
+    /// A gathered copy equals the copy of the permuted matrix, code for code and term for
+    /// term, and its saved parts rebuild it (`from_parts` checks the group counts).
+    #[test]
+    fn gathered_copy_equals_the_copy_of_the_permuted_rows() {
+        let dim = 19;
+        let mut r = ndt_testkit::Lcg::from_state(3);
+        let rows: Vec<f32> = (0..37 * dim).map(|_| r.unit_f32() - 0.5).collect();
+        let order: Vec<u32> = (0..37u32).map(|i| (i * 11) % 37).collect();
+        let permuted: Vec<f32> = order
+            .iter()
+            .flat_map(|&i| {
+                rows[i as usize * dim..(i as usize + 1) * dim]
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        let want = QuantRows::build(&permuted, dim);
+        let got = QuantRows::build_gathered(&rows, dim, &order);
+        assert_eq!((got.rows(), got.usable()), (37, true));
+        let bytes = |q: &QuantRows| {
+            let (c, m) = q.parts();
+            (
+                bytemuck::cast_slice::<Block, u8>(c).to_vec(),
+                bytemuck::cast_slice::<GroupMeta, u8>(m).to_vec(),
+            )
+        };
+        assert_eq!(bytes(&got), bytes(&want));
+        let (c, m) = got.parts();
+        let back =
+            QuantRows::from_parts(dim, 37, Store::Owned(c.to_vec()), Store::Owned(m.to_vec()))
+                .expect("parts");
+        assert_eq!(bytes(&back), bytes(&want));
+        assert!(
+            QuantRows::from_parts(dim, 36, Store::Owned(c.to_vec()), Store::Owned(m.to_vec()))
+                .is_err()
+        );
+    }
+
     #[test]
     fn unscreenable_rows_make_the_copy_unusable() {
         assert!(!QuantRows::build(&[1.0, f32::NAN], 2).usable());

@@ -17,28 +17,10 @@ within the exact k-th distance), single-query p50 / p90 over `--single` queries,
 query, build seconds, and the index's memory (faiss's own serialised size). Prints markdown rows.
 """
 import argparse
-import os
-import subprocess
 import sys
 import time
 
-VENV = "/tmp/ndt-faiss-venv"
-
-
-def ensure_faiss():
-    try:
-        import faiss  # noqa: F401
-        return
-    except ImportError:
-        pass
-    py = os.path.join(VENV, "bin", "python")
-    if os.path.realpath(sys.prefix) == os.path.realpath(VENV):
-        sys.exit(f"faiss is not installed in {VENV}: run {VENV}/bin/pip install faiss-cpu numpy")
-    if not os.path.exists(py):
-        print(f"creating {VENV} (faiss-cpu, numpy)", file=sys.stderr)
-        subprocess.check_call([sys.executable, "-m", "venv", VENV])
-        subprocess.check_call([os.path.join(VENV, "bin", "pip"), "install", "-q", "faiss-cpu", "numpy"])
-    os.execv(py, [py] + sys.argv)
+from faiss_venv import ensure_faiss  # noqa: E402 (benches/ is on sys.path)
 
 
 def main():

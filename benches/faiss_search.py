@@ -16,29 +16,11 @@ It also checks that faiss's neighbour sets agree with an exact float64 scan on 2
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import time
 
-VENV = "/tmp/ndt-faiss-venv"
+from faiss_venv import ensure_faiss  # noqa: E402 (benches/ is on sys.path)
 K = 25
-
-
-def ensure_faiss():
-    """Imports faiss, re-running this script in the documented venv (created if missing)."""
-    try:
-        import faiss  # noqa: F401
-        return
-    except ImportError:
-        pass
-    py = os.path.join(VENV, "bin", "python")
-    if os.path.realpath(sys.prefix) == os.path.realpath(VENV):
-        sys.exit(f"faiss is not installed in {VENV}: run {VENV}/bin/pip install faiss-cpu numpy")
-    if not os.path.exists(py):
-        print(f"creating {VENV} (faiss-cpu, numpy)", file=sys.stderr)
-        subprocess.check_call([sys.executable, "-m", "venv", VENV])
-        subprocess.check_call([os.path.join(VENV, "bin", "pip"), "install", "-q", "faiss-cpu", "numpy"])
-    os.execv(py, [py] + sys.argv)
 
 
 def timed(fn, repeats):

@@ -289,40 +289,28 @@ fn index_search_approximate_probing_every_list_equals_exact() -> Result<()> {
 
     let plain = dir.path().join("plain");
     assert_ok(&index_build(&npy, &places, &plain, false)?);
-    let out = ndt(&[
-        "index",
-        "search",
-        "--index",
-        s(&plain),
-        "--queries",
-        s(&queries),
-        "--json",
-        "--approximate",
-    ])?;
-    assert_one_error(&out, &["no approximate index", "--approximate"]);
-    let out = ndt(&[
-        "index",
-        "search",
-        "--index",
-        s(&db),
-        "--queries",
-        s(&queries),
-        "--json",
-        "--nprobe",
-        "0",
-    ])?;
-    assert_one_error(&out, &["--nprobe must be at least 1"]);
-    let out = ndt(&[
-        "index",
-        "search",
-        "--index",
-        s(&db),
-        "--queries",
-        s(&queries),
-        "--json",
-        "--exact",
-        "--approximate",
-    ])?;
+    let json_search = |db: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "index",
+            "search",
+            "--index",
+            s(db),
+            "--queries",
+            s(&queries),
+        ];
+        a.push("--json");
+        a.extend_from_slice(extra);
+        ndt(&a)
+    };
+    assert_one_error(
+        &json_search(&plain, &["--approximate"])?,
+        &["no approximate index", "--approximate"],
+    );
+    assert_one_error(
+        &json_search(&db, &["--nprobe", "0"])?,
+        &["--nprobe must be at least 1"],
+    );
+    let out = json_search(&db, &["--exact", "--approximate"])?;
     assert!(!out.status.success());
     Ok(())
 }

@@ -704,31 +704,18 @@ fn train_validates_on_the_validate_benchmark() -> Result<()> {
             .ok_or_else(|| format!("no validation in {summary}").into())
     };
 
+    let train = |extra: &[&str], out_dir: &Path| -> Result<std::process::Output> {
+        let mut a = vec!["train", "--data", s(prepared)?, "--config", s(&config)?];
+        a.extend_from_slice(extra);
+        a.extend_from_slice(&["--out", s(out_dir)?]);
+        Ok(ndt(&a)?)
+    };
     let run_own = dir.path().join("own");
-    let out = ndt(&[
-        "train",
-        "--data",
-        s(prepared)?,
-        "--config",
-        s(&config)?,
-        "--out",
-        s(&run_own)?,
-    ])?;
-    assert_ok(&out);
+    assert_ok(&train(&[], &run_own)?);
     let own = last_recall(&run_own)?;
 
     let run_wide = dir.path().join("wide_run");
-    let out = ndt(&[
-        "train",
-        "--data",
-        s(prepared)?,
-        "--validate",
-        s(&wide)?,
-        "--config",
-        s(&config)?,
-        "--out",
-        s(&run_wide)?,
-    ])?;
+    let out = train(&["--validate", s(&wide)?], &run_wide)?;
     assert_ok(&out);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -745,31 +732,10 @@ fn train_validates_on_the_validate_benchmark() -> Result<()> {
     );
 
     let refused = dir.path().join("refused");
-    let out = ndt(&[
-        "train",
-        "--data",
-        s(prepared)?,
-        "--validate",
-        s(&wide)?,
-        "--no-validation",
-        "--config",
-        s(&config)?,
-        "--out",
-        s(&refused)?,
-    ])?;
+    let out = train(&["--validate", s(&wide)?, "--no-validation"], &refused)?;
     assert_one_error(&out, &["--validate and --no-validation"]);
     let missing = dir.path().join("missing");
-    let out = ndt(&[
-        "train",
-        "--data",
-        s(prepared)?,
-        "--validate",
-        s(&missing)?,
-        "--config",
-        s(&config)?,
-        "--out",
-        s(&refused)?,
-    ])?;
+    let out = train(&["--validate", s(&missing)?], &refused)?;
     assert_one_error(&out, &["--validate", "missing"]);
     assert!(!refused.exists());
     Ok(())

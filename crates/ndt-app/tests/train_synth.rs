@@ -708,7 +708,7 @@ fn train_validates_on_the_validate_benchmark() -> Result<()> {
         let mut a = vec!["train", "--data", s(prepared)?, "--config", s(&config)?];
         a.extend_from_slice(extra);
         a.extend_from_slice(&["--out", s(out_dir)?]);
-        Ok(ndt(&a)?)
+        ndt(&a)
     };
     let run_own = dir.path().join("own");
     assert_ok(&train(&[], &run_own)?);

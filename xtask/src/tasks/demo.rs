@@ -17,9 +17,10 @@
 //! | training (`--train` only; `cargo xtask train`, small network; about 30 minutes on 2 cores) | `train/` | `train/weights.safetensors` exists (an interrupted run is resumed) |
 //! | evaluation (`cargo xtask eval`) + SVG recall curve | `eval/` | `eval/demo_done.json` names the same weights (path, size, time) |
 //!
-//! This matches how the small model is trained: `small` synthetic preset, seed 0, cells sampled
-//! from the normalised benchmark clouds with `SamplerConfig::pointnetvlad()` and `n_cells` of
-//! `NetConfig::small()` (1000), every run used for training and evaluation.
+//! This matches how the small model is trained: `small` synthetic preset (seed 0 is one of its
+//! twelve training cities), cells sampled from the normalised benchmark clouds with
+//! `SamplerConfig::pointnetvlad()` and `n_cells` of `NetConfig::small()` (1000), every run used
+//! for training and evaluation (the test runs' submaps are the held-out regions).
 //!
 //! Glue only: the stages call the other xtask commands and the library crates.
 
@@ -69,8 +70,9 @@ pub struct Args {
     fresh: bool,
 }
 
-/// The training recipe of the committed small model (`data/models/small_synth.toml`: the small
-/// network on the small synthetic benchmark, 30 minutes on a 2-core CPU).
+/// The training recipe of `--train` (`data/models/small_synth.toml`: the small network on the
+/// demo's one synthetic city, 30 minutes on a 2-core CPU; the committed model was trained on
+/// twelve cities for 55 minutes, `data/models/small_cities.toml`).
 const TRAIN_CONFIG: &str = include_str!("../../../data/models/small_synth.toml");
 
 /// Name of the Table I row and the plot legend.

@@ -261,8 +261,8 @@ impl MapDb {
         let row = self
             .client
             .query_one(
-                "SELECT pg_total_relation_size($1::regclass)::bigint, \
-                 COALESCE(pg_relation_size(to_regclass($2)), 0)::bigint",
+                "SELECT pg_total_relation_size($1::text::regclass)::bigint, \
+                 COALESCE(pg_relation_size(to_regclass($2::text)), 0)::bigint",
                 &[&self.table, &format!("{}_hnsw", self.table)],
             )
             .map_err(self.sql("measuring the table"))?;

@@ -117,7 +117,11 @@ fn push_and_search_match_brute_force() -> Result<()> {
     assert_eq!(got[0].place, places[best[0].1]);
 
     // With the HNSW index: recall@1 against exact over 20 queries.
+    let (table_bytes, no_index) = db.disk_bytes()?;
+    assert!(table_bytes >= 400 * dim as u64 * 4 && no_index == 0, "{table_bytes} {no_index}");
     db.build_index()?;
+    let (_, index_bytes) = db.disk_bytes()?;
+    assert!(index_bytes >= 400 * dim as u64 * 4, "HNSW index of {index_bytes} bytes");
     let mut hits = 0;
     for q in queries.chunks_exact(dim) {
         let want = brute_force(&data, dim, q, 1)[0].index;

@@ -413,8 +413,10 @@ impl MapDb {
             .map_err(sql_error(&self.table, "committing the HNSW index"))
     }
 
-    /// The `k` places nearest to `query` by L2 distance, nearest first (ties by id), among all
-    /// places or those within `prior.1` metres of `prior.0`; `ef_search` sets the HNSW search
+    /// The `k` places nearest to `query` by L2 distance, nearest first (ties among them by id),
+    /// among all places or those within `prior.1` metres of `prior.0` (through the HNSW index
+    /// when the table has one: approximate, widened by `ef_search`; a sequential scan, exact,
+    /// without); `ef_search` sets the HNSW search
     /// width (pgvector's `hnsw.ef_search`, default 40; at least `k` for `k` results).
     pub fn search(
         &mut self,
@@ -452,19 +454,11 @@ impl MapDb {
             .map_err(sql("starting a search"))?;
         tx.batch_execute(&format!("SET LOCAL hnsw.ef_search = {ef}"))
             .map_err(sql("setting hnsw.ef_search"))?;
-        let select = "SELECT run, file, timestamp_us, northing_m, easting_m, \
-                      (descriptor <-> $1)::double precision AS d, id";
+        let (query_sql, prior) = Self::search_sql(&table, prior);
         let rows = match prior {
-            None => tx.query(
-                &format!("{select} FROM {table} ORDER BY descriptor <-> $1, id LIMIT $2"),
-                &[&v, &limit],
-            ),
+            None => tx.query(&query_sql, &[&v, &limit]),
             Some((at, radius_m)) => tx.query(
-                &format!(
-                    "{select} FROM {table} WHERE (northing_m - $3::float8) ^ 2 + \
-                     (easting_m - $4::float8) ^ 2 <= $5::float8 ^ 2 \
-                     ORDER BY descriptor <-> $1, id LIMIT $2"
-                ),
+                &query_sql,
                 &[&v, &limit, &at.northing_m, &at.easting_m, &radius_m],
             ),
         }
@@ -483,6 +477,47 @@ impl MapDb {
                 distance: r.get(5),
             })
             .collect())
+    }
+
+    /// The search statement of `table`. The inner query orders by the distance alone, the form
+    /// pgvector's HNSW index serves (an `ORDER BY` with a second key, such as the id, is not
+    /// served by it and becomes a sequential scan and sort); the outer query orders the k rows
+    /// found by (distance, id), so ties among them come out in a fixed order.
+    fn search_sql(
+        table: &str,
+        prior: Option<(Position, f64)>,
+    ) -> (String, Option<(Position, f64)>) {
+        let filter = if prior.is_some() {
+            "WHERE (northing_m - $3::float8) ^ 2 + (easting_m - $4::float8) ^ 2 <= $5::float8 ^ 2"
+        } else {
+            ""
+        };
+        (
+            format!(
+                "SELECT run, file, timestamp_us, northing_m, easting_m, d, id FROM (\
+                 SELECT run, file, timestamp_us, northing_m, easting_m, \
+                 (descriptor <-> $1)::double precision AS d, id FROM {table} {filter} \
+                 ORDER BY descriptor <-> $1 LIMIT $2) AS nearest ORDER BY d, id"
+            ),
+            prior,
+        )
+    }
+
+    /// PostgreSQL's plan of [`MapDb::search`] without a prior (`EXPLAIN`, one line per plan
+    /// node), e.g. to check that the HNSW index serves it (`Index Scan using TABLE_hnsw`).
+    pub fn search_plan(&mut self, query: &[f32], k: usize) -> Result<String, MapDbError> {
+        let (sql, _) = Self::search_sql(&self.table, None);
+        let v = Vector::from(query.to_vec());
+        let limit = i64::try_from(k).unwrap_or(i64::MAX);
+        let rows = self
+            .client
+            .query(&format!("EXPLAIN {sql}"), &[&v, &limit])
+            .map_err(self.sql("explaining the search"))?;
+        Ok(rows
+            .iter()
+            .map(|r| r.get::<_, String>(0))
+            .collect::<Vec<_>>()
+            .join("\n"))
     }
 
     /// Removes the places table and its schema row (tests, re-creation).

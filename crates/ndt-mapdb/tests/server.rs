@@ -118,10 +118,24 @@ fn push_and_search_match_brute_force() -> Result<()> {
 
     // With the HNSW index: recall@1 against exact over 20 queries.
     let (table_bytes, no_index) = db.disk_bytes()?;
-    assert!(table_bytes >= 400 * dim as u64 * 4 && no_index == 0, "{table_bytes} {no_index}");
+    assert!(
+        table_bytes >= 400 * dim as u64 * 4 && no_index == 0,
+        "{table_bytes} {no_index}"
+    );
+    let plan = db.search_plan(&queries[..dim], 5)?;
+    assert!(!plan.contains("hnsw"), "no index yet: {plan}");
     db.build_index()?;
+    // The search must be served by the index (an ORDER BY with a second key is not).
+    let plan = db.search_plan(&queries[..dim], 5)?;
+    assert!(
+        plan.contains(&format!("Index Scan using {table}_hnsw")),
+        "{plan}"
+    );
     let (_, index_bytes) = db.disk_bytes()?;
-    assert!(index_bytes >= 400 * dim as u64 * 4, "HNSW index of {index_bytes} bytes");
+    assert!(
+        index_bytes >= 400 * dim as u64 * 4,
+        "HNSW index of {index_bytes} bytes"
+    );
     let mut hits = 0;
     for q in queries.chunks_exact(dim) {
         let want = brute_force(&data, dim, q, 1)[0].index;

@@ -315,26 +315,43 @@ impl IvfIndex {
         Ok(())
     }
 
-    /// The `nprobe` lists nearest to `q` (by centroid distance, ties to the lower list).
+    /// The `nprobe` lists nearest to `q` (by centroid distance `||c||^2 - 2 q.c` in f32, ties
+    /// to the lower list).
     fn probe(&self, q: &[f32], nprobe: usize) -> Vec<usize> {
-        let lists = self.lists();
-        let mut keys: Vec<(f32, usize)> = self
+        let keys: Vec<f32> = self
             .centroids
             .chunks_exact(self.dim)
             .zip(&self.centroid_norms)
-            .enumerate()
-            .map(|(l, (c, &cn))| {
-                let dot: f32 = c.iter().zip(q).map(|(a, b)| a * b).sum();
-                (cn - 2.0 * dot, l)
-            })
+            .map(|(c, &cn)| cn - 2.0 * dot_lanes(c, q))
             .collect();
-        let p = nprobe.clamp(1, lists);
-        let cmp = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        if p < lists {
-            keys.select_nth_unstable_by(p - 1, cmp);
-            keys.truncate(p);
-        }
-        keys.into_iter().map(|(_, l)| l).collect()
+        nearest_lists(&keys, nprobe)
+    }
+
+    /// [`IvfIndex::probe`] of every query of `queries` (`[m, dim]`), the dot products of a block
+    /// of queries with every centroid in one matrix product.
+    fn probe_all(&self, queries: &[f32], nprobe: usize) -> Vec<Vec<usize>> {
+        const BLOCK: usize = 64;
+        let lists = self.lists();
+        queries
+            .par_chunks(BLOCK * self.dim)
+            .flat_map_iter(|block| {
+                let m = block.len() / self.dim;
+                let mut dots = vec![0f32; m * lists];
+                crate::gemm_search::gram(block, &self.centroids, self.dim, &mut dots);
+                let out: Vec<Vec<usize>> = dots
+                    .chunks_exact(lists)
+                    .map(|d| {
+                        let keys: Vec<f32> = d
+                            .iter()
+                            .zip(&self.centroid_norms)
+                            .map(|(&dot, &cn)| cn - 2.0 * dot)
+                            .collect();
+                        nearest_lists(&keys, nprobe)
+                    })
+                    .collect();
+                out
+            })
+            .collect()
     }
 
     /// The group ranges of `lists`.
@@ -425,11 +442,44 @@ impl IvfIndex {
             all.dedup_by_key(|n| n.index);
             return vec![finish(all, k)];
         }
+        let probes = self.probe_all(queries, params.nprobe);
         queries
             .par_chunks_exact(dim)
-            .map(|q| one(q, &self.probe(q, params.nprobe)))
+            .zip(probes.par_iter())
+            .map(|(q, lists)| one(q, lists))
             .collect()
     }
+}
+
+/// `q . c` with eight independent partial sums (so the compiler vectorises it; the order is
+/// fixed, so the result does not depend on the CPU).
+fn dot_lanes(c: &[f32], q: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let (cc, qc) = (c.chunks_exact(8), q.chunks_exact(8));
+    let tail: f32 = cc
+        .remainder()
+        .iter()
+        .zip(qc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in cc.zip(qc) {
+        for i in 0..8 {
+            acc[i] += a[i] * b[i];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// The `nprobe` smallest keys' lists (ties to the lower list), at least one.
+fn nearest_lists(keys: &[f32], nprobe: usize) -> Vec<usize> {
+    let mut order: Vec<(f32, usize)> = keys.iter().copied().zip(0..).collect();
+    let p = nprobe.clamp(1, order.len().max(1));
+    let cmp = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    if p < order.len() {
+        order.select_nth_unstable_by(p - 1, cmp);
+        order.truncate(p);
+    }
+    order.into_iter().map(|(_, l)| l).collect()
 }
 
 #[cfg(test)]

@@ -37,9 +37,9 @@ use crate::{
 };
 
 /// The size from which [`DescriptorDb::default_backend`] uses the approximate index when the
-/// database has one: at 10^6 rows an exact single query takes about 20 ms on a 2-core AVX2
-/// machine against well under 1 ms approximate (issue #17's table); below it the exact search
-/// answers in a few milliseconds and stays the default.
+/// database has one: at 10^6 rows an exact single query takes about 12 ms on a 2-core AVX2
+/// machine against 0.3-0.6 ms approximate (issue #17's table, `cargo xtask bench-approximate`);
+/// below it the exact search answers in about a millisecond and stays the default.
 pub const APPROXIMATE_DEFAULT_MIN_ROWS: usize = 1_000_000;
 
 /// Where a descriptor comes from. Serialized flat, as `places.json` always held it:

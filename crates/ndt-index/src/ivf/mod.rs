@@ -74,8 +74,9 @@ pub struct IvfParams {
 }
 
 impl Default for IvfParams {
-    /// 32 lists: recall@1 >= 0.99 of exact on the grown benchmark sets up to 10^6 rows
-    /// (`cargo xtask bench-approximate`; the closing note of issue #17).
+    /// 32 lists: recall@1 1.000 of exact on the grown benchmark sets of 10^5-10^7 rows, at
+    /// 0.5 ms (10^6) to 2.4 ms (10^7) per single query on a 2-core AVX2 machine
+    /// (`cargo xtask bench-approximate`; the closing note of issue #17's ninth session).
     fn default() -> Self {
         IvfParams { nprobe: 32 }
     }

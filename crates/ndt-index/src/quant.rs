@@ -395,6 +395,12 @@ impl QuantRows {
         self.usable
     }
 
+    /// Bytes of the copy (codes and per-group bound terms), owned or mapped.
+    pub fn bytes(&self) -> usize {
+        std::mem::size_of_val::<[Block]>(&self.codes)
+            + std::mem::size_of_val::<[GroupMeta]>(&self.meta)
+    }
+
     /// `||x||^2` of row `i` (f32), the norm a search keeps instead of recomputing.
     pub fn norm2(&self, i: usize) -> Option<f32> {
         (self.usable && i < self.rows).then(|| self.meta[i / GROUP].norm2[i % GROUP])
@@ -558,6 +564,8 @@ mod tests {
         let want = QuantRows::build(&permuted, dim);
         let got = QuantRows::build_gathered(&rows, dim, &order);
         assert_eq!((got.rows(), got.usable()), (37, true));
+        // 3 groups of 16 rows: 10 blocks of 32 bytes (dims 0..20) and 320 bytes of terms each.
+        assert_eq!(got.bytes(), 3 * (10 * 32 + 320));
         let bytes = |q: &QuantRows| {
             let (c, m) = q.parts();
             (

@@ -163,7 +163,7 @@ pub fn run(args: Args) -> Result<()> {
     let t = Instant::now();
     let exact = ExactIndex::new(db.as_slice(), dim)?;
     let exact_build_s = t.elapsed().as_secs_f64();
-    let exact_bytes = db.rows() * (dim.div_ceil(2) * 2 + 17);
+    let exact_bytes = exact.quantised().bytes();
     let truth_path = args.out.join("exact.npz");
     let t = Instant::now();
     let truth = exact.search(q.as_slice(), k)?;

@@ -284,12 +284,7 @@ impl IvfIndex {
 
     /// Bytes the index holds (or maps) besides the database's own f32 rows.
     pub fn bytes(&self) -> usize {
-        let (codes, meta) = self.quant.parts();
-        std::mem::size_of_val(codes)
-            + std::mem::size_of_val(meta)
-            + self.ids.len() * 4
-            + self.centroids.len() * 4
-            + self.offsets.len() * 8
+        self.quant.bytes() + self.ids.len() * 4 + self.centroids.len() * 4 + self.offsets.len() * 8
     }
 
     /// Checks that `rows` is the matrix this index was built from (shape and fingerprint).

@@ -105,15 +105,15 @@ fn memory_mib() -> (f64, f64) {
     (field("VmHWM:"), field("RssAnon:"))
 }
 
-/// Median and 90th percentile of `v` (sorted here).
-fn p50_p90(v: &mut [f64]) -> (f64, f64) {
+/// Median and the `p` quantile of `v` (sorted here; not empty).
+pub(super) fn p50_and(v: &mut [f64], p: f64) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
     let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    (at(0.5), at(0.9))
+    (at(0.5), at(p))
 }
 
-/// Recall@1 and recall@k of `got` against the exact `truth`.
-fn recall(got: &[Vec<Neighbour>], truth: &[Vec<Neighbour>]) -> (f64, f64) {
+/// Recall@1 and recall@k of `got` against the exact `truth` (`got`'s distances exact too).
+pub(super) fn recall(got: &[Vec<Neighbour>], truth: &[Vec<Neighbour>]) -> (f64, f64) {
     let (mut one, mut found, mut total) = (0usize, 0usize, 0usize);
     for (g, t) in got.iter().zip(truth) {
         if let (Some(a), Some(b)) = (g.first(), t.first()) {
@@ -176,7 +176,7 @@ pub fn run(args: Args) -> Result<()> {
         let _ = exact.search(q.row(i), k)?;
         lat.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    let (e50, e90) = p50_p90(&mut lat);
+    let (e50, e90) = p50_and(&mut lat, 0.9);
     drop(exact);
     let mut rows = vec![json!({
         "method": "exact", "build_s": exact_build_s, "index_mb": exact_bytes as f64 / 1e6,
@@ -233,7 +233,7 @@ pub fn run(args: Args) -> Result<()> {
             let _ = index.search(&db, &one, k, p)?;
             lat.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let (a50, a90) = p50_p90(&mut lat);
+        let (a50, a90) = p50_and(&mut lat, 0.9);
         eprintln!(
             "nprobe {nprobe}: recall@1 {r1:.4}, recall@{k} {rk:.4}, batch {:.3} ms/query, single p50 {a50:.2} ms",
             batch_s * 1e3 / m as f64

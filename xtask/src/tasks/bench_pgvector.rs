@@ -10,6 +10,8 @@ use ndt_index::{Descriptors, Neighbour, PlaceMeta, Position, Timestamp, squared_
 use ndt_mapdb::MapDb;
 use serde_json::{Value, json};
 
+use super::bench_approximate::{p50_and, recall};
+
 /// What to measure.
 pub struct PgBench<'a> {
     pub url: &'a str,
@@ -28,12 +30,6 @@ fn place(i: usize) -> PlaceMeta {
         timestamp: Timestamp::from_micros(i as i64 + 1),
         position: Position::new(i as f64, 0.0),
     }
-}
-
-fn p50_p(v: &mut [f64], p: f64) -> (f64, f64) {
-    v.sort_by(f64::total_cmp);
-    let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    (at(0.5), at(p))
 }
 
 /// The pgvector rows of the report.
@@ -73,33 +69,34 @@ pub fn run(
     let m = q.rows();
     let mut best_ef = bench.ef_search.last().copied().unwrap_or(40);
     for &ef in bench.ef_search {
-        let (mut one, mut found) = (0usize, 0usize);
         let mut lat = Vec::with_capacity(m);
-        for (i, t) in truth.iter().enumerate().take(m) {
+        let mut got = Vec::with_capacity(m);
+        for i in 0..m {
             let start = Instant::now();
-            let got = map.search(q.row(i), k, None, Some(ef))?;
+            let found = map.search(q.row(i), k, None, Some(ef))?;
             lat.push(start.elapsed().as_secs_f64() * 1e3);
-            let d: Vec<f64> = got
-                .iter()
-                .map(|g| {
-                    let row: usize = g.place.file.parse().unwrap_or(usize::MAX);
-                    if row < n {
-                        squared_distance(q.row(i), db.row(row))
-                    } else {
-                        f64::INFINITY
-                    }
-                })
-                .collect();
-            if let (Some(a), Some(b)) = (d.first(), t.first()) {
-                one += usize::from(*a <= b.squared_distance);
-            }
-            let kth = t.last().map_or(f64::INFINITY, |x| x.squared_distance);
-            found += d.iter().filter(|&&x| x <= kth).count();
+            // The row of each match (its file is the row index), at its exact distance.
+            got.push(
+                found
+                    .iter()
+                    .map(|g| {
+                        let row: usize = g.place.file.parse().unwrap_or(usize::MAX);
+                        let squared_distance = if row < n {
+                            squared_distance(q.row(i), db.row(row))
+                        } else {
+                            f64::INFINITY
+                        };
+                        Neighbour {
+                            index: row,
+                            squared_distance,
+                        }
+                    })
+                    .collect::<Vec<_>>(),
+            );
         }
-        let r1 = one as f64 / m as f64;
-        let rk = found as f64 / (m * k.min(n)) as f64;
+        let (r1, rk) = recall(&got, &truth[..m]);
         let mean = lat.iter().sum::<f64>() / m as f64;
-        let (p50, p90) = p50_p(&mut lat, 0.9);
+        let (p50, p90) = p50_and(&mut lat, 0.9);
         eprintln!("pgvector ef_search {ef}: recall@1 {r1:.4}, recall@{k} {rk:.4}, p50 {p50:.2} ms");
         if r1 >= 0.99 && best_ef == bench.ef_search.last().copied().unwrap_or(40) {
             best_ef = ef;
@@ -163,7 +160,7 @@ fn load_test(bench: &PgBench<'_>, q: &Descriptors, k: usize, ef: u32) -> Result<
     let (p50, p99) = if lat.is_empty() {
         (f64::NAN, f64::NAN)
     } else {
-        p50_p(&mut lat, 0.99)
+        p50_and(&mut lat, 0.99)
     };
     eprintln!(
         "pgvector load: {} clients x {:.0} s at ef_search {ef}: {done} queries ({:.0}/s), {errors} errors, p50 {p50:.2} ms, p99 {p99:.2} ms",

@@ -224,6 +224,20 @@ impl DescriptorDb {
         self.approximate.as_ref().and_then(|a| a.as_ref().ok())
     }
 
+    /// The approximate index, or [`IndexError::NoApproximateIndex`] saying why there is none
+    /// (not built, or the saved one damaged or stale).
+    pub fn require_approximate(&self) -> Result<&IvfIndex, IndexError> {
+        match &self.approximate {
+            Some(Ok(index)) => Ok(index),
+            Some(Err(why)) => Err(IndexError::NoApproximateIndex(why.clone())),
+            None => Err(IndexError::NoApproximateIndex(
+                "the database has no approximate index: build one (ndt index build \
+                 --approximate)"
+                    .into(),
+            )),
+        }
+    }
+
     /// Why the saved approximate index could not be used (damaged or stale), if it could not.
     pub fn approximate_error(&self) -> Option<&str> {
         self.approximate
@@ -399,15 +413,10 @@ impl DescriptorDb {
                     .map(|q| tree.search(db, q, k))
                     .collect())
             }
-            Backend::Approximate(params) => match &self.approximate {
-                Some(Ok(index)) => index.search(&self.descriptors, queries, k, params),
-                Some(Err(why)) => Err(IndexError::NoApproximateIndex(why.clone())),
-                None => Err(IndexError::NoApproximateIndex(
-                    "the database has no approximate index: build one (ndt index build \
-                     --approximate)"
-                        .into(),
-                )),
-            },
+            Backend::Approximate(params) => {
+                self.require_approximate()?
+                    .search(&self.descriptors, queries, k, params)
+            }
         }
     }
 

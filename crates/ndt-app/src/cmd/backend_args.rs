@@ -36,15 +36,8 @@ impl BackendArgs {
             return Ok(Backend::Exact);
         }
         if self.approximate || self.nprobe.is_some() {
-            if db.approximate().is_none() {
-                match db.approximate_error() {
-                    Some(why) => bail!("{}", ndt_app::one_line(why)),
-                    None => bail!(
-                        "the database has no approximate index: build it with ndt index build \
-                         --approximate"
-                    ),
-                }
-            }
+            db.require_approximate()
+                .map_err(|e| anyhow::anyhow!("{}", ndt_app::one_line(&e.to_string())))?;
             let nprobe = self.nprobe.unwrap_or(IvfParams::default().nprobe);
             return Ok(Backend::Approximate(IvfParams { nprobe }));
         }

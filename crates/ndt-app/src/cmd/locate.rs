@@ -323,33 +323,26 @@ impl Places {
         near: Option<Prior>,
         args: &Args,
     ) -> Result<Vec<serde_json::Value>> {
-        let place_json = |p: &ndt_index::PlaceMeta| {
-            json!({
-                "run": p.run,
-                "file": p.file,
-                "timestamp": p.timestamp,
-                "northing_m": p.position.northing_m,
-                "easting_m": p.position.easting_m,
-            })
-        };
-        let with = |mut v: serde_json::Value, extra: serde_json::Value| {
-            if let (Some(o), Some(e)) = (v.as_object_mut(), extra.as_object()) {
-                for (key, value) in e {
-                    o.insert(key.clone(), value.clone());
-                }
-            }
-            v
-        };
+        // One match: rank, the row key (`index` or the table's `id`), the place, the distance.
+        let matched =
+            |rank: usize, key: &str, id: serde_json::Value, p: &ndt_index::PlaceMeta, d: f64| {
+                let mut m = json!({
+                    "rank": rank,
+                    "run": p.run,
+                    "file": p.file,
+                    "timestamp": p.timestamp,
+                    "northing_m": p.position.northing_m,
+                    "easting_m": p.position.easting_m,
+                    "distance": d,
+                });
+                m[key] = id;
+                m
+            };
         match self {
             Places::Local { db, backend } => Ok(localiser
                 .search_with(db, descriptor, k, near, *backend)?
                 .iter()
-                .map(|h| {
-                    with(
-                        json!({"rank": h.rank, "index": h.index}),
-                        with(place_json(&h.place), json!({"distance": h.distance})),
-                    )
-                })
+                .map(|h| matched(h.rank, "index", json!(h.index), &h.place, h.distance))
                 .collect()),
             Places::Postgres(map) => {
                 let prior = near.map(|p| (p.at, p.radius_m));
@@ -359,12 +352,7 @@ impl Places {
                 Ok(found
                     .iter()
                     .enumerate()
-                    .map(|(i, m)| {
-                        with(
-                            json!({"rank": i + 1, "id": m.id}),
-                            with(place_json(&m.place), json!({"distance": m.distance})),
-                        )
-                    })
+                    .map(|(i, m)| matched(i + 1, "id", json!(m.id), &m.place, m.distance))
                     .collect())
             }
         }

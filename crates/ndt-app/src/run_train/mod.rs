@@ -148,27 +148,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--validate and --no-validation contradict each other: give one");
     }
     let validate_dir = args.validate.as_deref().unwrap_or(first);
+    // A --validate benchmark is opened on its own even when it is also a --data (reading its
+    // manifest twice costs nothing), so the validation source is one choice.
     let validate_prepared = match &args.validate {
-        Some(dir) if !args.data.iter().any(|d| ndt_fs::same_file(d, dir)) => Some(
+        Some(dir) => Some(
             Prepared::open(dir)
                 .with_context(|| format!("opening --validate benchmark {}", dir.display()))?,
         ),
-        _ => None,
+        None => None,
     };
     let eval = if args.no_validation {
         None
     } else {
-        let source = match &validate_prepared {
-            Some(p) => p,
-            None => {
-                let i = args
-                    .data
-                    .iter()
-                    .position(|d| ndt_fs::same_file(d, validate_dir))
-                    .unwrap_or(0);
-                &prepared[i]
-            }
-        };
+        let source = validate_prepared.as_ref().unwrap_or(&prepared[0]);
         let sets = source
             .eval_sets()
             .with_context(|| format!("validation sets of {}", validate_dir.display()))?;

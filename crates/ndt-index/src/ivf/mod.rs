@@ -287,8 +287,8 @@ impl IvfIndex {
         self.quant.bytes() + self.ids.len() * 4 + self.centroids.len() * 4 + self.offsets.len() * 8
     }
 
-    /// Checks that `rows` is the matrix this index was built from (shape and fingerprint).
-    pub fn check_rows(&self, rows: &Descriptors, context: &str) -> Result<(), IndexError> {
+    /// A `StaleIndex` error unless `rows` has the shape this index was built for.
+    fn check_shape(&self, rows: &Descriptors, context: &str) -> Result<(), IndexError> {
         if rows.rows() != self.rows || rows.dim() != self.dim {
             return Err(IndexError::StaleIndex {
                 context: context.into(),
@@ -301,6 +301,12 @@ impl IvfIndex {
                 ),
             });
         }
+        Ok(())
+    }
+
+    /// Checks that `rows` is the matrix this index was built from (shape and fingerprint).
+    pub fn check_rows(&self, rows: &Descriptors, context: &str) -> Result<(), IndexError> {
+        self.check_shape(rows, context)?;
         if fingerprint(rows.as_slice(), rows.dim()) != self.fingerprint {
             return Err(IndexError::StaleIndex {
                 context: context.into(),
@@ -373,18 +379,7 @@ impl IvfIndex {
         k: usize,
         params: IvfParams,
     ) -> Result<Vec<Vec<Neighbour>>, IndexError> {
-        if rows.rows() != self.rows || rows.dim() != self.dim {
-            return Err(IndexError::StaleIndex {
-                context: "approximate search".into(),
-                message: format!(
-                    "built for {} rows of dimension {}, given {} rows of dimension {}",
-                    self.rows,
-                    self.dim,
-                    rows.rows(),
-                    rows.dim()
-                ),
-            });
-        }
+        self.check_shape(rows, "approximate search")?;
         if queries.dim() != self.dim && !queries.is_empty() {
             return Err(IndexError::DimensionMismatch {
                 context: "query vs approximate index".into(),

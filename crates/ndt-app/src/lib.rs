@@ -9,6 +9,7 @@
 //!   prepared benchmark (`ndt_data::oxford::Prepared`), validated with `ndt_eval`.
 //! - [`synth`]: `ndt synth` / `cargo xtask prepare-synthetic`: the synthetic city benchmark of
 //!   `ndt_synth`, optionally with its figure and the non-learned baselines.
+//! - [`pg_args`]: the map database's index options (`ndt index push`, the pgvector bench).
 //! - [`doc_commands`]: the shell commands of a Markdown document (the tests that run the
 //!   READMEs' commands).
 //! - [`parse_sampler_config`]: a `--sampler` value (preset, inline JSON or JSON file).
@@ -35,6 +36,7 @@
 pub mod doc_commands;
 pub mod eval;
 mod one_line;
+pub mod pg_args;
 pub mod prepare_oxford;
 pub mod progress;
 pub mod run_train;

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use common::{Result, assert_ok, assert_one_error, ndt};
 use ndt_index::Descriptors;
-use ndt_mapdb::MapDb;
+use ndt_mapdb::{MapDb, SearchWidth};
 use ndt_places::Position;
 
 fn s(p: &Path) -> &str {
@@ -62,7 +62,7 @@ fn index_push_fills_the_map_database_once() -> Result<()> {
     assert!(String::from_utf8_lossy(&out.stderr).contains("0 new of 50 places"));
     let mut db = MapDb::open(&url, &table)?;
     assert_eq!((db.len()?, db.dim()), (50, dim));
-    let hit = &db.search(&data[7 * dim..8 * dim], 1, None, None)?[0];
+    let hit = &db.search(&data[7 * dim..8 * dim], 1, None, SearchWidth::default())?[0];
     assert_eq!(hit.place.file, "s7.pcd");
     assert_eq!(hit.place.position, Position::new(70.0, 5.5));
     assert_eq!(hit.place.timestamp.as_micros(), 1007);

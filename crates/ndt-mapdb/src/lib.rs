@@ -1,8 +1,8 @@
 //! `ndt-mapdb`: the map database on PostgreSQL + pgvector, shared by many robots: one table of
 //! places (run, file, timestamp, UTM position) with their descriptors as `vector(dim)`, pushed
 //! in batches by binary `COPY` (a re-push of the same places adds nothing), searched by
-//! pgvector's L2 distance (`<->`), with an HNSW index built after the bulk load and an optional
-//! position prior as a SQL filter.
+//! pgvector's L2 distance (`<->`), with an approximate index built after the bulk load
+//! ([`PgIndex`]: HNSW by default, or IVFFlat) and an optional position prior as a SQL filter.
 //!
 //! Schema (created by [`MapDb::create`], versioned in `ndt_mapdb_schema`):
 //!
@@ -34,6 +34,143 @@ pub const SCHEMA_VERSION: i32 = 1;
 pub const HNSW_M: u32 = 16;
 /// HNSW `ef_construction` (pgvector's default).
 pub const HNSW_EF_CONSTRUCTION: u32 = 64;
+/// HNSW search width when none is asked for (pgvector's `hnsw.ef_search` default).
+pub const DEFAULT_EF_SEARCH: u32 = 40;
+/// IVFFlat lists scanned when none is asked for (at most the index's lists). pgvector's own
+/// default, 1, loses neighbours that sit near a list's border; on 10^6 grown descriptors with
+/// 1000 lists, 4 probes already gave recall@1 1.000 at 4.9 ms and 8 probes 7.2 ms (AMD EPYC,
+/// `cargo xtask bench-approximate --pg-index ivfflat`), so 10 leaves a margin.
+pub const DEFAULT_PROBES: u32 = 10;
+
+/// The approximate index on a places table's descriptors (pgvector's two kinds, L2 distance).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PgIndex {
+    /// A navigable small-world graph (`USING hnsw`): `m` links per node, `ef_construction`
+    /// candidates while building. Denser graphs (m 32, ef_construction 128) keep recall on
+    /// clustered descriptors (many revisits of one place) and cost build time and memory.
+    Hnsw {
+        /// Links per node (pgvector: 2 to 100).
+        m: u32,
+        /// Candidate list while building (pgvector: 4 to 1000, at least `2 m`).
+        ef_construction: u32,
+    },
+    /// An inverted file (`USING ivfflat`): k-means lists over the rows present at build time,
+    /// `probes` of them scanned per search. `lists` 0 picks pgvector's advice: rows / 1000 up
+    /// to 10^6 rows, sqrt(rows) above.
+    IvfFlat {
+        /// Lists (0: from the row count).
+        lists: u32,
+    },
+}
+
+impl Default for PgIndex {
+    fn default() -> Self {
+        PgIndex::Hnsw {
+            m: HNSW_M,
+            ef_construction: HNSW_EF_CONSTRUCTION,
+        }
+    }
+}
+
+impl PgIndex {
+    /// The index's name on `table` (one per kind: `<table>_hnsw`, `<table>_ivfflat`).
+    pub fn index_name(&self, table: &str) -> String {
+        match self {
+            PgIndex::Hnsw { .. } => format!("{table}_hnsw"),
+            PgIndex::IvfFlat { .. } => format!("{table}_ivfflat"),
+        }
+    }
+
+    /// The lists an IVFFlat index over `rows` rows gets (`lists`, or pgvector's advice).
+    pub fn ivf_lists_for(lists: u32, rows: u64) -> u32 {
+        if lists > 0 {
+            return lists;
+        }
+        let advised = if rows <= 1_000_000 {
+            rows / 1000
+        } else {
+            (rows as f64).sqrt().round() as u64
+        };
+        u32::try_from(advised.clamp(1, 32_768)).unwrap_or(32_768)
+    }
+
+    fn check(&self, table: &str) -> Result<(), MapDbError> {
+        let bad = |message: String| MapDbError::Invalid {
+            table: table.to_string(),
+            message,
+        };
+        match *self {
+            PgIndex::Hnsw { m, ef_construction } => {
+                if !(2..=100).contains(&m) {
+                    return Err(bad(format!("HNSW m = {m} (pgvector takes 2 to 100)")));
+                }
+                if !(4..=1000).contains(&ef_construction) || ef_construction < 2 * m {
+                    return Err(bad(format!(
+                        "HNSW ef_construction = {ef_construction} (pgvector takes 4 to 1000, \
+                         and at least 2 m = {})",
+                        2 * m
+                    )));
+                }
+            }
+            PgIndex::IvfFlat { lists } => {
+                if lists > 32_768 {
+                    return Err(bad(format!(
+                        "IVFFlat lists = {lists} (pgvector takes 1 to 32768)"
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads an index back from PostgreSQL's `pg_indexes.indexdef` (`... USING hnsw
+    /// (descriptor vector_l2_ops) WITH (m='16', ef_construction='64')`); `None` for any other.
+    fn from_indexdef(def: &str) -> Option<Self> {
+        let option = |key: &str| -> Option<u32> {
+            let at = def.find(&format!("{key}='"))? + key.len() + 2;
+            def[at..].split('\'').next()?.parse().ok()
+        };
+        if def.contains("USING hnsw") {
+            Some(PgIndex::Hnsw {
+                m: option("m").unwrap_or(HNSW_M),
+                ef_construction: option("ef_construction").unwrap_or(HNSW_EF_CONSTRUCTION),
+            })
+        } else if def.contains("USING ivfflat") {
+            Some(PgIndex::IvfFlat {
+                lists: option("lists").unwrap_or(100),
+            })
+        } else {
+            None
+        }
+    }
+}
+
+/// How widely [`MapDb::search`] looks through the table's index (ignored without one).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SearchWidth {
+    /// HNSW candidate list (`hnsw.ef_search`; default [`DEFAULT_EF_SEARCH`], at least `k`).
+    pub ef_search: Option<u32>,
+    /// IVFFlat lists scanned (`ivfflat.probes`, 1 to 32768; default [`DEFAULT_PROBES`]).
+    pub probes: Option<u32>,
+}
+
+impl SearchWidth {
+    /// An HNSW width.
+    pub fn ef_search(ef_search: u32) -> Self {
+        SearchWidth {
+            ef_search: Some(ef_search),
+            probes: None,
+        }
+    }
+
+    /// An IVFFlat width.
+    pub fn probes(probes: u32) -> Self {
+        SearchWidth {
+            ef_search: None,
+            probes: Some(probes),
+        }
+    }
+}
 
 /// One place found by [`MapDb::search`].
 #[derive(Debug, Clone, PartialEq)]
@@ -51,6 +188,8 @@ pub struct MapDb {
     client: Client,
     table: String,
     dim: usize,
+    /// The table's approximate index as this connection last read or built it.
+    index: Option<PgIndex>,
 }
 
 impl std::fmt::Debug for MapDb {
@@ -58,6 +197,7 @@ impl std::fmt::Debug for MapDb {
         f.debug_struct("MapDb")
             .field("table", &self.table)
             .field("dim", &self.dim)
+            .field("index", &self.index)
             .finish()
     }
 }
@@ -129,6 +269,7 @@ impl MapDb {
             client: Self::connect_client(url)?,
             table: table.to_string(),
             dim,
+            index: None,
         };
         db.client
             .batch_execute("CREATE EXTENSION IF NOT EXISTS vector")
@@ -161,6 +302,7 @@ impl MapDb {
             .batch_execute(&ddl)
             .map_err(db.sql("creating the schema"))?;
         db.check_schema()?;
+        db.index = db.read_index()?;
         Ok(db)
     }
 
@@ -199,6 +341,7 @@ impl MapDb {
             client,
             table: table.to_string(),
             dim: usize::try_from(dim).unwrap_or(0),
+            index: None,
         };
         if version != SCHEMA_VERSION {
             return Err(MapDbError::Schema {
@@ -209,6 +352,7 @@ impl MapDb {
             });
         }
         db.check_schema()?;
+        db.index = db.read_index()?;
         Ok(db)
     }
 
@@ -255,15 +399,19 @@ impl MapDb {
         Ok(u64::try_from(row.get::<_, i64>(0)).unwrap_or(0))
     }
 
-    /// Bytes on disk of the places table (with its TOAST and unique index) and of its HNSW
-    /// index (0 without one): PostgreSQL's `pg_total_relation_size` / `pg_relation_size`.
+    /// Bytes on disk of the places table (with its TOAST and unique index) and of its
+    /// approximate index (0 without one): PostgreSQL's `pg_total_relation_size` /
+    /// `pg_relation_size`.
     pub fn disk_bytes(&mut self) -> Result<(u64, u64), MapDbError> {
+        let hnsw = PgIndex::default().index_name(&self.table);
+        let ivf = PgIndex::IvfFlat { lists: 0 }.index_name(&self.table);
         let row = self
             .client
             .query_one(
                 "SELECT pg_total_relation_size($1::text::regclass)::bigint, \
-                 COALESCE(pg_relation_size(to_regclass($2::text)), 0)::bigint",
-                &[&self.table, &format!("{}_hnsw", self.table)],
+                 (COALESCE(pg_relation_size(to_regclass($2::text)), 0) \
+                  + COALESCE(pg_relation_size(to_regclass($3::text)), 0))::bigint",
+                &[&self.table, &hnsw, &ivf],
             )
             .map_err(self.sql("measuring the table"))?;
         let (total, index): (i64, i64) = (row.get(0), row.get(1));
@@ -388,42 +536,108 @@ impl MapDb {
         Ok(added)
     }
 
-    /// Builds the HNSW index on the descriptors if there is none (after a bulk load; pgvector's
-    /// `m` 16, `ef_construction` 64).
+    /// The table's approximate index as this connection last read or built it.
+    pub fn index(&self) -> Option<PgIndex> {
+        self.index
+    }
+
+    /// The table's approximate index, as the server has it now (`None` without one).
+    pub fn read_index(&mut self) -> Result<Option<PgIndex>, MapDbError> {
+        let names = [
+            PgIndex::default().index_name(&self.table),
+            PgIndex::IvfFlat { lists: 0 }.index_name(&self.table),
+        ];
+        let rows = self
+            .client
+            .query(
+                "SELECT indexdef FROM pg_indexes WHERE schemaname = current_schema() \
+                 AND tablename = $1 AND indexname = ANY($2) ORDER BY indexname",
+                &[&self.table, &names.as_slice()],
+            )
+            .map_err(self.sql("reading the index"))?;
+        let index = rows
+            .iter()
+            .find_map(|r| PgIndex::from_indexdef(&r.get::<_, String>(0)));
+        self.index = index;
+        Ok(index)
+    }
+
+    /// Builds pgvector's default index (HNSW, m 16, ef_construction 64) after a bulk load;
+    /// see [`MapDb::build_index_with`].
     pub fn build_index(&mut self) -> Result<(), MapDbError> {
-        // pgvector builds much faster while the graph fits in `maintenance_work_mem` (it warns
-        // and slows down once it does not): give this transaction the table's vectors plus
-        // the graph's links with some headroom, between the server's 64 MB default and 8 GB.
+        self.build_index_with(PgIndex::default())
+    }
+
+    /// Builds `index` on the descriptors: nothing when the table already has exactly that
+    /// index; otherwise the table's other index (another kind or other parameters) is
+    /// dropped and `index` built. An IVFFlat index learns its lists from the rows present, so
+    /// build it after the bulk load.
+    pub fn build_index_with(&mut self, index: PgIndex) -> Result<(), MapDbError> {
+        index.check(&self.table)?;
         let rows = self.len()?;
-        let per_row = (self.dim as u64) * 4 + u64::from(HNSW_M) * 2 * 8 + 96;
+        let index = match index {
+            PgIndex::IvfFlat { lists } => PgIndex::IvfFlat {
+                lists: PgIndex::ivf_lists_for(lists, rows),
+            },
+            hnsw => hnsw,
+        };
+        if self.read_index()? == Some(index) {
+            return Ok(());
+        }
+        // pgvector builds much faster while what it builds fits in `maintenance_work_mem`
+        // (it warns and slows down once it does not): give this transaction the table's
+        // vectors plus the graph's links with some headroom, between the server's 64 MB
+        // default and 8 GB.
+        let links = match index {
+            PgIndex::Hnsw { m, .. } => u64::from(m) * 2 * 8,
+            PgIndex::IvfFlat { .. } => 0,
+        };
+        let per_row = (self.dim as u64) * 4 + links + 96;
         let mb = (rows * per_row * 5 / 4 / (1 << 20)).clamp(64, 8192);
+        let t = &self.table;
+        let (hnsw_name, ivf_name) = (
+            PgIndex::default().index_name(t),
+            PgIndex::IvfFlat { lists: 0 }.index_name(t),
+        );
+        let create = match index {
+            PgIndex::Hnsw { m, ef_construction } => format!(
+                "CREATE INDEX {hnsw_name} ON {t} USING hnsw (descriptor vector_l2_ops) \
+                 WITH (m = {m}, ef_construction = {ef_construction})"
+            ),
+            PgIndex::IvfFlat { lists } => format!(
+                "CREATE INDEX {ivf_name} ON {t} USING ivfflat (descriptor vector_l2_ops) \
+                 WITH (lists = {lists})"
+            ),
+        };
         let q = format!(
             "SET LOCAL maintenance_work_mem = '{mb}MB'; \
-             CREATE INDEX IF NOT EXISTS {t}_hnsw ON {t} USING hnsw (descriptor vector_l2_ops) \
-             WITH (m = {HNSW_M}, ef_construction = {HNSW_EF_CONSTRUCTION})",
-            t = self.table
+             DROP INDEX IF EXISTS {hnsw_name}; DROP INDEX IF EXISTS {ivf_name}; {create}"
         );
+        let what = match index {
+            PgIndex::Hnsw { .. } => "building the HNSW index",
+            PgIndex::IvfFlat { .. } => "building the IVFFlat index",
+        };
         let mut tx = self
             .client
             .transaction()
             .map_err(sql_error(&self.table, "starting the index build"))?;
-        tx.batch_execute(&q)
-            .map_err(sql_error(&self.table, "building the HNSW index"))?;
+        tx.batch_execute(&q).map_err(sql_error(&self.table, what))?;
         tx.commit()
-            .map_err(sql_error(&self.table, "committing the HNSW index"))
+            .map_err(sql_error(&self.table, "committing the index"))?;
+        self.index = Some(index);
+        Ok(())
     }
 
     /// The `k` places nearest to `query` by L2 distance, nearest first (ties among them by id),
-    /// among all places or those within `prior.1` metres of `prior.0` (through the HNSW index
-    /// when the table has one: approximate, widened by `ef_search`; a sequential scan, exact,
-    /// without); `ef_search` sets the HNSW search
-    /// width (pgvector's `hnsw.ef_search`, default 40; at least `k` for `k` results).
+    /// among all places or those within `prior.1` metres of `prior.0`: through the table's
+    /// index when it has one (approximate, as wide as `width` says), by a sequential scan
+    /// (exact) without.
     pub fn search(
         &mut self,
         query: &[f32],
         k: usize,
         prior: Option<(Position, f64)>,
-        ef_search: Option<u32>,
+        width: SearchWidth,
     ) -> Result<Vec<MapMatch>, MapDbError> {
         if query.len() != self.dim {
             return Err(MapDbError::Invalid {
@@ -441,9 +655,13 @@ impl MapDb {
                 message: format!("k = {k}: ask for 1 to 10000 places"),
             });
         }
-        let ef = ef_search
-            .unwrap_or(40)
-            .max(u32::try_from(k).unwrap_or(u32::MAX));
+        let ef = width
+            .ef_search
+            .unwrap_or(DEFAULT_EF_SEARCH)
+            .max(u32::try_from(k).unwrap_or(u32::MAX))
+            .min(1000);
+        // pgvector scans at most the index's lists, whatever `probes` says.
+        let probes = width.probes.unwrap_or(DEFAULT_PROBES).clamp(1, 32_768);
         let v = Vector::from(query.to_vec());
         let limit = i64::try_from(k).unwrap_or(i64::MAX);
         let table = self.table.clone();
@@ -452,8 +670,10 @@ impl MapDb {
             .client
             .transaction()
             .map_err(sql("starting a search"))?;
-        tx.batch_execute(&format!("SET LOCAL hnsw.ef_search = {ef}"))
-            .map_err(sql("setting hnsw.ef_search"))?;
+        tx.batch_execute(&format!(
+            "SET LOCAL hnsw.ef_search = {ef}; SET LOCAL ivfflat.probes = {probes}"
+        ))
+        .map_err(sql("setting the search width"))?;
         let (query_sql, prior) = Self::search_sql(&table, prior);
         let rows = match prior {
             None => tx.query(&query_sql, &[&v, &limit]),
@@ -480,7 +700,7 @@ impl MapDb {
     }
 
     /// The search statement of `table`. The inner query orders by the distance alone, the form
-    /// pgvector's HNSW index serves (an `ORDER BY` with a second key, such as the id, is not
+    /// pgvector's indexes serve (an `ORDER BY` with a second key, such as the id, is not
     /// served by it and becomes a sequential scan and sort); the outer query orders the k rows
     /// found by (distance, id), so ties among them come out in a fixed order.
     fn search_sql(
@@ -504,7 +724,7 @@ impl MapDb {
     }
 
     /// PostgreSQL's plan of [`MapDb::search`] without a prior (`EXPLAIN`, one line per plan
-    /// node), e.g. to check that the HNSW index serves it (`Index Scan using TABLE_hnsw`).
+    /// node), e.g. to check that the index serves it (`Index Scan using TABLE_hnsw`).
     pub fn search_plan(&mut self, query: &[f32], k: usize) -> Result<String, MapDbError> {
         let (sql, _) = Self::search_sql(&self.table, None);
         let v = Vector::from(query.to_vec());

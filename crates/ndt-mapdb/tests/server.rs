@@ -1,6 +1,6 @@
 //! `ndt-mapdb` against a real PostgreSQL + pgvector server on loopback: the one
 //! `scripts/pgvector-server.sh` starts (or `NDT_PG_URL`). Push, re-push, an interrupted push
-//! finished, search against brute force (exact scan, then HNSW), the position prior, errors
+//! finished, search against brute force (exact scan, then HNSW, then IVFFlat), the position prior, errors
 //! naming the table, concurrent clients and a server restart between queries. Skipped, with
 //! the reason printed, only when the script says the server cannot be installed (exit 3).
 
@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use ndt_index::{Descriptors, PlaceMeta, brute_force};
-use ndt_mapdb::{MapDb, MapDbError};
+use ndt_mapdb::{MapDb, MapDbError, PgIndex, SearchWidth};
 use ndt_places::{Position, Timestamp};
 use ndt_testkit::Lcg;
 
@@ -78,7 +78,7 @@ fn push_and_search_match_brute_force() -> Result<()> {
     let queries = rows(20, dim, 2);
     for q in queries.chunks_exact(dim) {
         let want = brute_force(&data, dim, q, 6);
-        let got = db.search(q, 5, None, None)?;
+        let got = db.search(q, 5, None, SearchWidth::default())?;
         for (r, m) in got.iter().enumerate() {
             if (want[r + 1].distance() - want[r].distance()) > 1e-4 {
                 assert_eq!(row_of(m), want[r].index, "rank {r}");
@@ -93,7 +93,7 @@ fn push_and_search_match_brute_force() -> Result<()> {
     // The prior: only places within 60 m of (100, 14), nearest of them first.
     let at = Position::new(100.0, 14.0);
     let q = &queries[..dim];
-    let got = db.search(q, 3, Some((at, 60.0)), None)?;
+    let got = db.search(q, 3, Some((at, 60.0)), SearchWidth::default())?;
     let inside: Vec<usize> = (0..n)
         .filter(|&i| {
             let p = places[i].position;
@@ -139,7 +139,8 @@ fn push_and_search_match_brute_force() -> Result<()> {
     let mut hits = 0;
     for q in queries.chunks_exact(dim) {
         let want = brute_force(&data, dim, q, 1)[0].index;
-        hits += usize::from(row_of(&db.search(q, 1, None, Some(100))?[0]) == want);
+        hits +=
+            usize::from(row_of(&db.search(q, 1, None, SearchWidth::ef_search(100))?[0]) == want);
     }
     assert!(hits >= 19, "HNSW recall@1 {hits}/20");
     eprintln!("HNSW (m 16, ef_construction 64, ef_search 100) recall@1 on 400 rows: {hits}/20");
@@ -153,7 +154,9 @@ fn push_and_search_match_brute_force() -> Result<()> {
                 let mut right = 0;
                 for q in rows(10, dim, 10 + t).chunks_exact(dim) {
                     let want = brute_force(&data, dim, q, 1)[0].index;
-                    right += usize::from(row_of(&db.search(q, 1, None, Some(200))?[0]) == want);
+                    right += usize::from(
+                        row_of(&db.search(q, 1, None, SearchWidth::ef_search(200))?[0]) == want,
+                    );
                 }
                 Ok(right)
             })
@@ -168,6 +171,113 @@ fn push_and_search_match_brute_force() -> Result<()> {
     Ok(())
 }
 
+/// IVFFlat: probing every list is an exact search (brute force's top 5 for every query); a
+/// few lists keep most top-1s; an index of another kind or other parameters is replaced, the
+/// same one is kept, and the search plan and disk size follow the index.
+#[test]
+fn ivfflat_index_searches_and_replaces_the_graph() -> Result<()> {
+    let _one = SERVER.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(url) = server()? else { return Ok(()) };
+    let (n, dim) = (600, 16);
+    // Clustered rows, as revisits of places are: 30 centres, 20 noisy copies each.
+    let centres = rows(30, dim, 5);
+    let mut rng = Lcg::new(6);
+    let data: Vec<f32> = (0..n)
+        .flat_map(|i| {
+            let c = &centres[(i % 30) * dim..(i % 30 + 1) * dim];
+            c.iter()
+                .map(|v| v + 0.05 * rng.signed_f32())
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let descriptors = Descriptors::from_vec(data.clone(), dim, "db")?;
+    let table = format!("t_ivf_{}", std::process::id());
+    if let Ok(db) = MapDb::open(&url, &table) {
+        db.drop_table()?;
+    }
+    let mut db = MapDb::create(&url, &table, dim)?;
+    db.push(&descriptors, &places(n), 1000, &mut |_| {})?;
+    assert_eq!(db.index(), None);
+
+    db.build_index_with(PgIndex::Hnsw {
+        m: 8,
+        ef_construction: 32,
+    })?;
+    assert_eq!(
+        db.read_index()?,
+        Some(PgIndex::Hnsw {
+            m: 8,
+            ef_construction: 32
+        })
+    );
+    // Lists 0 asks for pgvector's advice: rows / 1000, at least 1.
+    assert_eq!(PgIndex::ivf_lists_for(0, 600), 1);
+    assert_eq!(PgIndex::ivf_lists_for(0, 250_000), 250);
+    assert_eq!(PgIndex::ivf_lists_for(0, 4_000_000), 2000);
+    db.build_index_with(PgIndex::IvfFlat { lists: 12 })?;
+    assert_eq!(db.read_index()?, Some(PgIndex::IvfFlat { lists: 12 }));
+    let plan = db.search_plan(&data[..dim], 5)?;
+    assert!(
+        plan.contains(&format!("Index Scan using {table}_ivfflat")),
+        "{plan}"
+    );
+    assert!(!plan.contains("hnsw"), "the graph was dropped: {plan}");
+    let (_, index_bytes) = db.disk_bytes()?;
+    assert!(index_bytes >= (n * dim * 4) as u64, "{index_bytes}");
+
+    // A second connection reads the index the first one built.
+    assert_eq!(
+        MapDb::open(&url, &table)?.index(),
+        Some(PgIndex::IvfFlat { lists: 12 })
+    );
+    // The same index again is kept (no rebuild: the same relation, by its oid).
+    let mut sql = postgres::Client::connect(&url, postgres::NoTls)?;
+    let oid_query = format!("SELECT oid::bigint FROM pg_class WHERE relname = '{table}_ivfflat'");
+    let before: i64 = sql.query_one(&oid_query, &[])?.get(0);
+    db.build_index_with(PgIndex::IvfFlat { lists: 12 })?;
+    let after: i64 = sql.query_one(&oid_query, &[])?.get(0);
+    assert_eq!(after, before, "the same index was rebuilt");
+    // Other lists: rebuilt.
+    db.build_index_with(PgIndex::IvfFlat { lists: 6 })?;
+    let other: i64 = sql.query_one(&oid_query, &[])?.get(0);
+    assert_ne!(other, before);
+    db.build_index_with(PgIndex::IvfFlat { lists: 12 })?;
+
+    let queries = rows(20, dim, 7);
+    let (mut top1_few, mut all_exact) = (0, true);
+    for q in queries.chunks_exact(dim) {
+        let want: Vec<usize> = brute_force(&data, dim, q, 5)
+            .iter()
+            .map(|b| b.index)
+            .collect();
+        let all = db.search(q, 5, None, SearchWidth::probes(12))?;
+        all_exact &= all.iter().map(row_of).collect::<Vec<_>>() == want;
+        let few = db.search(q, 1, None, SearchWidth::probes(3))?;
+        top1_few += usize::from(row_of(&few[0]) == want[0]);
+    }
+    assert!(all_exact, "probing all 12 lists must be exact");
+    assert!(top1_few >= 14, "3 of 12 lists: top-1 {top1_few}/20");
+    eprintln!("IVFFlat 12 lists on 600 clustered rows: top-1 with 3 probes {top1_few}/20");
+
+    // Bad parameters are refused before any SQL, naming the table.
+    for bad in [
+        PgIndex::Hnsw {
+            m: 1,
+            ef_construction: 64,
+        },
+        PgIndex::Hnsw {
+            m: 32,
+            ef_construction: 40,
+        },
+        PgIndex::IvfFlat { lists: 40_000 },
+    ] {
+        let e = db.build_index_with(bad).expect_err("bad index parameters");
+        assert!(e.to_string().contains(&table), "{e}");
+    }
+    db.drop_table()?;
+    Ok(())
+}
+
 #[test]
 fn bad_requests_name_the_table() -> Result<()> {
     let _one = SERVER.lock().unwrap_or_else(|e| e.into_inner());
@@ -175,7 +285,7 @@ fn bad_requests_name_the_table() -> Result<()> {
     let table = format!("t_bad_{}", std::process::id());
     let mut db = MapDb::create(&url, &table, 8)?;
     let e = db
-        .search(&[0.0; 4], 1, None, None)
+        .search(&[0.0; 4], 1, None, SearchWidth::default())
         .expect_err("dimension 4");
     assert!(
         e.to_string().contains(&table) && e.to_string().contains("vector(8)"),
@@ -222,19 +332,23 @@ fn a_server_restart_between_queries_is_an_error_then_recovers() -> Result<()> {
         &mut |_| {},
     )?;
     assert_eq!(
-        db.search(&data[..dim], 1, None, None)?[0].place.file,
+        db.search(&data[..dim], 1, None, SearchWidth::default())?[0]
+            .place
+            .file,
         "00000.bin"
     );
     let (code, _, err) = run_script("stop")?;
     assert_eq!(code, 0, "{err}");
     let e = db
-        .search(&data[..dim], 1, None, None)
+        .search(&data[..dim], 1, None, SearchWidth::default())
         .expect_err("the server is down");
     assert!(e.to_string().contains(&table), "{e}");
     let url = server()?.ok_or("the server does not start again")?;
     let mut db = MapDb::open(&url, &table)?;
     assert_eq!(
-        db.search(&data[dim..2 * dim], 1, None, None)?[0].place.file,
+        db.search(&data[dim..2 * dim], 1, None, SearchWidth::default())?[0]
+            .place
+            .file,
         "00001.bin"
     );
     db.drop_table()?;

@@ -5,11 +5,13 @@
 //! ```text
 //! cargo xtask bench-approximate --db BIG.npy --queries Q.npy [--skip-queries 2489] [--top-k 25]
 //!     [--nprobe 8,16,32,64] [--lists N] [--single 200] --out DIR [--reuse-index]
-//!     [--pgvector URL [--pg-table T] [--ef-search 40,100,200] [--pg-clients 8 --pg-seconds 60]]
+//!     [--pgvector URL [--pg-table T] [--pg-index hnsw|ivfflat] [--hnsw-m 16]
+//!      [--hnsw-ef-construction 64] [--ivf-lists N] [--ef-search 40,100,200]
+//!      [--probes 8,16,32,64] [--pg-clients 8 --pg-seconds 60]]
 //! ```
 //!
 //! With `--pgvector`, the same rows go into a places table of the map database (PostgreSQL +
-//! pgvector, [`super::bench_pgvector`]) and its HNSW index is measured beside ours, with a
+//! pgvector, [`super::bench_pgvector`]) and its index (HNSW or IVFFlat) is measured beside ours, with a
 //! load test of `--pg-clients` concurrent clients.
 //!
 //! - Queries: rows of Q.npy after the first `--skip-queries` (a set grown with another seed
@@ -80,9 +82,15 @@ pub struct Args {
     /// The places table of --pgvector (created; replaced when it holds another row count).
     #[arg(long, default_value = "bench_places")]
     pg_table: String,
-    /// pgvector's hnsw.ef_search values, comma-separated.
+    /// The pgvector index built on the table.
+    #[command(flatten)]
+    pg_index: ndt_app::pg_args::PgIndexArgs,
+    /// pgvector's hnsw.ef_search values, comma-separated (HNSW).
     #[arg(long, value_delimiter = ',', default_values_t = vec![40u32, 100, 200])]
     ef_search: Vec<u32>,
+    /// pgvector's ivfflat.probes values, comma-separated (IVFFlat).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![8u32, 16, 32, 64])]
+    probes: Vec<u32>,
     /// Concurrent clients of the pgvector load test (0: none).
     #[arg(long, default_value_t = 8)]
     pg_clients: usize,
@@ -263,10 +271,15 @@ fn finish(
 ) -> Result<()> {
     let dim = db.dim();
     if let Some(url) = &args.pgvector {
+        let index = args.pg_index.index()?;
         let bench = super::bench_pgvector::PgBench {
             url,
             table: &args.pg_table,
-            ef_search: &args.ef_search,
+            index,
+            widths: match index {
+                ndt_mapdb::PgIndex::Hnsw { .. } => &args.ef_search,
+                ndt_mapdb::PgIndex::IvfFlat { .. } => &args.probes,
+            },
             clients: args.pg_clients,
             seconds: args.pg_seconds,
         };
@@ -299,6 +312,7 @@ fn finish(
             r["nprobe"]
                 .as_u64()
                 .or(r["ef_search"].as_u64())
+                .or(r["probes"].as_u64())
                 .map_or("-".into(), |v| v.to_string()),
             f("recall_at_1", 4),
             f("recall_at_k", 4),

@@ -1,13 +1,14 @@
 //! The PostgreSQL + pgvector rows of `cargo xtask bench-approximate --pgvector URL`: the rows
-//! pushed into a fresh places table (`ndt_mapdb::MapDb`, binary COPY), the HNSW index built
-//! (m 16, ef_construction 64), then per `ef_search` the recall against the exact top k and the
-//! latency of one query at a time, and a load test of N concurrent clients for S seconds.
+//! pushed into a fresh places table (`ndt_mapdb::MapDb`, binary COPY), the index asked for built
+//! (`ndt_mapdb::PgIndex`: HNSW, by default m 16 / ef_construction 64, or IVFFlat), then per
+//! search width (HNSW `ef_search` or IVFFlat `probes`) the recall against the exact top k and
+//! the latency of one query at a time, and a load test of N concurrent clients for S seconds.
 
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use ndt_index::{Descriptors, Neighbour, PlaceMeta, Position, Timestamp, squared_distance};
-use ndt_mapdb::MapDb;
+use ndt_mapdb::{MapDb, PgIndex, SearchWidth};
 use serde_json::{Value, json};
 
 use super::bench_approximate::{p50_and, recall};
@@ -16,7 +17,9 @@ use super::bench_approximate::{p50_and, recall};
 pub struct PgBench<'a> {
     pub url: &'a str,
     pub table: &'a str,
-    pub ef_search: &'a [u32],
+    pub index: PgIndex,
+    /// HNSW `ef_search` or IVFFlat `probes` values, by the index kind.
+    pub widths: &'a [u32],
     pub clients: usize,
     pub seconds: f64,
 }
@@ -57,23 +60,34 @@ pub fn run(
         push_s = Some(t.elapsed().as_secs_f64());
     }
     let t = Instant::now();
-    map.build_index()?;
+    map.build_index_with(bench.index)?;
     let index_s = t.elapsed().as_secs_f64();
+    let index = map.index().unwrap_or(bench.index);
+    let label = format!("pgvector {}", ndt_app::pg_args::index_label(index));
+    let (width_key, width) = match index {
+        PgIndex::Hnsw { .. } => (
+            "ef_search",
+            SearchWidth::ef_search as fn(u32) -> SearchWidth,
+        ),
+        PgIndex::IvfFlat { .. } => ("probes", SearchWidth::probes as fn(u32) -> SearchWidth),
+    };
     let (table_bytes, index_bytes) = map.disk_bytes()?;
     eprintln!(
-        "pgvector: {n} rows, push {push_s:?} s, HNSW build {index_s:.1} s, table {:.0} MB, index {:.0} MB",
+        "pgvector: {n} rows, push {push_s:?} s, {label} build {index_s:.1} s (0 when it was \
+         there), table {:.0} MB, index {:.0} MB",
         table_bytes as f64 / 1e6,
         index_bytes as f64 / 1e6
     );
     let mut rows = Vec::new();
     let m = q.rows();
-    let mut best_ef = bench.ef_search.last().copied().unwrap_or(40);
-    for &ef in bench.ef_search {
+    let last = bench.widths.last().copied().unwrap_or(40);
+    let mut best_ef = last;
+    for &ef in bench.widths {
         let mut lat = Vec::with_capacity(m);
         let mut got = Vec::with_capacity(m);
         for i in 0..m {
             let start = Instant::now();
-            let found = map.search(q.row(i), k, None, Some(ef))?;
+            let found = map.search(q.row(i), k, None, width(ef))?;
             lat.push(start.elapsed().as_secs_f64() * 1e3);
             // The row of each match (its file is the row index), at its exact distance.
             got.push(
@@ -97,25 +111,34 @@ pub fn run(
         let (r1, rk) = recall(&got, &truth[..m]);
         let mean = lat.iter().sum::<f64>() / m as f64;
         let (p50, p90) = p50_and(&mut lat, 0.9);
-        eprintln!("pgvector ef_search {ef}: recall@1 {r1:.4}, recall@{k} {rk:.4}, p50 {p50:.2} ms");
-        if r1 >= 0.99 && best_ef == bench.ef_search.last().copied().unwrap_or(40) {
+        eprintln!(
+            "{label} {width_key} {ef}: recall@1 {r1:.4}, recall@{k} {rk:.4}, p50 {p50:.2} ms"
+        );
+        if r1 >= 0.99 && best_ef == last {
             best_ef = ef;
         }
         rows.push(json!({
-            "method": "pgvector HNSW", "ef_search": ef, "recall_at_1": r1, "recall_at_k": rk,
+            "method": label, width_key: ef, "recall_at_1": r1, "recall_at_k": rk,
             "single_ms_p50": p50, "single_ms_p90": p90, "batch_ms_per_query": mean,
             "build_s": index_s, "push_s": push_s,
             "index_mb": index_bytes as f64 / 1e6, "table_mb": table_bytes as f64 / 1e6,
         }));
     }
     if bench.clients > 0 && bench.seconds > 0.0 {
-        rows.push(load_test(bench, q, k, best_ef)?);
+        rows.push(load_test(bench, q, k, width_key, width(best_ef))?);
     }
     Ok(rows)
 }
 
 /// `clients` threads, each on its own connection, searching queries in turn for `seconds`.
-fn load_test(bench: &PgBench<'_>, q: &Descriptors, k: usize, ef: u32) -> Result<Value> {
+fn load_test(
+    bench: &PgBench<'_>,
+    q: &Descriptors,
+    k: usize,
+    width_key: &str,
+    width: SearchWidth,
+) -> Result<Value> {
+    let ef = width.ef_search.or(width.probes).unwrap_or(0);
     let until = Instant::now() + Duration::from_secs_f64(bench.seconds);
     let results: Vec<(usize, usize, Vec<f64>, Option<String>)> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..bench.clients)
@@ -129,7 +152,7 @@ fn load_test(bench: &PgBench<'_>, q: &Descriptors, k: usize, ef: u32) -> Result<
                     let mut i = c * 37;
                     while Instant::now() < until {
                         let t = Instant::now();
-                        match map.search(q.row(i % q.rows()), k, None, Some(ef)) {
+                        match map.search(q.row(i % q.rows()), k, None, width) {
                             Ok(_) => {
                                 done += 1;
                                 lat.push(t.elapsed().as_secs_f64() * 1e3);
@@ -163,14 +186,14 @@ fn load_test(bench: &PgBench<'_>, q: &Descriptors, k: usize, ef: u32) -> Result<
         p50_and(&mut lat, 0.99)
     };
     eprintln!(
-        "pgvector load: {} clients x {:.0} s at ef_search {ef}: {done} queries ({:.0}/s), {errors} errors, p50 {p50:.2} ms, p99 {p99:.2} ms",
+        "pgvector load: {} clients x {:.0} s at {width_key} {ef}: {done} queries ({:.0}/s), {errors} errors, p50 {p50:.2} ms, p99 {p99:.2} ms",
         bench.clients,
         bench.seconds,
         done as f64 / bench.seconds
     );
     Ok(json!({
         "method": "pgvector load test", "clients": bench.clients, "seconds": bench.seconds,
-        "ef_search": ef, "queries": done, "errors": errors, "first_error": first_error,
+        width_key: ef, "queries": done, "errors": errors, "first_error": first_error,
         "queries_per_s": done as f64 / bench.seconds, "latency_ms_p50": p50, "latency_ms_p99": p99,
     }))
 }

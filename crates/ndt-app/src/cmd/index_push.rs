@@ -4,11 +4,15 @@
 //! ```text
 //! ndt index push --postgres URL --descriptors FILE.npy --places FILE.csv|FILE.json
 //!                [--table ndt_places] [--batch-rows 10000] [--no-index]
+//!                [--pg-index hnsw|ivfflat] [--hnsw-m 16] [--hnsw-ef-construction 64]
+//!                [--ivf-lists N]
 //! ```
 //!
 //! The table (and the `vector` extension) is created when missing; places already in it
 //! (same run, file and timestamp) are skipped, so a push that was interrupted is finished by
-//! running it again. The HNSW index is built after the load unless `--no-index`. Progress and a
+//! running it again. The index (HNSW with pgvector's defaults unless asked otherwise;
+//! [`ndt_mapdb::PgIndex`]) is built after the load unless `--no-index`; a table that has
+//! another index gets the one asked for in its place. Progress and a
 //! summary go to stderr.
 
 use std::path::PathBuf;
@@ -36,13 +40,16 @@ pub struct PushArgs {
     /// Places per COPY batch (each batch is one transaction).
     #[arg(long, default_value_t = 10_000, value_name = "N")]
     pub batch_rows: usize,
-    /// Do not build the HNSW index after the load.
-    #[arg(long)]
+    /// Do not build the index after the load.
+    #[arg(long, conflicts_with_all = ["pg_index", "hnsw_m", "hnsw_ef_construction", "ivf_lists"])]
     pub no_index: bool,
+    #[command(flatten)]
+    pub index: ndt_app::pg_args::PgIndexArgs,
 }
 
 /// Runs `ndt index push`.
 pub fn push(args: PushArgs) -> Result<()> {
+    let index = args.index.index()?;
     let (descriptors, places) =
         super::index::read_descriptors_with_places(&args.descriptors, &args.places)?;
     let t = Instant::now();
@@ -52,7 +59,7 @@ pub fn push(args: PushArgs) -> Result<()> {
         eprintln!("ndt index push: {done} / {total} places");
     })?;
     if !args.no_index {
-        db.build_index()?;
+        db.build_index_with(index)?;
     }
     let in_all = db.len()?;
     eprintln!(
@@ -61,10 +68,10 @@ pub fn push(args: PushArgs) -> Result<()> {
         db.table(),
         db.dim(),
         t.elapsed().as_secs_f64(),
-        if args.no_index {
-            ""
-        } else {
-            ", HNSW index built"
+        match db.index() {
+            Some(index) if !args.no_index =>
+                format!(", index {}", ndt_app::pg_args::index_label(index)),
+            _ => String::new(),
         }
     );
     Ok(())

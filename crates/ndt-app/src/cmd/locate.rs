@@ -1,7 +1,7 @@
 //! `ndt locate`: point clouds to their nearest places in a descriptor database.
 //!
 //! ```text
-//! ndt locate --weights W (--index DB | --postgres URL [--table T] [--ef-search N]) CLOUD...
+//! ndt locate --weights W (--index DB | --postgres URL [--table T] [--ef-search N] [--probes N]) CLOUD...
 //!            [--top-k 5] [--radius-m R --near N,E]
 //!            [--preset paper|pointnetvlad] [--cell-radius R] [--input-format FORMAT]
 //!            [--net-config PRESET|JSON] [--timings] [--exact | --approximate [--nprobe N]]
@@ -72,6 +72,10 @@ pub struct Args {
     /// --top-k).
     #[arg(long, value_name = "N", requires = "postgres")]
     pub ef_search: Option<u32>,
+    /// IVFFlat lists scanned by --postgres when the table has an IVFFlat index (pgvector's
+    /// ivfflat.probes; default 10).
+    #[arg(long, value_name = "N", requires = "postgres")]
+    pub probes: Option<u32>,
     /// Point clouds to locate.
     #[arg(required = true, value_name = "CLOUD")]
     pub clouds: Vec<PathBuf>,
@@ -278,7 +282,7 @@ fn open_places(args: &Args) -> Result<Places> {
         if b.exact || b.approximate || b.nprobe.is_some() {
             bail!(
                 "--exact, --approximate and --nprobe choose the search of --index; --postgres \
-                 searches with pgvector (--ef-search)"
+                 searches with pgvector (--ef-search, --probes)"
             );
         }
         let map = ndt_mapdb::MapDb::open(url, &args.table)?;
@@ -346,9 +350,15 @@ impl Places {
                 .collect()),
             Places::Postgres(map) => {
                 let prior = near.map(|p| (p.at, p.radius_m));
-                let found = map
-                    .borrow_mut()
-                    .search(descriptor, k, prior, args.ef_search)?;
+                let found = map.borrow_mut().search(
+                    descriptor,
+                    k,
+                    prior,
+                    ndt_mapdb::SearchWidth {
+                        ef_search: args.ef_search,
+                        probes: args.probes,
+                    },
+                )?;
                 Ok(found
                     .iter()
                     .enumerate()

@@ -1,6 +1,6 @@
 //! `ndt index push` against the real PostgreSQL + pgvector server of the tests
-//! (`ndt_testkit::pgvector`): a push, an idempotent re-push, the rows as pushed, and one-line
-//! errors. Skipped, saying why, only when the server cannot be installed here.
+//! (`ndt_testkit::pgvector`): a push, an idempotent re-push, the rows as pushed, the index
+//! replaced by another kind, and one-line errors. Skipped, saying why, only when the server cannot be installed here.
 
 mod common;
 
@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use common::{Result, assert_ok, assert_one_error, ndt};
 use ndt_index::Descriptors;
-use ndt_mapdb::{MapDb, SearchWidth};
+use ndt_mapdb::{MapDb, PgIndex, SearchWidth};
 use ndt_places::Position;
 
 fn s(p: &Path) -> &str {
@@ -56,7 +56,7 @@ fn index_push_fills_the_map_database_once() -> Result<()> {
     assert_ok(&out);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("50 new of 50 places"), "{err}");
-    assert!(err.contains("HNSW index built"), "{err}");
+    assert!(err.contains("index HNSW m16 efc64"), "{err}");
     let out = push(&["--no-index"])?;
     assert_ok(&out);
     assert!(String::from_utf8_lossy(&out.stderr).contains("0 new of 50 places"));
@@ -66,6 +66,29 @@ fn index_push_fills_the_map_database_once() -> Result<()> {
     assert_eq!(hit.place.file, "s7.pcd");
     assert_eq!(hit.place.position, Position::new(70.0, 5.5));
     assert_eq!(hit.place.timestamp.as_micros(), 1007);
+    assert_eq!(
+        db.read_index()?,
+        Some(PgIndex::Hnsw {
+            m: 16,
+            ef_construction: 64
+        })
+    );
+
+    // Another index asked for replaces the graph; its options are checked.
+    let out = push(&["--pg-index", "ivfflat", "--ivf-lists", "4"])?;
+    assert_ok(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("0 new of 50 places") && err.contains("index IVFFlat 4"),
+        "{err}"
+    );
+    assert_eq!(db.read_index()?, Some(PgIndex::IvfFlat { lists: 4 }));
+    let hit = &db.search(&data[9 * dim..10 * dim], 1, None, SearchWidth::probes(4))?[0];
+    assert_eq!(hit.place.file, "s9.pcd");
+    let out = push(&["--pg-index", "ivfflat", "--hnsw-m", "32"])?;
+    assert_one_error(&out, &["--hnsw-m", "--pg-index hnsw"]);
+    let out = push(&["--hnsw-m", "1"])?;
+    assert_one_error(&out, &[&table, "m = 1"]);
 
     // Bad input: one line naming the problem, nothing pushed.
     let out = ndt(&[

@@ -94,7 +94,9 @@ impl PgIndex {
         u32::try_from(advised.clamp(1, 32_768)).unwrap_or(32_768)
     }
 
-    fn check(&self, table: &str) -> Result<(), MapDbError> {
+    /// Whether pgvector takes these parameters (the error names `table`); checked again by
+    /// [`MapDb::build_index_with`].
+    pub fn validate(&self, table: &str) -> Result<(), MapDbError> {
         let bad = |message: String| MapDbError::Invalid {
             table: table.to_string(),
             message,
@@ -573,7 +575,7 @@ impl MapDb {
     /// dropped and `index` built. An IVFFlat index learns its lists from the rows present, so
     /// build it after the bulk load.
     pub fn build_index_with(&mut self, index: PgIndex) -> Result<(), MapDbError> {
-        index.check(&self.table)?;
+        index.validate(&self.table)?;
         let rows = self.len()?;
         let index = match index {
             PgIndex::IvfFlat { lists } => PgIndex::IvfFlat {

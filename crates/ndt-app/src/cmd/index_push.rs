@@ -50,6 +50,9 @@ pub struct PushArgs {
 /// Runs `ndt index push`.
 pub fn push(args: PushArgs) -> Result<()> {
     let index = args.index.index()?;
+    if !args.no_index {
+        index.validate(&args.table)?;
+    }
     let (descriptors, places) =
         super::index::read_descriptors_with_places(&args.descriptors, &args.places)?;
     let t = Instant::now();

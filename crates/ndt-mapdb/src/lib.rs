@@ -276,9 +276,14 @@ impl MapDb {
         db.client
             .batch_execute("CREATE EXTENSION IF NOT EXISTS vector")
             .map_err(|source| {
-                if source.code() == Some(&postgres::error::SqlState::UNDEFINED_FILE)
-                    || source.to_string().contains("extension \"vector\"")
-                {
+                // PostgreSQL 16 says `extension "vector" is not available` (feature not
+                // supported, the control file missing); older servers, undefined file.
+                let missing = source.as_db_error().is_some_and(|db| {
+                    db.message().contains("\"vector\"")
+                        && (*db.code() == postgres::error::SqlState::FEATURE_NOT_SUPPORTED
+                            || *db.code() == postgres::error::SqlState::UNDEFINED_FILE)
+                });
+                if missing {
                     MapDbError::NoExtension {
                         table: table.to_string(),
                     }

@@ -313,6 +313,33 @@ fn bad_requests_name_the_table() -> Result<()> {
     Ok(())
 }
 
+/// A server without pgvector (the script's bare server: the same PostgreSQL, the extension's
+/// files removed): creating a map table is an error that names the table and says what to
+/// install; opening one says there is no map database.
+#[test]
+fn a_server_without_pgvector_is_a_clear_error_naming_the_table() -> Result<()> {
+    let _one = SERVER.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(url) = ndt_testkit::pgvector::bare_server(&server_dir())? else {
+        return Ok(());
+    };
+    let table = format!("t_noext_{}", std::process::id());
+    let e = MapDb::create(&url, &table, 8).expect_err("no extension");
+    assert!(matches!(e, MapDbError::NoExtension { .. }), "{e:?}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains(&table) && msg.contains("pgvector") && msg.contains("install"),
+        "{msg}"
+    );
+    let e = MapDb::open(&url, &table).expect_err("no map database");
+    assert!(
+        e.to_string().contains(&table) && e.to_string().contains("no map database here"),
+        "{e}"
+    );
+    let (code, _, err) = run_script("stop-bare")?;
+    assert_eq!(code, 0, "{err}");
+    Ok(())
+}
+
 #[test]
 fn a_server_restart_between_queries_is_an_error_then_recovers() -> Result<()> {
     let _one = SERVER.lock().unwrap_or_else(|e| e.into_inner());

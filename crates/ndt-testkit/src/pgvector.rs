@@ -31,7 +31,17 @@ pub fn server(dir: &Path) -> Result<Option<String>, String> {
     if let Ok(url) = std::env::var("NDT_PG_URL") {
         return Ok(Some(url));
     }
-    let (code, url, err) = run_script("start", dir)?;
+    started("start", dir)
+}
+
+/// The URL of the script's bare server in `dir` (the same PostgreSQL without the pgvector
+/// extension; started if needed), with the same `Ok(None)` as [`server`].
+pub fn bare_server(dir: &Path) -> Result<Option<String>, String> {
+    started("start-bare", dir)
+}
+
+fn started(action: &str, dir: &Path) -> Result<Option<String>, String> {
+    let (code, url, err) = run_script(action, dir)?;
     match code {
         0 => Ok(Some(url)),
         3 => {
@@ -39,7 +49,7 @@ pub fn server(dir: &Path) -> Result<Option<String>, String> {
             Ok(None)
         }
         _ => Err(format!(
-            "scripts/pgvector-server.sh start failed ({code}): {err}"
+            "scripts/pgvector-server.sh {action} failed ({code}): {err}"
         )),
     }
 }

@@ -11,7 +11,11 @@ Run after `cargo xtask bench-approximate --db BIG.npy --queries Q.npy --skip-que
 Indexes (faiss-cpu, `--threads` OpenMP threads):
 - IndexIVFFlat with our list count (2 sqrt(rows)), trained on 64 rows per list;
 - IndexHNSWFlat M=32, efConstruction 40 (skipped above `--hnsw-max-rows`: its build on two
-  cores takes hours at 10^7).
+  cores takes hours at 10^7);
+- IndexIVFPQ with the same lists and `--ivfpq-m` sub-quantisers of 8 bits (M bytes per row, the
+  memory-light index faiss offers at 10^7; `--ivfpq-m ""` skips it). Its distances are PQ
+  estimates; the recall below is scored on the rows it returns, at their exact distances.
+`--no-ivfflat` skips IndexIVFFlat (e.g. a run for IVFPQ only).
 Per setting: recall@1 (the first neighbour at the exact first distance), recall@k (returned rows
 within the exact k-th distance), single-query p50 / p90 over `--single` queries, batch ms per
 query, build seconds, and the index's memory (faiss's own serialised size). Prints markdown rows.
@@ -40,6 +44,8 @@ def main():
     ap.add_argument("--hnsw-ef", default="32,64,128")
     ap.add_argument("--hnsw-max-rows", type=int, default=1_000_000)
     ap.add_argument("--single", type=int, default=200)
+    ap.add_argument("--ivfpq-m", default="32,64")
+    ap.add_argument("--no-ivfflat", action="store_true")
     args = ap.parse_args()
     faiss.omp_set_num_threads(args.threads)
     k = args.top_k
@@ -84,18 +90,32 @@ def main():
     print(f"| method | setting | recall@1 | recall@{k} | single p50 / p90 ms | batch ms/query | index MB | build s |")
     print("|---|---|---|---|---|---|---|---|")
     lists = max(1, min(n, round(2 * n ** 0.5)))
-    t = time.perf_counter()
-    quant = faiss.IndexFlatL2(dim)
-    ivf = faiss.IndexIVFFlat(quant, dim, lists)
     rng = np.random.default_rng(0)
     train = np.ascontiguousarray(db[np.sort(rng.choice(n, size=min(n, 64 * lists), replace=False))], dtype=np.float32)
-    ivf.train(train)
-    for a in range(0, n, 1 << 18):
-        ivf.add(np.ascontiguousarray(db[a:a + (1 << 18)], dtype=np.float32))
-    build = time.perf_counter() - t
-    mem = faiss.serialize_index(ivf).nbytes / 1e6 if n <= 2_000_000 else n * dim * 4 / 1e6
-    timed(ivf, lambda s: setattr(ivf, "nprobe", s), [int(x) for x in args.nprobe.split(",")], f"IVFFlat {lists}", build, mem)
-    del ivf, quant
+    nprobes = [int(x) for x in args.nprobe.split(",")]
+    if not args.no_ivfflat:
+        t = time.perf_counter()
+        quant = faiss.IndexFlatL2(dim)
+        ivf = faiss.IndexIVFFlat(quant, dim, lists)
+        ivf.train(train)
+        for a in range(0, n, 1 << 18):
+            ivf.add(np.ascontiguousarray(db[a:a + (1 << 18)], dtype=np.float32))
+        build = time.perf_counter() - t
+        mem = faiss.serialize_index(ivf).nbytes / 1e6 if n <= 2_000_000 else n * dim * 4 / 1e6
+        timed(ivf, lambda s: setattr(ivf, "nprobe", s), nprobes, f"IVFFlat {lists}", build, mem)
+        del ivf, quant
+    for m in [int(x) for x in args.ivfpq_m.split(",") if x.strip()]:
+        t = time.perf_counter()
+        quant = faiss.IndexFlatL2(dim)
+        pq = faiss.IndexIVFPQ(quant, dim, lists, m, 8)
+        pq.train(train)
+        for a in range(0, n, 1 << 18):
+            pq.add(np.ascontiguousarray(db[a:a + (1 << 18)], dtype=np.float32))
+        build = time.perf_counter() - t
+        # Codes and ids, the coarse centroids and the PQ codebooks.
+        mem = (n * (m + 8) + lists * dim * 4 + m * 256 * (dim // m) * 4) / 1e6
+        timed(pq, lambda s: setattr(pq, "nprobe", s), nprobes, f"IVFPQ {lists} M{m}", build, mem)
+        del pq, quant
     if n <= args.hnsw_max_rows:
         t = time.perf_counter()
         h = faiss.IndexHNSWFlat(dim, 32)

@@ -34,6 +34,7 @@ def ensure_venv(venv):
 
 
 def build(cfg):
+    cov_scale = float(cfg.get("cov_scale", 1000.0))  # NetConfig::cov_scale (official: 1000)
     import torch
     import torch.nn as nn
     import torch.nn.functional as F
@@ -123,7 +124,7 @@ def build(cfg):
             self.net_vlad = NetVLAD()
 
         def forward(self, cells):  # raw [B, N, 12]
-            x = torch.cat([cells[..., :3], cells[..., 3:] * 1000.0], -1)
+            x = torch.cat([cells[..., :3], cells[..., 3:] * cov_scale], -1)
             feats, t = self.Transformer(x)
             return self.net_vlad(feats), feats, t
 

@@ -1,7 +1,9 @@
-//! The committed model, `data/models/small.safetensors`, pinned on three real cell files
-//! (`tests/data/committed_model/`): its descriptors must stay those PyTorch computes from the
-//! same weights and cells (`make_committed_model_golden.py` beside the data) to 1e-4 on every
-//! kernel level this CPU runs, so drift between ISAs, releases or a retrained file shows.
+//! The committed models, pinned on three real cell files each: `data/models/small.safetensors`
+//! on normalised benchmark cells (`tests/data/committed_model/`) and
+//! `data/models/small_metric.safetensors` on cells in metres (`tests/data/metric_model/`).
+//! Their descriptors must stay those PyTorch computes from the same weights and cells
+//! (`committed_model/make_committed_model_golden.py`) to 1e-4 on every kernel level this CPU
+//! runs, so drift between ISAs, releases or a retrained file shows.
 
 use std::path::{Path, PathBuf};
 
@@ -12,17 +14,19 @@ type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
 const CELL_FILES: [&str; 3] = ["cells_a_ndt.bin", "cells_b_ndt.bin", "cells_c_ndt.bin"];
 
-fn data(name: &str) -> PathBuf {
+fn data(dir: &str, name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/committed_model")
+        .join("tests/data")
+        .join(dir)
         .join(name)
 }
 
-/// The three cell files as one raw batch `[3, n_cells, 12]` (f64 -> f32, as the readers do).
-fn cells(n_cells: usize) -> Result<Vec<f32>> {
+/// The three cell files of `dir` as one raw batch `[3, n_cells, 12]` (f64 -> f32, as the
+/// readers do).
+fn cells(dir: &str, n_cells: usize) -> Result<Vec<f32>> {
     let mut out = Vec::new();
     for name in CELL_FILES {
-        let vals = golden::read_official_cells(&data(name))?;
+        let vals = golden::read_official_cells(&data(dir, name))?;
         if vals.len() != n_cells * 12 {
             return Err(format!(
                 "{name}: {} cells, the model expects {n_cells}",
@@ -48,18 +52,33 @@ fn errors(got: &[f32], want: &[f32]) -> (f32, f32) {
 
 #[test]
 fn committed_model_descriptors_are_pinned_on_every_isa() -> Result<()> {
-    let model = golden::committed_model();
-    let cfg = read_config(&model)?;
-    assert_eq!(
-        cfg,
+    pinned(
+        &golden::committed_model(),
+        "committed_model",
         NetConfig::small(),
-        "the committed model is the small preset"
-    );
-    let net = NdtTransformer::load(&model, &candle_core::Device::Cpu)?;
-    let input = cells(cfg.n_cells)?;
+    )
+}
+
+/// The metric-lidar model: the small preset with the covariance scale for metres.
+#[test]
+fn metric_model_descriptors_are_pinned_on_every_isa() -> Result<()> {
+    let cfg = NetConfig {
+        cov_scale: 10.0,
+        ..NetConfig::small()
+    };
+    pinned(&golden::committed_metric_model(), "metric_model", cfg)
+}
+
+/// `model` has config `want_cfg` and gives PyTorch's descriptors of the cells in `dir` on
+/// every runnable level and through `NdtTransformer::describe`.
+fn pinned(model: &Path, dir: &str, want_cfg: NetConfig) -> Result<()> {
+    let cfg = read_config(model)?;
+    assert_eq!(cfg, want_cfg, "{}", model.display());
+    let net = NdtTransformer::load(model, &candle_core::Device::Cpu)?;
+    let input = cells(dir, cfg.n_cells)?;
 
     let reference = candle_core::safetensors::load(
-        data("committed_model_descriptors.safetensors"),
+        data(dir, "committed_model_descriptors.safetensors"),
         &candle_core::Device::Cpu,
     )?;
     // The reference was computed from exactly these cells.
@@ -90,7 +109,7 @@ fn committed_model_descriptors_are_pinned_on_every_isa() -> Result<()> {
         rel <= 1e-4,
         "NdtTransformer::describe: relative error {rel:.3e} > 1e-4"
     );
-    eprintln!("committed model pinned on: {levels:?}");
+    eprintln!("{} pinned on: {levels:?}", model.display());
     ndt_cpu::require_env()?;
     Ok(())
 }

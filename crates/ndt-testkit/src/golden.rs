@@ -66,6 +66,11 @@ pub fn committed_model() -> PathBuf {
     repo_root().join("data/models/small.safetensors")
 }
 
+/// The committed metric-lidar model, `data/models/small_metric.safetensors`.
+pub fn committed_metric_model() -> PathBuf {
+    repo_root().join("data/models/small_metric.safetensors")
+}
+
 /// Reads an official cell file (raw little-endian float64, 12 per cell) into its values;
 /// an error names the file and the problem. Independent of `ndt-data`'s reader, so tests of
 /// that reader and of the network can both use it.

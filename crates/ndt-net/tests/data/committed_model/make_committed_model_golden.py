@@ -1,6 +1,9 @@
 #!/usr/bin/env python3
-"""Pins the descriptors of the committed model, `data/models/small.safetensors`, with PyTorch
-(`tests/committed_model.rs`, `committed_model_descriptors_are_pinned_on_every_isa`).
+"""Pins the descriptors of a committed model with PyTorch (`tests/committed_model.rs`):
+`data/models/small.safetensors` on the cells beside this script
+(`committed_model_descriptors_are_pinned_on_every_isa`), or with the argument `small_metric`,
+`data/models/small_metric.safetensors` on the metric cells in `../metric_model/`
+(`metric_model_descriptors_are_pinned_on_every_isa`).
 
 The model is the one of `benches/torch_net.py` (official module and tensor names; that script
 checks it against the official golden). Our file has no BatchNorm `num_batches_tracked`
@@ -19,11 +22,19 @@ binary:
         2015-06-09-17-04-07/pointcloud_20m/1433869447495034.bin
     # renamed to cells_a_ndt.bin, cells_b_ndt.bin, cells_c_ndt.bin (in that order)
 
+The metric model's cells are the same three submaps from the dense output, in metres, with the
+paper sampler (0.8 m cells) and 1000 cells:
+
+    ndt synth --preset tiny --seed 0 --outputs dense --out /tmp/synth_dense
+    cd /tmp/synth_dense/dense/oxford
+    ndt cells --cells 1000 --format official -o /tmp/mcells (the same three files)
+
 Then, from the repository root:
 
     /tmp/ndt-torch-venv/bin/python crates/ndt-net/tests/data/committed_model/make_committed_model_golden.py
+    /tmp/ndt-torch-venv/bin/python crates/ndt-net/tests/data/committed_model/make_committed_model_golden.py small_metric
 
-Writes `committed_model_descriptors.safetensors` beside this script: `input_raw` [3, 1000, 12]
+Writes `committed_model_descriptors.safetensors` in the cells' directory: `input_raw` [3, 1000, 12]
 (the cell files as float32) and `descriptor_eval` [3, 256] (eval mode, not L2-normalised).
 """
 import json
@@ -40,7 +51,10 @@ ROOT = os.path.join(HERE, "..", "..", "..", "..", "..")
 sys.path.insert(0, os.path.join(ROOT, "benches"))
 import torch_net  # noqa: E402
 
-MODEL = os.path.join(ROOT, "data", "models", "small.safetensors")
+WHICH = sys.argv[1] if len(sys.argv) > 1 else "small"
+assert WHICH in ("small", "small_metric"), WHICH
+MODEL = os.path.join(ROOT, "data", "models", f"{WHICH}.safetensors")
+CELL_DIR = HERE if WHICH == "small" else os.path.join(HERE, "..", "metric_model")
 CELLS = ["cells_a_ndt.bin", "cells_b_ndt.bin", "cells_c_ndt.bin"]
 
 
@@ -51,10 +65,9 @@ def model_config():
         header = json.loads(f.read(n))
     c = json.loads(header["__metadata__"]["ndt_net_config"])
     assert c["input"] == "full" and c["tnet"] and not c["covariance_transform"], c
-    assert c["cov_scale"] == 1000.0, c  # torch_net scales covariances by 1000
     return dict(n=c["n_cells"], d_model=c["d_model"], heads=c["heads"], ff=c["feed_forward"],
                 layers=c["layers"], emb=c["emb_dims"], clusters=c["clusters"],
-                out=c["output_dim"], dropout=c["dropout"])
+                out=c["output_dim"], dropout=c["dropout"], cov_scale=c["cov_scale"])
 
 
 def main():
@@ -66,7 +79,7 @@ def main():
     net.eval()
     clouds = []
     for name in CELLS:
-        cells = np.fromfile(os.path.join(HERE, name), dtype="<f8").reshape(-1, 12)
+        cells = np.fromfile(os.path.join(CELL_DIR, name), dtype="<f8").reshape(-1, 12)
         assert cells.shape == (cfg["n"], 12), (name, cells.shape)
         clouds.append(torch.from_numpy(cells.astype(np.float32)))
     x = torch.stack(clouds).contiguous()
@@ -74,9 +87,9 @@ def main():
         desc, _, _ = net(x)
     save_file(
         {"input_raw": x, "descriptor_eval": desc.contiguous()},
-        os.path.join(HERE, "committed_model_descriptors.safetensors"),
+        os.path.join(CELL_DIR, "committed_model_descriptors.safetensors"),
     )
-    print(f"torch {torch.__version__}: missing keys {missing}; "
+    print(f"{WHICH}: torch {torch.__version__}: missing keys {missing}; cov_scale {cfg['cov_scale']}; "
           f"descriptor norms {desc.norm(dim=1).tolist()}")
 
 

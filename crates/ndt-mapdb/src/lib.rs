@@ -774,6 +774,31 @@ mod tests {
     }
 
     #[test]
+    fn indexes_read_back_from_their_definitions() {
+        use super::PgIndex;
+        let hnsw = "CREATE INDEX t_hnsw ON public.t USING hnsw (descriptor vector_l2_ops) \
+                    WITH (m='32', ef_construction='128')";
+        assert_eq!(
+            PgIndex::from_indexdef(hnsw),
+            Some(PgIndex::Hnsw {
+                m: 32,
+                ef_construction: 128
+            })
+        );
+        // Options left out are pgvector's defaults.
+        let bare = "CREATE INDEX t_hnsw ON public.t USING hnsw (descriptor vector_l2_ops)";
+        assert_eq!(PgIndex::from_indexdef(bare), Some(PgIndex::default()));
+        let ivf = "CREATE INDEX t_ivfflat ON public.t USING ivfflat (descriptor vector_l2_ops) \
+                   WITH (lists='1000')";
+        assert_eq!(
+            PgIndex::from_indexdef(ivf),
+            Some(PgIndex::IvfFlat { lists: 1000 })
+        );
+        let btree = "CREATE UNIQUE INDEX t_pkey ON public.t USING btree (id)";
+        assert_eq!(PgIndex::from_indexdef(btree), None);
+    }
+
+    #[test]
     fn table_names_are_plain_identifiers() {
         assert!(super::check_table_name("ndt_places").is_ok());
         for bad in ["", "1x", "Places", "a;drop table x", "a-b"] {

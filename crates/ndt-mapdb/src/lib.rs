@@ -72,15 +72,13 @@ impl Default for PgIndex {
     }
 }
 
-impl PgIndex {
-    /// The index's name on `table` (one per kind: `<table>_hnsw`, `<table>_ivfflat`).
-    pub fn index_name(&self, table: &str) -> String {
-        match self {
-            PgIndex::Hnsw { .. } => format!("{table}_hnsw"),
-            PgIndex::IvfFlat { .. } => format!("{table}_ivfflat"),
-        }
-    }
+/// The names the approximate index of `table` may have, one per kind: `<table>_hnsw`,
+/// `<table>_ivfflat` (a table has at most one of them).
+fn index_names(table: &str) -> [String; 2] {
+    [format!("{table}_hnsw"), format!("{table}_ivfflat")]
+}
 
+impl PgIndex {
     /// The lists an IVFFlat index over `rows` rows gets (`lists`, or pgvector's advice).
     pub fn ivf_lists_for(lists: u32, rows: u64) -> u32 {
         if lists > 0 {
@@ -190,8 +188,6 @@ pub struct MapDb {
     client: Client,
     table: String,
     dim: usize,
-    /// The table's approximate index as this connection last read or built it.
-    index: Option<PgIndex>,
 }
 
 impl std::fmt::Debug for MapDb {
@@ -199,7 +195,6 @@ impl std::fmt::Debug for MapDb {
         f.debug_struct("MapDb")
             .field("table", &self.table)
             .field("dim", &self.dim)
-            .field("index", &self.index)
             .finish()
     }
 }
@@ -271,7 +266,6 @@ impl MapDb {
             client: Self::connect_client(url)?,
             table: table.to_string(),
             dim,
-            index: None,
         };
         db.client
             .batch_execute("CREATE EXTENSION IF NOT EXISTS vector")
@@ -309,7 +303,6 @@ impl MapDb {
             .batch_execute(&ddl)
             .map_err(db.sql("creating the schema"))?;
         db.check_schema()?;
-        db.index = db.read_index()?;
         Ok(db)
     }
 
@@ -348,7 +341,6 @@ impl MapDb {
             client,
             table: table.to_string(),
             dim: usize::try_from(dim).unwrap_or(0),
-            index: None,
         };
         if version != SCHEMA_VERSION {
             return Err(MapDbError::Schema {
@@ -359,7 +351,6 @@ impl MapDb {
             });
         }
         db.check_schema()?;
-        db.index = db.read_index()?;
         Ok(db)
     }
 
@@ -410,8 +401,7 @@ impl MapDb {
     /// approximate index (0 without one): PostgreSQL's `pg_total_relation_size` /
     /// `pg_relation_size`.
     pub fn disk_bytes(&mut self) -> Result<(u64, u64), MapDbError> {
-        let hnsw = PgIndex::default().index_name(&self.table);
-        let ivf = PgIndex::IvfFlat { lists: 0 }.index_name(&self.table);
+        let [hnsw, ivf] = index_names(&self.table);
         let row = self
             .client
             .query_one(
@@ -543,17 +533,9 @@ impl MapDb {
         Ok(added)
     }
 
-    /// The table's approximate index as this connection last read or built it.
-    pub fn index(&self) -> Option<PgIndex> {
-        self.index
-    }
-
     /// The table's approximate index, as the server has it now (`None` without one).
     pub fn read_index(&mut self) -> Result<Option<PgIndex>, MapDbError> {
-        let names = [
-            PgIndex::default().index_name(&self.table),
-            PgIndex::IvfFlat { lists: 0 }.index_name(&self.table),
-        ];
+        let names = index_names(&self.table);
         let rows = self
             .client
             .query(
@@ -562,24 +544,23 @@ impl MapDb {
                 &[&self.table, &names.as_slice()],
             )
             .map_err(self.sql("reading the index"))?;
-        let index = rows
+        Ok(rows
             .iter()
-            .find_map(|r| PgIndex::from_indexdef(&r.get::<_, String>(0)));
-        self.index = index;
-        Ok(index)
+            .find_map(|r| PgIndex::from_indexdef(&r.get::<_, String>(0))))
     }
 
     /// Builds pgvector's default index (HNSW, m 16, ef_construction 64) after a bulk load;
     /// see [`MapDb::build_index_with`].
     pub fn build_index(&mut self) -> Result<(), MapDbError> {
-        self.build_index_with(PgIndex::default())
+        self.build_index_with(PgIndex::default()).map(|_| ())
     }
 
     /// Builds `index` on the descriptors: nothing when the table already has exactly that
     /// index; otherwise the table's other index (another kind or other parameters) is
     /// dropped and `index` built. An IVFFlat index learns its lists from the rows present, so
-    /// build it after the bulk load.
-    pub fn build_index_with(&mut self, index: PgIndex) -> Result<(), MapDbError> {
+    /// build it after the bulk load. Returns the index the table has now (IVFFlat lists 0
+    /// resolved to the count used).
+    pub fn build_index_with(&mut self, index: PgIndex) -> Result<PgIndex, MapDbError> {
         index.validate(&self.table)?;
         let rows = self.len()?;
         let index = match index {
@@ -589,7 +570,7 @@ impl MapDb {
             hnsw => hnsw,
         };
         if self.read_index()? == Some(index) {
-            return Ok(());
+            return Ok(index);
         }
         // pgvector builds much faster while what it builds fits in `maintenance_work_mem`
         // (it warns and slows down once it does not): give this transaction the table's
@@ -602,10 +583,7 @@ impl MapDb {
         let per_row = (self.dim as u64) * 4 + links + 96;
         let mb = (rows * per_row * 5 / 4 / (1 << 20)).clamp(64, 8192);
         let t = &self.table;
-        let (hnsw_name, ivf_name) = (
-            PgIndex::default().index_name(t),
-            PgIndex::IvfFlat { lists: 0 }.index_name(t),
-        );
+        let [hnsw_name, ivf_name] = index_names(t);
         let create = match index {
             PgIndex::Hnsw { m, ef_construction } => format!(
                 "CREATE INDEX {hnsw_name} ON {t} USING hnsw (descriptor vector_l2_ops) \
@@ -631,8 +609,7 @@ impl MapDb {
         tx.batch_execute(&q).map_err(sql_error(&self.table, what))?;
         tx.commit()
             .map_err(sql_error(&self.table, "committing the index"))?;
-        self.index = Some(index);
-        Ok(())
+        Ok(index)
     }
 
     /// The `k` places nearest to `query` by L2 distance, nearest first (ties among them by id),

@@ -197,7 +197,7 @@ fn ivfflat_index_searches_and_replaces_the_graph() -> Result<()> {
     }
     let mut db = MapDb::create(&url, &table, dim)?;
     db.push(&descriptors, &places(n), 1000, &mut |_| {})?;
-    assert_eq!(db.index(), None);
+    assert_eq!(db.read_index()?, None);
 
     db.build_index_with(PgIndex::Hnsw {
         m: 8,
@@ -227,7 +227,7 @@ fn ivfflat_index_searches_and_replaces_the_graph() -> Result<()> {
 
     // A second connection reads the index the first one built.
     assert_eq!(
-        MapDb::open(&url, &table)?.index(),
+        MapDb::open(&url, &table)?.read_index()?,
         Some(PgIndex::IvfFlat { lists: 12 })
     );
     // The same index again is kept (no rebuild: the same relation, by its oid).

@@ -60,9 +60,8 @@ pub fn run(
         push_s = Some(t.elapsed().as_secs_f64());
     }
     let t = Instant::now();
-    map.build_index_with(bench.index)?;
+    let index = map.build_index_with(bench.index)?;
     let index_s = t.elapsed().as_secs_f64();
-    let index = map.index().unwrap_or(bench.index);
     let label = format!("pgvector {}", ndt_app::pg_args::index_label(index));
     let (width_key, width) = match index {
         PgIndex::Hnsw { .. } => (

@@ -61,9 +61,11 @@ pub fn push(args: PushArgs) -> Result<()> {
     let added = db.push(&descriptors, &places, args.batch_rows, &mut |done| {
         eprintln!("ndt index push: {done} / {total} places");
     })?;
-    if !args.no_index {
-        db.build_index_with(index)?;
-    }
+    let built = if args.no_index {
+        None
+    } else {
+        Some(db.build_index_with(index)?)
+    };
     let in_all = db.len()?;
     eprintln!(
         "ndt index push: {added} new of {total} places -> table {} ({in_all} in all, dim {}) in \
@@ -71,11 +73,10 @@ pub fn push(args: PushArgs) -> Result<()> {
         db.table(),
         db.dim(),
         t.elapsed().as_secs_f64(),
-        match db.index() {
-            Some(index) if !args.no_index =>
-                format!(", index {}", ndt_app::pg_args::index_label(index)),
-            _ => String::new(),
-        }
+        built.map_or_else(String::new, |index| format!(
+            ", index {}",
+            ndt_app::pg_args::index_label(index)
+        ))
     );
     Ok(())
 }

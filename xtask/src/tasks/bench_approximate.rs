@@ -138,6 +138,16 @@ pub(super) fn recall(got: &[Vec<Neighbour>], truth: &[Vec<Neighbour>]) -> (f64, 
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // The files written into --out must not be the rows or the queries.
+    let outputs = [
+        args.out.join("exact.npz"),
+        args.out.join("report.json"),
+        args.out.join(ndt_index::IVF_FILE),
+    ];
+    ndt_fs::refuse_overwrite(
+        &outputs.each_ref().map(|p| ndt_fs::Output::File(p)),
+        &[("--db", &args.db), ("--queries", &args.queries)],
+    )?;
     for (name, p) in [("--db", &args.db), ("--queries", &args.queries)] {
         if !p.is_file() {
             bail!("{name} {}: no such file", p.display());
@@ -172,7 +182,7 @@ pub fn run(args: Args) -> Result<()> {
     let exact = ExactIndex::new(db.as_slice(), dim)?;
     let exact_build_s = t.elapsed().as_secs_f64();
     let exact_bytes = exact.quantised().bytes();
-    let truth_path = args.out.join("exact.npz");
+    let truth_path = outputs[0].clone();
     let t = Instant::now();
     let truth = exact.search(q.as_slice(), k)?;
     let exact_batch_s = t.elapsed().as_secs_f64();
@@ -197,7 +207,7 @@ pub fn run(args: Args) -> Result<()> {
     );
 
     // Approximate.
-    let ivf_path = args.out.join(ndt_index::IVF_FILE);
+    let ivf_path = &outputs[2];
     let config = IvfConfig {
         lists: args.lists,
         ..IvfConfig::default()
@@ -208,7 +218,7 @@ pub fn run(args: Args) -> Result<()> {
     let reused = args.reuse_index && ivf_path.is_file();
     let t = Instant::now();
     let index = if reused {
-        IvfIndex::open(&ivf_path, &db)?
+        IvfIndex::open(ivf_path, &db)?
     } else {
         let mut last = Instant::now();
         let built = IvfIndex::build(&db, &config, &mut |stage| {
@@ -217,7 +227,7 @@ pub fn run(args: Args) -> Result<()> {
                 eprintln!("build: {stage:?} ({:.0} s)", t.elapsed().as_secs_f64());
             }
         })?;
-        built.save(&ivf_path)?;
+        built.save(ivf_path)?;
         built
     };
     let build_s = t.elapsed().as_secs_f64();
@@ -325,4 +335,45 @@ fn finish(
     }
     eprintln!("peak RSS {hwm:.0} MiB, anonymous RSS {anon:.0} MiB at the end");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: super::Args,
+    }
+
+    /// An input named like one of the files written into --out is refused before anything
+    /// is read or written, and stays as it was.
+    #[test]
+    fn outputs_never_overwrite_the_inputs() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let queries = dir.path().join("q.npy");
+        ndt_index::Descriptors::from_vec(vec![0.5; 16], 8, "q")?.write_npy(&queries)?;
+        let before = std::fs::read(&queries)?;
+        for name in ["exact.npz", "report.json", ndt_index::IVF_FILE] {
+            let db = dir.path().join(name);
+            std::fs::copy(&queries, &db)?;
+            let cli = Cli::try_parse_from([
+                "bench-approximate".as_ref(),
+                "--db".as_ref(),
+                db.as_os_str(),
+                "--queries".as_ref(),
+                queries.as_os_str(),
+                "--out".as_ref(),
+                dir.path().as_os_str(),
+            ])?;
+            let err = super::run(cli.args).expect_err("an output is the --db file");
+            assert!(
+                err.to_string().contains("refusing to write over an input"),
+                "{err}"
+            );
+            assert_eq!(std::fs::read(&db)?, before, "{name} was written");
+        }
+        Ok(())
+    }
 }

@@ -3,7 +3,7 @@
 //! differences between re-visits).
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use ndt_data::DataError;
@@ -46,25 +46,20 @@ fn hash_tree(root: &Path) -> Result<BTreeMap<String, (u64, usize)>> {
     Ok(out)
 }
 
-/// A temporary directory, in RAM (`/dev/shm`) when there is one: the generator writes every file
-/// atomically with an fsync, which costs far more on disk than the generation itself.
+/// A temporary directory, in RAM where the machine has it (`ndt_testkit::scratch`).
 fn tempdir() -> tempfile::TempDir {
-    let shm = Path::new("/dev/shm");
-    let dir = if shm.is_dir() {
-        tempfile::tempdir_in(shm)
-    } else {
-        tempfile::tempdir()
-    };
-    dir.expect("temporary directory")
+    ndt_testkit::scratch::ram_tempdir().expect("temporary directory")
 }
 
-/// One tiny benchmark shared by the layout tests (generated once per test binary).
-fn tiny() -> &'static (tempfile::TempDir, Summary) {
-    static CELL: OnceLock<(tempfile::TempDir, Summary)> = OnceLock::new();
+/// One tiny benchmark shared by the layout tests (generated once per test binary), in this
+/// process's scratch folder: a `static` is never dropped, so a `TempDir` here would be left
+/// behind by every run; the next run removes this one.
+fn tiny() -> &'static (PathBuf, Summary) {
+    static CELL: OnceLock<(PathBuf, Summary)> = OnceLock::new();
     CELL.get_or_init(|| {
-        let dir = tempdir();
+        let dir = ndt_testkit::scratch::process_dir("synth_tiny").expect("scratch folder");
         let summary =
-            ndt_synth::generate(&SynthConfig::tiny(1), dir.path(), &|_| {}).expect("generate tiny");
+            ndt_synth::generate(&SynthConfig::tiny(1), &dir, &|_| {}).expect("generate tiny");
         (dir, summary)
     })
 }
@@ -111,7 +106,7 @@ fn same_seed_gives_byte_identical_output_and_other_seeds_other_cities() -> Resul
     let (dir, _) = tiny();
     let again = tempdir();
     ndt_synth::generate(&SynthConfig::tiny(1), again.path(), &|_| {})?;
-    let (a, b) = (hash_tree(dir.path())?, hash_tree(again.path())?);
+    let (a, b) = (hash_tree(dir.as_path())?, hash_tree(again.path())?);
     assert!(a.len() > 300, "only {} files", a.len());
     assert_eq!(a, b, "same seed and preset must give byte-identical files");
     // Another seed: another city (street jitter, lots, archetypes) and other submaps.
@@ -127,7 +122,7 @@ fn same_seed_gives_byte_identical_output_and_other_seeds_other_cities() -> Resul
 #[test]
 fn layouts_and_formats_follow_oxford() -> Result<()> {
     let (dir, summary) = tiny();
-    let root = dir.path();
+    let root = dir.as_path();
     assert_eq!(summary.runs.len(), 3);
     let raw_ext = std::fs::read_to_string(root.join("raw/extrinsics/lms_front.txt"))?;
     assert_eq!(
@@ -378,7 +373,7 @@ fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<
     use ndt_data::oxford::BadInput;
     use ndt_data::oxford::raw::{DenseSubmapConfig, Extrinsics, RawRun};
     let (dir, summary) = tiny();
-    let ext = Extrinsics::from_dir(&dir.path().join("raw/extrinsics"))?;
+    let ext = Extrinsics::from_dir(&dir.as_path().join("raw/extrinsics"))?;
     // The synthetic runs have no car park to skip at the start and end.
     let cfg = DenseSubmapConfig {
         skip_first_scans: 0,
@@ -386,12 +381,12 @@ fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<
         ..Default::default()
     };
     for run in &summary.runs {
-        let raw = RawRun::new(dir.path().join("raw").join(&run.name));
+        let raw = RawRun::new(dir.as_path().join("raw").join(&run.name));
         let mut skipped = Vec::new();
         let theirs =
             raw.dense_submaps(SubmapSet::Test, &ext, &cfg, BadInput::Error, &mut skipped)?;
         let ours = read_csv(
-            &dir.path()
+            &dir.as_path()
                 .join("dense/oxford")
                 .join(&run.name)
                 .join(SubmapSet::Test.csv_name()),
@@ -427,7 +422,7 @@ fn oxford_raw_pipeline_rebuilds_our_dense_submaps_from_the_raw_runs() -> Result<
 #[test]
 fn baselines_evaluate_the_test_sets() -> Result<()> {
     let (dir, summary) = tiny();
-    let report = ndt_synth::baseline::evaluate_baselines(dir.path())?;
+    let report = ndt_synth::baseline::evaluate_baselines(dir.as_path())?;
     assert_eq!(report.runs, summary.runs.len());
     assert_eq!(report.database_submaps, summary.test_submaps());
     assert!(report.queries > 0 && report.queries < report.database_submaps);

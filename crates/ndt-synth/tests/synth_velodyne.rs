@@ -1,20 +1,12 @@
 //! The optional 32-beam spinning lidar: a KITTI-odometry-style sequence (float32 `xyzi` scans,
 //! `poses.txt` 3x4 row-major per line, `times.txt`) and benchmark submaps from its scans.
 
-use std::path::Path;
-
 use ndt_synth::{LidarKind, SynthConfig};
 
 type Result<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
 fn tempdir() -> tempfile::TempDir {
-    let shm = Path::new("/dev/shm");
-    let dir = if shm.is_dir() {
-        tempfile::tempdir_in(shm)
-    } else {
-        tempfile::tempdir()
-    };
-    dir.expect("temporary directory")
+    ndt_testkit::scratch::ram_tempdir().expect("temporary directory")
 }
 
 #[test]

@@ -8,6 +8,8 @@
 //! - [`Lcg`]: the deterministic generator tests use for inputs (no RNG crate, the same stream
 //!   on every platform and dependency version).
 //! - [`nets`] (feature `net`): tiny network configs for fast end-to-end tests.
+//! - [`scratch`]: scratch folders in RAM, and per-process fixture folders that the next run
+//!   removes (a `static` fixture is never dropped).
 //!
 //! ```
 //! let mut r = ndt_testkit::Lcg::new(7);
@@ -21,5 +23,6 @@ mod lcg;
 #[cfg(feature = "net")]
 pub mod nets;
 pub mod pgvector;
+pub mod scratch;
 
 pub use lcg::Lcg;

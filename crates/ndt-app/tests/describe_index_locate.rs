@@ -583,3 +583,80 @@ fn locate_through_postgres_and_the_approximate_index() -> Result<()> {
     }
     Ok(())
 }
+
+/// Without `--weights`, `ndt locate` takes the committed model for `--preset`'s clouds: the
+/// metric-lidar model for the paper preset (clouds in metres; the same JSON as naming its
+/// file), the benchmark-cloud model for `--preset pointnetvlad`, each named on stderr; with
+/// `NDT_MODELS_DIR` naming a folder without it, one error line before any cloud.
+#[test]
+fn locate_defaults_to_the_committed_model_for_the_preset() -> Result<()> {
+    let dir = tempfile::tempdir()?;
+    let cloud = dir.path().join("street.bin");
+    write_pointnetvlad_bin(&cloud, &common::scene(30_000, 5)?)?;
+    let dim = 256;
+    let mut r = lcg(4);
+    let rows: Vec<f32> = (0..6 * dim).map(|_| (r() * 2.0 - 1.0) as f32).collect();
+    let npy = dir.path().join("db.npy");
+    Descriptors::from_vec(rows, dim, "test")?.write_npy(&npy)?;
+    let places = dir.path().join("places.csv");
+    let mut csv = String::from("file,northing,easting\n");
+    for i in 0..6 {
+        csv.push_str(&format!("p{i},{i}.0,0.0\n"));
+    }
+    std::fs::write(&places, csv)?;
+    let db = dir.path().join("db");
+    assert_ok(&common::index_build(&npy, &places, &db, false)?);
+    let run = |weights: Option<&Path>, extra: &[&str], models: Option<&Path>| -> Result<Output> {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_ndt"));
+        cmd.arg("locate");
+        if let Some(w) = weights {
+            cmd.arg("--weights").arg(w);
+        }
+        cmd.args(["--index", s(&db), s(&cloud), "--top-k", "6"])
+            .args(extra);
+        match models {
+            Some(d) => cmd.env("NDT_MODELS_DIR", d),
+            None => cmd.env_remove("NDT_MODELS_DIR"),
+        };
+        Ok(cmd.output()?)
+    };
+    let named = run(
+        Some(&ndt_testkit::golden::committed_metric_model()),
+        &[],
+        None,
+    )?;
+    assert_ok(&named);
+    let default = run(None, &[], None)?;
+    assert_ok(&default);
+    let stderr = String::from_utf8_lossy(&default.stderr);
+    assert!(
+        stderr.contains("small_metric.safetensors (the metric-lidar model"),
+        "{stderr}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8(default.stdout.clone())?.trim())?;
+    assert_eq!(v["matches"].as_array().map(Vec::len), Some(6));
+    assert_eq!(default.stdout, named.stdout);
+
+    let benchmark = run(None, &["--preset", "pointnetvlad"], None)?;
+    let stderr = String::from_utf8_lossy(&benchmark.stderr);
+    assert!(
+        stderr.contains("small.safetensors (the model for normalised benchmark clouds"),
+        "{stderr}"
+    );
+
+    let empty = dir.path().join("no_models");
+    std::fs::create_dir(&empty)?;
+    let out = run(None, &[], Some(&empty))?;
+    assert_one_error(
+        &out,
+        &[
+            "small_metric.safetensors",
+            "--weights",
+            "NDT_MODELS_DIR",
+            s(&empty),
+        ],
+    );
+    assert!(out.stdout.is_empty());
+    Ok(())
+}

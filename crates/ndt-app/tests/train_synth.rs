@@ -740,3 +740,62 @@ fn train_validates_on_the_validate_benchmark() -> Result<()> {
     assert!(!refused.exists());
     Ok(())
 }
+
+/// `--ablation` trains a Table II variant of the config's network: `P` sees means only (3
+/// input channels) with the T-Net, `noT` the full cell without it; the run's network config and
+/// weights are the variant's, and an unknown name is refused before anything is written.
+#[test]
+fn train_ablation_trains_the_table_ii_variant() -> Result<()> {
+    let (_, prepared) = fixture()?;
+    let dir = tempfile::tempdir()?;
+    let config = dir.path().join("run.toml");
+    std::fs::write(&config, tiny_run_config())?;
+    for (stem, input, tnet) in [
+        ("P", ndt_net::InputMode::MeansOnly, true),
+        ("noT", ndt_net::InputMode::Full, false),
+    ] {
+        let run_dir = dir.path().join(stem);
+        let out = ndt(&[
+            "train",
+            "--data",
+            s(prepared)?,
+            "--config",
+            s(&config)?,
+            "--out",
+            s(&run_dir)?,
+            "--ablation",
+            stem,
+            "--no-validation",
+        ])?;
+        assert_ok(&out);
+        let expected = NetConfig {
+            input,
+            tnet,
+            ..tiny_net()
+        };
+        let net: NetConfig = toml::from_str(&std::fs::read_to_string(run_dir.join("net.toml"))?)?;
+        assert_eq!(net, expected, "{stem}");
+        let trained = NdtTransformer::load(
+            &run_dir.join("weights.safetensors"),
+            &candle_core::Device::Cpu,
+        )?;
+        assert_eq!(trained.config(), &expected, "{stem}");
+    }
+    let bad = dir.path().join("bad");
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&bad)?,
+        "--ablation",
+        "noP",
+    ])?;
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("give full, P, C or noT"), "{stderr}");
+    assert!(!bad.exists());
+    Ok(())
+}

@@ -28,6 +28,69 @@ impl InputMode {
     }
 }
 
+/// A variant of the paper's Table II: the full model or one ablation, as a change of a
+/// [`NetConfig`]. Its name is the paper's (`full`, `-P`, `-C`, `-noT`) and its file stem the
+/// one `eval --ablations` looks for (`full`, `P`, `C`, `noT` `.safetensors`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ablation {
+    /// The paper's model: means and covariances, with the T-Net.
+    Full,
+    /// "-P": means only.
+    MeansOnly,
+    /// "-C": covariances only.
+    CovOnly,
+    /// "-noT": no T-Net.
+    NoTnet,
+}
+
+impl Ablation {
+    /// Every variant, in the paper's Table II order.
+    pub const ALL: [Ablation; 4] = [
+        Ablation::MeansOnly,
+        Ablation::CovOnly,
+        Ablation::NoTnet,
+        Ablation::Full,
+    ];
+
+    /// The file stem (and command-line name): `full`, `P`, `C`, `noT`.
+    pub fn stem(self) -> &'static str {
+        match self {
+            Ablation::Full => "full",
+            Ablation::MeansOnly => "P",
+            Ablation::CovOnly => "C",
+            Ablation::NoTnet => "noT",
+        }
+    }
+
+    /// The Table II row name: `full`, `-P`, `-C`, `-noT`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Ablation::Full => "full",
+            Ablation::MeansOnly => "-P",
+            Ablation::CovOnly => "-C",
+            Ablation::NoTnet => "-noT",
+        }
+    }
+
+    /// The variant of a [`stem`](Self::stem), or `None`.
+    pub fn from_stem(stem: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|a| a.stem() == stem)
+    }
+
+    /// `config` changed to this variant: the input channels and the T-Net switch (the full
+    /// model sees means and covariances through the T-Net; each ablation changes one of them).
+    pub fn apply(self, config: &NetConfig) -> NetConfig {
+        let mut c = config.clone();
+        (c.input, c.tnet) = match self {
+            Ablation::Full => (InputMode::Full, true),
+            Ablation::MeansOnly => (InputMode::MeansOnly, true),
+            Ablation::CovOnly => (InputMode::CovOnly, true),
+            Ablation::NoTnet => (InputMode::Full, false),
+        };
+        c
+    }
+}
+
 /// Sizes and switches of the NDT-Transformer network.
 ///
 /// Input is always `[batch, n_cells, 12]` cells `[mu | C]` with the covariance unscaled; the

@@ -38,7 +38,7 @@ mod weights;
 
 pub use alloc::tune_allocator_for_tensors;
 pub use cell_batch::CellBatch;
-pub use config::{InputMode, NetConfig};
+pub use config::{Ablation, InputMode, NetConfig};
 pub use cpu_eval::PackedLinear;
 pub use describe_many::{
     MAX_NET_CONFIG_FILE_BYTES, describe_many, open_weights, parse_net_config, preset,

@@ -136,10 +136,6 @@ pub fn evaluate_prepared(
     Ok(eval)
 }
 
-/// The ablation variants of Table II: weight file stem, Table II row name.
-pub const ABLATION_VARIANTS: [(&str, &str); 4] =
-    [("P", "-P"), ("C", "-C"), ("noT", "-noT"), ("full", "full")];
-
 /// Table II from the ablation weights in `dir` (`full`, `P`, `C`, `noT` `.safetensors`, each
 /// with its config; missing ones are skipped, at least one is needed): each evaluated like
 /// [`evaluate_prepared`] (descriptors under `out/ablations/<variant>/`, results in
@@ -156,7 +152,7 @@ pub fn evaluate_ablations<N: Describe>(
     mut on_variant: impl FnMut(&str, Option<&Path>),
 ) -> Result<(String, Vec<(&'static str, RecallResults)>)> {
     let mut rows = Vec::new();
-    for (stem, name) in ABLATION_VARIANTS {
+    for (stem, name) in ndt_net::Ablation::ALL.map(|a| (a.stem(), a.name())) {
         let path = dir.join(format!("{stem}.safetensors"));
         if !path.is_file() {
             on_variant(name, None);

@@ -4,7 +4,8 @@
 //! [`Localiser::describe_clouds`], [`Localiser::describe_cells`]) and retrieval in a
 //! [`DescriptorDb`] ([`Localiser::search`], [`Localiser::locate`]) with typed [`Match`]es.
 //! [`benchmark`] runs the Oxford protocol on a prepared benchmark ([`describe_eval_sets`],
-//! [`evaluate_prepared`]). One error type, [`PipelineError`].
+//! [`evaluate_prepared`]). [`models`] finds the committed default models ([`DefaultModel`]).
+//! One error type, [`PipelineError`].
 //!
 //! ```
 //! use ndt_pipeline::{Localiser, SamplerConfig, load_map, read_cloud};
@@ -29,11 +30,13 @@ pub mod benchmark;
 mod error;
 mod files;
 mod localiser;
+pub mod models;
 
 pub use benchmark::{EvalOptions, Evaluation, describe_eval_sets, evaluate_prepared};
 pub use error::{PipelineError, Result};
 pub use files::{load_map, read_cloud, read_cloud_with};
 pub use localiser::{DEFAULT_BATCH, Localiser, Match, Prior};
+pub use models::DefaultModel;
 pub use ndt_data::cloud_io::{CloudHygiene, CropBox, HygieneReport, NonFinite};
 
 pub use ndt_core as core;

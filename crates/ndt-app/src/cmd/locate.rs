@@ -1,7 +1,7 @@
 //! `ndt locate`: point clouds to their nearest places in a descriptor database.
 //!
 //! ```text
-//! ndt locate --weights W (--index DB | --postgres URL [--table T] [--ef-search N] [--probes N]) CLOUD...
+//! ndt locate [--weights W] (--index DB | --postgres URL [--table T] [--ef-search N] [--probes N]) CLOUD...
 //!            [--top-k 5] [--radius-m R --near N,E]
 //!            [--preset paper|pointnetvlad] [--cell-radius R] [--input-format FORMAT]
 //!            [--net-config PRESET|JSON] [--timings] [--exact | --approximate [--nprobe N]]
@@ -45,14 +45,14 @@ use ndt_sample::{SamplerConfig, SamplerPreset};
 use serde_json::json;
 
 use super::cloud_args::{CloudArgs, read_cloud_checked};
-use super::net_args::NetArgs;
+use super::net_args::DefaultNetArgs;
 
 /// Arguments of `ndt locate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The network.
+    /// The network (default: the committed model for `--preset`'s clouds).
     #[command(flatten)]
-    pub net: NetArgs,
+    pub net: DefaultNetArgs,
     /// The database directory (`ndt index build`).
     #[arg(
         long,
@@ -151,7 +151,10 @@ pub fn run(args: Args) -> Result<()> {
     let places = open_places(&args)?;
     let index_ms = ms(t);
     let t = Instant::now();
-    let net = args.net.load()?;
+    let net_args = args
+        .net
+        .resolve(ndt_pipeline::DefaultModel::for_preset(args.preset))?;
+    let net = net_args.load()?;
     let weights_ms = ms(t);
     let base = args.preset.config();
     let base = match args.cell_radius {
@@ -164,7 +167,7 @@ pub fn run(args: Args) -> Result<()> {
         Places::Local { db, .. } => localiser.check_database(db).with_context(|| {
             format!(
                 "weights {} and index {places_name}",
-                args.net.weights.display()
+                net_args.weights.display()
             )
         })?,
         Places::Postgres(map) => {
@@ -173,7 +176,7 @@ pub fn run(args: Args) -> Result<()> {
                 bail!(
                     "weights {} and {places_name}: the network gives {}-d descriptors, the \
                      table holds vector({dim})",
-                    args.net.weights.display(),
+                    net_args.weights.display(),
                     localiser.dim()
                 );
             }
@@ -211,7 +214,7 @@ pub fn run(args: Args) -> Result<()> {
             format!(
                 "{}: network with weights {}",
                 path.display(),
-                args.net.weights.display()
+                net_args.weights.display()
             )
         })?;
         let network_ms = ms(t);

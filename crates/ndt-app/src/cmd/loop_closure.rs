@@ -1,7 +1,7 @@
 //! `ndt loop-closure`: loop-closure candidates over a KITTI-odometry-style sequence.
 //!
 //! ```text
-//! ndt loop-closure --weights W SEQUENCE [--scans-per-submap 10] [--stride 5] [--anchor middle]
+//! ndt loop-closure [--weights W] SEQUENCE [--scans-per-submap 10] [--stride 5] [--anchor middle]
 //!                  [--exclude-s 30 | --exclude-frames N] [--top-k 1] [--max-distance D]
 //!                  [--gt-radius-m 5] [--cell-radius R] [--normalise] [--net-config PRESET|JSON]
 //!                  [--drop-non-finite] [--max-range M] [--crop XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX]
@@ -43,14 +43,15 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use super::cloud_args::CloudArgs;
-use super::net_args::NetArgs;
+use super::net_args::DefaultNetArgs;
 
 /// Arguments of `ndt loop-closure`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The network.
+    /// The network (default: the committed metric-lidar model, or with `--normalise` the
+    /// model for normalised benchmark clouds).
     #[command(flatten)]
-    pub net: NetArgs,
+    pub net: DefaultNetArgs,
     /// The sequence directory (`velodyne/*.bin`, `poses.txt`, optional `times.txt`).
     #[arg(value_name = "SEQUENCE")]
     pub sequence: PathBuf,
@@ -118,7 +119,14 @@ pub fn run(args: Args) -> Result<()> {
     let hygiene = args.cloud.hygiene()?;
     let t0 = Instant::now();
     let seq = KittiSequence::open(&args.sequence)?;
-    let net = args.net.load()?;
+    let net = args
+        .net
+        .resolve(if args.normalise {
+            ndt_pipeline::DefaultModel::Benchmark
+        } else {
+            ndt_pipeline::DefaultModel::Metric
+        })?
+        .load()?;
     let sub_cfg = SequenceSubmapConfig {
         scans_per_submap: args.scans_per_submap,
         stride: args.stride,

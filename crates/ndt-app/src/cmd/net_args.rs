@@ -1,5 +1,7 @@
-//! Shared by the subcommands that run the network (`describe`, `locate`): the `--weights` /
-//! `--net-config` arguments, loading the network from them, and cell files as network rows.
+//! Shared by the subcommands that run the network (`describe`, `export`, `locate`,
+//! `loop-closure`): the `--weights` / `--net-config` arguments (required weights, or weights
+//! that default to a committed model: [`DefaultNetArgs`]), loading the network from them, and
+//! cell files as network rows.
 
 use std::path::{Path, PathBuf};
 
@@ -7,6 +9,7 @@ use anyhow::{Context, Result};
 use ndt_core::NdtCell;
 use ndt_data::cell_io::read_cells_checked;
 use ndt_net::{FrozenNet, parse_net_config};
+use ndt_pipeline::DefaultModel;
 
 /// `--weights FILE [--net-config paper|small|official-small|JSON]`.
 #[derive(Debug, Clone, clap::Args)]
@@ -18,6 +21,46 @@ pub struct NetArgs {
     /// Default: the config stored in the weights, else paper.
     #[arg(long, value_name = "PRESET|JSON")]
     pub net_config: Option<String>,
+}
+
+/// `[--weights FILE] [--net-config paper|small|official-small|JSON]`: without `--weights`, the
+/// committed model for the command's input ([`DefaultModel`], found as
+/// `ndt_pipeline::models` says).
+#[derive(Debug, Clone, clap::Args)]
+pub struct DefaultNetArgs {
+    /// Network weights: own safetensors (config in the metadata) or an official `.pth.tar`.
+    /// Default: the committed model for the input, `small_metric.safetensors` for clouds in
+    /// metres, `small.safetensors` for normalised benchmark clouds (from $NDT_MODELS_DIR,
+    /// beside the executable or the source tree's data/models).
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+    /// Network sizes: a preset (paper, small, official-small), inline JSON or a JSON file.
+    /// Default: the config stored in the weights, else paper.
+    #[arg(long, value_name = "PRESET|JSON")]
+    pub net_config: Option<String>,
+}
+
+impl DefaultNetArgs {
+    /// These arguments with the weights made explicit: `--weights`, or `default`'s file (named
+    /// on stderr, so a run says which model it used).
+    pub fn resolve(&self, default: DefaultModel) -> Result<NetArgs> {
+        let weights = match &self.weights {
+            Some(w) => w.clone(),
+            None => {
+                let path = default.find()?;
+                eprintln!(
+                    "weights: {} ({}; --weights FILE to choose another)",
+                    path.display(),
+                    default.describe()
+                );
+                path
+            }
+        };
+        Ok(NetArgs {
+            weights,
+            net_config: self.net_config.clone(),
+        })
+    }
 }
 
 impl NetArgs {

@@ -5,6 +5,7 @@
 //! ```text
 //! ndt train --data PREPARED [--data PREPARED2 ...] --config CONFIG.toml --out RUN_DIR
 //!           [--validate PREPARED_V] [--resume] [--init W] [--no-validation]
+//!           [--ablation full|P|C|noT]
 //! ndt train --config CONFIG.toml --time-steps 3     # time training steps, no data
 //! ```
 //!
@@ -50,7 +51,7 @@ use ndt_data::oxford::Prepared;
 use ndt_net::train::{
     ConcatTraining, Descriptors, RunOptions, RunPaths, TrainConfig, Validation, train,
 };
-use ndt_net::{NdtTransformer, NetConfig};
+use ndt_net::{Ablation, NdtTransformer, NetConfig};
 
 pub use config::{parse_run_config, read_run_config};
 
@@ -88,10 +89,22 @@ pub struct Args {
     /// Skip the per-epoch validation.
     #[arg(long)]
     pub no_validation: bool,
+    /// Train a variant of the paper's Table II instead of the config's network: `full`, `P`
+    /// (means only), `C` (covariances only) or `noT` (no T-Net); it sets the `[net]` table's
+    /// `input` and `tnet` (the rest of the config is the recipe, shared by the variants). Save
+    /// each run's `weights.safetensors` as `STEM.safetensors` in one folder for `eval
+    /// --ablations`.
+    #[arg(long, value_name = "full|P|C|noT", value_parser = parse_ablation)]
+    pub ablation: Option<Ablation>,
     /// Instead of training: time this many training steps of the configured network and batch
     /// on random cells (no data needed) and print the step time and peak memory.
     #[arg(long)]
     pub time_steps: Option<usize>,
+}
+
+/// `--ablation`'s value: a Table II file stem.
+fn parse_ablation(s: &str) -> Result<Ablation, String> {
+    Ablation::from_stem(s).ok_or_else(|| format!("{s:?}: give full, P, C or noT"))
 }
 
 /// Runs a training (or, with `--time-steps`, a timing) as `args` say.
@@ -99,6 +112,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (config, net_cfg) = match &args.config {
         Some(path) => read_run_config(path)?,
         None => (TrainConfig::default(), NetConfig::small()),
+    };
+    let net_cfg = match args.ablation {
+        Some(a) => a.apply(&net_cfg),
+        None => net_cfg,
     };
     if let Some(steps) = args.time_steps {
         return time_steps::time_steps(&config, net_cfg, steps);

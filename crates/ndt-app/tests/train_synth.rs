@@ -331,6 +331,25 @@ fn train_two_steps_writes_weights_that_describe_loads() -> Result<()> {
     assert_one_error(&out, &["latest.safetensors", "--resume"]);
     assert_eq!(std::fs::read(&weights)?, before);
     assert_eq!(files_under(&run_dir)?, listing);
+
+    // The best validation's weights are kept; starting a run in the same directory from them
+    // would overwrite its input, so it is refused before anything is touched.
+    let best = run_dir.join("best.safetensors");
+    assert!(best.is_file());
+    assert!(summary["best_validation"]["score"]["recall_at_1"].is_f64(), "{summary}");
+    let out = ndt(&[
+        "train",
+        "--data",
+        s(prepared)?,
+        "--config",
+        s(&config)?,
+        "--out",
+        s(&run_dir)?,
+        "--init",
+        s(&best)?,
+    ])?;
+    assert_one_error(&out, &["best.safetensors", "--init"]);
+    assert_eq!(files_under(&run_dir)?, listing);
     Ok(())
 }
 

@@ -813,3 +813,107 @@ fn mining_start_epoch_can_say_never_and_round_trips() -> TestResult {
     }
     Ok(())
 }
+
+/// The tensors of a safetensors file by name (`prefix` stripped, other names skipped), as bits.
+fn tensor_bits(path: &Path, prefix: &str) -> Result<Vec<(String, Vec<u32>)>, candle_core::Error> {
+    let mut out: Vec<(String, Vec<u32>)> = candle_core::safetensors::load(path, &Device::Cpu)?
+        .into_iter()
+        .filter_map(|(n, t)| n.strip_prefix(prefix).map(|n| (n.to_string(), t)))
+        .map(|(n, t)| {
+            let v = t.flatten_all()?.to_vec1::<f32>()?;
+            Ok((n, v.iter().map(|x| x.to_bits()).collect()))
+        })
+        .collect::<candle_core::Result<_>>()?;
+    out.sort();
+    Ok(out)
+}
+
+/// `best.safetensors` holds the weights of the validation with the highest Recall@1 (the first
+/// of equal ones): the scores are scripted per epoch (40, 70, 55, 70), so the best is epoch 1,
+/// and the file equals the model tensors of that epoch's checkpoint. A run killed in epoch 1
+/// and resumed keeps the same best file and summary.
+#[test]
+fn the_best_validation_weights_are_kept_and_survive_a_resume() -> TestResult {
+    let source = places(8, 3, 6, 0.05)?;
+    let mut config = small_config();
+    config.epochs = 4;
+    config.checkpoint.keep_epochs = true;
+    config.validation.every_epochs = 1;
+    let scores = [40.0, 70.0, 55.0, 70.0];
+    // A validation whose n-th call (counted from `first`) scores `scores[n]`.
+    let scripted = |first: usize| {
+        let calls = std::cell::Cell::new(first);
+        Validation {
+            clouds: &source,
+            score: Box::new(move |_: &Descriptors| {
+                let n = calls.get();
+                calls.set(n + 1);
+                Ok(ValidationScore {
+                    recall_at_1: scores[n],
+                    recall_at_1_percent: scores[n] + 1.0,
+                })
+            }),
+        }
+    };
+    let tmp = tempfile::tempdir()?;
+    let full_dir = tmp.path().join("full");
+    let summary = train(
+        &Tiny::new(6, 8, 4, 1)?,
+        &source,
+        Some(scripted(0)),
+        &config,
+        &RunOptions::new(&full_dir),
+        &mut ndt_net::train::NoObserver,
+    )?;
+    let best = summary.best_validation.ok_or("no best validation")?;
+    assert_eq!((best.epoch, best.global_step), (1, 8), "{best:?}");
+    assert_eq!(best.score.recall_at_1, 70.0);
+    assert_eq!(summary.last_validation.map(|s| s.recall_at_1), Some(70.0));
+    let best_file = full_dir.join("best.safetensors");
+    assert_eq!(
+        tensor_bits(&best_file, "")?,
+        tensor_bits(
+            &full_dir.join("checkpoints/epoch-001.safetensors"),
+            "model."
+        )?,
+        "best.safetensors is not epoch 1's model"
+    );
+    assert_ne!(
+        tensor_bits(&best_file, "")?,
+        tensor_bits(&full_dir.join("weights.safetensors"), "")?,
+        "the final weights are epoch 3's"
+    );
+    let on_disk: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(full_dir.join("summary.json"))?)?;
+    assert_eq!(on_disk["best_validation"]["global_step"], 8);
+
+    // Killed after 6 steps (in epoch 1, before its validation), then resumed.
+    let dir = tmp.path().join("resumed");
+    for (stop, first) in [(Some(6), 0), (None, 1)] {
+        let opts = RunOptions {
+            resume: first > 0,
+            stop_after_steps: stop,
+            ..RunOptions::new(&dir)
+        };
+        let s = train(
+            &Tiny::new(6, 8, 4, 1)?,
+            &source,
+            Some(scripted(first)),
+            &config,
+            &opts,
+            &mut ndt_net::train::NoObserver,
+        )?;
+        if stop.is_some() {
+            assert_eq!(s.best_validation.map(|b| b.epoch), Some(0));
+        } else {
+            assert_eq!(s.best_validation, summary.best_validation);
+        }
+    }
+    assert_eq!(
+        std::fs::read(dir.join("best.safetensors"))?,
+        std::fs::read(&best_file)?
+    );
+    let state = read_state(&dir.join("checkpoints/latest.safetensors"))?;
+    assert_eq!(state.best, summary.best_validation);
+    Ok(())
+}

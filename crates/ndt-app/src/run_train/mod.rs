@@ -23,8 +23,9 @@
 //! ```
 //!
 //! RUN_DIR receives `net.toml` (the network config) and what `ndt_net::train::train` writes:
-//! `config.toml`, `checkpoints/`, `metrics.jsonl`, `plot.png`, `summary.json` and the final
-//! `weights.safetensors`. Several `--data` train on all of them as one set
+//! `config.toml`, `checkpoints/`, `metrics.jsonl`, `plot.png`, `summary.json`, the final
+//! `weights.safetensors` and, with validation, `best.safetensors` (the weights of the best
+//! validation Recall@1; `summary.json`'s `best_validation` says when). Several `--data` train on all of them as one set
 //! (`ndt_net::train::ConcatTraining`: positives within each prepared benchmark, every cloud of
 //! another one a negative, so cities that share a coordinate frame stay different places);
 //! validation uses the first one's evaluation sets, or those of `--validate` (a benchmark that
@@ -256,6 +257,7 @@ fn refuse_input_overwrites(
         &paths.metrics,
         &paths.plot,
         &paths.weights,
+        &paths.best,
         &paths.summary,
         &net_path,
     ];

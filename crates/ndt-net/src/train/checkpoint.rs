@@ -16,6 +16,7 @@ use super::error::{Result, TrainError};
 use super::mining::LatentCache;
 use super::model::TrainableModel;
 use super::optim::Optimizer;
+use super::trainer::ValidationScore;
 
 /// Metadata key of the [`TrainState`] JSON.
 pub const STATE_METADATA_KEY: &str = "ndt_train_state";
@@ -56,6 +57,23 @@ pub struct TrainState {
     pub has_latent_cache: bool,
     /// Whether the run is complete.
     pub finished: bool,
+    /// The best validation so far, whose weights are `best.safetensors` (absent in checkpoints
+    /// written before the best was kept, and in runs without validation).
+    #[serde(default)]
+    pub best: Option<BestValidation>,
+}
+
+/// The validation with the highest Recall@1 of a run (the first of equal ones) and where it
+/// was taken.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BestValidation {
+    /// The epoch validated (0-based; a validation at the end of an interrupted session has the
+    /// epoch it interrupted).
+    pub epoch: usize,
+    /// Optimiser steps done when it was taken.
+    pub global_step: usize,
+    /// Its recall.
+    pub score: ValidationScore,
 }
 
 impl TrainState {
@@ -75,6 +93,7 @@ impl TrainState {
             optimizer_steps: BTreeMap::new(),
             has_latent_cache: false,
             finished: false,
+            best: None,
         }
     }
 }

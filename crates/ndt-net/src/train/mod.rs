@@ -45,8 +45,8 @@ mod trainer;
 pub use augment::{augment_cells, drop_cells, flip_cells, jitter_means, rotate_cells_z};
 pub use batch::{EpochPlan, PairRelations, QueryTuple, StepPlan, plan_epoch, plan_step};
 pub use checkpoint::{
-    STATE_FORMAT, STATE_METADATA_KEY, TrainState, load_checkpoint, read_state, save_checkpoint,
-    write_atomic,
+    BestValidation, STATE_FORMAT, STATE_METADATA_KEY, TrainState, load_checkpoint, read_state,
+    save_checkpoint, write_atomic,
 };
 pub use config::{
     AugmentConfig, BatchConfig, BatchSampler, CheckpointConfig, LoaderConfig, LossConfig, LossKind,

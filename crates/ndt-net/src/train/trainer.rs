@@ -11,6 +11,7 @@
 //! | `metrics.jsonl` | one JSON line per step and per epoch ([`super::metrics`]) |
 //! | `plot.png` | loss and validation recall ([`super::plot`]) |
 //! | `weights.safetensors` | the final model ([`TrainableModel::save_weights`]) |
+//! | `best.safetensors` | the model at the best validation Recall@1 so far (with validation) |
 //! | `summary.json` | the [`TrainSummary`] |
 
 use std::path::{Path, PathBuf};
@@ -22,7 +23,9 @@ use serde::{Deserialize, Serialize};
 
 use super::augment::augment_cells;
 use super::batch::{EpochPlan, StepPlan, plan_epoch, plan_step};
-use super::checkpoint::{TrainState, load_checkpoint, save_checkpoint, write_atomic};
+use super::checkpoint::{
+    BestValidation, TrainState, load_checkpoint, save_checkpoint, write_atomic,
+};
 use super::config::TrainConfig;
 use super::error::{Result, TrainError};
 use super::metrics::{self, EpochRecord, MetricsWriter, Record, StepRecord};
@@ -117,6 +120,8 @@ pub struct RunPaths {
     pub plot: PathBuf,
     /// `weights.safetensors`.
     pub weights: PathBuf,
+    /// `best.safetensors`.
+    pub best: PathBuf,
     /// `summary.json`.
     pub summary: PathBuf,
 }
@@ -132,6 +137,7 @@ impl RunPaths {
             metrics: run_dir.join("metrics.jsonl"),
             plot: run_dir.join("plot.png"),
             weights: run_dir.join("weights.safetensors"),
+            best: run_dir.join("best.safetensors"),
             summary: run_dir.join("summary.json"),
         }
     }
@@ -152,6 +158,9 @@ pub struct TrainSummary {
     pub last_loss: Option<f64>,
     /// Last validation.
     pub last_validation: Option<ValidationScore>,
+    /// The best validation of the run (its weights: `best.safetensors`).
+    #[serde(default)]
+    pub best_validation: Option<BestValidation>,
     /// Training wall time of the run, seconds.
     pub elapsed_s: f64,
     /// Mean wall time of this session's steps (forward, backward, update), seconds.
@@ -264,6 +273,21 @@ impl<M: TrainableModel + ?Sized> Run<'_, M> {
         let desc = describe_all(self.model, v.clouds, self.config.validation.batch)?;
         let score = (v.score)(&desc)?;
         self.last_validation = Some(score);
+        // Strictly better: the first of equal scores stays. The weights are written before any
+        // checkpoint records them as the best, so a kill in between leaves a best file that
+        // the replayed (deterministic) steps write again.
+        if self
+            .state
+            .best
+            .is_none_or(|b| score.recall_at_1 > b.score.recall_at_1)
+        {
+            self.model.save_weights(&self.paths.best)?;
+            self.state.best = Some(BestValidation {
+                epoch: self.state.epoch,
+                global_step: self.state.global_step,
+                score,
+            });
+        }
         Ok((Some(score), t.elapsed().as_secs_f64()))
     }
 
@@ -410,6 +434,7 @@ impl<M: TrainableModel + ?Sized> Run<'_, M> {
             global_step: self.state.global_step,
             last_loss: self.last_loss,
             last_validation: self.last_validation,
+            best_validation: self.state.best,
             elapsed_s: self.elapsed_s(),
             mean_step_s: (self.session_steps > 0)
                 .then(|| self.session_step_s / self.session_steps as f64),
@@ -573,10 +598,16 @@ pub fn train<M: TrainableModel + ?Sized>(
                 // An interrupted session: a partial epoch record with validation when the time
                 // budget ran out, so the weights written now are scored.
                 if config.max_wall_time_s.is_some() && options.stop_after_steps.is_none() {
+                    let best_before = run.state.best;
                     let (score, vs) = run.validate(validation.as_mut())?;
                     let rec = run.epoch_record(&eplan, lr, score, vs);
                     run.metrics.write(&Record::Epoch(rec.clone()))?;
                     observer.epoch_end(&rec);
+                    // The checkpoint of this stop was written before the validation: write it
+                    // again when the validation is the new best, so a resumed run knows it.
+                    if run.state.best != best_before {
+                        run.checkpoint(observer)?;
+                    }
                 }
                 observer.message(&reason);
                 return run.finish(Some(reason));

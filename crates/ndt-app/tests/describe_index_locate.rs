@@ -606,57 +606,12 @@ fn locate_defaults_to_the_committed_model_for_the_preset() -> Result<()> {
     std::fs::write(&places, csv)?;
     let db = dir.path().join("db");
     assert_ok(&common::index_build(&npy, &places, &db, false)?);
-    let run = |weights: Option<&Path>, extra: &[&str], models: Option<&Path>| -> Result<Output> {
-        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_ndt"));
-        cmd.arg("locate");
-        if let Some(w) = weights {
-            cmd.arg("--weights").arg(w);
-        }
-        cmd.args(["--index", s(&db), s(&cloud), "--top-k", "6"])
-            .args(extra);
-        match models {
-            Some(d) => cmd.env("NDT_MODELS_DIR", d),
-            None => cmd.env_remove("NDT_MODELS_DIR"),
-        };
-        Ok(cmd.output()?)
-    };
-    let named = run(
-        Some(&ndt_testkit::golden::committed_metric_model()),
-        &[],
-        None,
+    let default = common::check_default_models(
+        &["locate", "--index", s(&db), s(&cloud), "--top-k", "6"],
+        &["--preset", "pointnetvlad"],
+        &dir.path().join("no_models"),
     )?;
-    assert_ok(&named);
-    let default = run(None, &[], None)?;
-    assert_ok(&default);
-    let stderr = String::from_utf8_lossy(&default.stderr);
-    assert!(
-        stderr.contains("small_metric.safetensors (the metric-lidar model"),
-        "{stderr}"
-    );
-    let v: serde_json::Value =
-        serde_json::from_str(String::from_utf8(default.stdout.clone())?.trim())?;
+    let v: serde_json::Value = serde_json::from_str(String::from_utf8(default.stdout)?.trim())?;
     assert_eq!(v["matches"].as_array().map(Vec::len), Some(6));
-    assert_eq!(default.stdout, named.stdout);
-
-    let benchmark = run(None, &["--preset", "pointnetvlad"], None)?;
-    let stderr = String::from_utf8_lossy(&benchmark.stderr);
-    assert!(
-        stderr.contains("small.safetensors (the model for normalised benchmark clouds"),
-        "{stderr}"
-    );
-
-    let empty = dir.path().join("no_models");
-    std::fs::create_dir(&empty)?;
-    let out = run(None, &[], Some(&empty))?;
-    assert_one_error(
-        &out,
-        &[
-            "small_metric.safetensors",
-            "--weights",
-            "NDT_MODELS_DIR",
-            s(&empty),
-        ],
-    );
-    assert!(out.stdout.is_empty());
     Ok(())
 }

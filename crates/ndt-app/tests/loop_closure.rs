@@ -5,7 +5,7 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use common::{Result, ndt};
 
@@ -328,53 +328,18 @@ fn loop_closure_defaults_to_the_committed_model_for_its_input() -> Result<()> {
     let dir = tempfile::tempdir()?;
     let seq = synthetic_sequence(&dir.path().join("synth"))?;
     let seq = seq.to_str().ok_or("path")?;
-    let run = |weights: Option<&Path>, extra: &[&str], models: Option<&Path>| -> Result<Output> {
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_ndt"));
-        cmd.arg("loop-closure");
-        if let Some(w) = weights {
-            cmd.arg("--weights").arg(w);
-        }
-        cmd.args([seq, "--scans-per-submap", "5", "--stride", "4"])
-            .args(["--exclude-frames", "10"])
-            .args(extra);
-        match models {
-            Some(d) => cmd.env("NDT_MODELS_DIR", d),
-            None => cmd.env_remove("NDT_MODELS_DIR"),
-        };
-        Ok(cmd.output()?)
-    };
-    let metric = ndt_testkit::golden::committed_metric_model();
-    let named = run(Some(&metric), &[], None)?;
-    assert!(
-        named.status.success(),
-        "{}",
-        String::from_utf8_lossy(&named.stderr)
-    );
-    let default = run(None, &[], None)?;
-    let stderr = String::from_utf8_lossy(&default.stderr);
-    assert!(default.status.success(), "{stderr}");
-    assert!(
-        stderr.contains("small_metric.safetensors (the metric-lidar model"),
-        "{stderr}"
-    );
+    let default = common::check_default_models(
+        &[
+            "loop-closure",
+            seq,
+            "--scans-per-submap",
+            "5",
+            "--stride",
+            "4",
+        ],
+        &["--normalise"],
+        &dir.path().join("no_models"),
+    )?;
     assert!(!lines(&default)?.is_empty());
-    assert_eq!(default.stdout, named.stdout);
-
-    let normalised = run(None, &["--normalise"], None)?;
-    let stderr = String::from_utf8_lossy(&normalised.stderr);
-    assert!(normalised.status.success(), "{stderr}");
-    assert!(
-        stderr.contains("small.safetensors (the model for normalised benchmark clouds"),
-        "{stderr}"
-    );
-
-    let empty = dir.path().join("no_models");
-    std::fs::create_dir(&empty)?;
-    let out = run(None, &[], Some(&empty))?;
-    assert_one_line_error(&out, "small_metric.safetensors")?;
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    for needle in [empty.to_str().ok_or("path")?, "--weights", "NDT_MODELS_DIR"] {
-        assert!(stderr.contains(needle), "{needle}: {stderr}");
-    }
     Ok(())
 }

@@ -336,18 +336,11 @@ fn train_two_steps_writes_weights_that_describe_loads() -> Result<()> {
     // would overwrite its input, so it is refused before anything is touched.
     let best = run_dir.join("best.safetensors");
     assert!(best.is_file());
-    assert!(summary["best_validation"]["score"]["recall_at_1"].is_f64(), "{summary}");
-    let out = ndt(&[
-        "train",
-        "--data",
-        s(prepared)?,
-        "--config",
-        s(&config)?,
-        "--out",
-        s(&run_dir)?,
-        "--init",
-        s(&best)?,
-    ])?;
+    assert!(
+        summary["best_validation"]["score"]["recall_at_1"].is_f64(),
+        "{summary}"
+    );
+    let out = run_train(prepared, &config, &run_dir, &["--init", s(&best)?])?;
     assert_one_error(&out, &["best.safetensors", "--init"]);
     assert_eq!(files_under(&run_dir)?, listing);
     Ok(())
@@ -361,19 +354,7 @@ fn train_errors_are_one_line_and_write_nothing() -> Result<()> {
     let good = dir.path().join("run.toml");
     std::fs::write(&good, tiny_run_config())?;
     let run_dir = dir.path().join("run");
-    let train = |data: &Path, config: &Path, out: &Path, extra: &[&str]| -> Result<Output> {
-        let mut args = vec![
-            "train",
-            "--data",
-            s(data)?,
-            "--config",
-            s(config)?,
-            "--out",
-            s(out)?,
-        ];
-        args.extend_from_slice(extra);
-        ndt(&args)
-    };
+    let train = run_train;
 
     // A missing prepared directory.
     let missing = dir.path().join("no-such-prepared");
@@ -464,6 +445,21 @@ fn train_errors_are_one_line_and_write_nothing() -> Result<()> {
     assert!(!run_dir.exists(), "a failed run left {}", run_dir.display());
     assert_eq!(std::fs::read(&file)?, b"x");
     Ok(())
+}
+
+/// `ndt train --data DATA --config CONFIG --out OUT EXTRA...`.
+fn run_train(data: &Path, config: &Path, out: &Path, extra: &[&str]) -> Result<Output> {
+    let mut args = vec![
+        "train",
+        "--data",
+        s(data)?,
+        "--config",
+        s(config)?,
+        "--out",
+        s(out)?,
+    ];
+    args.extend_from_slice(extra);
+    ndt(&args)
 }
 
 /// Step records of a run directory's metrics, through the library's reader.
@@ -774,18 +770,12 @@ fn train_ablation_trains_the_table_ii_variant() -> Result<()> {
         ("noT", ndt_net::InputMode::Full, false),
     ] {
         let run_dir = dir.path().join(stem);
-        let out = ndt(&[
-            "train",
-            "--data",
-            s(prepared)?,
-            "--config",
-            s(&config)?,
-            "--out",
-            s(&run_dir)?,
-            "--ablation",
-            stem,
-            "--no-validation",
-        ])?;
+        let out = run_train(
+            prepared,
+            &config,
+            &run_dir,
+            &["--ablation", stem, "--no-validation"],
+        )?;
         assert_ok(&out);
         let expected = NetConfig {
             input,
@@ -795,23 +785,13 @@ fn train_ablation_trains_the_table_ii_variant() -> Result<()> {
         let net: NetConfig = toml::from_str(&std::fs::read_to_string(run_dir.join("net.toml"))?)?;
         assert_eq!(net, expected, "{stem}");
         let trained = NdtTransformer::load(
-            &run_dir.join("weights.safetensors"),
+            run_dir.join("weights.safetensors"),
             &candle_core::Device::Cpu,
         )?;
         assert_eq!(trained.config(), &expected, "{stem}");
     }
     let bad = dir.path().join("bad");
-    let out = ndt(&[
-        "train",
-        "--data",
-        s(prepared)?,
-        "--config",
-        s(&config)?,
-        "--out",
-        s(&bad)?,
-        "--ablation",
-        "noP",
-    ])?;
+    let out = run_train(prepared, &config, &bad, &["--ablation", "noP"])?;
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("give full, P, C or noT"), "{stderr}");

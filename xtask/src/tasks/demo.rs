@@ -296,6 +296,7 @@ fn stage_train(out: &Path, prepared: &Path) -> anyhow::Result<PathBuf> {
         resume,
         init: None,
         no_validation: false,
+        ablation: None,
         time_steps: None,
     })?;
     if !weights.is_file() {

@@ -87,3 +87,66 @@ pub fn assert_one_error(out: &Output, needles: &[&str]) {
         assert!(lines[0].contains(n), "{:?} not in {:?}", n, lines[0]);
     }
 }
+
+/// Runs the built `ndt` with `args` and `NDT_MODELS_DIR` set to `models` (removed when `None`,
+/// so the default search runs).
+pub fn ndt_with_models(args: &[&str], models: Option<&std::path::Path>) -> Result<Output> {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_ndt"));
+    cmd.args(args);
+    match models {
+        Some(d) => cmd.env("NDT_MODELS_DIR", d),
+        None => cmd.env_remove("NDT_MODELS_DIR"),
+    };
+    Ok(cmd.output()?)
+}
+
+/// The default-model behaviour of a command that takes one when `--weights` is left out
+/// (`ndt locate`, `ndt loop-closure`), run as `args` (no `--weights`):
+/// - it takes the metric-lidar model and names it on stderr, with the same stdout as naming
+///   its file (`--weights data/models/small_metric.safetensors`);
+/// - with `benchmark_flag` it names the benchmark-cloud model instead;
+/// - with `NDT_MODELS_DIR` a folder without the model (`empty`, created here) it is one error
+///   line naming the model, the folder, `--weights` and `NDT_MODELS_DIR`, and no stdout.
+///
+/// Returns the default run's output.
+pub fn check_default_models(
+    args: &[&str],
+    benchmark_flag: &[&str],
+    empty: &std::path::Path,
+) -> Result<Output> {
+    let metric = ndt_testkit::golden::committed_metric_model();
+    let metric = metric.to_str().ok_or("path")?;
+    let named = ndt_with_models(&[args, &["--weights", metric]].concat(), None)?;
+    assert_ok(&named);
+    let default = ndt_with_models(args, None)?;
+    assert_ok(&default);
+    let stderr = String::from_utf8_lossy(&default.stderr);
+    assert!(
+        stderr.contains("small_metric.safetensors (the metric-lidar model"),
+        "{stderr}"
+    );
+    assert!(!default.stdout.is_empty());
+    assert_eq!(default.stdout, named.stdout);
+
+    let benchmark = ndt_with_models(&[args, benchmark_flag].concat(), None)?;
+    let stderr = String::from_utf8_lossy(&benchmark.stderr);
+    assert!(
+        stderr.contains("small.safetensors (the model for normalised benchmark clouds"),
+        "{stderr}"
+    );
+
+    std::fs::create_dir(empty)?;
+    let out = ndt_with_models(args, Some(empty))?;
+    let empty = empty.to_str().ok_or("path")?;
+    assert_one_error(
+        &out,
+        &[
+            "small_metric.safetensors",
+            "--weights",
+            "NDT_MODELS_DIR",
+            empty,
+        ],
+    );
+    assert!(out.stdout.is_empty());
+    Ok(default)
+}

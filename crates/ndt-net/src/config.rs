@@ -77,14 +77,18 @@ impl Ablation {
         Self::ALL.into_iter().find(|a| a.stem() == stem)
     }
 
-    /// `config` changed to this variant: the input channels and the T-Net switch (the full
-    /// model sees means and covariances through the T-Net; each ablation changes one of them).
+    /// `config` changed to this variant: the input channels and the T-Net switch. The full
+    /// model sees means and covariances with the T-Net; -P drops the covariances, -noT the
+    /// T-Net. -C drops the means and with them the T-Net unless `config` propagates the
+    /// transform to the covariances (`covariance_transform`, paper eq. 4): the T-Net of the
+    /// official network transforms only the means, so a covariance-only network has nothing
+    /// for it to act on ([`NetConfig::validate`] refuses that combination).
     pub fn apply(self, config: &NetConfig) -> NetConfig {
         let mut c = config.clone();
         (c.input, c.tnet) = match self {
             Ablation::Full => (InputMode::Full, true),
             Ablation::MeansOnly => (InputMode::MeansOnly, true),
-            Ablation::CovOnly => (InputMode::CovOnly, true),
+            Ablation::CovOnly => (InputMode::CovOnly, config.covariance_transform),
             Ablation::NoTnet => (InputMode::Full, false),
         };
         c
@@ -285,5 +289,59 @@ impl NetConfig {
             );
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every Table II variant of every preset, with and without the covariance transform, is a
+    /// config the network accepts, and changes only what its name says.
+    #[test]
+    fn every_ablation_of_every_preset_validates() {
+        for base in [
+            NetConfig::paper(),
+            NetConfig::small(),
+            NetConfig::official_small(),
+        ] {
+            for covariance_transform in [false, true] {
+                let base = NetConfig {
+                    covariance_transform,
+                    ..base.clone()
+                };
+                for a in Ablation::ALL {
+                    let c = a.apply(&base);
+                    assert!(
+                        c.validate().is_ok(),
+                        "{a:?} of {base:?}: {:?}",
+                        c.validate()
+                    );
+                    assert_eq!(Ablation::from_stem(a.stem()), Some(a));
+                    let expected_input = match a {
+                        Ablation::MeansOnly => InputMode::MeansOnly,
+                        Ablation::CovOnly => InputMode::CovOnly,
+                        Ablation::Full | Ablation::NoTnet => InputMode::Full,
+                    };
+                    assert_eq!(c.input, expected_input, "{a:?}");
+                    let expected_tnet = match a {
+                        Ablation::Full | Ablation::MeansOnly => true,
+                        Ablation::CovOnly => covariance_transform,
+                        Ablation::NoTnet => false,
+                    };
+                    assert_eq!(c.tnet, expected_tnet, "{a:?}");
+                    assert_eq!(
+                        NetConfig {
+                            input: base.input,
+                            tnet: base.tnet,
+                            ..c
+                        },
+                        base,
+                        "{a:?} changed more than input and tnet"
+                    );
+                }
+            }
+        }
+        assert_eq!(Ablation::from_stem("-P"), None);
     }
 }

@@ -91,8 +91,10 @@ pub struct Args {
     #[arg(long)]
     pub no_validation: bool,
     /// Train a variant of the paper's Table II instead of the config's network: `full`, `P`
-    /// (means only), `C` (covariances only) or `noT` (no T-Net); it sets the `[net]` table's
-    /// `input` and `tnet` (the rest of the config is the recipe, shared by the variants). Save
+    /// (means only), `C` (covariances only; no T-Net unless `covariance_transform`, as the
+    /// official T-Net transforms only the means) or `noT` (no T-Net); it sets the `[net]`
+    /// table's `input` and `tnet` (the rest of the config is the recipe, shared by the
+    /// variants). Save
     /// each run's `weights.safetensors` as `STEM.safetensors` in one folder for `eval
     /// --ablations`.
     #[arg(long, value_name = "full|P|C|noT", value_parser = parse_ablation)]

@@ -137,17 +137,23 @@ pub(super) fn recall(got: &[Vec<Neighbour>], truth: &[Vec<Neighbour>]) -> (f64, 
     (one as f64 / m, found as f64 / total.max(1) as f64)
 }
 
+/// The ground truth written into `--out`.
+const EXACT_FILE: &str = "exact.npz";
+/// The report written into `--out`.
+const REPORT_FILE: &str = "report.json";
+
 pub fn run(args: Args) -> Result<()> {
     // The files written into --out must not be the rows or the queries.
     let outputs = [
-        args.out.join("exact.npz"),
-        args.out.join("report.json"),
+        args.out.join(EXACT_FILE),
+        args.out.join(REPORT_FILE),
         args.out.join(ndt_index::IVF_FILE),
     ];
     ndt_fs::refuse_overwrite(
         &outputs.each_ref().map(|p| ndt_fs::Output::File(p)),
         &[("--db", &args.db), ("--queries", &args.queries)],
     )?;
+    let [truth_path, _, ivf_path] = outputs;
     for (name, p) in [("--db", &args.db), ("--queries", &args.queries)] {
         if !p.is_file() {
             bail!("{name} {}: no such file", p.display());
@@ -182,7 +188,6 @@ pub fn run(args: Args) -> Result<()> {
     let exact = ExactIndex::new(db.as_slice(), dim)?;
     let exact_build_s = t.elapsed().as_secs_f64();
     let exact_bytes = exact.quantised().bytes();
-    let truth_path = outputs[0].clone();
     let t = Instant::now();
     let truth = exact.search(q.as_slice(), k)?;
     let exact_batch_s = t.elapsed().as_secs_f64();
@@ -207,7 +212,6 @@ pub fn run(args: Args) -> Result<()> {
     );
 
     // Approximate.
-    let ivf_path = &outputs[2];
     let config = IvfConfig {
         lists: args.lists,
         ..IvfConfig::default()
@@ -218,7 +222,7 @@ pub fn run(args: Args) -> Result<()> {
     let reused = args.reuse_index && ivf_path.is_file();
     let t = Instant::now();
     let index = if reused {
-        IvfIndex::open(ivf_path, &db)?
+        IvfIndex::open(&ivf_path, &db)?
     } else {
         let mut last = Instant::now();
         let built = IvfIndex::build(&db, &config, &mut |stage| {
@@ -227,7 +231,7 @@ pub fn run(args: Args) -> Result<()> {
                 eprintln!("build: {stage:?} ({:.0} s)", t.elapsed().as_secs_f64());
             }
         })?;
-        built.save(ivf_path)?;
+        built.save(&ivf_path)?;
         built
     };
     let build_s = t.elapsed().as_secs_f64();
@@ -302,7 +306,7 @@ fn finish(
         "results": rows,
     });
     ndt_fs::write(
-        &args.out.join("report.json"),
+        &args.out.join(REPORT_FILE),
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
     println!(
@@ -355,7 +359,7 @@ mod tests {
         let queries = dir.path().join("q.npy");
         ndt_index::Descriptors::from_vec(vec![0.5; 16], 8, "q")?.write_npy(&queries)?;
         let before = std::fs::read(&queries)?;
-        for name in ["exact.npz", "report.json", ndt_index::IVF_FILE] {
+        for name in [super::EXACT_FILE, super::REPORT_FILE, ndt_index::IVF_FILE] {
             let db = dir.path().join(name);
             std::fs::copy(&queries, &db)?;
             let cli = Cli::try_parse_from([

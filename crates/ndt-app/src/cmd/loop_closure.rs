@@ -119,13 +119,16 @@ pub fn run(args: Args) -> Result<()> {
     let hygiene = args.cloud.hygiene()?;
     let t0 = Instant::now();
     let seq = KittiSequence::open(&args.sequence)?;
+    // One choice for the cells and the default model: normalised clouds take the PointNetVLAD
+    // preset and the benchmark-cloud model, clouds in metres the paper's and the metric one.
+    let preset = if args.normalise {
+        SamplerPreset::Pointnetvlad
+    } else {
+        SamplerPreset::Paper
+    };
     let net = args
         .net
-        .resolve(if args.normalise {
-            ndt_pipeline::DefaultModel::Benchmark
-        } else {
-            ndt_pipeline::DefaultModel::Metric
-        })?
+        .resolve(ndt_pipeline::DefaultModel::for_preset(preset))?
         .load()?;
     let sub_cfg = SequenceSubmapConfig {
         scans_per_submap: args.scans_per_submap,
@@ -161,12 +164,7 @@ pub fn run(args: Args) -> Result<()> {
             (keys, s)
         }
     };
-    let mut base = if args.normalise {
-        SamplerPreset::Pointnetvlad
-    } else {
-        SamplerPreset::Paper
-    }
-    .config();
+    let mut base = preset.config();
     if let Some(r) = args.cell_radius {
         base.radius = r;
     }

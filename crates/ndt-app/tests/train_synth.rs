@@ -249,8 +249,7 @@ fn synth_errors_are_one_line() -> Result<()> {
 fn train_two_steps_writes_weights_that_describe_loads() -> Result<()> {
     let (_, prepared) = fixture()?;
     let dir = tempfile::tempdir()?;
-    let config = dir.path().join("run.toml");
-    std::fs::write(&config, tiny_run_config())?;
+    let config = tiny_run_config_file(dir.path())?;
     let run_dir = dir.path().join("run");
     let args = [
         "train",
@@ -445,6 +444,13 @@ fn train_errors_are_one_line_and_write_nothing() -> Result<()> {
     assert!(!run_dir.exists(), "a failed run left {}", run_dir.display());
     assert_eq!(std::fs::read(&file)?, b"x");
     Ok(())
+}
+
+/// [`tiny_run_config`] written to `dir/run.toml`.
+fn tiny_run_config_file(dir: &Path) -> Result<PathBuf> {
+    let config = dir.join("run.toml");
+    std::fs::write(&config, tiny_run_config())?;
+    Ok(config)
 }
 
 /// `ndt train --data DATA --config CONFIG --out OUT EXTRA...`.
@@ -642,8 +648,7 @@ fn train_on_two_prepared_benchmarks() -> Result<()> {
         "{n_second} vs {n_first}"
     );
 
-    let config = dir.path().join("run.toml");
-    std::fs::write(&config, tiny_run_config())?;
+    let config = tiny_run_config_file(dir.path())?;
     let run_dir = dir.path().join("run");
     let out = ndt(&[
         "train",
@@ -709,8 +714,7 @@ fn train_validates_on_the_validate_benchmark() -> Result<()> {
     };
     ndt_data::oxford::prepare(&options)?;
 
-    let config = dir.path().join("run.toml");
-    std::fs::write(&config, tiny_run_config())?;
+    let config = tiny_run_config_file(dir.path())?;
     let last_recall = |run_dir: &Path| -> Result<f64> {
         let summary: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json"))?)?;
@@ -719,12 +723,7 @@ fn train_validates_on_the_validate_benchmark() -> Result<()> {
             .ok_or_else(|| format!("no validation in {summary}").into())
     };
 
-    let train = |extra: &[&str], out_dir: &Path| -> Result<std::process::Output> {
-        let mut a = vec!["train", "--data", s(prepared)?, "--config", s(&config)?];
-        a.extend_from_slice(extra);
-        a.extend_from_slice(&["--out", s(out_dir)?]);
-        ndt(&a)
-    };
+    let train = |extra: &[&str], out_dir: &Path| run_train(prepared, &config, out_dir, extra);
     let run_own = dir.path().join("own");
     assert_ok(&train(&[], &run_own)?);
     let own = last_recall(&run_own)?;
@@ -763,8 +762,7 @@ fn train_validates_on_the_validate_benchmark() -> Result<()> {
 fn train_ablation_trains_the_table_ii_variant() -> Result<()> {
     let (_, prepared) = fixture()?;
     let dir = tempfile::tempdir()?;
-    let config = dir.path().join("run.toml");
-    std::fs::write(&config, tiny_run_config())?;
+    let config = tiny_run_config_file(dir.path())?;
     for (stem, input, tnet) in [
         ("P", ndt_net::InputMode::MeansOnly, true),
         ("noT", ndt_net::InputMode::Full, false),

@@ -315,15 +315,23 @@ fn locate_fixture(dir: &Path) -> Result<(PathBuf, PathBuf, PathBuf, PathBuf)> {
     let mut r = lcg(9);
     let mut data: Vec<f32> = (0..6 * DIM).map(|_| (r() * 2.0 - 1.0) as f32).collect();
     data[4 * DIM..5 * DIM].copy_from_slice(own.row(0));
+    let (npy, places) = place_db_inputs(dir, data, DIM)?;
+    Ok((weights, cloud_path, npy, places))
+}
+
+/// `dir/db.npy` (the rows of `data`, `dim` wide) and `dir/places.csv` (place `i` is file `p<i>`
+/// at northing `100 i` m): the inputs of `ndt index build`.
+fn place_db_inputs(dir: &Path, data: Vec<f32>, dim: usize) -> Result<(PathBuf, PathBuf)> {
+    let rows = data.len() / dim;
     let npy = dir.join("db.npy");
-    Descriptors::from_vec(data, DIM, "test")?.write_npy(&npy)?;
+    Descriptors::from_vec(data, dim, "test")?.write_npy(&npy)?;
     let places = dir.join("places.csv");
     let mut csv = String::from("file,northing,easting\n");
-    for i in 0..6 {
+    for i in 0..rows {
         csv.push_str(&format!("p{i},{}.0,0.0\n", 100 * i));
     }
     std::fs::write(&places, csv)?;
-    Ok((weights, cloud_path, npy, places))
+    Ok((npy, places))
 }
 
 #[test]
@@ -596,14 +604,7 @@ fn locate_defaults_to_the_committed_model_for_the_preset() -> Result<()> {
     let dim = 256;
     let mut r = lcg(4);
     let rows: Vec<f32> = (0..6 * dim).map(|_| (r() * 2.0 - 1.0) as f32).collect();
-    let npy = dir.path().join("db.npy");
-    Descriptors::from_vec(rows, dim, "test")?.write_npy(&npy)?;
-    let places = dir.path().join("places.csv");
-    let mut csv = String::from("file,northing,easting\n");
-    for i in 0..6 {
-        csv.push_str(&format!("p{i},{i}.0,0.0\n"));
-    }
-    std::fs::write(&places, csv)?;
+    let (npy, places) = place_db_inputs(dir.path(), rows, dim)?;
     let db = dir.path().join("db");
     assert_ok(&common::index_build(&npy, &places, &db, false)?);
     let default = common::check_default_models(

@@ -249,3 +249,32 @@ pub fn load_checkpoint<M: TrainableModel + ?Sized>(
     };
     Ok((state, cache))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A checkpoint written before the best validation was kept (no `best` key in its state)
+    /// still reads, with no best; a state with one round-trips it.
+    #[test]
+    fn states_without_a_best_validation_still_read() {
+        let mut state = TrainState::fresh(7, 1e-3);
+        let mut old = serde_json::to_value(&state).expect("serialise");
+        old.as_object_mut().expect("object").remove("best");
+        let read: TrainState = serde_json::from_value(old).expect("an older state reads");
+        assert_eq!(read, state);
+        state.best = Some(BestValidation {
+            epoch: 2,
+            global_step: 30,
+            score: ValidationScore {
+                recall_at_1: 81.5,
+                recall_at_1_percent: 90.0,
+            },
+        });
+        let text = serde_json::to_string(&state).expect("serialise");
+        assert_eq!(
+            serde_json::from_str::<TrainState>(&text).expect("reads"),
+            state
+        );
+    }
+}

@@ -4,7 +4,7 @@
 //! [`Localiser::describe_clouds`], [`Localiser::describe_cells`]) and retrieval in a
 //! [`DescriptorDb`] ([`Localiser::search`], [`Localiser::locate`]) with typed [`Match`]es.
 //! [`benchmark`] runs the Oxford protocol on a prepared benchmark ([`describe_eval_sets`],
-//! [`evaluate_prepared`]). [`models`] finds the committed default models ([`DefaultModel`]).
+//! [`evaluate_prepared`]). [`DefaultModel`] finds the committed default models.
 //! One error type, [`PipelineError`].
 //!
 //! ```
@@ -30,13 +30,13 @@ pub mod benchmark;
 mod error;
 mod files;
 mod localiser;
-pub mod models;
+mod models;
 
 pub use benchmark::{EvalOptions, Evaluation, describe_eval_sets, evaluate_prepared};
 pub use error::{PipelineError, Result};
 pub use files::{load_map, read_cloud, read_cloud_with};
 pub use localiser::{DEFAULT_BATCH, Localiser, Match, Prior};
-pub use models::DefaultModel;
+pub use models::{DefaultModel, MODELS_DIR_ENV};
 pub use ndt_data::cloud_io::{CloudHygiene, CropBox, HygieneReport, NonFinite};
 
 pub use ndt_core as core;

@@ -24,8 +24,7 @@ pub struct NetArgs {
 }
 
 /// `[--weights FILE] [--net-config paper|small|official-small|JSON]`: without `--weights`, the
-/// committed model for the command's input ([`DefaultModel`], found as
-/// `ndt_pipeline::models` says).
+/// committed model for the command's input ([`DefaultModel::find`]).
 #[derive(Debug, Clone, clap::Args)]
 pub struct DefaultNetArgs {
     /// Network weights: own safetensors (config in the metadata) or an official `.pth.tar`.

@@ -1,6 +1,6 @@
 //! Where the time of `sample_cells` goes, on the bench fixtures (single-threaded by default).
 //!
-//! `cargo run --release -p ndt-sample --example profile -- [urban|urban-kd|pointnetvlad|big N|checksum] [threads]`
+//! `cargo run --release -p ndt-sample --example profile -- [urban [SEED]|urban-kd|pointnetvlad|big N|checksum] [threads]`
 
 #[path = "../../../benches/lib.rs"]
 #[allow(dead_code)]
@@ -141,12 +141,16 @@ fn main() {
             );
             report("big", &cloud, &SamplerConfig::paper(), 1)
         }
-        _ => report(
-            "urban",
-            &fixtures::urban_submap(1),
-            &SamplerConfig::paper(),
-            reps(),
-        ),
+        _ => {
+            // `urban SEED`: the bench fixture of that seed (`cargo xtask bench` times seed 0).
+            let seed: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(1);
+            report(
+                &format!("urban {seed}"),
+                &fixtures::urban_submap(seed),
+                &SamplerConfig::paper(),
+                reps(),
+            )
+        }
     });
 }
 

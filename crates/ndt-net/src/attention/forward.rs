@@ -1,4 +1,4 @@
-//! Fused forward pass: per `(batch, head, block of BR query rows)` a rayon task streams the keys
+//! Fused forward pass: per `(batch, head, block of BR_FORWARD query rows)` a rayon task streams the keys
 //! and values in tiles of BC columns with an online softmax (running row maximum and sum, base 2),
 //! so only a `[BR, BC]` score tile ever exists, never the `[seq, seq]` matrix.
 
@@ -10,8 +10,13 @@ use super::kernels::{
 };
 use super::mask::{DropoutPlan, apply_keep_mask, row_key};
 
-/// Query rows per task (a multiple of 8, the micro-kernel's row tile).
+/// Query rows per tile of the backward pass (a multiple of 8, the micro-kernel's row tile).
 pub(crate) const BR: usize = 48;
+/// Query rows per task of the forward pass (a multiple of 8). Twice the backward's: each task
+/// streams one head's keys and values (1 MiB at paper size, more than L2) once, so larger
+/// blocks halve that traffic; 96 measured 4-5 % faster than 48 on the AVX2 EPYC (paper size, 1
+/// and 2 threads) and no faster at 144 or 192. A row's result does not depend on its block.
+const BR_FORWARD: usize = 96;
 /// Key columns per score tile (a multiple of [`COL_PAD`]).
 pub(crate) const BC: usize = 256;
 /// Keys per slice of the `P . V` product.
@@ -144,14 +149,14 @@ pub(crate) fn forward(
                 head: i % heads,
             };
             out_h
-                .par_chunks_mut(BR * d)
-                .zip(lse_h.par_chunks_mut(BR))
+                .par_chunks_mut(BR_FORWARD * d)
+                .zip(lse_h.par_chunks_mut(BR_FORWARD))
                 .enumerate()
                 .for_each(|(blk, (out_b, lse_b))| {
                     let task = Block {
                         dims,
                         head,
-                        row0: blk * BR,
+                        row0: blk * BR_FORWARD,
                         plan,
                     };
                     run_block(isa, &task, out_b, lse_b);

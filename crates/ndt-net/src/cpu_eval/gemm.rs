@@ -29,6 +29,11 @@ use rayon::prelude::*;
 
 /// Rows per task.
 pub(crate) const MB: usize = 48;
+/// Rows per block of a [`Threads::Serial`] product: the block's `SERIAL_ROWS x KC` slice of `x`
+/// (32 KiB) stays in L1 while it passes over every panel. One block of all the rows (256 in
+/// the encoder's feed-forward tasks) read `x` from L2 on every panel and measured 3-5 % slower
+/// on the whole paper-size forward (AVX2 EPYC); 48 and 96 were in between.
+pub(crate) const SERIAL_ROWS: usize = 64;
 /// Depth of one pass over a panel (the `KC x panel_width` slice of the panel, at most 32 KiB,
 /// stays in L1).
 const KC: usize = 128;
@@ -241,8 +246,8 @@ impl OutPtr {
 pub(crate) enum Threads {
     /// Blocks of [`MB`] rows as rayon tasks.
     Parallel,
-    /// All rows on the calling thread, as one block (for callers that already run one task per
-    /// block of rows; each panel slice is then loaded into L1 once for all rows).
+    /// All rows on the calling thread, in blocks of [`SERIAL_ROWS`] (for callers that already
+    /// run one task per block of rows).
     Serial,
 }
 
@@ -290,9 +295,14 @@ pub(crate) fn matmul(
     if threads == Threads::Parallel {
         (0..m.div_ceil(MB)).into_par_iter().for_each(task);
     } else {
-        // One block: each panel slice is loaded into L1 once for all rows.
-        // SAFETY: as above, for all m rows on this thread.
-        unsafe { block(x, x_rs, m, rhs, epi, 0, ptr.get(), map) }
+        // Blocks of SERIAL_ROWS rows one after the other on this thread.
+        let mut r0 = 0;
+        while r0 < m {
+            let rows = SERIAL_ROWS.min(m - r0);
+            // SAFETY: as above, for rows [r0, r0 + rows) of the m checked rows.
+            unsafe { block(&x[r0 * x_rs..], x_rs, rows, rhs, epi, r0, ptr.get(), map) }
+            r0 += rows;
+        }
     }
 }
 

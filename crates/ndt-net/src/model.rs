@@ -129,6 +129,20 @@ impl NdtTransformer {
         Self::from_tensors(cfg, device, specs, tensors)
     }
 
+    /// A network of `cfg` whose tensors are all zero: the target of a weight import, which
+    /// overwrites every tensor or fails ([`Self::import_weights`]), so loading a file skips the
+    /// random initialisation of [`Self::new`] (about 0.35 s of CPU at paper size). Never handed
+    /// to a caller before a successful import.
+    pub(crate) fn zeroed_for_import(cfg: NetConfig, device: &Device) -> Result<Self, NetError> {
+        cfg.validate()?;
+        let specs = param_specs(&cfg);
+        let tensors = specs
+            .iter()
+            .map(|spec| Tensor::zeros(spec.shape.as_slice(), DType::F32, device))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Self::from_tensors(cfg, device, specs, tensors)
+    }
+
     /// The network with the given tensors, one per spec in order (shapes already checked).
     fn from_tensors(
         cfg: NetConfig,

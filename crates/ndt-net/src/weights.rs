@@ -126,7 +126,7 @@ impl NdtTransformer {
                 bytes,
             });
         }
-        let net = Self::new(cfg, device)?;
+        let net = Self::zeroed_for_import(cfg, device)?;
         net.import_weights(path)?;
         Ok(net)
     }
@@ -177,7 +177,7 @@ impl NdtTransformer {
         let path = path.as_ref();
         let cfg = read_config(path)?;
         check_file_holds(path, &cfg)?;
-        let net = Self::new(cfg, device)?;
+        let net = Self::zeroed_for_import(cfg, device)?;
         net.import_weights(path)?;
         Ok(net)
     }

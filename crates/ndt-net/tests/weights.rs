@@ -585,3 +585,82 @@ fn a_safetensors_header_longer_than_the_file_is_refused_before_allocating() -> R
     );
     Ok(())
 }
+
+/// Bit patterns of every tensor of `net`'s state dict, by name (counters as i64, the rest f32).
+fn state_bits(net: &NdtTransformer) -> Result<Vec<(String, Vec<u64>)>> {
+    let mut out = Vec::new();
+    for (name, t) in net.state_dict()? {
+        let bits = if t.dtype() == DType::I64 {
+            t.flatten_all()?
+                .to_vec1::<i64>()?
+                .into_iter()
+                .map(|v| v as u64)
+                .collect()
+        } else {
+            t.flatten_all()?
+                .to_vec1::<f32>()?
+                .into_iter()
+                .map(|v| u64::from(v.to_bits()))
+                .collect()
+        };
+        out.push((name, bits));
+    }
+    Ok(out)
+}
+
+/// Opening a weight file starts from placeholder tensors, not the random initialisation: every
+/// tensor of the opened network must be the file's (a tensor the import skipped would keep a
+/// zero, or an initial value of seed 5 or 9), through `from_official` with a config of another
+/// seed, `load` and `open_weights`.
+#[test]
+fn opened_networks_hold_the_files_tensors_whatever_the_seed() -> Result<()> {
+    let dev = Device::Cpu;
+    let dir = tempfile::tempdir()?;
+    // A seed-5 network whose every float is its initial value + 0.25, so no tensor of the file
+    // is an initial value or zero (the T-Net's fc3 and the BatchNorm shifts start at zero).
+    let saved = NdtTransformer::new(NetConfig { seed: 5, ..tiny() }, &dev)?;
+    let mut shifted = HashMap::new();
+    for (name, t) in saved.state_dict()? {
+        let t = if t.dtype() == DType::I64 {
+            t
+        } else {
+            (t + 0.25)?
+        };
+        shifted.insert(name, t);
+    }
+    let plain = dir.path().join("shifted_plain.safetensors");
+    candle_core::safetensors::save(&shifted, &plain)?;
+    saved.import_weights(&plain)?;
+    let path = dir.path().join("seed5.safetensors");
+    saved.save(&path)?; // with the config metadata
+    let want = state_bits(&saved)?;
+    let init = state_bits(&NdtTransformer::new(NetConfig { seed: 5, ..tiny() }, &dev)?)?;
+    for ((name, bits), (_, init_bits)) in want.iter().zip(&init) {
+        if !name.ends_with("num_batches_tracked") {
+            assert!(
+                bits.iter().all(|&b| b != 0),
+                "{name} has a zero in the file"
+            );
+            assert!(
+                bits.iter().zip(init_bits).all(|(a, b)| a != b),
+                "{name} has an initial value in the file"
+            );
+        }
+    }
+    let other_seed = NetConfig { seed: 9, ..tiny() };
+    assert_ne!(
+        state_bits(&NdtTransformer::new(other_seed.clone(), &dev)?)?,
+        want,
+        "seed 9 initialises differently"
+    );
+    let opened = [
+        NdtTransformer::from_official(&path, other_seed.clone(), &dev)?,
+        NdtTransformer::load(&path, &dev)?,
+        ndt_net::open_weights(&path, None, &dev)?,
+        ndt_net::open_weights(&path, Some(other_seed), &dev)?,
+    ];
+    for (i, net) in opened.iter().enumerate() {
+        assert_eq!(state_bits(net)?, want, "opening #{i}");
+    }
+    Ok(())
+}

@@ -111,7 +111,8 @@ fn read_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>, NetError> {
 
 impl NdtTransformer {
     /// Builds a network for `cfg` and fills it from an official checkpoint: a PyTorch `.pth.tar`
-    /// (`{'state_dict': ...}`, zip format) or a safetensors file with the official names.
+    /// (`{'state_dict': ...}`, zip format) or a safetensors file with the official names. No
+    /// random initialisation is run: every tensor comes from the file, or this fails.
     pub fn from_official(
         path: impl AsRef<Path>,
         cfg: NetConfig,

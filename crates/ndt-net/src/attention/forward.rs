@@ -1,6 +1,7 @@
-//! Fused forward pass: per `(batch, head, block of BR_FORWARD query rows)` a rayon task streams the keys
-//! and values in tiles of BC columns with an online softmax (running row maximum and sum, base 2),
-//! so only a `[BR, BC]` score tile ever exists, never the `[seq, seq]` matrix.
+//! Fused forward pass: per `(batch, head, block of BR_FORWARD query rows)` a rayon task streams
+//! the keys and values in tiles of BC columns with an online softmax (running row maximum and
+//! sum, base 2), so only a `[BR_FORWARD, BC]` score tile ever exists, never the `[seq, seq]`
+//! matrix.
 
 use rayon::prelude::*;
 

@@ -32,8 +32,9 @@ pub(crate) const MB: usize = 48;
 /// Rows per block of a [`Threads::Serial`] product: the block's `SERIAL_ROWS x KC` slice of `x`
 /// (32 KiB) stays in L1 while it passes over every panel. One block of all the rows (256 in
 /// the encoder's feed-forward tasks) read `x` from L2 on every panel and measured 3-5 % slower
-/// on the whole paper-size forward (AVX2 EPYC); 48 and 96 were in between.
-pub(crate) const SERIAL_ROWS: usize = 64;
+/// on the whole paper-size forward (AVX2 EPYC); 32, 96 and 128 rows could not be told apart
+/// from 64 in alternated runs.
+const SERIAL_ROWS: usize = 64;
 /// Depth of one pass over a panel (the `KC x panel_width` slice of the panel, at most 32 KiB,
 /// stays in L1).
 const KC: usize = 128;

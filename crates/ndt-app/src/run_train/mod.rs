@@ -25,15 +25,16 @@
 //! RUN_DIR receives `net.toml` (the network config) and what `ndt_net::train::train` writes:
 //! `config.toml`, `checkpoints/`, `metrics.jsonl`, `plot.png`, `summary.json`, the final
 //! `weights.safetensors` and, with validation, `best.safetensors` (the weights of the best
-//! validation Recall@1; `summary.json`'s `best_validation` says when). Several `--data` train on all of them as one set
-//! (`ndt_net::train::ConcatTraining`: positives within each prepared benchmark, every cloud of
-//! another one a negative, so cities that share a coordinate frame stay different places);
-//! validation uses the first one's evaluation sets, or those of `--validate` (a benchmark that
-//! is not trained on, e.g. a city of another seed, so validation never sees a trained-on city). Everything that can be checked before training (the config, the
-//! prepared data and its cell count, the `--init` weights, the run directory's state) is checked
-//! before RUN_DIR is created or touched, so such an error leaves nothing behind. RUN_DIR may
-//! lie inside PREPARED but must not be it or hold it, and none of its files may be the
-//! `--config` or `--init` file (refused first, naming both paths).
+//! validation Recall@1; `summary.json`'s `best_validation` says when). Several `--data` train on
+//! all of them as one set (`ndt_net::train::ConcatTraining`: positives within each prepared
+//! benchmark, every cloud of another one a negative, so cities that share a coordinate frame stay
+//! different places); validation uses the first one's evaluation sets, or those of `--validate` (a
+//! benchmark that is not trained on, e.g. a city of another seed, so validation never sees a
+//! trained-on city). Everything that can be checked before training (the config, the prepared data
+//! and its cell count, the `--init` weights, the run directory's state) is checked before RUN_DIR
+//! is created or touched, so such an error leaves nothing behind. RUN_DIR may lie inside PREPARED
+//! but must not be it or hold it, and none of its files may be the `--config` or `--init` file
+//! (refused first, naming both paths).
 //!
 //! Glue only: batches, losses, optimisers, checkpoints and metrics live in `ndt_net::train`; the
 //! datasets come from `ndt_data::oxford::Prepared`, validation recall from `ndt_eval::evaluate`
@@ -94,9 +95,8 @@ pub struct Args {
     /// (means only), `C` (covariances only; no T-Net unless `covariance_transform`, as the
     /// official T-Net transforms only the means) or `noT` (no T-Net); it sets the `[net]`
     /// table's `input` and `tnet` (the rest of the config is the recipe, shared by the
-    /// variants). Save
-    /// each run's `weights.safetensors` as `STEM.safetensors` in one folder for `eval
-    /// --ablations`.
+    /// variants). Save each run's `weights.safetensors` as `STEM.safetensors` in one folder
+    /// for `eval --ablations`.
     #[arg(long, value_name = "full|P|C|noT", value_parser = parse_ablation)]
     pub ablation: Option<Ablation>,
     /// Instead of training: time this many training steps of the configured network and batch

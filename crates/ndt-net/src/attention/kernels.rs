@@ -325,34 +325,32 @@ mod tiled {
 }
 
 /// `2^x` in f32 for any `x` (clamped to `[-126, 126]`: results below `2^-126` are not needed
-/// by a softmax whose maximum term is 1), relative error ~1e-7: round-to-nearest range
-/// reduction `x = n + f`, `|f| <= 0.5`, degree-7 Taylor polynomial of `e^(f ln 2)`, exponent
-/// bits for `2^n`. Branch-free, so loops over it vectorise. `fma`: evaluate the polynomial
-/// with `mul_add` (a constant after inlining; only where the target has FMA).
+/// by a softmax whose maximum term is 1), relative error below 2e-7: round-to-nearest range
+/// reduction `x = n + f`, `|f| <= 0.5`, `2^f ~ 1 + f P(f)` with `P` of degree 4 (the
+/// relative-error minimax fit on `[-0.5, 0.5]` with the constant term held at 1, so
+/// `exp2(0) == 1`; found with Lawson's iteration in numpy, f64 error 9.1e-8), exponent bits
+/// for `2^n`. Five multiply-adds where a degree-7 Taylor form takes seven: the paper-size
+/// attention measured 3-7 % faster on one AVX2 thread (the online softmax is about a sixth of
+/// it). Branch-free, so loops over it vectorise.
+/// `fma`: evaluate the polynomial with `mul_add` (a constant after inlining; only where the
+/// target has FMA).
 #[inline(always)]
 pub(crate) fn exp2(x: f32, fma: bool) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5 * 2^23: adding it rounds to an integer.
-    const C: [f32; 7] = [
-        1.525_273_4e-5,
-        1.540_353e-4,
-        1.333_355_8e-3,
-        9.618_129e-3,
-        5.550_411e-2,
-        0.240_226_5,
-        std::f32::consts::LN_2,
+    // 1.3264727e-3, 9.671513e-3, 5.5507336e-2, 0.24022242, 0.69314700 (the fit, to the bit).
+    const C: [f32; 5] = [
+        f32::from_bits(0x3aad_dd0a),
+        f32::from_bits(0x3c1e_7544),
+        f32::from_bits(0x3d63_5ba9),
+        f32::from_bits(0x3e75_fcde),
+        f32::from_bits(0x3f31_7215),
     ];
     let x = x.clamp(-126.0, 126.0);
     let t = x + MAGIC;
     let n = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
     let f = x - (t - MAGIC);
     let madd = |a: f32, c: f32| if fma { a.mul_add(f, c) } else { a * f + c };
-    let p = madd(
-        madd(
-            madd(madd(madd(madd(madd(C[0], C[1]), C[2]), C[3]), C[4]), C[5]),
-            C[6],
-        ),
-        1.0,
-    );
+    let p = madd(madd(madd(madd(madd(C[0], C[1]), C[2]), C[3]), C[4]), 1.0);
     p * f32::from_bits(((n + 127) as u32) << 23)
 }
 

@@ -103,8 +103,11 @@ impl PackedLinear {
     }
 }
 
-/// Rows per task of [`linear_max`].
-const MAX_ROWS: usize = 256;
+/// Rows per task of [`linear_max`]: the task's `[MAX_ROWS, out]` scratch product (256 KiB at
+/// paper size) stays in L2 between the product and the max, and a cloud of 2000 cells makes 32
+/// tasks, so two threads end together. 256 rows (a 1 MiB scratch, 8 tasks) took 3.2-4.1 ms at
+/// paper size against 3.2-3.4 (AVX2 EPYC, 2 threads, alternated).
+const MAX_ROWS: usize = 64;
 
 /// `max over the n rows of each cloud of h . B` for `h: [batch * n, k]`: `[batch, B.n()]`,
 /// the eval form of the T-Net's last convolution + max pool (blocks of rows go through a

@@ -1,7 +1,9 @@
 //! Fused forward pass: per `(batch, head, block of BR_FORWARD query rows)` a rayon task streams
 //! the keys and values in tiles of BC columns with an online softmax (running row maximum and
 //! sum, base 2), so only a `[BR_FORWARD, BC]` score tile ever exists, never the `[seq, seq]`
-//! matrix.
+//! matrix. The keys are packed once per call as `K^T` panels and the values (when the head
+//! width is a multiple of 16) as 16-column panels, so both products read their right-hand
+//! side in consecutive rows.
 
 use rayon::prelude::*;
 
@@ -82,6 +84,18 @@ fn pack_keys(k: &[f32], d: usize, out: &mut [f32]) {
     }
 }
 
+/// Packs the values `v: [nk, d]` of one head (`d` a multiple of 16) into panels of 16
+/// columns, `out[p * nk * 16 + j * 16 + c] = v[j * d + 16 p + c]`, so the `P . V` product
+/// reads each panel's rows contiguously.
+fn pack_value_panels(v: &[f32], d: usize, out: &mut [f32]) {
+    let nk = v.len() / d;
+    for (p, panel) in out.chunks_exact_mut(nk * 16).enumerate() {
+        for (dst, row) in panel.chunks_exact_mut(16).zip(v.chunks_exact(d)) {
+            dst.copy_from_slice(&row[16 * p..16 * p + 16]);
+        }
+    }
+}
+
 /// Output of the forward pass.
 pub(crate) struct Forward {
     /// `[batch, heads, nq, d]`.
@@ -99,6 +113,9 @@ struct Head<'a> {
     kt: &'a [f32],
     /// `[nk, d]`.
     v: &'a [f32],
+    /// `V` in panels of 16 columns: panel `p` is `[nk, 16]` at `vp[p * nk * 16..]` (empty when
+    /// `d` is not a multiple of 16).
+    vp: &'a [f32],
     batch: usize,
     head: usize,
 }
@@ -138,6 +155,13 @@ pub(crate) fn forward(
     kt.par_chunks_mut(d * nk_pad)
         .zip(k.par_chunks(nk * d))
         .for_each(|(kt_h, k_h)| pack_keys(k_h, d, kt_h));
+    // Value panels when the width allows (d a multiple of 16), else `P . V` reads `v` itself.
+    let mut vp = vec![0.0f32; if d.is_multiple_of(16) { bh * nk * d } else { 0 }];
+    if !vp.is_empty() {
+        vp.par_chunks_mut(nk * d)
+            .zip(v.par_chunks(nk * d))
+            .for_each(|(vp_h, v_h)| pack_value_panels(v_h, d, vp_h));
+    }
     out.par_chunks_mut(nq * d)
         .zip(lse2.par_chunks_mut(nq))
         .enumerate()
@@ -146,6 +170,7 @@ pub(crate) fn forward(
                 q: &q[i * nq * d..(i + 1) * nq * d],
                 kt: &kt[i * d * nk_pad..(i + 1) * d * nk_pad],
                 v: &v[i * nk * d..(i + 1) * nk * d],
+                vp: vp.get(i * nk * d..(i + 1) * nk * d).unwrap_or_default(),
                 batch: i / heads,
                 head: i % heads,
             };
@@ -269,21 +294,37 @@ unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
         m.copy_from_slice(&m_new);
         // P . V in slices of PV_K keys, so each slice of V (PV_K x d) stays in L1 while
         // every row tile of the block passes over it.
+        // With value panels, one product per panel of 16 columns: its PV_K x 16 slice is 8 KiB
+        // of consecutive rows, where the rows of `v` itself (d values apart, 256 B at paper
+        // size) fall in a quarter of the L1 sets. Same sums in the same order either way.
         let mut c = 0;
         while c < bc {
             let kc = PV_K.min(bc - c);
+            let (n, rhs_rs) = if t.head.vp.is_empty() {
+                (d, d)
+            } else {
+                (16, 16)
+            };
             let pv = GemmShape {
                 m: br_pad,
-                n: d,
+                n,
                 k: kc,
                 lhs_rs: stride,
                 lhs_cs: 1,
-                rhs_rs: d,
+                rhs_rs,
                 out_rs: d,
                 accumulate: true,
             };
-            // SAFETY: as above.
-            unsafe { K::gemm(pv, &s[c..], &t.head.v[(j0 + c) * d..], &mut o_acc) };
+            if t.head.vp.is_empty() {
+                // SAFETY: as above.
+                unsafe { K::gemm(pv, &s[c..], &t.head.v[(j0 + c) * d..], o_acc.as_mut_slice()) };
+            } else {
+                for p in 0..d / 16 {
+                    let panel = &t.head.vp[(p * nk + j0 + c) * 16..];
+                    // SAFETY: as above.
+                    unsafe { K::gemm(pv, &s[c..], panel, &mut o_acc[16 * p..]) };
+                }
+            }
             c += kc;
         }
         j0 += bc;

@@ -292,37 +292,37 @@ unsafe fn block<K: Kernels>(t: &Block<'_>, out: &mut [f32], lse2: &mut [f32]) {
             }
         }
         m.copy_from_slice(&m_new);
-        // P . V in slices of PV_K keys, so each slice of V (PV_K x d) stays in L1 while
-        // every row tile of the block passes over it.
-        // With value panels, one product per panel of 16 columns: its PV_K x 16 slice is 8 KiB
-        // of consecutive rows, where the rows of `v` itself (d values apart, 256 B at paper
-        // size) fall in a quarter of the L1 sets. Same sums in the same order either way.
+        // P . V in slices of PV_K keys, so each slice of V stays in L1 while every row tile of
+        // the block passes over it. With value panels, one product per panel of 16 columns:
+        // its PV_K x 16 slice is 8 KiB of consecutive rows, where the rows of `v` itself (d
+        // values apart, 256 B at paper size) fall in a quarter of the L1 sets. Same sums in
+        // the same order either way.
         let mut c = 0;
         while c < bc {
             let kc = PV_K.min(bc - c);
-            let (n, rhs_rs) = if t.head.vp.is_empty() {
-                (d, d)
-            } else {
-                (16, 16)
-            };
-            let pv = GemmShape {
+            let panel_pv = GemmShape {
                 m: br_pad,
-                n,
+                n: 16,
                 k: kc,
                 lhs_rs: stride,
                 lhs_cs: 1,
-                rhs_rs,
+                rhs_rs: 16,
                 out_rs: d,
                 accumulate: true,
             };
             if t.head.vp.is_empty() {
+                let pv = GemmShape {
+                    n: d,
+                    rhs_rs: d,
+                    ..panel_pv
+                };
                 // SAFETY: as above.
-                unsafe { K::gemm(pv, &s[c..], &t.head.v[(j0 + c) * d..], o_acc.as_mut_slice()) };
+                unsafe { K::gemm(pv, &s[c..], &t.head.v[(j0 + c) * d..], &mut o_acc) };
             } else {
                 for p in 0..d / 16 {
                     let panel = &t.head.vp[(p * nk + j0 + c) * 16..];
                     // SAFETY: as above.
-                    unsafe { K::gemm(pv, &s[c..], panel, &mut o_acc[16 * p..]) };
+                    unsafe { K::gemm(panel_pv, &s[c..], panel, &mut o_acc[16 * p..]) };
                 }
             }
             c += kc;

@@ -7,6 +7,10 @@
 //! ([`NetConfig::forward_flops`] per cloud; forward+backward counted as 3x forward), so
 //! criterion's "Gelem/s" reads as GFLOP/s; ms per cloud = time / batch.
 
+/// mimalloc, tuned in `main`: tensor-sized blocks are reused without page faults.
+#[global_allocator]
+static GLOBAL: ndt_net::TensorAllocator = ndt_net::TensorAllocator;
+
 use std::hint::black_box;
 use std::time::Duration;
 

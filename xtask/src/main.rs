@@ -2,7 +2,8 @@
 
 mod tasks;
 
-/// Counts live allocation, so `cargo xtask fuzz` can hold each input to its memory cap.
+/// Counts live allocation, so `cargo xtask fuzz` can hold each input to its memory cap; over
+/// `ndt_net::TensorAllocator` (mimalloc, tuned in `main`) like the `ndt` binary.
 #[global_allocator]
 static ALLOC: ndt_fuzz::CountingAlloc = ndt_fuzz::CountingAlloc;
 
@@ -41,7 +42,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    // Keep candle's tensor-sized buffers in the heap (see ndt_net::tune_allocator_for_tensors).
+    // Reuse candle's tensor-sized buffers without page faults (ndt_net::tune_allocator_for_tensors).
     ndt_net::tune_allocator_for_tensors();
     let cli = Cli::parse();
     let result = match cli.command {

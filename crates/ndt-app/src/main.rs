@@ -3,6 +3,10 @@
 
 mod cmd;
 
+/// mimalloc, tuned in `main`: tensor-sized blocks are reused without page faults.
+#[global_allocator]
+static GLOBAL: ndt_net::TensorAllocator = ndt_net::TensorAllocator;
+
 use clap::{Parser, Subcommand};
 
 /// NDT-Transformer: lidar place recognition from NDT cells.
@@ -40,7 +44,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    // Keep candle's tensor-sized buffers in the heap (see ndt_net::tune_allocator_for_tensors).
+    // Reuse candle's tensor-sized buffers without page faults (ndt_net::tune_allocator_for_tensors).
     ndt_net::tune_allocator_for_tensors();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,

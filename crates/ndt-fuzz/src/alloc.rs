@@ -7,14 +7,17 @@
 //! CountingAlloc;`: the `xtask` binary and this crate's test do); without it [`live_bytes`] and
 //! [`peak_bytes`] stay 0 and [`installed`] is false, and the harness reports the memory cap as
 //! not enforced. It counts only after [`enable`] (the harness calls it): until then an
-//! allocation costs one relaxed load more than the system allocator's, so the other `xtask`
+//! allocation costs one relaxed load more than [`ndt_net::TensorAllocator`]'s, so the other `xtask`
 //! tasks (benchmarks) run as before. Live bytes are counted from that moment (blocks freed
 //! that were allocated before count negative), so only differences are meaningful.
 
-use std::alloc::{GlobalAlloc, Layout, System};
+use std::alloc::{GlobalAlloc, Layout};
+
+/// The allocator every call goes to: the workspace binaries' own ([`ndt_net::TensorAllocator`]).
+use ndt_net::TensorAllocator as Inner;
 use std::sync::atomic::{AtomicBool, AtomicIsize, AtomicUsize, Ordering};
 
-/// The counting allocator (over the system allocator).
+/// The counting allocator (over [`ndt_net::TensorAllocator`], the allocator of the other binaries).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct CountingAlloc;
 
@@ -108,24 +111,24 @@ impl CountingAlloc {
     }
 }
 
-// SAFETY: every call goes to `System` with the caller's layout; the counters are atomics.
+// SAFETY: every call goes to `Inner` with the caller's layout; the counters are atomics.
 unsafe impl GlobalAlloc for CountingAlloc {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         self.counted(layout.size());
-        // SAFETY: the caller's contract is `System`'s.
-        unsafe { System.alloc(layout) }
+        // SAFETY: the caller's contract is `Inner`'s.
+        unsafe { Inner.alloc(layout) }
     }
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         self.counted(layout.size());
-        // SAFETY: the caller's contract is `System`'s.
-        unsafe { System.alloc_zeroed(layout) }
+        // SAFETY: the caller's contract is `Inner`'s.
+        unsafe { Inner.alloc_zeroed(layout) }
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         self.freed(layout.size());
-        // SAFETY: the caller's contract is `System`'s.
-        unsafe { System.dealloc(ptr, layout) }
+        // SAFETY: the caller's contract is `Inner`'s.
+        unsafe { Inner.dealloc(ptr, layout) }
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
@@ -134,8 +137,8 @@ unsafe impl GlobalAlloc for CountingAlloc {
         } else {
             self.freed(layout.size() - new_size);
         }
-        // SAFETY: the caller's contract is `System`'s.
-        unsafe { System.realloc(ptr, layout, new_size) }
+        // SAFETY: the caller's contract is `Inner`'s.
+        unsafe { Inner.realloc(ptr, layout, new_size) }
     }
 }
 

@@ -2,6 +2,10 @@
 //! attention_timing -- [batch] [heads] [seq] [head_dim] [reps]`. Prints the best and median
 //! ms per call and GFLOP/s (`4 * b * h * n^2 * d` flops per call).
 
+/// mimalloc, tuned in `main`: tensor-sized blocks are reused without page faults.
+#[global_allocator]
+static GLOBAL: ndt_net::TensorAllocator = ndt_net::TensorAllocator;
+
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};

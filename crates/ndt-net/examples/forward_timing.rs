@@ -5,6 +5,10 @@
 //! Eval runs a [`ndt_net::FrozenNet`] (weights packed once); `composition` times the candle
 //! composition (`AttentionImpl::Reference`, the gemm crate) instead.
 
+/// mimalloc, tuned in `main`: tensor-sized blocks are reused without page faults.
+#[global_allocator]
+static GLOBAL: ndt_net::TensorAllocator = ndt_net::TensorAllocator;
+
 use std::time::Instant;
 
 use ndt_net::{NdtTransformer, NetConfig};

@@ -7,6 +7,10 @@
 //! The clouds are synthetic cells (`[BATCH, n_cells, 12]`), the places lie on a line (positives
 //! within 10 m, negatives beyond 50 m), and both passes run the network in train mode.
 
+/// mimalloc, tuned in `main`: tensor-sized blocks are reused without page faults.
+#[global_allocator]
+static GLOBAL: ndt_net::TensorAllocator = ndt_net::TensorAllocator;
+
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};

@@ -36,7 +36,7 @@ pub mod train;
 mod train_ops;
 mod weights;
 
-pub use alloc::tune_allocator_for_tensors;
+pub use alloc::{TensorAllocator, tune_allocator_for_tensors};
 pub use cell_batch::CellBatch;
 pub use config::{Ablation, InputMode, NetConfig};
 pub use cpu_eval::PackedLinear;

@@ -12,10 +12,10 @@
 //! that were allocated before count negative), so only differences are meaningful.
 
 use std::alloc::{GlobalAlloc, Layout};
-
-/// The allocator every call goes to: the workspace binaries' own ([`ndt_net::TensorAllocator`]).
-use ndt_net::TensorAllocator as Inner;
 use std::sync::atomic::{AtomicBool, AtomicIsize, AtomicUsize, Ordering};
+
+// The allocator every call goes to: the workspace binaries' own.
+use ndt_net::TensorAllocator as Inner;
 
 /// The counting allocator (over [`ndt_net::TensorAllocator`], the allocator of the other binaries).
 #[derive(Debug, Clone, Copy, Default)]

@@ -35,7 +35,7 @@
 ///
 /// fn main() {
 ///     assert!(ndt_net::tune_allocator_for_tensors());
-///     let block = vec![0f32; 16 << 20]; // 64 MiB, reused after it is freed
+///     let block = vec![0f32; 16 << 20]; // 64 MiB: above glibc's largest mmap threshold
 ///     assert_eq!(block.len(), 16 << 20);
 /// }
 /// ```

@@ -18,7 +18,7 @@
 //! | evaluation (`cargo xtask eval`) + SVG recall curve | `eval/` | `eval/demo_done.json` names the same weights (path, size, time) |
 //!
 //! This matches how the small model is trained: `small` synthetic preset (seed 0 is one of its
-//! twelve training cities), cells sampled from the normalised benchmark clouds with
+//! twenty training cities), cells sampled from the normalised benchmark clouds with
 //! `SamplerConfig::pointnetvlad()` and `n_cells` of `NetConfig::small()` (1000), every run used
 //! for training and evaluation (the test runs' submaps are the held-out regions).
 //!
@@ -72,7 +72,7 @@ pub struct Args {
 
 /// The training recipe of `--train` (`data/models/small_synth.toml`: the small network on the
 /// demo's one synthetic city, 30 minutes on a 2-core CPU; the committed model was trained on
-/// twelve cities for 55 minutes, `data/models/small_cities.toml`).
+/// twenty cities for 2 hours, `data/models/small_cities20.toml`).
 const TRAIN_CONFIG: &str = include_str!("../../../data/models/small_synth.toml");
 
 /// Name of the Table I row and the plot legend.
